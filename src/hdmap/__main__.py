@@ -1,0 +1,3 @@
+from hdmap.cli import app
+
+app()

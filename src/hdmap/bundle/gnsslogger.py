@@ -1,0 +1,188 @@
+"""Reader for Android GnssLogger logs (app versions v1.4 to v3.x).
+
+The column names of each record type come from the log's own ``# Type,col,...`` header lines,
+never from fixed positions: v1.4 writes ``Fix,Provider,Latitude,...,(UTC)TimeInMs``, v2 and v3
+write ``LatitudeDegrees``, ``UnixTimeMillis``, ``elapsedRealtimeNanos``, ... Providers GPS, FLP and
+NLP are interleaved; all are kept, and :meth:`GnssTrack.preferred` picks one.
+
+Times: ``Fix`` rows use ``UnixTimeMillis`` (v1.4: ``(UTC)TimeInMs``); sensor rows use
+``utcTimeMillis``. Both are Unix epoch milliseconds; they become ``t_ns``.
+A row with the wrong number of fields or an unreadable required value is skipped, counted and
+reported as a warning (``gnsslogger.damaged_row``): real logs contain such rows.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from hdmap.bundle.model import AttitudeTrack, GnssTrack, Session, Vector3Stream
+from hdmap.errors import BundleError, Problem
+
+FIX_ALIASES = {
+    "provider": ("Provider",),
+    "lat_deg": ("LatitudeDegrees", "Latitude"),
+    "lon_deg": ("LongitudeDegrees", "Longitude"),
+    "height_m": ("AltitudeMeters", "Altitude"),
+    "speed_mps": ("SpeedMps", "Speed"),
+    "h_acc_m": ("AccuracyMeters", "Accuracy"),
+    "bearing_deg": ("BearingDegrees", "Bearing"),
+    "v_acc_m": ("VerticalAccuracyMeters",),
+    "time_ms": ("UnixTimeMillis", "(UTC)TimeInMs", "utcTimeMillis"),
+}
+FIX_REQUIRED = ("lat_deg", "lon_deg", "time_ms")
+SENSOR_TYPES = {  # record type -> (session attribute, unit); calibrated forms win
+    "Accel": ("accel", "m/s^2"), "UncalAccel": ("accel", "m/s^2"),
+    "Gyro": ("gyro", "rad/s"), "UncalGyro": ("gyro", "rad/s"),
+    "Mag": ("mag", "uT"), "UncalMag": ("mag", "uT"),
+}
+ORIENTATION_TYPE = "OrientationDeg"
+_AXIS = re.compile(r"^(?:Uncal)?(?:Accel|Gyro|Mag)([XYZ])")
+
+
+@dataclass(slots=True)
+class _Records:
+    header: list[str]
+    rows: list[list[str]] = field(default_factory=list)
+    lines: list[int] = field(default_factory=list)
+    damaged: list[int] = field(default_factory=list)
+
+
+def looks_like_gnsslogger(head: bytes) -> bool:
+    text = head.decode("utf-8", errors="replace")
+    return "# Header Description" in text or bool(re.search(r"^# ?Fix,", text, re.M))
+
+
+def parse(data: bytes, file: str, session: Session) -> None:
+    """Fill ``session``'s gnss, orientation and IMU streams from a GnssLogger log."""
+    text = data.decode("utf-8", errors="replace")
+    wanted = {"Fix", ORIENTATION_TYPE, *SENSOR_TYPES}
+    records: dict[str, _Records] = {}
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        if not line:
+            continue
+        if line[0] == "#":
+            body = line[1:].strip()
+            kind = body.split(",", 1)[0]
+            if kind in wanted and "," in body:
+                records.setdefault(kind, _Records(header=body.split(",")[1:])).header = (
+                    body.split(",")[1:])
+            continue
+        kind, _, rest = line.partition(",")
+        if kind not in wanted:
+            continue
+        rec = records.get(kind)
+        if rec is None:
+            session.problems.append(Problem(
+                "gnsslogger.no_header", f"{kind} row before any '# {kind},...' header line",
+                file=file, row=lineno, severity="warning",
+                hint="export the log with the app's header (GnssLogger writes it by default)"))
+            records[kind] = rec = _Records(header=[])
+        fields = rest.split(",")
+        if len(fields) != len(rec.header):
+            rec.damaged.append(lineno)
+            continue
+        rec.rows.append(fields)
+        rec.lines.append(lineno)
+    records = {k: r for k, r in records.items() if r.rows or r.damaged}
+    if "Fix" in records:
+        session.gnss = _fixes(records["Fix"], file, session)
+    if ORIENTATION_TYPE in records:
+        session.attitude = _orientation(records[ORIENTATION_TYPE], file, session)
+    for kind in ("UncalAccel", "Accel", "UncalGyro", "Gyro", "UncalMag", "Mag"):
+        if kind in records and records[kind].rows:
+            attr, unit = SENSOR_TYPES[kind]
+            stream = _vector(kind, records[kind], file, unit, session)
+            if stream is not None:
+                setattr(session, attr, stream)
+
+
+def _column(rec: _Records, names: tuple[str, ...]) -> int | None:
+    for name in names:
+        if name in rec.header:
+            return rec.header.index(name)
+    return None
+
+
+def _numbers(rec: _Records, idx: int | None) -> NDArray[np.float64]:
+    if idx is None:
+        return np.full(len(rec.rows), np.nan)
+    col = pd.Series([r[idx] for r in rec.rows], dtype=str)
+    return pd.to_numeric(col, errors="coerce").to_numpy(dtype=np.float64)
+
+
+def _damage(rec: _Records, bad: NDArray[np.bool_], kind: str, file: str,
+            session: Session) -> int:
+    lines = rec.damaged + [rec.lines[i] for i in np.flatnonzero(bad)]
+    for lineno in sorted(lines)[:20]:
+        session.problems.append(Problem(
+            "gnsslogger.damaged_row", f"{kind} row is damaged (wrong field count or unreadable "
+            "value); skipped", file=file, row=lineno, severity="warning",
+            hint="nothing to do if rare; many such rows mean the log file was truncated"))
+    return len(lines)
+
+
+def _fixes(rec: _Records, file: str, session: Session) -> GnssTrack:
+    idx = {k: _column(rec, v) for k, v in FIX_ALIASES.items()}
+    missing = [k for k in FIX_REQUIRED if idx[k] is None]
+    if missing:
+        raise BundleError(Problem(
+            "csv.bad_header", f"Fix header lacks {', '.join(missing)}: {','.join(rec.header)}",
+            file=file, hint="this GnssLogger version is not known; please report it"))
+    v = {k: _numbers(rec, i) for k, i in idx.items() if k != "provider"}
+    bad = ~np.isfinite(v["lat_deg"]) | ~np.isfinite(v["lon_deg"]) | ~np.isfinite(v["time_ms"])
+    skipped = _damage(rec, bad, "Fix", file, session)
+    keep = ~bad
+    pi = idx["provider"]
+    provider = np.array([r[pi] if pi is not None else "GPS" for r in rec.rows], dtype="<U8")
+    return GnssTrack(
+        name="gnss", file=file, t_ns=ns_from_ms(v["time_ms"][keep]),
+        line=np.array(rec.lines, dtype=np.int64)[keep], skipped=skipped,
+        lat_deg=v["lat_deg"][keep], lon_deg=v["lon_deg"][keep], height_m=v["height_m"][keep],
+        h_acc_m=v["h_acc_m"][keep], v_acc_m=v["v_acc_m"][keep],
+        speed_mps=v["speed_mps"][keep], bearing_deg=v["bearing_deg"][keep],
+        provider=provider[keep],
+    )
+
+
+def ns_from_ms(ms: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Epoch milliseconds (float, possibly fractional) to exact integer nanoseconds."""
+    whole = np.floor(ms)
+    return whole.astype(np.int64) * 1_000_000 + np.round((ms - whole) * 1e6).astype(np.int64)
+
+
+def _times(rec: _Records) -> NDArray[np.float64]:
+    return _numbers(rec, _column(rec, ("utcTimeMillis", "UnixTimeMillis")))
+
+
+def _orientation(rec: _Records, file: str, session: Session) -> AttitudeTrack:
+    t = _times(rec)
+    cols = [_numbers(rec, _column(rec, (n,))) for n in ("yawDeg", "pitchDeg", "rollDeg")]
+    values = np.column_stack(cols) if rec.rows else np.empty((0, 3))
+    bad = ~np.isfinite(t) | ~np.isfinite(values).all(axis=1)
+    skipped = _damage(rec, bad, ORIENTATION_TYPE, file, session)
+    keep = ~bad
+    return AttitudeTrack(
+        name="orientation", file=file, t_ns=ns_from_ms(t[keep]),
+        line=np.array(rec.lines, dtype=np.int64)[keep], skipped=skipped, values=values[keep],
+        convention="android_orientation_deg", heading_reference="magnetic")
+
+
+def _vector(kind: str, rec: _Records, file: str, unit: str,
+            session: Session) -> Vector3Stream | None:
+    axes = {m.group(1): i for i, h in enumerate(rec.header) if (m := _AXIS.match(h))}
+    if set(axes) != {"X", "Y", "Z"}:
+        return None
+    t = _times(rec)
+    xyz = np.column_stack([_numbers(rec, axes[a]) for a in "XYZ"])
+    bad = ~np.isfinite(t) | ~np.isfinite(xyz).all(axis=1)
+    skipped = _damage(rec, bad, kind, file, session)
+    keep = ~bad
+    name = SENSOR_TYPES[kind][0]
+    return Vector3Stream(name=name, file=file, t_ns=ns_from_ms(t[keep]),
+                         line=np.array(rec.lines, dtype=np.int64)[keep], skipped=skipped,
+                         xyz=xyz[keep], unit=unit)

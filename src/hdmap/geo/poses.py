@@ -1,0 +1,72 @@
+"""Frame poses of a :class:`~hdmap.bundle.model.Session`: each frame's camera position
+(geodetic) and ``ned_from_camera``, with usability and the reason when unusable."""
+
+from __future__ import annotations
+
+import datetime as dt
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hdmap.bundle.model import Session
+from hdmap.geo.frames import body_from_camera, declination_deg, ned_from_body, true_from_magnetic
+from hdmap.geo.tracks import interpolate_positions, slerp_rotations
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class FramePoses:
+    """Per frame: ``t_ns``, camera ``position_llh`` (N, 3), ``ned_from_camera`` (N, 3, 3) with
+    true-north heading, ``usable`` (N,) and ``reason`` (N,) ('' when usable)."""
+
+    t_ns: NDArray[np.int64]
+    position_llh: F64
+    ned_from_camera: F64
+    usable: NDArray[np.bool_]
+    reason: NDArray[np.str_]
+    declination_deg: float
+
+
+def frame_poses(session: Session, provider_preference: tuple[str, ...] = ("GPS", "FLP", "NLP"),
+                max_gap_s: float = 2.0, attitude_max_gap_s: float = 1.0,
+                declination: float | None = None) -> FramePoses:
+    """Time-align GNSS and attitude to the frames of ``session``.
+
+    The heading is corrected from magnetic to true north with the WMM declination at the
+    session's median position and date unless the attitude is already true-north referenced
+    (``declination`` overrides the model).
+    """
+    if session.frames is None or session.gnss is None or session.attitude is None:
+        raise ValueError("frame poses need frames, GNSS and orientation")
+    frames = session.frames
+    gnss = session.gnss.preferred(provider_preference)
+    order = np.argsort(gnss.t_ns, kind="stable")
+    llh = np.column_stack([gnss.lat_deg, gnss.lon_deg, np.nan_to_num(gnss.height_m)])[order]
+    pos = interpolate_positions(gnss.t_ns[order], llh, frames.t_ns, int(max_gap_s * 1e9))
+    att = session.attitude
+    a_order = np.argsort(att.t_ns, kind="stable")
+    R_nb = ned_from_body(att.values[a_order], att.convention)
+    rot = slerp_rotations(att.t_ns[a_order], R_nb, frames.t_ns, int(attitude_max_gap_s * 1e9))
+    decl = 0.0
+    if att.heading_reference == "magnetic":
+        if declination is None and len(gnss):
+            decl = declination_deg(float(np.median(gnss.lat_deg)), float(np.median(gnss.lon_deg)),
+                                   float(np.nanmedian(llh[:, 2])) if len(llh) else 0.0,
+                                   _session_date(session, int(np.median(gnss.t_ns))))
+        elif declination is not None:
+            decl = declination
+    camera_doc = session.manifest.get("camera")
+    camera: dict[str, Any] = camera_doc if isinstance(camera_doc, dict) else {}
+    b_c = body_from_camera(camera.get("mount", "portrait"), camera.get("body_from_camera"))
+    ned_from_cam = true_from_magnetic(decl) @ rot.values @ b_c
+    reason = np.where(pos.reason != "", np.char.add("gnss_", pos.reason),
+                      np.where(rot.reason != "", np.char.add("attitude_", rot.reason), ""))
+    return FramePoses(t_ns=frames.t_ns, position_llh=pos.values, ned_from_camera=ned_from_cam,
+                      usable=pos.usable & rot.usable, reason=reason, declination_deg=decl)
+
+
+def _session_date(session: Session, t_ns: int) -> dt.date:
+    return dt.datetime.fromtimestamp(t_ns / 1e9, tz=dt.UTC).date()

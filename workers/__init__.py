@@ -1,0 +1,1 @@
+"""Celery task shells: ids in, call the same functions the CLI calls."""
