@@ -40,7 +40,7 @@ def geodetic_from_ecef(xyz: ArrayLike) -> F64:
     """
     p3 = np.asarray(xyz, dtype=np.float64)
     x, y, z = p3[..., 0], p3[..., 1], p3[..., 2]
-    p = np.hypot(x, y)
+    p = np.sqrt(x * x + y * y)
     lon = np.arctan2(y, x)
     # Parametric latitude beta, kept as (sin, cos) pairs to avoid trigonometric calls:
     # first guess tan(beta) = a z / (b p); then tan(beta) = (b / a) tan(lat).
@@ -56,9 +56,10 @@ def geodetic_from_ecef(xyz: ArrayLike) -> F64:
 
 
 def _unit(s: F64, c: F64) -> tuple[F64, F64]:
-    r = np.hypot(s, c)
-    r = np.where(r == 0.0, 1.0, r)
-    return s / r, c / r
+    r = np.sqrt(s * s + c * c)
+    r[r == 0.0] = 1.0
+    inv = 1.0 / r
+    return s * inv, c * inv
 
 
 def ecef_from_ned_rotation(lat_deg: ArrayLike, lon_deg: ArrayLike) -> F64:

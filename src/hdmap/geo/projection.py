@@ -78,8 +78,17 @@ def locate(pixels: ArrayLike, depth_m: ArrayLike, K: ArrayLike, ned_from_camera:
             "ij,njk->nik", ecef_from_ned_rotation(o[0], o[1]), R)
         off = cam @ M.T if M.ndim == 2 else np.einsum("nij,nj->ni", M, cam)
         return geodetic_from_ecef(ecef_from_geodetic(o) + off)
-    ned = cam @ R.T if R.ndim == 2 else np.einsum("nij,nj->ni", R, cam)
+    ned = cam @ R.T if R.ndim == 2 else _rotate_many(R, cam)
     return _geodetic_from_ned_many(ned, o)
+
+
+def _rotate_many(R: F64, v: F64) -> F64:
+    """(N, 3, 3) @ (N, 3) row by row, written out (several times faster than einsum)."""
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    out = np.empty_like(v)
+    for i in range(3):
+        out[:, i] = R[:, i, 0] * x + R[:, i, 1] * y + R[:, i, 2] * z
+    return out
 
 
 def _geodetic_from_ned_many(ned: F64, o: F64) -> F64:

@@ -1,0 +1,59 @@
+"""Which map objects a camera could have seen: inside the image and within a depth range.
+
+Used so that only objects that should have been seen can be counted as missed. Objects and
+cameras are put in one local NED frame at the first camera position; over a drive of a few
+kilometres the tilt between tangent frames (distance / Earth radius, 1.6e-4 rad per km) moves a
+point 80 m away by about 1 cm, far below what decides visibility.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+
+from hdmap.geo.geodesy import ned_from_geodetic
+
+F64 = NDArray[np.float64]
+
+
+def frames_seeing(objects_llh: ArrayLike, camera_llh: ArrayLike, ned_from_camera: ArrayLike,
+                  K: ArrayLike, width: int, height: int, min_depth_m: float = 0.2,
+                  max_depth_m: float = 80.0, margin_px: float = 0.0) -> NDArray[np.int64]:
+    """For (M, 3) objects (llh) and F camera poses ((F, 3) llh, (F, 3, 3) ``ned_from_camera``),
+    the number of frames in which each object projects inside the image (shrunk by
+    ``margin_px``) with camera-frame depth Z in [``min_depth_m``, ``max_depth_m``]. (M,) int.
+    """
+    obj = np.asarray(objects_llh, dtype=np.float64).reshape(-1, 3)
+    cams = np.asarray(camera_llh, dtype=np.float64).reshape(-1, 3)
+    R = np.asarray(ned_from_camera, dtype=np.float64).reshape(-1, 3, 3)
+    k = np.asarray(K, dtype=np.float64)
+    counts = np.zeros(len(obj), dtype=np.int64)
+    if len(obj) == 0 or len(cams) == 0:
+        return counts
+    origin = cams[0]
+    obj_ned = ned_from_geodetic(obj, origin)
+    cam_ned = ned_from_geodetic(cams, origin)
+    tree = cKDTree(obj_ned[:, :2])
+    for f, near in enumerate(tree.query_ball_point(cam_ned[:, :2], r=max_depth_m)):
+        if not near:
+            continue
+        idx = np.asarray(near, dtype=np.int64)
+        pc = (obj_ned[idx] - cam_ned[f]) @ R[f]  # camera_from_ned = R.T, applied row-wise
+        z = pc[:, 2]
+        ok = (z >= min_depth_m) & (z <= max_depth_m)
+        zs = np.where(ok, z, 1.0)
+        u = k[0, 0] * pc[:, 0] / zs + k[0, 2]
+        v = k[1, 1] * pc[:, 1] / zs + k[1, 2]
+        ok &= (u >= margin_px) & (u <= width - margin_px) & (v >= margin_px) & (
+            v <= height - margin_px)
+        counts[idx[ok]] += 1
+    return counts
+
+
+def visible(objects_llh: ArrayLike, camera_llh: ArrayLike, ned_from_camera: ArrayLike,
+            K: ArrayLike, width: int, height: int, min_depth_m: float = 0.2,
+            max_depth_m: float = 80.0, min_frames: int = 1) -> NDArray[np.bool_]:
+    """(M,) bool: seen by at least ``min_frames`` frames (see :func:`frames_seeing`)."""
+    return frames_seeing(objects_llh, camera_llh, ned_from_camera, K, width, height,
+                         min_depth_m, max_depth_m) >= min_frames
