@@ -16,11 +16,11 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-import numpy as np  # noqa: E402
-import pymap3d as pm  # noqa: E402
+import numpy as np
+import pymap3d as pm
 
-from hdmap.geo import locate  # noqa: E402
-from hdmap.geo.rotations import rot_z  # noqa: E402
+from hdmap.geo import locate
+from hdmap.geo.rotations import rot_z
 
 
 def _inputs(n: int, seed: int = 0) -> tuple[np.ndarray, ...]:
