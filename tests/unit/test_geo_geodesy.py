@@ -102,7 +102,8 @@ def test_locate_shapes_agree() -> None:
     cam = np.column_stack([(px[:, 0] - 320) * z / 500, (px[:, 1] - 180) * z / 500, z])
     ned = cam @ R.T
     lat, lon, h = pm.ned2geodetic(ned[:, 0], ned[:, 1], ned[:, 2], *o)
-    assert np.allclose(one[:, 0], lat, atol=1e-10) and np.allclose(one[:, 2], h, atol=1e-4)
+    assert np.allclose(one[:, 0], lat, atol=1e-10) and np.allclose(one[:, 1], lon, atol=1e-10)
+    assert np.allclose(one[:, 2], h, atol=1e-4)
 
 
 def test_declination_calgary_2026() -> None:
