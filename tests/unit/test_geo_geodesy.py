@@ -131,3 +131,10 @@ def test_visibility() -> None:
     assert seen.tolist() == [1, 0, 0, 0, 0]  # ahead; behind; too far; outside; too near
     far = frames_seeing(ahead, cam, R[None], K, 640, 360, max_depth_m=150)
     assert far.tolist() == [1, 0, 1, 0, 0]
+
+
+def test_single_point_inputs() -> None:
+    p = ecef_from_geodetic([51.0, -114.0, 1000.0])
+    assert p.shape == (3,)
+    assert np.allclose(geodetic_from_ecef(p), [51.0, -114.0, 1000.0], atol=1e-9)
+    assert geodetic_from_ned(np.zeros(3), np.array([51.0, -114.0, 1000.0])).shape == (3,)

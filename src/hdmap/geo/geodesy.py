@@ -56,9 +56,9 @@ def geodetic_from_ecef(xyz: ArrayLike) -> F64:
 
 
 def _unit(s: F64, c: F64) -> tuple[F64, F64]:
-    r = np.sqrt(s * s + c * c)
+    r = np.atleast_1d(np.sqrt(s * s + c * c))
     r[r == 0.0] = 1.0
-    inv = 1.0 / r
+    inv = (1.0 / r).reshape(np.shape(s))
     return s * inv, c * inv
 
 

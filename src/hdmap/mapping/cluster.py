@@ -1,0 +1,52 @@
+"""Per-session clustering: many frames see the same object; DBSCAN turns their located
+detections into one :class:`Observation` per object. Classes never merge; outliers drop."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+from sklearn.cluster import DBSCAN
+
+from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
+from hdmap.mapping.types import Observation, Params
+
+
+def cluster_session(cls: ArrayLike, llh: ArrayLike, confidence: ArrayLike, frame: ArrayLike,
+                    t_ns: ArrayLike, session_id: str, device_id: str, params: Params,
+                    gnss_h_acc_m: float = 0.0) -> list[Observation]:
+    """Located detections of one session -> observations.
+
+    Args: (N,) class names, (N, 3) llh, (N,) confidence, (N,) frame index, (N,) t_ns.
+    DBSCAN runs per class in a local ENU frame (metres) at the detections' first point, with
+    the class's ``eps_m`` and ``min_samples``; a cluster must span at least ``min_samples``
+    distinct frames (one frame cannot vote twice). Spread is the ENU covariance of the members.
+    """
+    c = np.asarray(cls).astype(str)
+    p = np.asarray(llh, dtype=np.float64).reshape(-1, 3)
+    conf = np.asarray(confidence, dtype=np.float64)
+    fr = np.asarray(frame, dtype=np.int64)
+    t = np.asarray(t_ns, dtype=np.int64)
+    out: list[Observation] = []
+    if len(c) == 0:
+        return out
+    origin = p[0]
+    enu = enu_from_geodetic(p, origin)
+    for name in sorted(set(c.tolist())):
+        idx = np.flatnonzero(c == name)
+        min_samples = params.min_samples.get(name, 3)
+        labels = DBSCAN(eps=params.eps_m.get(name, 1.5), min_samples=min_samples).fit_predict(
+            enu[idx])
+        for k in sorted(set(labels.tolist()) - {-1}):
+            m = idx[labels == k]
+            if len(np.unique(fr[m])) < min_samples:
+                continue
+            mean = enu[m].mean(axis=0)
+            cov = np.cov(enu[m].T) if len(m) > 1 else np.eye(3)
+            lat, lon, h = geodetic_from_enu(mean, origin)
+            out.append(Observation(
+                obs_id=f"{session_id}:{name}:{k}", session_id=session_id, device_id=device_id,
+                t_ns=int(np.median(t[m])), cls=name, llh=(float(lat), float(lon), float(h)),
+                cov_enu_m2=tuple(tuple(float(x) for x in row) for row in cov),
+                n_frames=len(np.unique(fr[m])), mean_confidence=float(conf[m].mean()),
+                gnss_h_acc_m=gnss_h_acc_m))
+    return out

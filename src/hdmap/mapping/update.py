@@ -1,0 +1,147 @@
+"""Algorithm 1 (add / keep / delete), applied one session at a time, and :func:`replay`,
+which derives the map from every session's evidence in recording-time order."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import replace
+
+import numpy as np
+from sklearn.cluster import DBSCAN
+
+from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
+from hdmap.mapping.match import MapIndex, match
+from hdmap.mapping.types import Candidate, MapDiff, MapObject, Observation, Params, SessionEvidence
+
+
+def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
+           observations: Sequence[Observation], visibility: Iterable[str], params: Params,
+           session_id: str | None = None) -> MapDiff:
+    """Apply one session. ``visibility``: ids of map objects the session could have seen.
+
+    Idempotent: a session already applied (its id is in an object's ``seen_by``/``missed_by``
+    or among the candidates) changes nothing and returns ``applied=False``.
+    """
+    sid = session_id or (observations[0].session_id if observations else "")
+    objects = list(map_objects)
+    if sid and _already_applied(sid, objects, candidates):
+        return MapDiff(objects=objects, candidates=list(candidates),
+                       counters={o.object_id: o.misses for o in objects}, applied=False)
+    index = MapIndex(objects, _origin(objects, observations))
+    matched = match(observations, index, params)
+    by_id = {o.object_id: o for o in objects}
+    keeps: list[str] = []
+    for obs, oid in zip(observations, matched, strict=True):
+        if oid is None:
+            continue
+        keeps.append(oid)
+        by_id[oid] = _seen(by_id[oid], obs, sid, params)
+    seen_ids = set(keeps)
+    region = params.delete_rule == "region"
+    looked_at = set(visibility)
+    deletes: list[str] = []
+    for oid, obj in list(by_id.items()):
+        if obj.status != "active" or oid in seen_ids or not (region or oid in looked_at):
+            continue
+        misses = obj.misses + 1
+        deleted = misses > params.deleting_threshold
+        by_id[oid] = replace(obj, misses=misses, missed_by=obj.missed_by | {sid},
+                             status="deleted" if deleted else "active")
+        if deleted:
+            deletes.append(oid)
+    new_cands = list(candidates) + [
+        Candidate(o) for o, m in zip(observations, matched, strict=True)
+        if m is None and not (params.skip_dynamic and o.cls == "dynamic_obstacle")]
+    adds, remaining = promote(new_cands, params)
+    for a in adds:
+        by_id[a.object_id] = a
+    final = sorted(by_id.values(), key=lambda o: o.object_id)
+    return MapDiff(adds=adds, deletes=sorted(deletes), keeps=sorted(set(keeps)), objects=final,
+                   candidates=remaining, counters={o.object_id: o.misses for o in final})
+
+
+def _already_applied(sid: str, objects: Sequence[MapObject],
+                     candidates: Sequence[Candidate]) -> bool:
+    return any(sid in o.seen_by or sid in o.missed_by for o in objects) or any(
+        c.observation.session_id == sid for c in candidates)
+
+
+def _origin(objects: Sequence[MapObject], observations: Sequence[Observation]) -> np.ndarray:
+    if observations:
+        return np.array(observations[0].llh)
+    return np.array(objects[0].llh) if objects else np.zeros(3)
+
+
+def _seen(obj: MapObject, obs: Observation, sid: str, params: Params) -> MapObject:
+    if sid in obj.seen_by:
+        return obj
+    llh = obj.llh
+    if params.refine_position:
+        w = obj.support
+        enu = enu_from_geodetic(np.array(obs.llh), np.array(obj.llh))
+        lat, lon, h = geodetic_from_enu(enu / (w + 1), np.array(obj.llh))
+        llh = (float(lat), float(lon), float(h))
+    return replace(
+        obj, llh=llh, support=obj.support + 1, seen_by=obj.seen_by | {sid},
+        misses=0 if params.reset_misses_on_match else obj.misses,
+        last_seen_ns=max(obj.last_seen_ns or obs.t_ns, obs.t_ns),
+        first_seen_ns=obj.first_seen_ns if obj.first_seen_ns is not None else obs.t_ns)
+
+
+def promote(candidates: Sequence[Candidate],
+            params: Params) -> tuple[list[MapObject], list[Candidate]]:
+    """Cluster the candidates across sessions (per class, DBSCAN with the class's matching
+    distance, one sample suffices); a cluster supported by more than ``adding_threshold``
+    distinct sessions becomes a new object at the frame-count-weighted mean position."""
+    if not candidates:
+        return [], []
+    origin = np.array(candidates[0].observation.llh)
+    adds: list[MapObject] = []
+    keep: list[Candidate] = []
+    by_cls: dict[str, list[Candidate]] = {}
+    for c in candidates:
+        by_cls.setdefault(c.observation.cls, []).append(c)
+    for cls in sorted(by_cls):
+        group = sorted(by_cls[cls], key=lambda c: c.observation.obs_id)
+        enu = enu_from_geodetic(np.array([c.observation.llh for c in group]), origin)
+        labels = DBSCAN(eps=params.match_radius(cls), min_samples=1).fit_predict(enu)
+        for k in sorted(set(labels.tolist())):
+            members = [c for c, lab in zip(group, labels, strict=True) if lab == k]
+            sessions = {c.observation.session_id for c in members}
+            if len(sessions) <= params.adding_threshold:
+                keep.extend(members)
+                continue
+            w = np.array([c.observation.n_frames for c in members], dtype=np.float64)
+            mean = (enu[labels == k] * w[:, None]).sum(axis=0) / w.sum()
+            lat, lon, h = geodetic_from_enu(mean, origin)
+            times = [c.observation.t_ns for c in members]
+            adds.append(MapObject(
+                object_id="add:" + members[0].observation.obs_id, cls=cls,
+                llh=(float(lat), float(lon), float(h)), first_seen_ns=min(times),
+                last_seen_ns=max(times), support=len(sessions), seen_by=frozenset(sessions)))
+    return adds, keep
+
+
+def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
+           params: Params) -> MapDiff:
+    """The map after every session's evidence, applied in recording-time order (ties by
+    session id), each session once. The diff is against ``base``: adds are new active objects,
+    deletes the base objects now deleted, keeps the base objects still active and seen."""
+    unique: dict[str, SessionEvidence] = {}
+    for ev in evidence:
+        unique.setdefault(ev.session_id, ev)
+    objects: list[MapObject] = list(base)
+    candidates: list[Candidate] = []
+    for ev in sorted(unique.values(), key=lambda e: (e.t_ns, e.session_id)):
+        step = update(objects, candidates, ev.observations, ev.visible_ids, params,
+                      session_id=ev.session_id)
+        objects, candidates = step.objects, step.candidates
+    base_ids = {o.object_id for o in base}
+    return MapDiff(
+        adds=[o for o in objects if o.object_id not in base_ids and o.status == "active"],
+        deletes=sorted(o.object_id for o in objects
+                       if o.object_id in base_ids and o.status == "deleted"),
+        keeps=sorted(o.object_id for o in objects
+                     if o.object_id in base_ids and o.status == "active" and o.support > 0),
+        objects=objects, candidates=candidates,
+        counters={o.object_id: o.misses for o in objects})
