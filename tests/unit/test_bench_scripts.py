@@ -1,0 +1,27 @@
+"""The benchmark scripts run (small sizes) and print the JSON keys the docs rely on.
+Figures are not asserted here: speed is measured by the scripts, not by timed tests."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
+
+
+@pytest.mark.parametrize(("script", "args", "keys"), [
+    ("bench_geometry.py", ["--points", "20000", "--loop-points", "200", "--repeats", "1"],
+     {"points_per_s", "ratio_vs_loop"}),
+    ("bench_matching.py", ["--map", "20000", "--obs", "2000"],
+     {"seconds", "growth_ratio", "speedup_vs_bruteforce"}),
+    ("bench_delete_rule.py", ["--sessions", "8"], {"rows"}),
+])
+def test_bench_script_json(script: str, args: list[str], keys: set[str]) -> None:
+    r = subprocess.run([sys.executable, str(SCRIPTS / script), *args, "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert keys <= set(json.loads(r.stdout))
