@@ -18,6 +18,7 @@ WGS84_F = 1.0 / 298.257223563
 WGS84_B = WGS84_A * (1.0 - WGS84_F)
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
 WGS84_EP2 = WGS84_E2 / (1.0 - WGS84_E2)
+REFINEMENTS = 2  # Bowring iterations in geodetic_from_ecef (tests pin the accuracy)
 
 
 def ecef_from_geodetic(llh: ArrayLike) -> F64:
@@ -45,7 +46,7 @@ def geodetic_from_ecef(xyz: ArrayLike) -> F64:
     # Parametric latitude beta, kept as (sin, cos) pairs to avoid trigonometric calls:
     # first guess tan(beta) = a z / (b p); then tan(beta) = (b / a) tan(lat).
     sb, cb = _unit(WGS84_A * z, WGS84_B * p)
-    for _ in range(2):
+    for _ in range(REFINEMENTS):
         num = z + WGS84_EP2 * WGS84_B * sb**3
         den = p - WGS84_E2 * WGS84_A * cb**3
         sb, cb = _unit(WGS84_B * num, WGS84_A * den)
