@@ -26,16 +26,8 @@ def _map_enu(n: int, side_m: float, rng: np.random.Generator) -> tuple[np.ndarra
 
 def _index(enu: np.ndarray, cls: np.ndarray) -> MapIndex:
     # build from ENU directly (llh round trip costs seconds for a million objects)
-    index = MapIndex([], ORIGIN)
-    from scipy.spatial import cKDTree
-
-    from hdmap.mapping.match import _ClassIndex
-
     ids = np.array([f"o{i}" for i in range(len(enu))])
-    for k, name in enumerate(CLASSES):
-        m = cls == k
-        index.by_class[name] = _ClassIndex(ids[m], enu[m], cKDTree(enu[m]))
-    return index
+    return MapIndex.from_enu(ids, np.array(CLASSES)[cls], enu, ORIGIN)
 
 
 def _time_match(index: MapIndex, obs: np.ndarray, ocls: np.ndarray, params: Params) -> float:

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from hdmap.bundle.example import ORIGIN_LLH, T0_NS
 from hdmap.bundle.open import load_session
@@ -68,8 +67,7 @@ def test_frames_in_gnss_gap_are_unusable(bundle: Path) -> None:
     assert set(fp.reason[~fp.usable]) == {"gnss_track_gap"}
 
 
-@pytest.mark.parametrize("offset_s", [0.05, 0.5])
-def test_declination_override(bundle: Path, offset_s: float) -> None:
+def test_declination_override(bundle: Path) -> None:
     from hdmap.geo.poses import frame_poses
 
     fp = frame_poses(load_session(bundle), declination=0.0)

@@ -38,6 +38,16 @@ class MapIndex:
             m = cls == name
             self.by_class[name] = _ClassIndex(ids[m], enu[m], cKDTree(enu[m]))
 
+    @classmethod
+    def from_enu(cls, ids: NDArray[np.str_], classes: NDArray[np.str_], enu: F64,
+                 origin: F64) -> MapIndex:
+        """An index from objects already in ENU metres at ``origin`` (skips llh conversion)."""
+        index = cls([], origin)
+        for name in sorted(set(classes.tolist())):
+            m = classes == name
+            index.by_class[name] = _ClassIndex(ids[m], enu[m], cKDTree(enu[m]))
+        return index
+
     def match_enu(self, cls: str, enu: F64, radius_m: float) -> tuple[NDArray[np.str_], F64]:
         """Nearest same-class object within ``radius_m`` of each (N, 3) ENU point: ids ('' when
         none) and distances (inf when none)."""
