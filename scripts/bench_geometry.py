@@ -51,6 +51,7 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     args = _inputs(a.points)
+    locate(*_inputs(10, seed=2))  # warm-up: compiles (or loads) the numba kernel
     best = min(_timed(lambda: locate(*args)) for _ in range(a.repeats))
     small = _inputs(a.loop_points, seed=1)
     loop = _timed(lambda: _loop(*small))

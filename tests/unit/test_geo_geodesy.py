@@ -106,6 +106,27 @@ def test_locate_shapes_agree() -> None:
     assert np.allclose(one[:, 2], h, atol=1e-4)
 
 
+def test_locate_per_point_poses_agree_with_pymap3d() -> None:
+    """The compiled per-point path (own rotation and origin per detection) against pymap3d."""
+    from hdmap.geo.rotations import rot_z
+
+    n = 2_000
+    px = RNG.uniform(0, 640, (n, 2))
+    z = RNG.uniform(0.2, 80, n)
+    K = np.array([[480.0, 0, 330], [0, 470.0, 170], [0, 0, 1]])
+    R = rot_z(RNG.uniform(0, 2 * np.pi, n)) @ np.array([[0.0, 0, 1], [1, 0, 0], [0, 1, 0]])
+    o = np.column_stack([RNG.uniform(-80, 80, n), RNG.uniform(-180, 180, n),
+                         RNG.uniform(-100, 3000, n)])
+    got = locate(px, z, K, R, o)
+    cam = np.column_stack([(px[:, 0] - 330) * z / 480, (px[:, 1] - 170) * z / 470, z])
+    ned = np.einsum("nij,nj->ni", R, cam)
+    lat, lon, h = pm.ned2geodetic(ned[:, 0], ned[:, 1], ned[:, 2], o[:, 0], o[:, 1], o[:, 2])
+    assert np.allclose(got[:, 0], lat, atol=1e-10) and np.allclose(got[:, 1], lon, atol=1e-10)
+    assert np.allclose(got[:, 2], h, atol=1e-4)
+    shared = locate(px, z, K, R[0], o)
+    assert np.allclose(shared, locate(px, z, K, np.repeat(R[:1], n, 0), o), atol=1e-12)
+
+
 def test_declination_calgary_2026() -> None:
     import ppigrf
 

@@ -6,9 +6,8 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from hdmap.geo._kernels import locate_per_point
 from hdmap.geo.geodesy import (
-    WGS84_A,
-    WGS84_E2,
     ecef_from_geodetic,
     ecef_from_ned_rotation,
     geodetic_from_ecef,
@@ -69,36 +68,19 @@ def locate(pixels: ArrayLike, depth_m: ArrayLike, K: ArrayLike, ned_from_camera:
     Returns:
         (N, 3) latitude deg, longitude deg, ellipsoidal height m (WGS84).
     """
-    cam = camera_from_pixel(pixels, depth_m, K)
     R = np.asarray(ned_from_camera, dtype=np.float64)
     o = np.asarray(origin_llh, dtype=np.float64)
     if o.ndim == 1:
         # one origin: fold camera -> NED -> ECEF into a single 3x3 (cheap per point)
+        cam = camera_from_pixel(pixels, depth_m, K)
         M = ecef_from_ned_rotation(o[0], o[1]) @ R if R.ndim == 2 else np.einsum(
             "ij,njk->nik", ecef_from_ned_rotation(o[0], o[1]), R)
         off = cam @ M.T if M.ndim == 2 else np.einsum("nij,nj->ni", M, cam)
         return geodetic_from_ecef(ecef_from_geodetic(o) + off)
-    ned = cam @ R.T if R.ndim == 2 else _rotate_many(R, cam)
-    return _geodetic_from_ned_many(ned, o)
-
-
-def _rotate_many(R: F64, v: F64) -> F64:
-    """(N, 3, 3) @ (N, 3) row by row, written out (several times faster than einsum)."""
-    x, y, z = v[:, 0], v[:, 1], v[:, 2]
-    out = np.empty_like(v)
-    for i in range(3):
-        out[:, i] = R[:, i, 0] * x + R[:, i, 1] * y + R[:, i, 2] * z
-    return out
-
-
-def _geodetic_from_ned_many(ned: F64, o: F64) -> F64:
-    """Per-point origins: ECEF of the origin and ecef_from_ned share one set of sin/cos."""
-    lat, lon = np.radians(o[:, 0]), np.radians(o[:, 1])
-    sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
-    n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * sl * sl)
-    rho = (n + o[:, 2]) * cl
-    dn, de, dd = ned[:, 0], ned[:, 1], ned[:, 2]
-    x = rho * co - sl * co * dn - so * de - cl * co * dd
-    y = rho * so - sl * so * dn + co * de - cl * so * dd
-    z = (n * (1.0 - WGS84_E2) + o[:, 2]) * sl + cl * dn - sl * dd
-    return geodetic_from_ecef(np.stack([x, y, z], axis=-1))
+    # per-point origins (the pipeline's case): one fused compiled loop
+    z = np.ascontiguousarray(depth_m, dtype=np.float64).reshape(-1)
+    if R.ndim == 2:
+        R = np.broadcast_to(R, (len(z), 3, 3))
+    return locate_per_point(np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 2), z,
+                            np.ascontiguousarray(K, dtype=np.float64),
+                            np.ascontiguousarray(R), np.ascontiguousarray(o))
