@@ -14,6 +14,7 @@ from rich.table import Table
 from hdmap.bundle.inspect import stream_stats
 from hdmap.bundle.open import ReadOptions, load_session
 from hdmap.bundle.validate import validate as validate_bundle
+from hdmap.cli_sim import register as register_sim
 from hdmap.config import load_settings
 from hdmap.errors import BundleError
 
@@ -133,6 +134,9 @@ def _fail(exc: BundleError, as_json: bool) -> Any:
         for p in exc.problems:
             err_console.print(f"[red]error[/red] {escape(str(p))}", highlight=False, soft_wrap=True)
     raise typer.Exit(1)
+
+
+register_sim(app)
 
 
 def main() -> None:  # pragma: no cover - console entry

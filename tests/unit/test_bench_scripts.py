@@ -19,6 +19,8 @@ SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
     ("bench_matching.py", ["--map", "20000", "--obs", "2000"],
      {"seconds", "growth_ratio", "speedup_vs_bruteforce"}),
     ("bench_delete_rule.py", ["--sessions", "8"], {"rows"}),
+    ("bench_render.py", ["--frames", "5", "--width", "160", "--height", "90"],
+     {"fps_min", "fps_day_clear", "fps_night_rain"}),
 ])
 def test_bench_script_json(script: str, args: list[str], keys: set[str]) -> None:
     r = subprocess.run([sys.executable, str(SCRIPTS / script), *args, "--json"],

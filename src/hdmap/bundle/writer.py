@@ -51,14 +51,41 @@ def write_frames(root: Path, t_ns: NDArray[np.int64], images: Sequence[NDArray[n
     write_csv(root / "frames.csv", {"t_ns": t_ns.tolist(), "file": files})
 
 
+class VideoSink:
+    """Streams frames into ``video.mp4`` (MPEG-4 part 2) without holding them in memory."""
+
+    def __init__(self, root: Path, width: int, height: int, fps: float) -> None:
+        self.path = root / "video.mp4"
+        self._vw = cv2.VideoWriter(str(self.path), cv2.VideoWriter.fourcc(*"mp4v"), fps,
+                                   (width, height))
+        if not self._vw.isOpened():
+            raise OSError(f"cannot open a video writer for {self.path}")
+        self.count = 0
+
+    def write(self, bgr: NDArray[np.uint8]) -> None:
+        self._vw.write(bgr)
+        self.count += 1
+
+    def close(self) -> None:
+        self._vw.release()
+
+    def __enter__(self) -> VideoSink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def write_video(root: Path, t_ns: NDArray[np.int64], images: Sequence[NDArray[np.uint8]],
                 fps: float) -> None:
     """Write ``video.mp4`` (MPEG-4 part 2) and ``frames.csv`` (t_ns, frame_index)."""
     h, w = images[0].shape[:2]
-    vw = cv2.VideoWriter(str(root / "video.mp4"), cv2.VideoWriter.fourcc(*"mp4v"), fps, (w, h))
-    try:
+    with VideoSink(root, w, h, fps) as sink:
         for img in images:
-            vw.write(img)
-    finally:
-        vw.release()
+            sink.write(img)
+    write_frame_index(root, t_ns)
+
+
+def write_frame_index(root: Path, t_ns: NDArray[np.int64]) -> None:
+    """``frames.csv`` for a video: t_ns, frame_index."""
     write_csv(root / "frames.csv", {"t_ns": t_ns.tolist(), "frame_index": list(range(len(t_ns)))})

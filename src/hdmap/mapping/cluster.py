@@ -13,10 +13,12 @@ from hdmap.mapping.types import Observation, Params
 
 def cluster_session(cls: ArrayLike, llh: ArrayLike, confidence: ArrayLike, frame: ArrayLike,
                     t_ns: ArrayLike, session_id: str, device_id: str, params: Params,
-                    gnss_h_acc_m: float = 0.0) -> list[Observation]:
+                    gnss_h_acc_m: float = 0.0,
+                    camera_llh: ArrayLike | None = None) -> list[Observation]:
     """Located detections of one session -> observations.
 
-    Args: (N,) class names, (N, 3) llh, (N,) confidence, (N,) frame index, (N,) t_ns.
+    Args: (N,) class names, (N, 3) llh, (N,) confidence, (N,) frame index, (N,) t_ns;
+    optional (N, 3) ``camera_llh`` of each detection's camera (gives ``view_en_m``).
     DBSCAN runs per class in a local ENU frame (metres) at the detections' first point, with
     the class's ``eps_m`` and ``min_samples``; a cluster must span at least ``min_samples``
     distinct frames (one frame cannot vote twice). Spread is the ENU covariance of the members.
@@ -31,6 +33,8 @@ def cluster_session(cls: ArrayLike, llh: ArrayLike, confidence: ArrayLike, frame
         return out
     origin = p[0]
     enu = enu_from_geodetic(p, origin)
+    cam = None if camera_llh is None else enu_from_geodetic(
+        np.asarray(camera_llh, dtype=np.float64).reshape(-1, 3), origin)
     for name in sorted(set(c.tolist())):
         idx = np.flatnonzero(c == name)
         min_samples = params.min_samples.get(name, 3)
@@ -48,5 +52,7 @@ def cluster_session(cls: ArrayLike, llh: ArrayLike, confidence: ArrayLike, frame
                 t_ns=int(np.median(t[m])), cls=name, llh=(float(lat), float(lon), float(h)),
                 cov_enu_m2=tuple(tuple(float(x) for x in row) for row in cov),
                 n_frames=len(np.unique(fr[m])), mean_confidence=float(conf[m].mean()),
-                gnss_h_acc_m=gnss_h_acc_m))
+                gnss_h_acc_m=gnss_h_acc_m, view_en_m=None if cam is None else (
+                    float((enu[m, 0] - cam[m, 0]).mean()),
+                    float((enu[m, 1] - cam[m, 1]).mean()))))
     return out

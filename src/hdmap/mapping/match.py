@@ -23,9 +23,16 @@ class _ClassIndex:
 
 
 class MapIndex:
-    """Active map objects indexed per class in a local ENU frame at ``origin`` (llh)."""
+    """Active map objects indexed per class in a local ENU frame at ``origin`` (llh).
 
-    def __init__(self, objects: Sequence[MapObject], origin: F64 | None = None) -> None:
+    ``horizontal`` (default): distances are east-north only. Phone heights are several metres
+    off in a street canyon, and a landmark's map height says little about where on it a
+    detector's box centre lands, so heights do not decide matches.
+    """
+
+    def __init__(self, objects: Sequence[MapObject], origin: F64 | None = None,
+                 horizontal: bool = True) -> None:
+        self.dims = 2 if horizontal else 3
         active = [o for o in objects if o.status == "active"]
         llh = np.array([o.llh for o in active], dtype=np.float64).reshape(-1, 3)
         self.origin = origin if origin is not None else (
@@ -36,16 +43,16 @@ class MapIndex:
         self.by_class: dict[str, _ClassIndex] = {}
         for name in sorted(set(cls.tolist())):
             m = cls == name
-            self.by_class[name] = _ClassIndex(ids[m], enu[m], cKDTree(enu[m]))
+            self.by_class[name] = _ClassIndex(ids[m], enu[m], cKDTree(enu[m, :self.dims]))
 
     @classmethod
     def from_enu(cls, ids: NDArray[np.str_], classes: NDArray[np.str_], enu: F64,
-                 origin: F64) -> MapIndex:
+                 origin: F64, horizontal: bool = True) -> MapIndex:
         """An index from objects already in ENU metres at ``origin`` (skips llh conversion)."""
-        index = cls([], origin)
+        index = cls([], origin, horizontal)
         for name in sorted(set(classes.tolist())):
             m = classes == name
-            index.by_class[name] = _ClassIndex(ids[m], enu[m], cKDTree(enu[m]))
+            index.by_class[name] = _ClassIndex(ids[m], enu[m], cKDTree(enu[m, :index.dims]))
         return index
 
     def match_enu(self, cls: str, enu: F64, radius_m: float) -> tuple[NDArray[np.str_], F64]:
@@ -55,7 +62,7 @@ class MapIndex:
         n = len(enu)
         if ix is None or n == 0:
             return np.full(n, "", dtype=object).astype(str), np.full(n, np.inf)
-        d, j = ix.tree.query(enu, k=1, distance_upper_bound=radius_m)
+        d, j = ix.tree.query(enu[:, :self.dims], k=1, distance_upper_bound=radius_m)
         ok = np.isfinite(d)
         ids = np.full(n, "", dtype=ix.ids.dtype)
         ids[ok] = ix.ids[j[ok]]
@@ -85,13 +92,15 @@ def match(observations: Sequence[Observation], index: MapIndex,
         ix = index.by_class.get(cls)
         if ix is None:
             continue
-        for r, p, near in zip(rows, enu, ix.tree.query_ball_point(enu, r=radius), strict=True):
+        k = index.dims
+        for r, p, near in zip(rows, enu, ix.tree.query_ball_point(enu[:, :k], r=radius),
+                              strict=True):
             if not near:
                 continue
             o = observations[r]
-            S = np.array(o.cov_enu_m2) + np.diag([o.gnss_h_acc_m**2] * 2 + [0.0])
-            S_inv = np.linalg.inv(S + 1e-6 * np.eye(3))
-            d = ix.enu[near] - p
+            S = (np.array(o.cov_enu_m2) + np.diag([o.gnss_h_acc_m**2] * 2 + [0.0]))[:k, :k]
+            S_inv = np.linalg.inv(S + 1e-6 * np.eye(k))
+            d = ix.enu[near, :k] - p[:k]
             m2 = np.einsum("ni,ij,nj->n", d, S_inv, d)
             best = int(np.argmin(m2))
             if m2[best] <= params.mahalanobis_gate**2:

@@ -25,6 +25,13 @@ DEFAULT_MATCH_M: dict[str, float] = {c: 3.0 for c in CLASSES} | {
 DEFAULT_EPS_M: dict[str, float] = {c: 1.5 for c in CLASSES} | {
     "pavement_marking_white_solid": 3.0, "pedestrian_bridge": 6.0}
 
+# Distance up to which a phone detector at 640 px finds each class (its box stays at least 2
+# px on its short side and 10 px on its long side): flat markings and manholes go first.
+DEFAULT_RANGE_M: dict[str, float] = {c: 40.0 for c in CLASSES} | {
+    "post": 25.0, "manhole": 12.0, "pavement_marking_white_solid": 10.0, "hydrant": 30.0,
+    "cone": 30.0, "traffic_light_pole": 50.0, "traffic_light": 60.0, "pedestrian_bridge": 80.0,
+    "landmark": 60.0, "barrier": 50.0, "bus_stop_sign": 60.0}
+
 
 @dataclass(frozen=True, slots=True)
 class Params:
@@ -36,11 +43,16 @@ class Params:
     gating: Literal["euclidean", "mahalanobis"] = "euclidean"
     mahalanobis_gate: float = 3.0  # sigma: sqrt of the chi-square distance in ENU
     adding_threshold: int = 2  # ADD when supported by MORE than this many distinct sessions
+    duplicate_factor: float = 2.0  # see mapping.update.promote: the duplicate guard
     deleting_threshold: int = 3  # DELETE when misses exceed this
     delete_rule: Literal["visible", "region"] = "visible"
     reset_misses_on_match: bool = True
     refine_position: bool = False
     skip_dynamic: bool = True  # dynamic obstacles never become map objects
+    horizontal: bool = True  # match and merge on east-north distance; heights do not decide
+    # how far the perception reliably sees each class (m): only objects this close can miss
+    visible_range_m: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_RANGE_M))
+    visible_min_frames: int = 5  # keyframes an object must be in view to count a miss
 
     def match_radius(self, cls: str) -> float:
         return self.match_m.get(cls, 3.0)
@@ -60,6 +72,9 @@ class Observation:
     n_frames: int = 1
     mean_confidence: float = 1.0
     gnss_h_acc_m: float = 0.0
+    # mean east-north vector from the camera to the detections (m); lets the map-aided
+    # correction (hdmap.mapping.align) separate a heading error from a position bias
+    view_en_m: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True, slots=True)

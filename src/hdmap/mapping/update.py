@@ -27,7 +27,7 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
     if sid and _already_applied(sid, objects, candidates):
         return MapDiff(objects=objects, candidates=list(candidates),
                        counters={o.object_id: o.misses for o in objects}, applied=False)
-    index = MapIndex(objects, _origin(objects, observations))
+    index = MapIndex(objects, _origin(objects, observations), params.horizontal)
     matched = match(observations, index, params)
     by_id = {o.object_id: o for o in objects}
     keeps: list[str] = []
@@ -52,7 +52,7 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
     new_cands = list(candidates) + [
         Candidate(o) for o, m in zip(observations, matched, strict=True)
         if m is None and not (params.skip_dynamic and o.cls == "dynamic_obstacle")]
-    adds, remaining = promote(new_cands, params)
+    adds, remaining = promote(new_cands, params, list(by_id.values()))
     for a in adds:
         by_id[a.object_id] = a
     final = sorted(by_id.values(), key=lambda o: o.object_id)
@@ -88,14 +88,19 @@ def _seen(obj: MapObject, obs: Observation, sid: str, params: Params) -> MapObje
         first_seen_ns=obj.first_seen_ns if obj.first_seen_ns is not None else obs.t_ns)
 
 
-def promote(candidates: Sequence[Candidate],
-            params: Params) -> tuple[list[MapObject], list[Candidate]]:
+def promote(candidates: Sequence[Candidate], params: Params,
+            objects: Sequence[MapObject] = ()) -> tuple[list[MapObject], list[Candidate]]:
     """Cluster the candidates across sessions (per class, DBSCAN with the class's matching
     distance, one sample suffices); a cluster supported by more than ``adding_threshold``
-    distinct sessions becomes a new object at the frame-count-weighted mean position."""
+    distinct sessions becomes a new object at the frame-count-weighted mean position.
+
+    Duplicate guard: a cluster within ``duplicate_factor`` x the matching distance of an
+    active same-class object that most of the cluster's sessions did *not* match is that
+    object seen with a large error, not a new one; it stays pending."""
     if not candidates:
         return [], []
     origin = np.array(candidates[0].observation.llh)
+    guard = MapIndex([o for o in objects if o.status == "active"], origin, params.horizontal)
     adds: list[MapObject] = []
     keep: list[Candidate] = []
     by_cls: dict[str, list[Candidate]] = {}
@@ -104,7 +109,8 @@ def promote(candidates: Sequence[Candidate],
     for cls in sorted(by_cls):
         group = sorted(by_cls[cls], key=lambda c: c.observation.obs_id)
         enu = enu_from_geodetic(np.array([c.observation.llh for c in group]), origin)
-        labels = DBSCAN(eps=params.match_radius(cls), min_samples=1).fit_predict(enu)
+        dims = 2 if params.horizontal else 3
+        labels = DBSCAN(eps=params.match_radius(cls), min_samples=1).fit_predict(enu[:, :dims])
         for k in sorted(set(labels.tolist())):
             members = [c for c, lab in zip(group, labels, strict=True) if lab == k]
             sessions = {c.observation.session_id for c in members}
@@ -113,6 +119,9 @@ def promote(candidates: Sequence[Candidate],
                 continue
             w = np.array([c.observation.n_frames for c in members], dtype=np.float64)
             mean = (enu[labels == k] * w[:, None]).sum(axis=0) / w.sum()
+            if _duplicate(guard, cls, mean, sessions, objects, params):
+                keep.extend(members)
+                continue
             lat, lon, h = geodetic_from_enu(mean, origin)
             times = [c.observation.t_ns for c in members]
             adds.append(MapObject(
@@ -120,6 +129,21 @@ def promote(candidates: Sequence[Candidate],
                 llh=(float(lat), float(lon), float(h)), first_seen_ns=min(times),
                 last_seen_ns=max(times), support=len(sessions), seen_by=frozenset(sessions)))
     return adds, keep
+
+
+def _duplicate(guard: MapIndex, cls: str, mean: np.ndarray, sessions: set[str],
+               objects: Sequence[MapObject], params: Params) -> bool:
+    ix = guard.by_class.get(cls)
+    if ix is None:
+        return False
+    near = ix.tree.query_ball_point(mean[:guard.dims],
+                                    r=params.duplicate_factor * params.match_radius(cls))
+    by_id = {o.object_id: o for o in objects}
+    for j in near:
+        obj = by_id[str(ix.ids[j])]
+        if len(obj.seen_by & sessions) < 0.5 * len(sessions):
+            return True
+    return False
 
 
 def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],

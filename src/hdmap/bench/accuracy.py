@@ -1,0 +1,153 @@
+"""The map-update accuracy benchmark (``hdmap bench accuracy``): simulate sessions over a
+world whose changes are known, run the pipeline with oracle perception, and score the map.
+
+Scores for K sessions (the first K, applied in recording order):
+ADD precision / recall: new objects against the truly added ones (same class, within
+``match_m`` horizontally, one-to-one, nearest first); DELETE precision / recall: deleted map
+objects against the truly removed ones; KEEP accuracy: share of truly unchanged map objects
+still active; position errors (horizontal, metres) of correctly added objects and of the
+observations matched to kept objects.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from hdmap.geo.geodesy import enu_from_geodetic
+from hdmap.mapping.types import MapObject, Params
+from hdmap.pipeline import PipelineOptions, SessionResult, process_bundle
+from hdmap.sim.oracle import OracleNoise, OraclePerception
+from hdmap.sim.session import SimOptions
+from hdmap.sim.truth import load_cameras, load_world, map_objects
+from hdmap.sim.world import World, WorldSpec
+from hdmap.sim.write import simulate
+from hdmap.store.memory import MemoryMapStore
+
+Progress = Callable[[str], None]
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class AccuracyOptions:
+    ks: tuple[int, ...] = (1, 3, 10)
+    seed: int = 0
+    duration_s: float = 120.0
+    fps: float = 30.0
+    rules: tuple[str, ...] = ("visible", "region")
+    align: bool = True
+    noise: OracleNoise = dataclasses.field(default_factory=OracleNoise)
+    match_m: float = 2.0  # scoring: an added object must lie this close to a true one
+
+
+def run(opts: AccuracyOptions, workdir: Path | None = None,
+        progress: Progress | None = None) -> dict[str, Any]:
+    """Simulate (without rendering) into ``workdir`` (a temporary directory by default) and
+    score; returns ``{"rows": [...], "setup": {...}}``."""
+    if workdir is None:
+        with tempfile.TemporaryDirectory(prefix="hdmap-bench-") as tmp:
+            return run(opts, Path(tmp), progress)
+    k_max = max(opts.ks)
+    sim = SimOptions(sessions=k_max, seed=opts.seed, fps=opts.fps, duration_s=opts.duration_s,
+                     render=False, train_every=0)
+    if progress:
+        progress(f"simulating {k_max} sessions of {opts.duration_s:g} s")
+    result = simulate(workdir, sim, WorldSpec(seed=opts.seed))
+    world = load_world(workdir)
+    oracle = OraclePerception(world, load_cameras(workdir), opts.noise, seed=opts.seed)
+    bundles = [result.bundle(s) for s in sorted(result.sessions, key=lambda s: s.t0_ns)]
+    rows = []
+    for rule in opts.rules:
+        pipe = PipelineOptions(params=Params(delete_rule=rule),  # type: ignore[arg-type]
+                               align=opts.align)
+        store = MemoryMapStore(map_objects(workdir / "truth" / "hdmap_before.geojson"))
+        done: list[SessionResult] = []
+        for i, b in enumerate(bundles, start=1):
+            if progress:
+                progress(f"rule {rule}: session {i}/{k_max}")
+            done.append(process_bundle(b, oracle, store, pipe))
+            if i in opts.ks:
+                rows.append({"k": i, "delete_rule": rule,
+                             **score(world, store.all_objects(), done, opts.match_m)})
+    return {"rows": rows, "setup": {
+        "seed": opts.seed, "duration_s": opts.duration_s, "fps": opts.fps,
+        "align": opts.align, "noise": dataclasses.asdict(opts.noise),
+        "world": dataclasses.asdict(world.spec), "objects_before": len(world.before),
+        "added": len(world.added), "removed": len(world.removed)}}
+
+
+def score(world: World, final: Sequence[MapObject], results: Sequence[SessionResult],
+          match_m: float) -> dict[str, float | int | None]:
+    origin = np.array(world.origin_llh)
+    base = {lm.object_id for lm in world.before}
+    removed, added = set(world.removed), {a for a in world.added}
+    truth_added = [lm for lm in world.after if lm.object_id in added]
+    new = [o for o in final if o.object_id not in base and o.status == "active"]
+    tp_add, err_add = _pair(new, truth_added, world, origin, match_m)
+    deleted = {o.object_id for o in final if o.object_id in base and o.status == "deleted"}
+    unchanged = base - removed
+    kept = {o.object_id for o in final if o.object_id in unchanged and o.status == "active"}
+    obs_err = _observation_errors(world, results, origin)
+    return {
+        "add_precision": _ratio(tp_add, len(new)), "add_recall": _ratio(tp_add, len(added)),
+        "delete_precision": _ratio(len(deleted & removed), len(deleted)),
+        "delete_recall": _ratio(len(deleted & removed), len(removed)),
+        "keep_accuracy": _ratio(len(kept), len(unchanged)),
+        "add_pos_err_median_m": _q(err_add, 50), "add_pos_err_p95_m": _q(err_add, 95),
+        "obs_pos_err_median_m": _q(obs_err, 50), "obs_pos_err_p95_m": _q(obs_err, 95),
+        "n_added": len(new), "n_deleted": len(deleted), "n_false_deletes":
+            len(deleted - removed), "n_observations": int(sum(len(r.observations)
+                                                              for r in results)),
+    }
+
+
+def _pair(pred: Sequence[MapObject], truth: Sequence[Any], world: World, origin: np.ndarray,
+          radius: float) -> tuple[int, list[float]]:
+    """Greedy one-to-one pairing, nearest first, same class, horizontal distance."""
+    if not pred or not truth:
+        return 0, []
+    p = enu_from_geodetic(np.array([o.llh for o in pred]), origin)[:, :2]
+    t = np.array([lm.box.centre[:2] for lm in truth])
+    d = np.linalg.norm(p[:, None] - t[None], axis=2)
+    same = np.array([[o.cls == lm.cls for lm in truth] for o in pred])
+    d = np.where(same, d, np.inf)
+    errs: list[float] = []
+    while np.isfinite(d).any():
+        i, j = np.unravel_index(np.argmin(d), d.shape)
+        if d[i, j] > radius:
+            break
+        errs.append(float(d[i, j]))
+        d[i, :] = np.inf
+        d[:, j] = np.inf
+    return len(errs), errs
+
+
+def _observation_errors(world: World, results: Sequence[SessionResult],
+                        origin: np.ndarray) -> list[float]:
+    """Each observation's horizontal distance to the nearest true object of its class."""
+    obs = [o for r in results for o in r.observations]
+    if not obs:
+        return []
+    errs: list[float] = []
+    enu = enu_from_geodetic(np.array([o.llh for o in obs]), origin)[:, :2]
+    cls = np.array([o.cls for o in obs])
+    for name in sorted(set(cls.tolist())):
+        pts = np.array([lm.box.centre[:2] for lm in world.after if lm.cls == name])
+        if not len(pts):
+            continue
+        d, _ = cKDTree(pts).query(enu[cls == name])
+        errs += [float(x) for x in d if x < 10.0]
+    return errs
+
+
+def _ratio(a: int, b: int) -> float | None:
+    return round(a / b, 4) if b else None
+
+
+def _q(v: Sequence[float], q: float) -> float | None:
+    return round(float(np.percentile(v, q)), 3) if len(v) else None

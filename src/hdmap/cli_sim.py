@@ -1,0 +1,140 @@
+"""``hdmap sim``, ``hdmap process`` and ``hdmap bench accuracy``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+)
+from rich.table import Table
+
+console = Console()
+bench_app = typer.Typer(help="Benchmarks that print figures.", no_args_is_help=True)
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeElapsedColumn(), console=Console(stderr=True), transient=False)
+
+
+def sim(out: Annotated[Path, typer.Option("--out", help="output directory (created)")],
+        sessions: Annotated[int, typer.Option(help="drives to simulate")] = 3,
+        seed: Annotated[int, typer.Option(help="seed: same seed, same bytes")] = 0,
+        fps: Annotated[float, typer.Option(help="camera frames per second")] = 30.0,
+        duration: Annotated[float, typer.Option(help="seconds per drive")] = 120.0,
+        width: Annotated[int, typer.Option(help="image width (px)")] = 640,
+        height: Annotated[int, typer.Option(help="image height (px)")] = 360,
+        no_render: Annotated[bool, typer.Option(
+            "--no-render", help="skip the rasteriser: placeholder frames, for oracle "
+                                "perception")] = False,
+        train_every: Annotated[int, typer.Option(
+            help="export every N-th rendered frame to DIR/train (0: none)")] = 15) -> None:
+    """Simulate drives through downtown Calgary: bundles, ground truth and a training set."""
+    from hdmap.sim.session import SimOptions
+    from hdmap.sim.world import WorldSpec
+    from hdmap.sim.write import simulate
+
+    if out.exists() and any(out.iterdir()):
+        console.print(f"[red]error[/red] {out} is not empty; choose a new directory")
+        raise typer.Exit(1)
+    opts = SimOptions(sessions=sessions, seed=seed, fps=fps, duration_s=duration, width=width,
+                      height=height, render=not no_render, train_every=train_every)
+    with _progress() as bar:
+        tasks: dict[str, TaskID] = {}
+
+        def step(sid: str, done: int, total: int) -> None:
+            if sid not in tasks:
+                tasks[sid] = bar.add_task(f"session {sid[:8]}", total=total)
+            bar.update(tasks[sid], completed=done)
+
+        result = simulate(out, opts, WorldSpec(seed=seed), step)
+    console.print(f"{len(result.sessions)} bundles in {out / 'bundles'}, truth in "
+                  f"{out / 'truth'}" + ("" if no_render else f", training set in {out / 'train'}"))
+
+
+def process(sim_dir: Annotated[Path, typer.Argument(help="a directory written by hdmap sim")],
+            as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
+            ) -> None:
+    """Run the pipeline over a simulation's bundles with oracle perception, in recording
+    order, against its HD map (truth/hdmap_before.geojson) held in memory; print the diff."""
+    from hdmap.bench.accuracy import score
+    from hdmap.pipeline import process_bundle
+    from hdmap.sim.oracle import OraclePerception
+    from hdmap.sim.truth import load_cameras, load_world, map_objects
+    from hdmap.store.memory import MemoryMapStore
+
+    world = load_world(sim_dir)
+    oracle = OraclePerception(world, load_cameras(sim_dir))
+    store = MemoryMapStore(map_objects(sim_dir / "truth" / "hdmap_before.geojson"))
+    bundles = sorted((sim_dir / "bundles").iterdir(),
+                     key=lambda p: (json.loads((p / "manifest.json").read_text())[
+                         "start_time_utc"], p.name))
+    results = []
+    with _progress() as bar:
+        task = bar.add_task("sessions", total=len(bundles))
+        for b in bundles:
+            results.append(process_bundle(b, oracle, store))
+            bar.advance(task)
+    summary = {"sessions": [{"session_id": r.session_id, "applied": r.applied, "adds": r.adds,
+                             "deletes": r.deletes, "keeps": len(r.keeps), **r.counts,
+                             "timings_s": r.timings_s} for r in results],
+               "score": score(world, store.all_objects(), results, 2.0)}
+    if as_json:
+        typer.echo(json.dumps(summary, indent=2))
+        return
+    table = Table(title=f"pipeline over {sim_dir}")
+    for col in ("session", "keyframes", "detections", "observations", "adds", "deletes", "keeps"):
+        table.add_column(col)
+    for r in results:
+        table.add_row(r.session_id[:8], str(r.counts["keyframes"]), str(r.counts["detections"]),
+                      str(r.counts["observations"]), str(len(r.adds)), str(len(r.deletes)),
+                      str(len(r.keeps)))
+    console.print(table)
+    console.print(summary["score"])
+
+
+@bench_app.command("accuracy")
+def bench_accuracy(
+        as_json: Annotated[bool, typer.Option("--json", help="print {\"rows\": [...]}")] = False,
+        k: Annotated[list[int] | None, typer.Option("--k", help="session counts (repeat)")] = None,
+        duration: Annotated[float, typer.Option(help="seconds per drive")] = 180.0,
+        seed: Annotated[int, typer.Option(help="world and drives seed")] = 0,
+        no_align: Annotated[bool, typer.Option("--no-align", help="skip the map-aided "
+                                                                  "correction")] = False) -> None:
+    """Map-update accuracy on simulated drives with oracle perception: ADD / DELETE
+    precision and recall, KEEP accuracy, position errors; both delete rules."""
+    from hdmap.bench.accuracy import AccuracyOptions, run
+
+    opts = AccuracyOptions(ks=tuple(sorted(set(k or [1, 3, 10]))), seed=seed,
+                           duration_s=duration, align=not no_align)
+    err = Console(stderr=True)
+    out = run(opts, progress=lambda msg: err.print(f"[dim]{msg}[/dim]"))
+    if as_json:
+        typer.echo(json.dumps(out))
+        return
+    cols = {"k": "K", "delete_rule": "rule", "add_precision": "add P", "add_recall": "add R",
+            "delete_precision": "del P", "delete_recall": "del R", "keep_accuracy": "keep",
+            "add_pos_err_median_m": "add err p50 m", "add_pos_err_p95_m": "add err p95 m",
+            "obs_pos_err_median_m": "obs err p50 m"}
+    table = Table(title="map-update accuracy (oracle perception, urban-canyon GNSS)")
+    for label in cols.values():
+        table.add_column(label)
+    for r in out["rows"]:
+        table.add_row(*("-" if r[c] is None else str(r[c]) for c in cols))
+    console.print(table)
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(sim)
+    app.command()(process)
+    app.add_typer(bench_app, name="bench")

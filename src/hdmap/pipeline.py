@@ -1,0 +1,227 @@
+"""The one pipeline function, called by the CLI, the workers and the benchmarks:
+
+bundle -> frame poses -> keyframes -> detections with depth -> located detections ->
+per-session observations -> (map-aided bias correction) -> map update -> diff,
+against a :class:`hdmap.ports.MapStore`, with a :class:`hdmap.ports.Perception` plugged in
+(the simulator's oracle now, the ONNX models later; the pipeline does not change).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hdmap.bundle.model import Session
+from hdmap.bundle.open import ReadOptions
+from hdmap.bundle.validate import read_session
+from hdmap.errors import BundleError, Problem
+from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
+from hdmap.geo.poses import FramePoses, frame_poses
+from hdmap.geo.projection import locate, undistort_pixels
+from hdmap.geo.rotations import rot_z
+from hdmap.geo.visibility import Occluders, frames_seeing
+from hdmap.mapping.align import Alignment, AlignParams, align_session
+from hdmap.mapping.cluster import cluster_session
+from hdmap.mapping.types import MapObject, Observation, Params
+from hdmap.mapping.update import update
+from hdmap.ports import Detections, MapStore, Perception, Region
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class PipelineOptions:
+    read: ReadOptions = field(default_factory=ReadOptions)
+    params: Params = field(default_factory=Params)
+    keyframe_every_s: float = 0.1  # process a frame at most this often ...
+    keyframe_every_m: float = 1.0  # ... and only after the camera moved this far
+    min_confidence: float = 0.3
+    depth_range_m: tuple[float, float] = (0.2, 80.0)  # where depth is trusted at all
+    max_range_m: float = 40.0  # locate only detections this close: errors grow with range
+    max_h_acc_m: float = 8.0  # drop frames whose GNSS reports worse accuracy
+    region_margin_m: float = 100.0
+    align: bool = True
+    align_params: AlignParams = field(default_factory=AlignParams)
+
+
+@dataclass(slots=True)
+class SessionResult:
+    session_id: str
+    applied: bool
+    adds: list[str]
+    deletes: list[str]
+    keeps: list[str]
+    counts: dict[str, int]
+    timings_s: dict[str, float]
+    observations: list[Observation] = field(default_factory=list)
+
+
+def select_keyframes(t_ns: NDArray[np.int64], position_enu: F64, usable: NDArray[np.bool_],
+                     every_s: float, every_m: float) -> NDArray[np.int64]:
+    """Indices of usable frames at least ``every_s`` after the previous keyframe and
+    ``every_m`` metres (ENU) away from it; a stopped car yields no new keyframes."""
+    out: list[int] = []
+    last_t: int | None = None
+    last_p: F64 | None = None
+    for i in np.flatnonzero(usable):
+        if last_t is not None and last_p is not None and (
+                t_ns[i] - last_t < every_s * 1e9
+                or np.linalg.norm(position_enu[i] - last_p) < every_m):
+            continue
+        out.append(int(i))
+        last_t, last_p = int(t_ns[i]), position_enu[i]
+    return np.array(out, dtype=np.int64)
+
+
+def process_bundle(path: str | Path, perception: Perception, store: MapStore,
+                   options: PipelineOptions | None = None) -> SessionResult:
+    """Read and check ``path`` (raises :class:`BundleError`), then :func:`process_session`."""
+    opts = options or PipelineOptions()
+    return process_session(read_session(path, opts.read), perception, store, opts)
+
+
+def process_session(session: Session, perception: Perception, store: MapStore,
+                    options: PipelineOptions | None = None) -> SessionResult:
+    opts = options or PipelineOptions()
+    clock = _Clock()
+    sid = session.session_id
+    poses = frame_poses(session, opts.read.gnss_provider_preference, opts.read.max_gnss_gap_s)
+    if not poses.usable.any():
+        raise BundleError(Problem("frames.none_usable", "no frame could be placed: every frame "
+                                  "lies outside the GNSS or orientation tracks",
+                                  file="frames.csv", hint="record GNSS and orientation for the "
+                                  "whole time the camera runs"))
+    origin = poses.position_llh[np.flatnonzero(poses.usable)[0]]
+    cam_enu = enu_from_geodetic(np.nan_to_num(poses.position_llh), origin)
+    h_acc = _frame_h_acc(session, poses, opts)
+    usable = poses.usable & (h_acc <= opts.max_h_acc_m)
+    keys = select_keyframes(poses.t_ns, cam_enu, usable, opts.keyframe_every_s,
+                            opts.keyframe_every_m)
+    clock.lap("poses")
+    det = perception.detect(session, keys)
+    clock.lap("perceive")
+    det = _usable_detections(det, opts)
+    llh = _locate(session, poses, det)
+    clock.lap("locate")
+    dev = session.manifest.get("device")
+    device = str(dev.get("id", "")) if isinstance(dev, dict) else ""
+    obs = cluster_session(det.cls, llh, det.confidence, det.frame, poses.t_ns[det.frame], sid,
+                          device, opts.params, float(np.nanmedian(h_acc[keys])) if len(keys)
+                          else 0.0, camera_llh=poses.position_llh[det.frame])
+    clock.lap("cluster")
+    region = _region(poses.position_llh[keys] if len(keys) else origin[None], origin,
+                     opts.region_margin_m)
+    objects = store.objects_in(region)
+    candidates = store.candidates_in(region)
+    clock.lap("fetch")
+    key_poses = poses
+    if opts.align:
+        obs, al = align_session(obs, [o for o in objects if o.status == "active"],
+                                opts.align_params, poses.t_ns[keys])
+        key_poses = corrected_poses(poses, keys, al)
+    visible = visible_ids(objects, key_poses, keys, session, opts.params, opts.max_range_m,
+                          det)
+    t_ns = int(poses.t_ns[keys[0]]) if len(keys) else int(poses.t_ns[0])
+    diff = update(objects, candidates, obs, visible, opts.params, session_id=sid)
+    clock.lap("update")
+    applied = diff.applied and store.apply(sid, region, diff.objects, diff.candidates, t_ns)
+    clock.lap("apply")
+    return SessionResult(
+        sid, applied, [a.object_id for a in diff.adds], diff.deletes, diff.keeps,
+        {"frames": len(poses.t_ns), "keyframes": len(keys), "detections": len(det),
+         "observations": len(obs), "visible_objects": len(visible),
+         "region_objects": len(objects), "candidates": len(diff.candidates)},
+        clock.laps, obs)
+
+
+def corrected_poses(poses: FramePoses, keys: NDArray[np.int64], al: Alignment) -> FramePoses:
+    """Frame poses with the map-aided correction applied at the keyframes: position bias
+    (east, north, up) and heading (about the vertical)."""
+    if not len(keys):
+        return poses
+    pos = poses.position_llh.copy()
+    R = poses.ned_from_camera.copy()
+    shift = np.column_stack([al.bias_en_m, al.up_m])
+    for j, f in enumerate(keys):
+        pos[f] = geodetic_from_enu(shift[j], pos[f])
+    R[keys] = rot_z(-al.heading_rad) @ R[keys]  # counter-clockwise from above = -about down
+    return replace(poses, position_llh=pos, ned_from_camera=R)
+
+
+def visible_ids(objects: list[MapObject], poses: FramePoses, keys: NDArray[np.int64],
+                session: Session, params: Params, max_range_m: float = 80.0,
+                detections: Detections | None = None) -> set[str]:
+    """Active objects in view, within their class's reliable range (and ``max_range_m``), in
+    at least ``params.visible_min_frames`` keyframes, and not hidden behind something detected
+    nearer in that keyframe (a parked car): only these can collect a miss."""
+    k = session.intrinsics
+    if k is None or not len(keys):
+        return set()
+    out: set[str] = set()
+    occ = None
+    if detections is not None and len(detections):
+        pos = np.searchsorted(keys, detections.frame)
+        order = np.argsort(pos, kind="stable")
+        occ = Occluders(pos[order], detections.box_xyxy[order], detections.depth_m[order],
+                        fx=float(k.fx))
+    active = [o for o in objects if o.status == "active"]
+    for cls in sorted({o.cls for o in active}):
+        group = [o for o in active if o.cls == cls]
+        n = frames_seeing(np.array([o.llh for o in group]), poses.position_llh[keys],
+                          poses.ned_from_camera[keys], k.K, k.width, k.height,
+                          max_depth_m=min(params.visible_range_m.get(cls, 40.0), max_range_m),
+                          occluders=occ)
+        out |= {o.object_id for o, c in zip(group, n, strict=True)
+                if c >= params.visible_min_frames}
+    return out
+
+
+def _frame_h_acc(session: Session, poses: FramePoses, opts: PipelineOptions) -> F64:
+    g = session.gnss
+    if g is None or not len(g):
+        return np.zeros(len(poses.t_ns))
+    g = g.preferred(opts.read.gnss_provider_preference)
+    acc = np.nan_to_num(g.h_acc_m, nan=0.0)
+    order = np.argsort(g.t_ns, kind="stable")
+    return np.interp(poses.t_ns, g.t_ns[order], acc[order])
+
+
+def _usable_detections(det: Detections, opts: PipelineOptions) -> Detections:
+    lo, hi = opts.depth_range_m
+    ok = (det.confidence >= opts.min_confidence) & np.isfinite(det.depth_m) & (
+        det.depth_m >= lo) & (det.depth_m <= min(hi, opts.max_range_m))
+    return det.select(ok)
+
+
+def _locate(session: Session, poses: FramePoses, det: Detections) -> F64:
+    if not len(det):
+        return np.empty((0, 3))
+    k = session.intrinsics
+    assert k is not None
+    uv = undistort_pixels(det.centre_uv(), k.K, k.distortion_model, k.distortion)
+    return locate(uv, det.depth_m, k.K, poses.ned_from_camera[det.frame],
+                  poses.position_llh[det.frame])
+
+
+def _region(positions_llh: F64, origin: F64, margin_m: float) -> Region:
+    enu = enu_from_geodetic(positions_llh, origin)
+    lo = geodetic_from_enu(np.array([enu[:, 0].min() - margin_m, enu[:, 1].min() - margin_m,
+                                     0.0]), origin)
+    hi = geodetic_from_enu(np.array([enu[:, 0].max() + margin_m, enu[:, 1].max() + margin_m,
+                                     0.0]), origin)
+    return Region(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.t = time.perf_counter()
+        self.laps: dict[str, float] = {}
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.laps[name] = round(self.laps.get(name, 0.0) + now - self.t, 4)
+        self.t = now

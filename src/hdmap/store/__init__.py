@@ -1,0 +1,1 @@
+"""Map stores (``hdmap.ports.MapStore``): in memory now; SQLite and PostGIS adapters."""

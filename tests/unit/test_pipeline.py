@@ -1,0 +1,78 @@
+"""The pipeline function end to end on simulated drives (oracle perception, memory store)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hdmap.bench.accuracy import AccuracyOptions, run
+from hdmap.errors import BundleError
+from hdmap.geo.geodesy import enu_from_geodetic
+from hdmap.mapping.types import MapObject
+from hdmap.pipeline import PipelineOptions, process_bundle, select_keyframes
+from hdmap.sim.drive import AttitudeModel, GnssModel
+from hdmap.sim.oracle import OracleNoise, OraclePerception
+from hdmap.sim.session import SimOptions
+from hdmap.sim.truth import load_cameras, load_world, map_objects
+from hdmap.sim.world import WorldSpec
+from hdmap.sim.write import simulate
+from hdmap.store.memory import MemoryMapStore
+
+EXACT = SimOptions(sessions=1, seed=5, fps=10.0, duration_s=25.0, render=False,
+                   gnss=GnssModel(0.0, 0.0, 45.0, 0.0, 0.0, 0.0),
+                   attitude=AttitudeModel(0.0, 60.0, 0.0, 0.0))
+
+
+def test_noise_free_drive_locates_every_observation(tmp_path: Path) -> None:
+    res = simulate(tmp_path / "s", EXACT, WorldSpec(seed=5))
+    world = load_world(res.out)
+    oracle = OraclePerception(world, load_cameras(res.out), OracleNoise.none())
+    store = MemoryMapStore(map_objects(res.out / "truth" / "hdmap_before.geojson"))
+    r = process_bundle(res.bundle(res.sessions[0]), oracle, store, PipelineOptions(align=False))
+    assert r.applied and r.counts["observations"] > 10
+    origin = np.array(world.origin_llh)
+    static = [o for o in r.observations if o.cls != "dynamic_obstacle"]
+    enu = enu_from_geodetic(np.array([o.llh for o in static]), origin)[:, :2]
+    err = []
+    for o, p in zip(static, enu, strict=True):
+        pts = np.array([lm.box.centre[:2] for lm in world.after if lm.cls == o.cls])
+        err.append(np.linalg.norm(pts - p, axis=1).min())
+    assert np.median(err) < 0.3 and np.percentile(err, 90) < 1.0
+    # nothing changed where this short drive looked, so nothing is added or deleted
+    assert r.adds == [] and r.deletes == []
+    # applying the same session again changes nothing
+    again = process_bundle(res.bundle(res.sessions[0]), oracle, store, PipelineOptions())
+    assert not again.applied
+
+
+def test_bad_bundle_is_a_bundle_error_and_changes_nothing(tmp_path: Path) -> None:
+    res = simulate(tmp_path / "s", SimOptions(sessions=1, fps=5.0, duration_s=4.0,
+                                              render=False), WorldSpec())
+    b = res.bundle(res.sessions[0])
+    (b / "gnss.csv").write_text("t_ns,lat_deg\n1,2\n")
+    store = MemoryMapStore([MapObject("o", "post", (51.0, -114.0, 1000.0))])
+    oracle = OraclePerception(res.world, {s.session_id: s.camera for s in res.sessions})
+    with pytest.raises(BundleError):
+        process_bundle(b, oracle, store)
+    assert store.applied_sessions() == {} and len(store.all_objects()) == 1
+
+
+def test_keyframes_skip_a_stopped_car() -> None:
+    t = np.arange(100, dtype=np.int64) * 33_333_333
+    pos = np.zeros((100, 3))
+    pos[50:, 0] = np.arange(50) * 0.5  # stopped for 50 frames, then 15 m/s
+    keys = select_keyframes(t, pos, np.ones(100, bool), every_s=0.1, every_m=1.0)
+    assert keys[0] == 0 and not ((keys > 0) & (keys < 50)).any()
+    assert np.all(np.diff(t[keys[1:]]) >= 100_000_000 - 1)
+
+
+def test_accuracy_benchmark_rows() -> None:
+    out = run(AccuracyOptions(ks=(1, 2), duration_s=20.0, fps=10.0))
+    keys = {"k", "delete_rule", "add_precision", "add_recall", "delete_precision",
+            "delete_recall", "keep_accuracy", "add_pos_err_median_m", "add_pos_err_p95_m"}
+    assert len(out["rows"]) == 4
+    for row in out["rows"]:
+        assert keys <= set(row) and row["delete_rule"] in ("visible", "region")
+        assert row["keep_accuracy"] is not None and 0.0 <= row["keep_accuracy"] <= 1.0
