@@ -23,11 +23,9 @@ from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
 from hdmap.geo.poses import FramePoses, frame_poses
 from hdmap.geo.projection import locate, undistort_pixels
 from hdmap.geo.rotations import rot_z
-from hdmap.geo.visibility import Occluders, frames_seeing
 from hdmap.mapping.align import Alignment, AlignParams, align_session
 from hdmap.mapping.cluster import cluster_session
-from hdmap.mapping.types import MapObject, Observation, Params
-from hdmap.mapping.update import update
+from hdmap.mapping.types import Observation, Params, SessionEvidence, ViewTrack
 from hdmap.ports import Detections, MapStore, Perception, Region
 
 F64 = NDArray[np.float64]
@@ -115,27 +113,37 @@ def process_session(session: Session, perception: Perception, store: MapStore,
     clock.lap("cluster")
     region = _region(poses.position_llh[keys] if len(keys) else origin[None], origin,
                      opts.region_margin_m)
-    objects = store.objects_in(region)
-    candidates = store.candidates_in(region)
+    survey = store.survey_objects_in(region)
     clock.lap("fetch")
     key_poses = poses
     if opts.align:
-        obs, al = align_session(obs, [o for o in objects if o.status == "active"],
-                                opts.align_params, poses.t_ns[keys])
+        obs, al = align_session(obs, survey, opts.align_params, poses.t_ns[keys])
         key_poses = corrected_poses(poses, keys, al)
-    visible = visible_ids(objects, key_poses, keys, session, opts.params, opts.max_range_m,
-                          det)
     t_ns = int(poses.t_ns[keys[0]]) if len(keys) else int(poses.t_ns[0])
-    diff = update(objects, candidates, obs, visible, opts.params, session_id=sid)
-    clock.lap("update")
-    applied = diff.applied and store.apply(sid, region, diff.objects, diff.candidates, t_ns)
+    views = view_track(key_poses, keys, session, det, opts.max_range_m)
+    evidence = SessionEvidence(sid, t_ns, tuple(obs), views=views)
+    clock.lap("align")
+    diff = store.apply(evidence, region, opts.params)
     clock.lap("apply")
     return SessionResult(
-        sid, applied, [a.object_id for a in diff.adds], diff.deletes, diff.keeps,
+        sid, diff.applied, [a.object_id for a in diff.adds], diff.deletes, diff.keeps,
         {"frames": len(poses.t_ns), "keyframes": len(keys), "detections": len(det),
-         "observations": len(obs), "visible_objects": len(visible),
-         "region_objects": len(objects), "candidates": len(diff.candidates)},
+         "observations": len(obs), "survey_objects": len(survey),
+         "candidates": len(diff.candidates)},
         clock.laps, obs)
+
+
+def view_track(poses: FramePoses, keys: NDArray[np.int64], session: Session,
+               det: Detections, max_range_m: float) -> ViewTrack | None:
+    """Where the session looked (keyframe poses) and what it detected (occluders)."""
+    k = session.intrinsics
+    if k is None:
+        return None
+    pos = np.searchsorted(keys, det.frame)
+    order = np.argsort(pos, kind="stable")
+    return ViewTrack(poses.position_llh[keys], poses.ned_from_camera[keys], k.K, k.width,
+                     k.height, pos[order].astype(np.int64), det.box_xyxy[order],
+                     det.depth_m[order], max_range_m)
 
 
 def corrected_poses(poses: FramePoses, keys: NDArray[np.int64], al: Alignment) -> FramePoses:
@@ -150,34 +158,6 @@ def corrected_poses(poses: FramePoses, keys: NDArray[np.int64], al: Alignment) -
         pos[f] = geodetic_from_enu(shift[j], pos[f])
     R[keys] = rot_z(-al.heading_rad) @ R[keys]  # counter-clockwise from above = -about down
     return replace(poses, position_llh=pos, ned_from_camera=R)
-
-
-def visible_ids(objects: list[MapObject], poses: FramePoses, keys: NDArray[np.int64],
-                session: Session, params: Params, max_range_m: float = 80.0,
-                detections: Detections | None = None) -> set[str]:
-    """Active objects in view, within their class's reliable range (and ``max_range_m``), in
-    at least ``params.visible_min_frames`` keyframes, and not hidden behind something detected
-    nearer in that keyframe (a parked car): only these can collect a miss."""
-    k = session.intrinsics
-    if k is None or not len(keys):
-        return set()
-    out: set[str] = set()
-    occ = None
-    if detections is not None and len(detections):
-        pos = np.searchsorted(keys, detections.frame)
-        order = np.argsort(pos, kind="stable")
-        occ = Occluders(pos[order], detections.box_xyxy[order], detections.depth_m[order],
-                        fx=float(k.fx))
-    active = [o for o in objects if o.status == "active"]
-    for cls in sorted({o.cls for o in active}):
-        group = [o for o in active if o.cls == cls]
-        n = frames_seeing(np.array([o.llh for o in group]), poses.position_llh[keys],
-                          poses.ned_from_camera[keys], k.K, k.width, k.height,
-                          max_depth_m=min(params.visible_range_m.get(cls, 40.0), max_range_m),
-                          occluders=occ)
-        out |= {o.object_id for o, c in zip(group, n, strict=True)
-                if c >= params.visible_min_frames}
-    return out
 
 
 def _frame_h_acc(session: Session, poses: FramePoses, opts: PipelineOptions) -> F64:

@@ -3,7 +3,6 @@ PostGIS, SQLite, memory, S3) implement them. The pipeline imports only these."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -11,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hdmap.bundle.model import Session
-from hdmap.mapping.types import Candidate, MapObject
+from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
 
 F64 = NDArray[np.float64]
 
@@ -64,15 +63,37 @@ class Region:
     max_lat: float
     max_lon: float
 
+    def contains(self, llh: tuple[float, float, float]) -> bool:
+        return self.min_lat <= llh[0] <= self.max_lat and self.min_lon <= llh[1] <= self.max_lon
+
+    def intersects(self, other: Region) -> bool:
+        return not (other.min_lat > self.max_lat or other.max_lat < self.min_lat
+                    or other.min_lon > self.max_lon or other.max_lon < self.min_lon)
+
+    def union(self, other: Region) -> Region:
+        return Region(min(self.min_lat, other.min_lat), min(self.min_lon, other.min_lon),
+                      max(self.max_lat, other.max_lat), max(self.max_lon, other.max_lon))
+
+    @staticmethod
+    def around(lat: float, lon: float, radius_m: float) -> Region:
+        """The bounding box of a circle (WGS84 mean radius; slightly larger, never smaller)."""
+        dlat = np.degrees(radius_m / 6_335_439.0)  # meridian radius of curvature at the equator
+        dlon = dlat / max(np.cos(np.radians(min(abs(lat) + dlat, 89.9))), 1e-6)
+        return Region(lat - dlat, lon - dlon, lat + dlat, lon + dlon)
+
 
 class MapStore(Protocol):
-    """Where the HD map lives. ``apply`` is atomic and idempotent per session id."""
+    """Where the HD map lives. Surveyed objects are kept as imported; the current map is
+    derived from them and every session's evidence (``hdmap.mapping.replay``), so it does not
+    depend on the order sessions arrive in. ``apply`` is atomic, serialised per area, and
+    idempotent per session id (``MapDiff.applied`` is false for a session seen before)."""
 
     def objects_in(self, region: Region) -> list[MapObject]: ...
 
+    def survey_objects_in(self, region: Region) -> list[MapObject]: ...
+
     def candidates_in(self, region: Region) -> list[Candidate]: ...
 
-    def apply(self, session_id: str, region: Region, objects: Sequence[MapObject],
-              candidates: Sequence[Candidate], t_ns: int) -> bool: ...
+    def apply(self, evidence: SessionEvidence, region: Region, params: Params) -> MapDiff: ...
 
     def all_objects(self) -> list[MapObject]: ...

@@ -56,7 +56,7 @@ def test_bad_bundle_is_a_bundle_error_and_changes_nothing(tmp_path: Path) -> Non
     oracle = OraclePerception(res.world, {s.session_id: s.camera for s in res.sessions})
     with pytest.raises(BundleError):
         process_bundle(b, oracle, store)
-    assert store.applied_sessions() == {} and len(store.all_objects()) == 1
+    assert store.applied_sessions() == [] and len(store.all_objects()) == 1
 
 
 def test_keyframes_skip_a_stopped_car() -> None:

@@ -101,13 +101,35 @@ class Candidate:
 
 
 @dataclass(frozen=True, slots=True)
+class ViewTrack:
+    """Where a session's camera looked: per keyframe the camera position (F, 3) llh and
+    ``ned_from_camera`` (F, 3, 3) (corrected by the map-aided alignment), the intrinsics
+    ``K`` (3, 3) and image size, and the boxes it detected (occluders): ``occ_frame`` (D,)
+    keyframe position, ``occ_box_xyxy`` (D, 4) pixels, ``occ_depth_m`` (D,) metres.
+    Kept with the evidence so that visibility can be decided against whatever the map holds
+    when the session is (re)applied."""
+
+    position_llh: F64
+    ned_from_camera: F64
+    K: F64
+    width: int
+    height: int
+    occ_frame: NDArray[np.int64]
+    occ_box_xyxy: F64
+    occ_depth_m: F64
+    max_range_m: float = 40.0
+
+
+@dataclass(frozen=True, slots=True)
 class SessionEvidence:
-    """What one session contributes: its observations and the map objects it could see."""
+    """What one session contributes: its observations, and either the ids of the map objects
+    it could see (``visible_ids``) or where it looked (``views``, decided at apply time)."""
 
     session_id: str
     t_ns: int
     observations: tuple[Observation, ...]
-    visible_ids: frozenset[str]
+    visible_ids: frozenset[str] = frozenset()
+    views: ViewTrack | None = None
 
 
 @dataclass(slots=True)

@@ -12,6 +12,7 @@ from sklearn.cluster import DBSCAN
 from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
 from hdmap.mapping.match import MapIndex, match
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Observation, Params, SessionEvidence
+from hdmap.mapping.visible import visible_ids
 
 
 def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
@@ -149,7 +150,10 @@ def _duplicate(guard: MapIndex, cls: str, mean: np.ndarray, sessions: set[str],
 def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
            params: Params) -> MapDiff:
     """The map after every session's evidence, applied in recording-time order (ties by
-    session id), each session once. The diff is against ``base``: adds are new active objects,
+    session id), each session once; a session with ``views`` is judged against the map as it
+    stands when its turn comes (objects added by earlier sessions can collect its misses).
+    The result depends on the set of sessions only, not on the order they arrived in.
+    The diff is against ``base``: adds are new active objects,
     deletes the base objects now deleted, keeps the base objects still active and seen."""
     unique: dict[str, SessionEvidence] = {}
     for ev in evidence:
@@ -157,7 +161,8 @@ def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
     objects: list[MapObject] = list(base)
     candidates: list[Candidate] = []
     for ev in sorted(unique.values(), key=lambda e: (e.t_ns, e.session_id)):
-        step = update(objects, candidates, ev.observations, ev.visible_ids, params,
+        seen = ev.visible_ids if ev.views is None else visible_ids(objects, ev.views, params)
+        step = update(objects, candidates, ev.observations, seen, params,
                       session_id=ev.session_id)
         objects, candidates = step.objects, step.candidates
     base_ids = {o.object_id for o in base}

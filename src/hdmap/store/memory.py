@@ -4,55 +4,76 @@ is configured). Same contract as the database stores: atomic, idempotent per ses
 from __future__ import annotations
 
 import threading
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 
-from hdmap.mapping.types import Candidate, MapObject
+from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
 from hdmap.ports import Region
-
-
-def in_region(llh: tuple[float, float, float], r: Region) -> bool:
-    return r.min_lat <= llh[0] <= r.max_lat and r.min_lon <= llh[1] <= r.max_lon
+from hdmap.store.apply import Revision, apply_evidence, survey_state
 
 
 class MemoryMapStore:
-    def __init__(self, objects: Iterable[MapObject] = ()) -> None:
-        self._objects: dict[str, MapObject] = {o.object_id: o for o in objects}
+    def __init__(self, survey: Iterable[MapObject] = ()) -> None:
+        self._survey: dict[str, MapObject] = {o.object_id: survey_state(o) for o in survey}
+        self._objects: dict[str, MapObject] = dict(self._survey)
         self._candidates: dict[str, Candidate] = {}
-        self._applied: dict[str, int] = {}
-        self._lock = threading.Lock()
+        self._evidence: dict[str, tuple[SessionEvidence, Region]] = {}
+        self.revisions: list[Revision] = []
+        self._lock = threading.RLock()
 
+    # -- queries
     def objects_in(self, region: Region) -> list[MapObject]:
         with self._lock:
-            return sorted((o for o in self._objects.values() if in_region(o.llh, region)),
+            return sorted((o for o in self._objects.values() if region.contains(o.llh)),
                           key=lambda o: o.object_id)
+
+    def survey_objects_in(self, region: Region) -> list[MapObject]:
+        with self._lock:
+            return self.survey_objects(region)
 
     def candidates_in(self, region: Region) -> list[Candidate]:
         with self._lock:
             return sorted((c for c in self._candidates.values()
-                           if in_region(c.observation.llh, region)),
+                           if region.contains(c.observation.llh)),
                           key=lambda c: c.observation.obs_id)
-
-    def apply(self, session_id: str, region: Region, objects: Sequence[MapObject],
-              candidates: Sequence[Candidate], t_ns: int) -> bool:
-        """Replace the region's objects and candidates with the session's result; False (and
-        no change) when this session was applied before."""
-        with self._lock:
-            if session_id in self._applied:
-                return False
-            for cid in [k for k, c in self._candidates.items()
-                        if in_region(c.observation.llh, region)]:
-                del self._candidates[cid]
-            for o in objects:
-                self._objects[o.object_id] = o
-            for c in candidates:
-                self._candidates[c.observation.obs_id] = c
-            self._applied[session_id] = t_ns
-            return True
 
     def all_objects(self) -> list[MapObject]:
         with self._lock:
             return sorted(self._objects.values(), key=lambda o: o.object_id)
 
-    def applied_sessions(self) -> dict[str, int]:
+    def applied_sessions(self) -> list[str]:
         with self._lock:
-            return dict(self._applied)
+            return sorted(self._evidence)
+
+    def apply(self, evidence: SessionEvidence, region: Region, params: Params) -> MapDiff:
+        with self._lock:
+            return apply_evidence(self, evidence, region, params)
+
+    # -- EvidenceTx (called under the lock)
+    def has_session(self, session_id: str) -> bool:
+        return session_id in self._evidence
+
+    def save_evidence(self, evidence: SessionEvidence, region: Region) -> None:
+        self._evidence[evidence.session_id] = (evidence, region)
+
+    def evidence_touching(self, region: Region) -> list[tuple[SessionEvidence, Region]]:
+        return [(e, r) for e, r in self._evidence.values() if r.intersects(region)]
+
+    def survey_objects(self, region: Region) -> list[MapObject]:
+        return sorted((o for o in self._survey.values() if region.contains(o.llh)),
+                      key=lambda o: o.object_id)
+
+    def current_objects(self, region: Region) -> list[MapObject]:
+        return [o for o in self._objects.values() if region.contains(o.llh)]
+
+    def write_state(self, region: Region, objects: list[MapObject],
+                    candidates: list[Candidate], revision: Revision) -> None:
+        for k in [k for k, o in self._objects.items()
+                  if region.contains(o.llh) and k not in self._survey]:
+            del self._objects[k]
+        for k in [k for k, c in self._candidates.items() if region.contains(c.observation.llh)]:
+            del self._candidates[k]
+        for o in objects:
+            self._objects[o.object_id] = o
+        for c in candidates:
+            self._candidates[c.observation.obs_id] = c
+        self.revisions.append(revision)

@@ -1,0 +1,92 @@
+"""How every map store applies a session: one algorithm, each store supplying storage.
+
+Inside the store's transaction (and lock): if the session is known, nothing changes.
+Otherwise its evidence is saved; the *closure* of its region (grown until no stored evidence
+outside it touches it) is re-derived by :func:`hdmap.mapping.replay` from the surveyed
+objects and all evidence touching it, in recording-time order; the derived objects and
+candidates replace what the closure held, and one revision with its changes is recorded.
+So the map is a function of the set of sessions applied, whatever their order.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
+from hdmap.mapping.update import replay
+from hdmap.ports import Region
+
+MAX_CLOSURE_STEPS = 50
+
+
+class EvidenceTx(Protocol):
+    """What a store provides inside one transaction."""
+
+    def has_session(self, session_id: str) -> bool: ...
+
+    def save_evidence(self, evidence: SessionEvidence, region: Region) -> None: ...
+
+    def evidence_touching(self, region: Region) -> list[tuple[SessionEvidence, Region]]: ...
+
+    def survey_objects(self, region: Region) -> list[MapObject]: ...
+
+    def current_objects(self, region: Region) -> list[MapObject]: ...
+
+    def write_state(self, region: Region, objects: list[MapObject],
+                    candidates: list[Candidate], revision: Revision) -> None: ...
+
+
+class Revision:
+    """One applied session's record: what it changed in the current map."""
+
+    def __init__(self, session_id: str, t_ns: int, adds: list[str], deletes: list[str],
+                 keeps: list[str], updated: list[str]) -> None:
+        self.session_id, self.t_ns = session_id, t_ns
+        self.adds, self.deletes, self.keeps, self.updated = adds, deletes, keeps, updated
+
+    def changes(self) -> list[tuple[str, str]]:
+        return ([(o, "add") for o in self.adds] + [(o, "delete") for o in self.deletes]
+                + [(o, "keep") for o in self.keeps] + [(o, "update") for o in self.updated])
+
+
+def closure(tx: EvidenceTx, region: Region) -> tuple[Region, list[SessionEvidence]]:
+    area = region
+    for _ in range(MAX_CLOSURE_STEPS):
+        found = tx.evidence_touching(area)
+        grown = area
+        for _, r in found:
+            grown = grown.union(r)
+        if grown == area:
+            return area, [e for e, _ in found]
+        area = grown
+    raise RuntimeError("the evidence closure did not settle; the map is one huge area")
+
+
+def apply_evidence(tx: EvidenceTx, evidence: SessionEvidence, region: Region,
+                   params: Params) -> MapDiff:
+    sid = evidence.session_id
+    if tx.has_session(sid):
+        return MapDiff(objects=tx.current_objects(region), applied=False)
+    tx.save_evidence(evidence, region)
+    area, evidences = closure(tx, region)
+    derived = replay(tx.survey_objects(area), evidences, params)
+    before = {o.object_id: o for o in tx.current_objects(area)}
+    after = {o.object_id: o for o in derived.objects}
+    adds = sorted(k for k, o in after.items() if o.status == "active" and (
+        k not in before or before[k].status != "active"))
+    deletes = sorted(k for k, o in after.items() if o.status == "deleted" and k in before
+                     and before[k].status == "active")
+    gone = sorted(k for k in before if k not in after and before[k].status == "active")
+    keeps = sorted(k for k, o in after.items() if sid in o.seen_by)
+    updated = sorted(k for k, o in after.items() if k in before and o != before[k]
+                     and k not in adds and k not in deletes)
+    tx.write_state(area, derived.objects, derived.candidates,
+                   Revision(sid, evidence.t_ns, adds, deletes + gone, keeps, updated))
+    return MapDiff(adds=[after[k] for k in adds], deletes=deletes + gone, keeps=keeps,
+                   objects=derived.objects, candidates=derived.candidates,
+                   counters={o.object_id: o.misses for o in derived.objects}, applied=True)
+
+
+def survey_state(o: MapObject) -> MapObject:
+    """A surveyed object as imported: active, no support, no misses, no sessions."""
+    return MapObject(o.object_id, o.cls, o.llh)
