@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Iterable
+from typing import Any
 
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
 from hdmap.ports import Region
@@ -19,6 +20,21 @@ class MemoryMapStore:
         self._evidence: dict[str, tuple[SessionEvidence, Region]] = {}
         self.revisions: list[Revision] = []
         self._lock = threading.RLock()
+
+    def import_objects(self, objects: Iterable[MapObject],
+                       attributes: Iterable[dict[str, Any]] | None = None) -> int:
+        with self._lock:
+            n = 0
+            for o in objects:
+                if o.object_id in self._survey:
+                    raise ValueError(f"object {o.object_id} is already in the map")
+                self._survey[o.object_id] = self._objects[o.object_id] = survey_state(o)
+                n += 1
+            return n
+
+    def count(self) -> int:
+        with self._lock:
+            return len(self._objects)
 
     # -- queries
     def objects_in(self, region: Region) -> list[MapObject]:

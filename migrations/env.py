@@ -1,0 +1,45 @@
+"""Alembic environment for hdmap (PostGIS). The URL comes from ``hdmap db upgrade --map URL``
+(``config.attributes['url']``) or the ``HDMAP_MAP_URL`` environment variable."""
+
+from __future__ import annotations
+
+import os
+
+from alembic import context
+from geoalchemy2 import alembic_helpers
+from sqlalchemy import Connection
+
+from hdmap.store.postgis import make_engine
+from hdmap.store.schema import metadata
+
+POSTGIS_TABLES = {"spatial_ref_sys", "topology", "layer"}
+
+
+def include_object(obj: object, name: str | None, type_: str, reflected: bool,
+                   compare_to: object) -> bool:
+    if type_ == "table" and name in POSTGIS_TABLES:
+        return False
+    return bool(alembic_helpers.include_object(obj, name, type_, reflected, compare_to))
+
+
+def configure(conn: Connection) -> None:
+    context.configure(connection=conn, target_metadata=metadata, include_object=include_object,
+                      process_revision_directives=alembic_helpers.writer,
+                      render_item=alembic_helpers.render_item, compare_type=True)
+
+
+def run() -> None:
+    conn = context.config.attributes.get("connection")
+    if conn is not None:
+        configure(conn)
+        with context.begin_transaction():
+            context.run_migrations()
+        return
+    url = context.config.attributes.get("url") or os.environ["HDMAP_MAP_URL"]
+    with make_engine(url).connect() as conn:
+        configure(conn)
+        with context.begin_transaction():
+            context.run_migrations()
+
+
+run()

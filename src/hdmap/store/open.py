@@ -1,0 +1,33 @@
+"""Open a map store from a URL: ``postgresql://...`` (PostGIS), ``memory`` (tests), or a
+SQLite file path (``sqlite:///path`` or a plain path)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any, Protocol
+
+from hdmap.mapping.types import MapObject
+from hdmap.ports import MapStore
+from hdmap.store.memory import MemoryMapStore
+from hdmap.store.migrate import is_postgres
+
+
+class MapRepository(MapStore, Protocol):
+    """A map store that can also take a surveyed map in bulk and count its objects."""
+
+    def import_objects(self, objects: Iterable[MapObject],
+                       attributes: Iterable[dict[str, Any]] | None = None) -> int: ...
+
+    def count(self) -> int: ...
+
+
+def open_store(url: str) -> MapRepository:
+    if url == "memory":
+        return MemoryMapStore()
+    if is_postgres(url):
+        from hdmap.store.postgis import PostgisMapStore
+
+        return PostgisMapStore(url)
+    from hdmap.store.sqlite import SqliteMapStore
+
+    return SqliteMapStore(url)

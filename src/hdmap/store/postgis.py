@@ -1,0 +1,270 @@
+"""The PostGIS map store: the repository contract of :class:`hdmap.ports.MapStore` over
+PostgreSQL + PostGIS (schema in ``hdmap.store.schema``, migrations in ``migrations/``).
+
+Region queries use the GiST index (``geom && envelope``; radius queries add ``ST_DWithin`` on
+geography). ``apply`` runs in one transaction that first takes PostgreSQL advisory locks on
+the map tiles its area covers (sorted, so two workers cannot deadlock on the same tiles), so
+concurrent workers on one area are serialised and lose no update; a session already applied
+(unique ``session_evidence.session_id``) changes nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from sqlalchemy import Connection, Engine, create_engine, text
+from sqlalchemy.exc import DBAPIError, OperationalError
+
+from hdmap.errors import InfraError
+from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
+from hdmap.ports import Region
+from hdmap.store.apply import Revision, apply_evidence, closure, survey_state
+from hdmap.store.codec import (
+    candidate_from,
+    decode_views,
+    encode_views,
+    object_fields,
+    object_from,
+    observation_from,
+    observation_payload,
+)
+
+TILE_DEG = 0.01  # advisory-lock tile: about 1.1 km north-south, 0.7 km east-west at 51 N
+_COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
+         "missed_by, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h")
+_ENV = "ST_MakeEnvelope(:min_lon, :min_lat, :max_lon, :max_lat, 4326)"
+_POINT = "ST_SetSRID(ST_MakePoint(:lon, :lat, :h), 4326)"
+
+
+def make_engine(url: str) -> Engine:
+    """An engine for ``postgresql://...`` (psycopg 3 driver)."""
+    if url.startswith("postgresql://"):
+        url = "postgresql+psycopg://" + url[len("postgresql://"):]
+    return create_engine(url, pool_pre_ping=True, future=True)
+
+
+def _region_params(r: Region) -> dict[str, float]:
+    return {"min_lat": r.min_lat, "min_lon": r.min_lon, "max_lat": r.max_lat,
+            "max_lon": r.max_lon}
+
+
+def tiles(r: Region) -> list[int]:
+    """Advisory-lock keys of the tiles a region covers, sorted."""
+    i0, i1 = math.floor(r.min_lat / TILE_DEG), math.floor(r.max_lat / TILE_DEG)
+    j0, j1 = math.floor(r.min_lon / TILE_DEG), math.floor(r.max_lon / TILE_DEG)
+    return sorted((i + 9000) * 100_000 + (j + 18000)
+                  for i in range(i0, i1 + 1) for j in range(j0, j1 + 1))
+
+
+class PostgisMapStore:
+    def __init__(self, url_or_engine: str | Engine, retries: int = 5) -> None:
+        self.engine = make_engine(url_or_engine) if isinstance(url_or_engine, str) \
+            else url_or_engine
+        self.retries = retries
+
+    @contextmanager
+    def _conn(self) -> Iterator[Connection]:
+        try:
+            with self.engine.begin() as conn:
+                yield conn
+        except OperationalError as exc:
+            raise InfraError(f"database unavailable: {exc.orig}") from exc
+
+    # -- queries
+    def objects_in(self, region: Region) -> list[MapObject]:
+        with self._conn() as c:
+            return _Tx(c).current_objects(region)
+
+    def objects_near(self, lat: float, lon: float, radius_m: float) -> list[MapObject]:
+        """Objects within ``radius_m`` (geodesic) of a point, using the spatial index."""
+        with self._conn() as c:
+            rows = c.execute(text(
+                f"SELECT {_COLS} FROM map_objects WHERE geom && {_ENV} AND ST_DWithin("
+                "geom::geography, ST_SetSRID(ST_MakePoint(:lon, :lat), 4326)::geography, :r)"),
+                {**_region_params(Region.around(lat, lon, radius_m)), "lat": lat, "lon": lon,
+                 "r": radius_m}).mappings().all()
+        return [_obj(r) for r in rows]
+
+    def objects_in_polygon(self, wkt: str) -> list[MapObject]:
+        """Objects inside a polygon given as WKT in lon/lat (EPSG:4326)."""
+        with self._conn() as c:
+            rows = c.execute(text(f"SELECT {_COLS} FROM map_objects WHERE ST_Intersects("
+                                  "geom, ST_GeomFromText(:wkt, 4326))"), {"wkt": wkt})
+            return [_obj(r) for r in rows.mappings().all()]
+
+    def survey_objects_in(self, region: Region) -> list[MapObject]:
+        with self._conn() as c:
+            return _Tx(c).survey_objects(region)
+
+    def candidates_in(self, region: Region) -> list[Candidate]:
+        with self._conn() as c:
+            rows = c.execute(text(f"SELECT payload FROM candidates WHERE geom && {_ENV} "
+                                  "ORDER BY obs_id"), _region_params(region)).scalars().all()
+        return [candidate_from(p) for p in rows]
+
+    def all_objects(self) -> list[MapObject]:
+        with self._conn() as c:
+            rows = c.execute(text(f"SELECT {_COLS} FROM map_objects ORDER BY object_id"))
+            return [_obj(r) for r in rows.mappings().all()]
+
+    def count(self) -> int:
+        with self._conn() as c:
+            return int(c.execute(text("SELECT count(*) FROM map_objects")).scalar_one())
+
+    # -- writes
+    def import_objects(self, objects: Iterable[MapObject],
+                       attributes: Iterable[dict[str, Any]] | None = None,
+                       batch: int = 50_000) -> int:
+        """Insert surveyed objects with COPY (fast); existing ids are an error."""
+        attrs = iter(attributes) if attributes is not None else None
+        n = 0
+        with self._conn() as c:
+            raw = c.connection.driver_connection
+            assert raw is not None
+            with raw.cursor() as cur, cur.copy(
+                    "COPY map_objects (object_id, cls, geom, survey_geom, source, attributes, "
+                    "status, support, misses, revision, seen_by, missed_by) FROM STDIN") as cp:
+                for o in objects:
+                    a = next(attrs) if attrs is not None else {}
+                    g = f"SRID=4326;POINT Z ({o.llh[1]!r} {o.llh[0]!r} {o.llh[2]!r})"
+                    cp.write_row((o.object_id, o.cls, g, g, "survey", json.dumps(a), "active",
+                                  0, 0, 0, "[]", "[]"))
+                    n += 1
+        return n
+
+    def apply(self, evidence: SessionEvidence, region: Region, params: Params) -> MapDiff:
+        for attempt in range(self.retries):
+            try:
+                with self._conn() as c:
+                    tx = _Tx(c)
+                    tx.lock(region)
+                    area, _ = closure(tx, region)
+                    tx.lock(area)  # more tiles when earlier sessions reach further
+                    return apply_evidence(tx, evidence, region, params)
+            except DBAPIError as exc:  # deadlock or serialisation failure: try again
+                if attempt == self.retries - 1:
+                    raise InfraError(f"could not apply session {evidence.session_id}: "
+                                     f"{exc.orig}") from exc
+                time.sleep(0.05 * 2**attempt)
+        raise AssertionError("unreachable")
+
+
+def _obj(r: Any) -> MapObject:
+    return object_from(dict(r), (float(r["lat"]), float(r["lon"]), float(r["h"])))
+
+
+class _Tx:
+    """:class:`hdmap.store.apply.EvidenceTx` over one connection in a transaction."""
+
+    def __init__(self, conn: Connection) -> None:
+        self.c = conn
+        self.locked: set[int] = set()
+
+    def lock(self, region: Region) -> None:
+        for key in tiles(region):
+            if key not in self.locked:
+                self.c.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": key})
+                self.locked.add(key)
+
+    def has_session(self, session_id: str) -> bool:
+        return self.c.execute(text("SELECT 1 FROM session_evidence WHERE session_id = :s"),
+                              {"s": session_id}).first() is not None
+
+    def save_evidence(self, evidence: SessionEvidence, region: Region) -> None:
+        self.c.execute(text(
+            "INSERT INTO session_evidence (session_id, t_ns, min_lat, min_lon, max_lat, "
+            "max_lon, views, visible_ids) VALUES (:s, :t, :min_lat, :min_lon, :max_lat, "
+            ":max_lon, :v, CAST(:vis AS jsonb))"),
+            {"s": evidence.session_id, "t": evidence.t_ns, **_region_params(region),
+             "v": encode_views(evidence.views), "vis": json.dumps(sorted(evidence.visible_ids))})
+        if evidence.observations:
+            self.c.execute(text(
+                f"INSERT INTO observations (obs_id, session_id, cls, geom, t_ns, payload) VALUES "
+                f"(:id, :s, :cls, {_POINT}, :t, CAST(:p AS jsonb))"),
+                [{"id": o.obs_id, "s": o.session_id, "cls": o.cls, "lat": o.llh[0],
+                  "lon": o.llh[1], "h": o.llh[2], "t": o.t_ns,
+                  "p": json.dumps(observation_payload(o))} for o in evidence.observations])
+
+    def evidence_touching(self, region: Region) -> list[tuple[SessionEvidence, Region]]:
+        rows = self.c.execute(text(
+            "SELECT session_id, t_ns, min_lat, min_lon, max_lat, max_lon, views, visible_ids "
+            "FROM session_evidence WHERE min_lat <= :max_lat AND max_lat >= :min_lat AND "
+            "min_lon <= :max_lon AND max_lon >= :min_lon ORDER BY t_ns, session_id"),
+            _region_params(region)).mappings().all()
+        if not rows:
+            return []
+        obs: dict[str, list[Any]] = {r["session_id"]: [] for r in rows}
+        for sid, p in self.c.execute(text(
+                "SELECT session_id, payload FROM observations WHERE session_id = ANY(:ids) "
+                "ORDER BY obs_id"), {"ids": list(obs)}):
+            obs[sid].append(observation_from(p))
+        return [(SessionEvidence(r["session_id"], int(r["t_ns"]), tuple(obs[r["session_id"]]),
+                                 frozenset(r["visible_ids"]), decode_views(r["views"])),
+                 Region(r["min_lat"], r["min_lon"], r["max_lat"], r["max_lon"])) for r in rows]
+
+    def survey_objects(self, region: Region) -> list[MapObject]:
+        rows = self.c.execute(text(
+            "SELECT object_id, cls, ST_Y(survey_geom) AS lat, ST_X(survey_geom) AS lon, "
+            f"ST_Z(survey_geom) AS h FROM map_objects WHERE source = 'survey' AND "
+            f"survey_geom && {_ENV} ORDER BY object_id"), _region_params(region)).mappings()
+        return [survey_state(MapObject(r["object_id"], r["cls"], (r["lat"], r["lon"], r["h"])))
+                for r in rows]
+
+    def current_objects(self, region: Region) -> list[MapObject]:
+        rows = self.c.execute(text(f"SELECT {_COLS} FROM map_objects WHERE geom && {_ENV} "
+                                   "ORDER BY object_id"), _region_params(region))
+        return [_obj(r) for r in rows.mappings().all()]
+
+    def write_state(self, region: Region, objects: list[MapObject],
+                    candidates: list[Candidate], revision: Revision) -> None:
+        rp = _region_params(region)
+        rev = int(self.c.execute(text(
+            "INSERT INTO map_revisions (session_id, t_ns, n_adds, n_deletes, n_keeps) VALUES "
+            "(:s, :t, :a, :d, :k) RETURNING revision"),
+            {"s": revision.session_id, "t": revision.t_ns, "a": len(revision.adds),
+             "d": len(revision.deletes), "k": len(revision.keeps)}).scalar_one())
+        self.c.execute(text(f"DELETE FROM map_objects WHERE source = 'phone' AND geom && {_ENV}"),
+                       rp)
+        self.c.execute(text(f"DELETE FROM candidates WHERE geom && {_ENV}"), rp)
+        survey = [o for o in objects if not o.object_id.startswith("add:")]
+        phone = [o for o in objects if o.object_id.startswith("add:")]
+        if survey:
+            self.c.execute(text(
+                "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
+                "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
+                "seen_by = CAST(:seen_by AS jsonb), missed_by = CAST(:missed_by AS jsonb), "
+                f"geom = {_POINT}, revision = :rev WHERE object_id = :object_id"),
+                [_row(o, rev) for o in survey])
+        if phone:
+            self.c.execute(text(
+                "INSERT INTO map_objects (object_id, cls, geom, source, attributes, status, "
+                "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by) "
+                f"VALUES (:object_id, :cls, {_POINT}, 'phone', '{{}}', :status, "
+                ":first_seen_ns, :last_seen_ns, :support, :misses, :rev, "
+                "CAST(:seen_by AS jsonb), CAST(:missed_by AS jsonb))"),
+                [_row(o, rev) for o in phone])
+        if candidates:
+            self.c.execute(text(
+                "INSERT INTO candidates (obs_id, session_id, cls, geom, payload) VALUES "
+                f"(:id, :s, :cls, {_POINT}, CAST(:p AS jsonb))"),
+                [{"id": c.observation.obs_id, "s": c.observation.session_id,
+                  "cls": c.observation.cls, "lat": c.observation.llh[0],
+                  "lon": c.observation.llh[1], "h": c.observation.llh[2],
+                  "p": json.dumps(observation_payload(c.observation))} for c in candidates])
+        changes = revision.changes()
+        if changes:
+            self.c.execute(text("INSERT INTO map_changes (revision, object_id, kind) VALUES "
+                                "(:r, :o, :k)"), [{"r": rev, "o": o, "k": k} for o, k in changes])
+
+
+def _row(o: MapObject, rev: int) -> dict[str, Any]:
+    d = object_fields(o)
+    d["seen_by"], d["missed_by"] = json.dumps(d["seen_by"]), json.dumps(d["missed_by"])
+    return {**d, "lat": o.llh[0], "lon": o.llh[1], "h": o.llh[2], "rev": rev}
+
+

@@ -1,0 +1,195 @@
+"""The PostGIS schema (SQLAlchemy 2 + GeoAlchemy2). Alembic migrations in ``migrations/``
+create exactly this (a test compares them). Positions are PointZ in EPSG:4326 (lon, lat,
+ellipsoidal height m) with GiST indexes; times are Unix ns (``BIGINT``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from geoalchemy2 import Geometry
+from sqlalchemy import (
+    BigInteger,
+    DateTime,
+    Enum,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    MetaData,
+    String,
+    Text,
+    func,
+)
+from sqlalchemy.dialects.postgresql import JSONB
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+
+def point(nullable: bool = False) -> Geometry:
+    """A PointZ (EPSG:4326) type; one instance per column (GeoAlchemy2 keeps nullability on
+    the type)."""
+    return Geometry("POINTZ", srid=4326, spatial_index=False, nullable=nullable)
+
+
+NAMING = {"ix": "ix_%(table_name)s_%(column_0_name)s", "uq": "uq_%(table_name)s_%(column_0_name)s",
+          "fk": "fk_%(table_name)s_%(column_0_name)s", "pk": "pk_%(table_name)s"}
+JOB_STATES = ("queued", "running", "succeeded", "failed", "retrying")
+UPLOAD_STATES = ("pending", "uploading", "stored", "failed")
+PROPOSAL_STATES = ("pending", "approved", "rejected", "applied")
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING)
+
+
+class MapObjectRow(Base):
+    """The current HD map: surveyed objects (``source`` 'survey', kept as imported in
+    ``survey_geom``) and phone-made ones, with the engine's bookkeeping."""
+
+    __tablename__ = "map_objects"
+    object_id: Mapped[str] = mapped_column(String(128), primary_key=True)
+    cls: Mapped[str] = mapped_column(String(64), nullable=False)
+    geom: Mapped[Any] = mapped_column(point(), nullable=False)
+    source: Mapped[str] = mapped_column(String(16), nullable=False, default="survey")
+    survey_geom: Mapped[Any] = mapped_column(point(True), nullable=True)  # surveyed: as imported
+    attributes: Mapped[dict[str, Any]] = mapped_column(JSONB, nullable=False, default=dict)
+    status: Mapped[str] = mapped_column(String(16), nullable=False, default="active")
+    first_seen_ns: Mapped[int | None] = mapped_column(BigInteger)
+    last_seen_ns: Mapped[int | None] = mapped_column(BigInteger)
+    support: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    misses: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    revision: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    seen_by: Mapped[list[str]] = mapped_column(JSONB, nullable=False, default=list)
+    missed_by: Mapped[list[str]] = mapped_column(JSONB, nullable=False, default=list)
+    __table_args__ = (Index("ix_map_objects_geom", "geom", postgresql_using="gist"),
+                      Index("ix_map_objects_cls", "cls"))
+
+
+class SessionRow(Base):
+    """An uploaded session: the device, where its bundle is stored, its checksum."""
+
+    __tablename__ = "sessions"
+    session_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    device_id: Mapped[str] = mapped_column(String(128), nullable=False, default="")
+    upload_state: Mapped[str] = mapped_column(Enum(*UPLOAD_STATES, name="upload_state"),
+                                              nullable=False, default="pending")
+    bundle_key: Mapped[str | None] = mapped_column(Text)
+    sha256: Mapped[str | None] = mapped_column(String(64))
+    bytes: Mapped[int | None] = mapped_column(BigInteger)
+    created_at: Mapped[Any] = mapped_column(DateTime(timezone=True), server_default=func.now())
+
+
+class JobRow(Base):
+    """A processing job: queued -> running -> succeeded, or failed with a code, or retrying."""
+
+    __tablename__ = "jobs"
+    job_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    session_id: Mapped[str] = mapped_column(ForeignKey("sessions.session_id"), nullable=False)
+    state: Mapped[str] = mapped_column(Enum(*JOB_STATES, name="job_state"), nullable=False,
+                                       default="queued")
+    attempts: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    error_code: Mapped[str | None] = mapped_column(String(64))
+    error_message: Mapped[str | None] = mapped_column(Text)
+    stage_timings: Mapped[dict[str, Any]] = mapped_column(JSONB, nullable=False, default=dict)
+    worker: Mapped[str | None] = mapped_column(String(128))
+    created_at: Mapped[Any] = mapped_column(DateTime(timezone=True), server_default=func.now())
+    updated_at: Mapped[Any] = mapped_column(DateTime(timezone=True), server_default=func.now())
+    __table_args__ = (Index("ix_jobs_state", "state"),)
+
+
+class EvidenceRow(Base):
+    """One applied session's evidence (unique per session: a retried job cannot count twice):
+    its region and where it looked; its observations are rows of ``observations``."""
+
+    __tablename__ = "session_evidence"
+    session_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    t_ns: Mapped[int] = mapped_column(BigInteger, nullable=False)
+    min_lat: Mapped[float] = mapped_column(Float, nullable=False)
+    min_lon: Mapped[float] = mapped_column(Float, nullable=False)
+    max_lat: Mapped[float] = mapped_column(Float, nullable=False)
+    max_lon: Mapped[float] = mapped_column(Float, nullable=False)
+    views: Mapped[bytes | None] = mapped_column(LargeBinary)
+    visible_ids: Mapped[list[str]] = mapped_column(JSONB, nullable=False, default=list)
+    __table_args__ = (Index("ix_session_evidence_min_lat", "min_lat", "max_lat",
+                            "min_lon", "max_lon"),)
+
+
+class ObservationRow(Base):
+    """Per-session observations (one object seen by one session)."""
+
+    __tablename__ = "observations"
+    obs_id: Mapped[str] = mapped_column(String(160), primary_key=True)
+    session_id: Mapped[str] = mapped_column(ForeignKey("session_evidence.session_id"),
+                                            nullable=False)
+    cls: Mapped[str] = mapped_column(String(64), nullable=False)
+    geom: Mapped[Any] = mapped_column(point(), nullable=False)
+    t_ns: Mapped[int] = mapped_column(BigInteger, nullable=False)
+    payload: Mapped[dict[str, Any]] = mapped_column(JSONB, nullable=False)
+    __table_args__ = (Index("ix_observations_session_id", "session_id"),
+                      Index("ix_observations_geom", "geom", postgresql_using="gist"))
+
+
+class CandidateRow(Base):
+    """Pending candidates: observations not yet supported by enough sessions."""
+
+    __tablename__ = "candidates"
+    obs_id: Mapped[str] = mapped_column(String(160), primary_key=True)
+    session_id: Mapped[str] = mapped_column(String(64), nullable=False)
+    cls: Mapped[str] = mapped_column(String(64), nullable=False)
+    geom: Mapped[Any] = mapped_column(point(), nullable=False)
+    payload: Mapped[dict[str, Any]] = mapped_column(JSONB, nullable=False)
+    __table_args__ = (Index("ix_candidates_geom", "geom", postgresql_using="gist"),)
+
+
+class RevisionRow(Base):
+    """The history: one revision per applied session."""
+
+    __tablename__ = "map_revisions"
+    revision: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    session_id: Mapped[str] = mapped_column(String(64), nullable=False, unique=True)
+    t_ns: Mapped[int] = mapped_column(BigInteger, nullable=False)
+    applied_at: Mapped[Any] = mapped_column(DateTime(timezone=True), server_default=func.now())
+    n_adds: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    n_deletes: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    n_keeps: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+
+
+class ChangeRow(Base):
+    """What each revision changed: add, delete, keep or update of one object."""
+
+    __tablename__ = "map_changes"
+    change_id: Mapped[int] = mapped_column(BigInteger, primary_key=True, autoincrement=True)
+    revision: Mapped[int] = mapped_column(ForeignKey("map_revisions.revision"), nullable=False)
+    object_id: Mapped[str] = mapped_column(String(128), nullable=False)
+    kind: Mapped[str] = mapped_column(String(16), nullable=False)
+    __table_args__ = (Index("ix_map_changes_revision", "revision"),
+                      Index("ix_map_changes_object_id", "object_id"))
+
+
+class ProposalRow(Base):
+    """Change proposals for review: add or delete, with evidence; pending -> approved /
+    rejected -> applied."""
+
+    __tablename__ = "change_proposals"
+    proposal_id: Mapped[int] = mapped_column(BigInteger, primary_key=True, autoincrement=True)
+    kind: Mapped[str] = mapped_column(String(16), nullable=False)
+    object_id: Mapped[str] = mapped_column(String(128), nullable=False)
+    evidence: Mapped[dict[str, Any]] = mapped_column(JSONB, nullable=False, default=dict)
+    status: Mapped[str] = mapped_column(Enum(*PROPOSAL_STATES, name="proposal_status"),
+                                        nullable=False, default="pending")
+    created_at: Mapped[Any] = mapped_column(DateTime(timezone=True), server_default=func.now())
+    decided_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=True)
+
+
+class ApiKeyRow(Base):
+    """API keys, stored hashed (sha256 of the key); the key itself is shown once."""
+
+    __tablename__ = "api_keys"
+    key_id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    name: Mapped[str] = mapped_column(String(128), nullable=False)
+    key_hash: Mapped[str] = mapped_column(String(64), nullable=False, unique=True)
+    created_at: Mapped[Any] = mapped_column(DateTime(timezone=True), server_default=func.now())
+    revoked_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=True)
+
+
+metadata = Base.metadata

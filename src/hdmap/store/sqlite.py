@@ -1,0 +1,239 @@
+"""The embedded map store for the demo and laptops: SQLite from the standard library, the
+same repository contract as PostGIS (tests run the same contract against both).
+
+Region queries filter on indexed latitude/longitude columns (a bounding box). ``apply``
+holds SQLite's write lock for the whole read-derive-write (``BEGIN IMMEDIATE``), so parallel
+processes on one file are serialised; a session already applied changes nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from hdmap.errors import InfraError
+from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
+from hdmap.ports import Region
+from hdmap.store.apply import Revision, apply_evidence, survey_state
+from hdmap.store.codec import (
+    candidate_from,
+    decode_views,
+    encode_views,
+    object_fields,
+    object_from,
+    observation_from,
+    observation_payload,
+)
+
+SCHEMA_VERSION = 1
+DDL = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS map_objects (
+  object_id TEXT PRIMARY KEY, cls TEXT NOT NULL, lat REAL NOT NULL, lon REAL NOT NULL,
+  h REAL NOT NULL, source TEXT NOT NULL, survey_lat REAL, survey_lon REAL, survey_h REAL,
+  attributes TEXT NOT NULL DEFAULT '{}', status TEXT NOT NULL, first_seen_ns INTEGER,
+  last_seen_ns INTEGER, support INTEGER NOT NULL, misses INTEGER NOT NULL,
+  revision INTEGER NOT NULL DEFAULT 0, seen_by TEXT NOT NULL, missed_by TEXT NOT NULL);
+CREATE INDEX IF NOT EXISTS ix_map_objects_lat_lon ON map_objects (lat, lon);
+CREATE INDEX IF NOT EXISTS ix_map_objects_survey ON map_objects (survey_lat, survey_lon);
+CREATE TABLE IF NOT EXISTS candidates (
+  obs_id TEXT PRIMARY KEY, session_id TEXT NOT NULL, cls TEXT NOT NULL, lat REAL NOT NULL,
+  lon REAL NOT NULL, payload TEXT NOT NULL);
+CREATE INDEX IF NOT EXISTS ix_candidates_lat_lon ON candidates (lat, lon);
+CREATE TABLE IF NOT EXISTS session_evidence (
+  session_id TEXT PRIMARY KEY, t_ns INTEGER NOT NULL, min_lat REAL NOT NULL,
+  min_lon REAL NOT NULL, max_lat REAL NOT NULL, max_lon REAL NOT NULL, views BLOB,
+  visible_ids TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS observations (
+  obs_id TEXT PRIMARY KEY, session_id TEXT NOT NULL REFERENCES session_evidence(session_id),
+  payload TEXT NOT NULL);
+CREATE INDEX IF NOT EXISTS ix_observations_session ON observations (session_id);
+CREATE TABLE IF NOT EXISTS map_revisions (
+  revision INTEGER PRIMARY KEY AUTOINCREMENT, session_id TEXT NOT NULL UNIQUE,
+  t_ns INTEGER NOT NULL, applied_at TEXT NOT NULL DEFAULT CURRENT_TIMESTAMP,
+  n_adds INTEGER NOT NULL, n_deletes INTEGER NOT NULL, n_keeps INTEGER NOT NULL);
+CREATE TABLE IF NOT EXISTS map_changes (
+  change_id INTEGER PRIMARY KEY AUTOINCREMENT, revision INTEGER NOT NULL
+  REFERENCES map_revisions(revision), object_id TEXT NOT NULL, kind TEXT NOT NULL);
+"""
+_COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
+         "missed_by, lat, lon, h")
+_IN = "lat BETWEEN :min_lat AND :max_lat AND lon BETWEEN :min_lon AND :max_lon"
+
+
+def _rp(r: Region) -> dict[str, float]:
+    return {"min_lat": r.min_lat, "min_lon": r.min_lon, "max_lat": r.max_lat,
+            "max_lon": r.max_lon}
+
+
+class SqliteMapStore:
+    def __init__(self, path: str | Path, timeout_s: float = 60.0) -> None:
+        self.path = str(path).removeprefix("sqlite:///")
+        self.timeout_s = timeout_s
+        c = sqlite3.connect(self.path, timeout=self.timeout_s)
+        try:
+            c.executescript(DDL)  # idempotent: IF NOT EXISTS; commits itself
+            c.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)",
+                      (str(SCHEMA_VERSION),))
+            c.commit()
+        except sqlite3.Error as exc:
+            raise InfraError(f"cannot open the map database {self.path}: {exc}") from exc
+        finally:
+            c.close()
+
+    @contextmanager
+    def _conn(self, write: bool = False) -> Iterator[sqlite3.Connection]:
+        try:
+            c = sqlite3.connect(self.path, timeout=self.timeout_s, isolation_level=None)
+        except sqlite3.OperationalError as exc:
+            raise InfraError(f"cannot open the map database {self.path}: {exc}") from exc
+        c.row_factory = sqlite3.Row
+        try:
+            c.execute("BEGIN IMMEDIATE" if write else "BEGIN")
+            yield c
+            c.execute("COMMIT")
+        except BaseException:
+            if c.in_transaction:
+                c.execute("ROLLBACK")
+            raise
+        finally:
+            c.close()
+
+    def schema_version(self) -> int:
+        with self._conn() as c:
+            return int(c.execute("SELECT value FROM meta WHERE key = 'schema_version'")
+                       .fetchone()[0])
+
+    # -- queries
+    def objects_in(self, region: Region) -> list[MapObject]:
+        with self._conn() as c:
+            return _Tx(c).current_objects(region)
+
+    def survey_objects_in(self, region: Region) -> list[MapObject]:
+        with self._conn() as c:
+            return _Tx(c).survey_objects(region)
+
+    def candidates_in(self, region: Region) -> list[Candidate]:
+        with self._conn() as c:
+            rows = c.execute(f"SELECT payload FROM candidates WHERE {_IN} ORDER BY obs_id",
+                             _rp(region)).fetchall()
+        return [candidate_from(json.loads(r[0])) for r in rows]
+
+    def all_objects(self) -> list[MapObject]:
+        with self._conn() as c:
+            rows = c.execute(f"SELECT {_COLS} FROM map_objects ORDER BY object_id").fetchall()
+        return [_obj(r) for r in rows]
+
+    def count(self) -> int:
+        with self._conn() as c:
+            return int(c.execute("SELECT count(*) FROM map_objects").fetchone()[0])
+
+    # -- writes
+    def import_objects(self, objects: Iterable[MapObject],
+                       attributes: Iterable[dict[str, Any]] | None = None) -> int:
+        attrs = iter(attributes) if attributes is not None else None
+        rows = ((o.object_id, o.cls, *o.llh, *o.llh,
+                 json.dumps(next(attrs) if attrs is not None else {})) for o in objects)
+        with self._conn(write=True) as c:
+            cur = c.executemany(
+                "INSERT INTO map_objects (object_id, cls, lat, lon, h, source, survey_lat, "
+                "survey_lon, survey_h, attributes, status, support, misses, seen_by, "
+                "missed_by) VALUES (?, ?, ?, ?, ?, 'survey', ?, ?, ?, ?, 'active', 0, 0, "
+                "'[]', '[]')", rows)
+            return int(cur.rowcount)
+
+    def apply(self, evidence: SessionEvidence, region: Region, params: Params) -> MapDiff:
+        with self._conn(write=True) as c:
+            return apply_evidence(_Tx(c), evidence, region, params)
+
+
+def _obj(r: sqlite3.Row) -> MapObject:
+    d = dict(r)
+    d["seen_by"], d["missed_by"] = json.loads(d["seen_by"]), json.loads(d["missed_by"])
+    return object_from(d, (float(r["lat"]), float(r["lon"]), float(r["h"])))
+
+
+class _Tx:
+    def __init__(self, conn: sqlite3.Connection) -> None:
+        self.c = conn
+
+    def has_session(self, session_id: str) -> bool:
+        return self.c.execute("SELECT 1 FROM session_evidence WHERE session_id = ?",
+                              (session_id,)).fetchone() is not None
+
+    def save_evidence(self, evidence: SessionEvidence, region: Region) -> None:
+        self.c.execute(
+            "INSERT INTO session_evidence VALUES (:s, :t, :min_lat, :min_lon, :max_lat, "
+            ":max_lon, :v, :vis)",
+            {"s": evidence.session_id, "t": evidence.t_ns, **_rp(region),
+             "v": encode_views(evidence.views), "vis": json.dumps(sorted(evidence.visible_ids))})
+        self.c.executemany("INSERT INTO observations VALUES (?, ?, ?)", [
+            (o.obs_id, o.session_id, json.dumps(observation_payload(o)))
+            for o in evidence.observations])
+
+    def evidence_touching(self, region: Region) -> list[tuple[SessionEvidence, Region]]:
+        rows = self.c.execute(
+            "SELECT * FROM session_evidence WHERE min_lat <= :max_lat AND max_lat >= :min_lat "
+            "AND min_lon <= :max_lon AND max_lon >= :min_lon ORDER BY t_ns, session_id",
+            _rp(region)).fetchall()
+        out = []
+        for r in rows:
+            obs = tuple(observation_from(json.loads(p[0])) for p in self.c.execute(
+                "SELECT payload FROM observations WHERE session_id = ? ORDER BY obs_id",
+                (r["session_id"],)))
+            out.append((SessionEvidence(r["session_id"], int(r["t_ns"]), obs,
+                                        frozenset(json.loads(r["visible_ids"])),
+                                        decode_views(r["views"])),
+                        Region(r["min_lat"], r["min_lon"], r["max_lat"], r["max_lon"])))
+        return out
+
+    def survey_objects(self, region: Region) -> list[MapObject]:
+        rows = self.c.execute(
+            "SELECT object_id, cls, survey_lat, survey_lon, survey_h FROM map_objects WHERE "
+            "source = 'survey' AND survey_lat BETWEEN :min_lat AND :max_lat AND survey_lon "
+            "BETWEEN :min_lon AND :max_lon ORDER BY object_id", _rp(region)).fetchall()
+        return [survey_state(MapObject(r[0], r[1], (r[2], r[3], r[4]))) for r in rows]
+
+    def current_objects(self, region: Region) -> list[MapObject]:
+        rows = self.c.execute(f"SELECT {_COLS} FROM map_objects WHERE {_IN} ORDER BY object_id",
+                              _rp(region)).fetchall()
+        return [_obj(r) for r in rows]
+
+    def write_state(self, region: Region, objects: list[MapObject],
+                    candidates: list[Candidate], revision: Revision) -> None:
+        cur = self.c.execute(
+            "INSERT INTO map_revisions (session_id, t_ns, n_adds, n_deletes, n_keeps) "
+            "VALUES (?, ?, ?, ?, ?)", (revision.session_id, revision.t_ns, len(revision.adds),
+                                       len(revision.deletes), len(revision.keeps)))
+        rev = int(cur.lastrowid or 0)
+        self.c.execute(f"DELETE FROM map_objects WHERE source = 'phone' AND {_IN}", _rp(region))
+        self.c.execute(f"DELETE FROM candidates WHERE {_IN}", _rp(region))
+        rows = [_row(o, rev) for o in objects]
+        self.c.executemany(
+            "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
+            "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
+            "seen_by = :seen_by, missed_by = :missed_by, lat = :lat, lon = :lon, h = :h, "
+            "revision = :rev WHERE object_id = :object_id AND source = 'survey'",
+            [r for r in rows if not r["object_id"].startswith("add:")])
+        self.c.executemany(
+            "INSERT INTO map_objects (object_id, cls, lat, lon, h, source, status, "
+            "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by) "
+            "VALUES (:object_id, :cls, :lat, :lon, :h, 'phone', :status, :first_seen_ns, "
+            ":last_seen_ns, :support, :misses, :rev, :seen_by, :missed_by)",
+            [r for r in rows if r["object_id"].startswith("add:")])
+        self.c.executemany("INSERT INTO candidates VALUES (?, ?, ?, ?, ?, ?)", [
+            (c.observation.obs_id, c.observation.session_id, c.observation.cls,
+             c.observation.llh[0], c.observation.llh[1],
+             json.dumps(observation_payload(c.observation))) for c in candidates])
+        self.c.executemany("INSERT INTO map_changes (revision, object_id, kind) VALUES (?, ?, ?)",
+                           [(rev, o, k) for o, k in revision.changes()])
+
+
+def _row(o: MapObject, rev: int) -> dict[str, Any]:
+    d = object_fields(o)
+    d["seen_by"], d["missed_by"] = json.dumps(d["seen_by"]), json.dumps(d["missed_by"])
+    return {**d, "lat": o.llh[0], "lon": o.llh[1], "h": o.llh[2], "rev": rev}

@@ -1,0 +1,97 @@
+"""The repository contract, run against every backend (memory, SQLite, PostGIS)."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+
+from hdmap.mapping.types import MapObject, Observation, Params, SessionEvidence
+from hdmap.mapping.update import replay
+from hdmap.ports import Region
+from hdmap.store.open import MapRepository, open_store
+from tests.integration import scene
+
+
+def _state(objs: list[MapObject]) -> list[tuple[object, ...]]:
+    return sorted((o.object_id, o.cls, o.status, o.support, o.misses, round(o.llh[0], 9),
+                   round(o.llh[1], 9), tuple(sorted(o.seen_by)), tuple(sorted(o.missed_by)))
+                  for o in objs)
+
+
+def test_region_query_returns_exactly_the_objects_inside(store: MapRepository) -> None:
+    assert store.import_objects(scene.survey()) == 40
+    lo, hi = scene.llh(45, -20), scene.llh(125, 20)  # posts 5..12
+    got = {o.object_id for o in store.objects_in(Region(lo[0], lo[1], hi[0], hi[1]))}
+    assert got == {f"post-{i:02d}" for i in range(5, 13)}
+    assert store.count() == 40
+    assert {o.object_id for o in store.survey_objects_in(scene.region())} == {
+        o.object_id for o in scene.survey()}
+
+
+def test_apply_matches_the_pure_engine(store: MapRepository) -> None:
+    store.import_objects(scene.survey())
+    params = Params()
+    evs = scene.sessions()
+    for ev in evs:
+        assert store.apply(ev, scene.region(), params).applied
+    expect = replay(scene.survey(), evs, params)
+    assert _state(store.all_objects()) == _state(expect.objects)
+    final = {o.object_id: o for o in store.all_objects()}
+    assert all(final[r].status == "deleted" for r in scene.REMOVED)
+    added = [o for o in final.values() if o.object_id.startswith("add:")]
+    assert [o.cls for o in added] == ["cone"] and added[0].support == 5
+
+
+def test_a_session_applied_twice_counts_once(store: MapRepository) -> None:
+    store.import_objects(scene.survey())
+    ev = scene.sessions(1)[0]
+    first = store.apply(ev, scene.region(), Params())
+    before = _state(store.all_objects())
+    again = store.apply(ev, scene.region(), Params())
+    assert first.applied and not again.applied
+    assert _state(store.all_objects()) == before
+    assert all(o.support <= 1 for o in store.all_objects())
+
+
+def test_arrival_order_does_not_matter(store: MapRepository) -> None:
+    store.import_objects(scene.survey())
+    evs = scene.sessions()
+    shuffled = evs[:]
+    random.Random(3).shuffle(shuffled)
+    for ev in shuffled:
+        store.apply(ev, scene.region(), Params())
+    assert _state(store.all_objects()) == _state(replay(scene.survey(), evs, Params()).objects)
+
+
+def test_candidates_wait_for_support(store: MapRepository) -> None:
+    store.import_objects(scene.survey())
+    for ev in scene.sessions(2):
+        store.apply(ev, scene.region(), Params())
+    cands = store.candidates_in(scene.region())
+    assert [c.observation.cls for c in cands] == ["cone", "cone"]
+    assert not [o for o in store.all_objects() if o.object_id.startswith("add:")]
+
+
+def test_bad_evidence_changes_nothing(store_url: str) -> None:
+    if store_url == "memory":
+        pytest.skip("the memory store has no constraint to violate")
+    store = open_store(store_url)
+    store.import_objects(scene.survey())
+    ev = scene.sessions(1)[0]
+    dup = ev.observations[0]
+    bad = SessionEvidence(ev.session_id, ev.t_ns, (*ev.observations, dup), ev.visible_ids)
+    before = _state(store.all_objects())
+    with pytest.raises(Exception, match="(?i)unique|duplicate"):
+        store.apply(bad, scene.region(), Params())
+    assert _state(store.all_objects()) == before
+    assert store.apply(ev, scene.region(), Params()).applied  # the session was not recorded
+
+
+def test_observation_round_trip(store: MapRepository) -> None:
+    store.import_objects(scene.survey())
+    o = Observation("x:cone:0", "x", "dev", 5, "cone", scene.llh(1, 1), n_frames=3,
+                    mean_confidence=0.7, gnss_h_acc_m=4.2, view_en_m=(10.0, -2.5))
+    store.apply(SessionEvidence("x", 5, (o,), frozenset()), scene.region(), Params())
+    (c,) = store.candidates_in(scene.region())
+    assert c.observation == o
