@@ -14,7 +14,6 @@ from tests.integration import scene
 from tests.integration.conftest import empty_pg
 from tests.integration.test_store_contract import _state
 
-
 _BARRIER: object = None
 
 

@@ -82,7 +82,7 @@ def test_bad_evidence_changes_nothing(store_url: str) -> None:
     dup = ev.observations[0]
     bad = SessionEvidence(ev.session_id, ev.t_ns, (*ev.observations, dup), ev.visible_ids)
     before = _state(store.all_objects())
-    with pytest.raises(Exception, match="(?i)unique|duplicate"):
+    with pytest.raises(Exception, match=r"(?i)unique|duplicate"):
         store.apply(bad, scene.region(), Params())
     assert _state(store.all_objects()) == before
     assert store.apply(ev, scene.region(), Params()).applied  # the session was not recorded
