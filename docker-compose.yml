@@ -22,6 +22,13 @@ services:
       MINIO_ROOT_USER: hdmap
       MINIO_ROOT_PASSWORD: hdmap-secret
     ports: ["9000:9000", "9001:9001"]
+  migrate:  # creates or upgrades the map schema, then exits
+    build:
+      context: .
+      dockerfile: Dockerfile
+    command: hdmap db upgrade --map postgresql://postgres@db:5432/hdmap
+    depends_on:
+      db: {condition: service_healthy}
   worker:
     build:
       context: .
@@ -29,6 +36,9 @@ services:
     command: celery -A workers.app worker -Q bundles --loglevel=info
     environment:
       HDMAP_DATABASE_URL: postgresql+psycopg://postgres@db:5432/hdmap
+      HDMAP_MAP_URL: postgresql://postgres@db:5432/hdmap
+      HDMAP_S3_ACCESS_KEY: hdmap
+      HDMAP_S3_SECRET_KEY: hdmap-secret
       HDMAP_REDIS_URL: redis://redis:6379/0
       HDMAP_S3_ENDPOINT_URL: http://minio:9000
       AWS_ACCESS_KEY_ID: hdmap
@@ -37,3 +47,4 @@ services:
       db: {condition: service_healthy}
       redis: {condition: service_started}
       minio: {condition: service_started}
+      migrate: {condition: service_completed_successfully}

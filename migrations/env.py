@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import os
+import sys
+from pathlib import Path
 
 from alembic import context
 from geoalchemy2 import alembic_helpers
@@ -12,14 +14,8 @@ from sqlalchemy import Connection
 from hdmap.store.postgis import make_engine
 from hdmap.store.schema import metadata
 
-POSTGIS_TABLES = {"spatial_ref_sys", "topology", "layer"}
-
-
-def include_object(obj: object, name: str | None, type_: str, reflected: bool,
-                   compare_to: object) -> bool:
-    if type_ == "table" and name in POSTGIS_TABLES:
-        return False
-    return bool(alembic_helpers.include_object(obj, name, type_, reflected, compare_to))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from filters import include_object
 
 
 def configure(conn: Connection) -> None:

@@ -14,6 +14,7 @@ from rich.table import Table
 from hdmap.bundle.inspect import stream_stats
 from hdmap.bundle.open import ReadOptions, load_session
 from hdmap.bundle.validate import validate as validate_bundle
+from hdmap.cli_map import register as register_map
 from hdmap.cli_sim import register as register_sim
 from hdmap.config import load_settings
 from hdmap.errors import BundleError
@@ -137,6 +138,7 @@ def _fail(exc: BundleError, as_json: bool) -> Any:
 
 
 register_sim(app)
+register_map(app)
 
 
 def main() -> None:  # pragma: no cover - console entry

@@ -13,8 +13,14 @@ class Settings(BaseSettings):
 
     database_url: str = "postgresql+psycopg://postgres@127.0.0.1:5432/hdmap"
     redis_url: str = "redis://127.0.0.1:6379/0"
-    s3_endpoint_url: str | None = None
+    map_url: str = "postgresql://postgres@127.0.0.1:5432/hdmap"  # or a SQLite file path
+    s3_endpoint_url: str | None = None  # MinIO or any S3-compatible store; None = AWS
     s3_bucket: str = "hdmap-bundles"
+    s3_region: str = "us-east-1"
+    s3_access_key: str | None = None  # None: boto3's usual chain (AWS_* variables, ...)
+    s3_secret_key: str | None = None
+    s3_multipart_mb: int = Field(8, ge=5)
+    blob_dir: str | None = None  # a local directory instead of S3 (laptops, the demo)
     gnss_provider_preference: tuple[str, ...] = ("GPS", "FLP", "NLP")
     max_gnss_gap_s: float = Field(2.0, gt=0)
     max_bundle_bytes: int = Field(8 * 1024**3, gt=0)

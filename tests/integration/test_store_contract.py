@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import random
+from pathlib import Path
 
 import pytest
 
@@ -11,6 +12,7 @@ from hdmap.mapping.update import replay
 from hdmap.ports import Region
 from hdmap.store.open import MapRepository, open_store
 from tests.integration import scene
+from tests.integration.conftest import empty_pg
 
 
 def _state(objs: list[MapObject]) -> list[tuple[object, ...]]:
@@ -73,10 +75,15 @@ def test_candidates_wait_for_support(store: MapRepository) -> None:
     assert not [o for o in store.all_objects() if o.object_id.startswith("add:")]
 
 
-def test_bad_evidence_changes_nothing(store_url: str) -> None:
-    if store_url == "memory":
-        pytest.skip("the memory store has no constraint to violate")
-    store = open_store(store_url)
+@pytest.mark.parametrize("backend", ["sqlite", "postgis"])
+def test_bad_evidence_changes_nothing(backend: str, tmp_path: Path,
+                                      request: pytest.FixtureRequest) -> None:
+    """A database constraint fails half-way: the transaction leaves no trace."""
+    url = str(tmp_path / "m.sqlite")
+    if backend == "postgis":
+        url = request.getfixturevalue("pg_url")
+        empty_pg(url)
+    store = open_store(url)
     store.import_objects(scene.survey())
     ev = scene.sessions(1)[0]
     dup = ev.observations[0]

@@ -23,14 +23,15 @@ class MemoryMapStore:
 
     def import_objects(self, objects: Iterable[MapObject],
                        attributes: Iterable[dict[str, Any]] | None = None) -> int:
+        new = [survey_state(o) for o in objects]
         with self._lock:
-            n = 0
-            for o in objects:
-                if o.object_id in self._survey:
-                    raise ValueError(f"object {o.object_id} is already in the map")
-                self._survey[o.object_id] = self._objects[o.object_id] = survey_state(o)
-                n += 1
-            return n
+            ids = [o.object_id for o in new]
+            dup = (set(ids) & set(self._objects)) or (len(set(ids)) < len(ids))
+            if dup:
+                raise ValueError("duplicate object id: an object is already in the map")
+            for o in new:
+                self._survey[o.object_id] = self._objects[o.object_id] = o
+            return len(new)
 
     def count(self) -> int:
         with self._lock:

@@ -4,10 +4,13 @@ SQLite file path (``sqlite:///path`` or a plain path)."""
 from __future__ import annotations
 
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any, Protocol
 
+from hdmap.config import Settings
 from hdmap.mapping.types import MapObject
 from hdmap.ports import MapStore
+from hdmap.store.blobs import BlobStore, LocalBlobStore, S3BlobStore
 from hdmap.store.memory import MemoryMapStore
 from hdmap.store.migrate import is_postgres
 
@@ -19,6 +22,15 @@ class MapRepository(MapStore, Protocol):
                        attributes: Iterable[dict[str, Any]] | None = None) -> int: ...
 
     def count(self) -> int: ...
+
+
+def open_blobs(settings: Settings) -> BlobStore:
+    """Bundle storage from the settings: a local directory if ``blob_dir`` is set, else S3."""
+    if settings.blob_dir:
+        return LocalBlobStore(Path(settings.blob_dir))
+    return S3BlobStore(settings.s3_bucket, settings.s3_endpoint_url, settings.s3_region,
+                       settings.s3_access_key, settings.s3_secret_key,
+                       settings.s3_multipart_mb)
 
 
 def open_store(url: str) -> MapRepository:

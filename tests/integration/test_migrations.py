@@ -1,0 +1,45 @@
+"""Alembic: the migrations build exactly the models (autogenerate finds no difference), and
+downgrade / upgrade round-trip on a fresh PostGIS database."""
+
+from __future__ import annotations
+
+from alembic import command
+from alembic.autogenerate import compare_metadata
+from alembic.migration import MigrationContext
+from sqlalchemy import inspect
+
+from hdmap.store.migrate import alembic_config, current
+from hdmap.store.postgis import make_engine
+from hdmap.store.schema import metadata
+
+
+def _diff(url: str) -> list[object]:
+    import importlib.util
+
+    from hdmap.store.migrate import migrations_dir
+
+    spec = importlib.util.spec_from_file_location("hdmap_migrations_filters",
+                                                  migrations_dir() / "filters.py")
+    assert spec and spec.loader
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    with make_engine(url).connect() as conn:
+        ctx = MigrationContext.configure(conn, opts={"include_object": mod.include_object,
+                                                     "compare_type": True})
+        return list(compare_metadata(ctx, metadata))
+
+
+def test_models_and_migrations_agree(pg_url: str) -> None:
+    assert current(pg_url) == "0001"
+    assert _diff(pg_url) == []
+
+
+def test_downgrade_and_upgrade_again(pg_url: str) -> None:
+    cfg = alembic_config(pg_url)
+    command.downgrade(cfg, "base")
+    tables = set(inspect(make_engine(pg_url)).get_table_names())
+    assert "map_objects" not in tables
+    command.upgrade(cfg, "head")
+    assert {"map_objects", "jobs", "session_evidence", "api_keys"} <= set(
+        inspect(make_engine(pg_url)).get_table_names())
+    assert _diff(pg_url) == []
