@@ -4,6 +4,7 @@ decoding frames from image files or a video with OpenCV."""
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator
 from typing import Any
 
 import cv2
@@ -79,12 +80,21 @@ def decode_frame(frames: Frames, i: int) -> NDArray[np.uint8]:
 
 def video_frames(frames: Frames, which: list[int]) -> list[NDArray[np.uint8]]:
     """Decode the frames at table positions ``which`` (ascending) from the bundle's video."""
-    assert frames.fs is not None and frames.video is not None and frames.frame_index is not None
+    return list(iter_frames(frames, which))
+
+
+def iter_frames(frames: Frames, which: list[int]) -> Iterator[NDArray[np.uint8]]:
+    """The frames at table positions ``which`` (ascending), one at a time (images or video;
+    a video is decoded in one pass, never held whole)."""
+    if frames.video is None:
+        for i in which:
+            yield decode_frame(frames, i)
+        return
+    assert frames.fs is not None and frames.frame_index is not None
     cap = cv2.VideoCapture(str(frames.fs.local_path(frames.video)))
     if not cap.isOpened():
         raise BundleError(Problem("frames.video_unreadable", "video cannot be opened",
                                   file=frames.video, hint="encode the video as H.264 or MPEG-4"))
-    out: list[NDArray[np.uint8]] = []
     try:
         pos = 0
         for i in which:
@@ -103,10 +113,9 @@ def video_frames(frames: Frames, which: list[int]) -> list[NDArray[np.uint8]]:
                     "frames.video_frame_missing", f"video has no frame {target}",
                     file=frames.video, row=int(frames.line[i]),
                     hint="frames.csv must list only frames the video holds"))
-            out.append(np.asarray(img, dtype=np.uint8))
+            yield np.asarray(img, dtype=np.uint8)
     finally:
         cap.release()
-    return out
 
 
 def video_frame_count(frames: Frames) -> int:

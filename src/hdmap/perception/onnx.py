@@ -1,0 +1,90 @@
+"""The ONNX models as the pipeline's :class:`hdmap.ports.Perception`: decode the keyframes,
+detect, then range each box: learned depth at the box centre (median window or centre pixel),
+or ground-plane ranging for the classes that stand on the ground (selectable)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from hdmap.bundle.images import iter_frames
+from hdmap.bundle.model import Session
+from hdmap.geo.poses import FramePoses, frame_poses
+from hdmap.geo.projection import undistort_pixels
+from hdmap.perception.depth import DepthModel, depth_at_boxes
+from hdmap.perception.detector import Boxes, Detector
+from hdmap.perception.ground import ground_depth
+from hdmap.ports import Detections
+
+GROUND_CLASSES = frozenset({"traffic_light_pole", "hydrant", "cone", "post", "bus_stop_sign",
+                            "barrier", "dynamic_obstacle"})
+
+
+@dataclass(frozen=True, slots=True)
+class RangingOptions:
+    window: int = 5  # median window at the box centre (pixels); 1 = the paper's centre pixel
+    mode: str = "median"  # or "center"
+    ground_classes: frozenset[str] = field(default_factory=frozenset)  # ranged on the ground
+    default_height_m: float = 1.4  # camera height when the manifest gives none
+
+
+class OnnxPerception:
+    name = "onnx"
+
+    def __init__(self, detector: Detector, depth: DepthModel | None = None,
+                 ranging: RangingOptions | None = None, chunk: int = 32) -> None:
+        self.detector, self.depth, self.chunk = detector, depth, chunk
+        self.r = ranging or RangingOptions()
+        if depth is None and not self.r.ground_classes:
+            self.r = RangingOptions(self.r.window, self.r.mode, GROUND_CLASSES,
+                                    self.r.default_height_m)
+
+    def detect(self, session: Session, frames: NDArray[np.int64]) -> Detections:
+        if session.frames is None or session.intrinsics is None:
+            raise ValueError("the session has no frames or intrinsics")
+        idx = [int(f) for f in frames]
+        poses = frame_poses(session) if self.r.ground_classes else None
+        cam = session.manifest.get("camera")
+        height = float(cam.get("height_m", self.r.default_height_m)) if isinstance(
+            cam, dict) else self.r.default_height_m
+        parts: list[Detections] = []
+        it = iter_frames(session.frames, idx)
+        for start in range(0, len(idx), self.chunk):
+            chunk = idx[start:start + self.chunk]
+            images = [next(it) for _ in chunk]
+            for f, img, boxes in zip(chunk, images, self.detector(images), strict=True):
+                part = self._range(session, f, img, boxes, poses, height)
+                if part is not None:
+                    parts.append(part)
+        if not parts:
+            return Detections.empty()
+        return Detections(np.concatenate([p.frame for p in parts]),
+                          np.concatenate([p.cls for p in parts]),
+                          np.concatenate([p.confidence for p in parts]),
+                          np.concatenate([p.box_xyxy for p in parts]),
+                          np.concatenate([p.depth_m for p in parts]), {"perception": self.name})
+
+    def _range(self, session: Session, f: int, img: NDArray[np.uint8], boxes: Boxes,
+               poses: FramePoses | None, height: float) -> Detections | None:
+        keep = boxes.name != ""
+        xyxy, score, name = boxes.xyxy[keep], boxes.score[keep], boxes.name[keep]
+        if not len(name):
+            return None
+        depth = np.full(len(name), np.nan)
+        if self.depth is not None:
+            depth = depth_at_boxes(self.depth(img), xyxy, self.r.window, self.r.mode).astype(
+                np.float64)
+        on_ground = np.isin(name, list(self.r.ground_classes))
+        if on_ground.any() and poses is not None:
+            k = session.intrinsics
+            assert k is not None
+            und = np.asarray(xyxy, dtype=np.float64).copy()
+            und[:, [0, 3]] = undistort_pixels(und[:, [0, 3]], k.K, k.distortion_model,
+                                              k.distortion)
+            und[:, [2, 3]] = undistort_pixels(und[:, [2, 3]], k.K, k.distortion_model,
+                                              k.distortion)
+            depth[on_ground] = ground_depth(und[on_ground], k.K, poses.ned_from_camera[f], height)
+        return Detections(np.full(len(name), f, np.int64), name, score.astype(np.float64),
+                          xyxy.astype(np.float64), depth)
