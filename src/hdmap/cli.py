@@ -14,6 +14,7 @@ from rich.table import Table
 from hdmap.bundle.inspect import stream_stats
 from hdmap.bundle.open import ReadOptions, load_session
 from hdmap.bundle.validate import validate as validate_bundle
+from hdmap.cli_eval import register as register_eval
 from hdmap.cli_map import register as register_map
 from hdmap.cli_sim import register as register_sim
 from hdmap.config import load_settings
@@ -139,6 +140,7 @@ def _fail(exc: BundleError, as_json: bool) -> Any:
 
 register_sim(app)
 register_map(app)
+register_eval(app)
 
 
 def main() -> None:  # pragma: no cover - console entry

@@ -1,0 +1,73 @@
+"""YOLOv5-style training targets and loss for the anchor-free head of :class:`YoloS`:
+the GT's level is chosen by its size, the cell holding its centre and the two nearest
+neighbours are positives; GIoU box loss, objectness BCE towards the IoU, class BCE."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+from torch.nn import functional as F  # noqa: N812
+
+LEVEL_MAX = (48.0, 128.0, 1e9)  # a GT whose longer side is below this goes to that level
+BALANCE = (4.0, 1.0, 0.4)
+
+
+def giou(a: Tensor, b: Tensor) -> Tensor:
+    """GIoU of (n, 4) cx, cy, w, h boxes, pairwise along n."""
+    a1, a2 = a[:, :2] - a[:, 2:] / 2, a[:, :2] + a[:, 2:] / 2
+    b1, b2 = b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2
+    inter = (torch.min(a2, b2) - torch.max(a1, b1)).clamp(0).prod(1)
+    union = a[:, 2:].prod(1) + b[:, 2:].prod(1) - inter + 1e-9
+    iou = inter / union
+    hull = (torch.max(a2, b2) - torch.min(a1, b1)).clamp(0).prod(1) + 1e-9
+    return iou - (hull - union) / hull
+
+
+def loss(outs: list[Tensor], targets: list[Tensor], nc: int,
+         strides: tuple[int, ...] = (8, 16, 32)) -> tuple[Tensor, dict[str, float]]:
+    """``targets``: per image (n, 5) [class, cx, cy, w, h] in input pixels."""
+    dev = outs[0].device
+    lbox, lobj, lcls = (torch.zeros((), device=dev) for _ in range(3))
+    bsz = outs[0].shape[0]
+    for lvl, (o, s) in enumerate(zip(outs, strides, strict=True)):
+        b, _, h, w = o.shape
+        p = o.permute(0, 2, 3, 1)  # (B, H, W, 5 + nc)
+        tobj = torch.zeros((b, h, w), device=dev)
+        bi, gi, gj, tb, tc = [], [], [], [], []
+        lo = LEVEL_MAX[lvl - 1] if lvl else 0.0
+        for k, t in enumerate(targets):
+            if not len(t):
+                continue
+            size = t[:, 3:5].max(1).values
+            t = t[(size >= lo) & (size < LEVEL_MAX[lvl])]
+            if not len(t):
+                continue
+            g = t[:, 1:3] / s
+            cells = [g.floor()]
+            frac = g - g.floor()
+            cells.append(g.floor() + torch.stack([torch.where(frac[:, 0] < 0.5, -1.0, 1.0),
+                                                  torch.zeros(len(g), device=dev)], 1))
+            cells.append(g.floor() + torch.stack([torch.zeros(len(g), device=dev),
+                                                  torch.where(frac[:, 1] < 0.5, -1.0, 1.0)], 1))
+            for c in cells:
+                ok = (c[:, 0] >= 0) & (c[:, 0] < w) & (c[:, 1] >= 0) & (c[:, 1] < h)
+                bi.append(torch.full((int(ok.sum()),), k, device=dev, dtype=torch.long))
+                gi.append(c[ok, 0].long())
+                gj.append(c[ok, 1].long())
+                tb.append(t[ok, 1:5])
+                tc.append(t[ok, 0].long())
+        if bi:
+            bb, ii, jj = torch.cat(bi), torch.cat(gi), torch.cat(gj)
+            tbox, tcls = torch.cat(tb), torch.cat(tc)
+            ps = p[bb, jj, ii]
+            xy = (ps[:, :2].sigmoid() * 2 - 0.5 + torch.stack([ii, jj], 1)) * s
+            wh = torch.exp(ps[:, 2:4].clamp(-6, 6)) * s
+            g_ = giou(torch.cat([xy, wh], 1), tbox)
+            lbox = lbox + (1 - g_).mean()
+            tobj[bb, jj, ii] = g_.detach().clamp(0).to(tobj.dtype)
+            onehot = F.one_hot(tcls, nc).float()
+            lcls = lcls + F.binary_cross_entropy_with_logits(ps[:, 5:], onehot)
+        lobj = lobj + BALANCE[lvl] * F.binary_cross_entropy_with_logits(p[..., 4], tobj)
+    total = (0.05 * lbox + 1.0 * lobj + 0.5 * lcls) * bsz
+    return total, {"box": float(lbox.detach()), "obj": float(lobj.detach()),
+                   "cls": float(lcls.detach())}

@@ -1,0 +1,69 @@
+"""``hdmap eval models``."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+console = Console()
+eval_app = typer.Typer(help="Evaluate models.", no_args_is_help=True)
+
+
+def models_dir() -> Path:
+    env = os.environ.get("HDMAP_MODELS_DIR")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "models"
+
+
+@eval_app.command("models")
+def eval_models(
+        models: Annotated[Path | None, typer.Option(help="directory of model folders")] = None,
+        data: Annotated[Path | None, typer.Option(
+            help="a held-out split written by hdmap sim (rendered); default: simulate one")] =
+        None,
+        threads: Annotated[int, typer.Option(help="onnxruntime threads")] = 2,
+        as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
+) -> None:
+    """Detector AP, depth AbsRel/RMSE, ground-plane ranging and latency on held-out
+    simulator frames, beside the paper's figures."""
+    from hdmap.perception.evaluate import PAPER, evaluate
+
+    mdir = models or models_dir()
+    if data is None:
+        from hdmap.sim.session import SimOptions
+        from hdmap.sim.world import WorldSpec
+        from hdmap.sim.write import simulate
+
+        with tempfile.TemporaryDirectory(prefix="hdmap-eval-") as tmp:
+            # a world and drives the reference models never saw (they train on seed 11)
+            simulate(Path(tmp), SimOptions(sessions=2, seed=97, fps=10.0, duration_s=30.0,
+                                           train_every=3), WorldSpec(seed=97))
+            out = evaluate(mdir, Path(tmp), threads)
+    else:
+        out = evaluate(mdir, data, threads)
+    if as_json:
+        typer.echo(json.dumps(out))
+        return
+    t = Table(title=f"models in {mdir} on {out['frames']} held-out simulator frames")
+    for c in ("figure", "ours", f"paper ({PAPER['hardware']})"):
+        t.add_column(c)
+    det, dep, rng = out.get("detector", {}), out.get("depth", {}), out.get("ranging", {})
+    t.add_row("detector AP@[.5:.95]", str(det.get("ap_50_95")), str(PAPER["detector_ap"]))
+    t.add_row("detector AP@0.5", str(det.get("ap_50")), "-")
+    t.add_row("detector ms/frame", str(det.get("latency_ms_median")), str(PAPER["detector_ms"]))
+    t.add_row("depth AbsRel", str(dep.get("absrel")), str(PAPER["depth_absrel"]))
+    t.add_row("depth RMSE m", str(dep.get("rmse_m")), "-")
+    t.add_row("depth ms/frame", str(dep.get("latency_ms_median")), str(PAPER["depth_ms"]))
+    t.add_row("ranging AbsRel: learned", str(rng.get("learned_absrel_median")), "-")
+    t.add_row("ranging AbsRel: ground plane", str(rng.get("ground_plane_absrel_median")), "-")
+    console.print(t)
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(eval_app, name="eval")
