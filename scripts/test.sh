@@ -2,7 +2,7 @@
 # Quick start (b): set up everything the tests need, then run them. Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
-bash scripts/setup-env.sh dev,api,worker
+bash scripts/setup-env.sh dev,api,worker,train
 bash scripts/test-services.sh
 set +e
 .venv/bin/python -m pytest "$@"

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import tempfile
 from pathlib import Path
 from typing import Annotated
@@ -14,11 +13,6 @@ from rich.table import Table
 
 console = Console()
 eval_app = typer.Typer(help="Evaluate models.", no_args_is_help=True)
-
-
-def models_dir() -> Path:
-    env = os.environ.get("HDMAP_MODELS_DIR")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "models"
 
 
 @eval_app.command("models")
@@ -33,6 +27,7 @@ def eval_models(
     """Detector AP, depth AbsRel/RMSE, ground-plane ranging and latency on held-out
     simulator frames, beside the paper's figures."""
     from hdmap.perception.evaluate import PAPER, evaluate
+    from hdmap.perception.onnx import models_dir
 
     mdir = models or models_dir()
     if data is None:

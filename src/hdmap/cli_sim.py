@@ -64,17 +64,23 @@ def sim(out: Annotated[Path, typer.Option("--out", help="output directory (creat
 
 def process(sim_dir: Annotated[Path, typer.Argument(help="a directory written by hdmap sim")],
             as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
+            perception: Annotated[str, typer.Option(
+                help="oracle (from the truth) or onnx (the models; needs rendered frames)")] =
+            "oracle",
+            models: Annotated[Path | None, typer.Option(help="model folders for onnx")] = None,
             ) -> None:
-    """Run the pipeline over a simulation's bundles with oracle perception, in recording
-    order, against its HD map (truth/hdmap_before.geojson) held in memory; print the diff."""
+    """Run the pipeline over a simulation's bundles, in recording order, against its HD map
+    (truth/hdmap_before.geojson) held in memory; print the diff and its score."""
     from hdmap.bench.accuracy import score
+    from hdmap.perception.onnx import load_models
     from hdmap.pipeline import process_bundle
     from hdmap.sim.oracle import OraclePerception
     from hdmap.sim.truth import load_cameras, load_world, map_objects
     from hdmap.store.memory import MemoryMapStore
 
     world = load_world(sim_dir)
-    oracle = OraclePerception(world, load_cameras(sim_dir))
+    port = OraclePerception(world, load_cameras(sim_dir)) if perception == "oracle" else \
+        load_models(models)
     store = MemoryMapStore(map_objects(sim_dir / "truth" / "hdmap_before.geojson"))
     bundles = sorted((sim_dir / "bundles").iterdir(),
                      key=lambda p: (json.loads((p / "manifest.json").read_text())[
@@ -83,7 +89,7 @@ def process(sim_dir: Annotated[Path, typer.Argument(help="a directory written by
     with _progress() as bar:
         task = bar.add_task("sessions", total=len(bundles))
         for b in bundles:
-            results.append(process_bundle(b, oracle, store))
+            results.append(process_bundle(b, port, store))
             bar.advance(task)
     summary = {"sessions": [{"session_id": r.session_id, "applied": r.applied, "adds": r.adds,
                              "deletes": r.deletes, "keeps": len(r.keeps), **r.counts,

@@ -4,7 +4,9 @@ or ground-plane ranging for the classes that stand on the ground (selectable).""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,6 +18,7 @@ from hdmap.geo.projection import undistort_pixels
 from hdmap.perception.depth import DepthModel, depth_at_boxes
 from hdmap.perception.detector import Boxes, Detector
 from hdmap.perception.ground import ground_depth
+from hdmap.perception.manifest import load_manifest
 from hdmap.ports import Detections
 
 GROUND_CLASSES = frozenset({"traffic_light_pole", "hydrant", "cone", "post", "bus_stop_sign",
@@ -88,3 +91,18 @@ class OnnxPerception:
             depth[on_ground] = ground_depth(und[on_ground], k.K, poses.ned_from_camera[f], height)
         return Detections(np.full(len(name), f, np.int64), name, score.astype(np.float64),
                           xyxy.astype(np.float64), depth)
+
+
+def models_dir() -> Path:
+    """The reference models: ``HDMAP_MODELS_DIR`` or the repository's ``models/``."""
+    env = os.environ.get("HDMAP_MODELS_DIR")
+    return Path(env) if env else Path(__file__).resolve().parents[3] / "models"
+
+
+def load_models(mdir: Path | None = None, threads: int = 2) -> OnnxPerception:
+    """``OnnxPerception`` from ``mdir/hdmap-det-s`` and (when present) ``hdmap-depth-s``."""
+    d = mdir or models_dir()
+    depth = d / "hdmap-depth-s" / "manifest.json"
+    return OnnxPerception(Detector(load_manifest(d / "hdmap-det-s" / "manifest.json"),
+                                   threads=threads),
+                          DepthModel(load_manifest(depth), threads) if depth.exists() else None)
