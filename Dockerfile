@@ -6,3 +6,7 @@ COPY pyproject.toml README.md ./
 COPY src ./src
 COPY workers ./workers
 RUN pip install --no-cache-dir ".[worker]"
+# not inside the installed package: point hdmap at them
+COPY migrations ./migrations
+COPY models ./models
+ENV HDMAP_MIGRATIONS_DIR=/app/migrations HDMAP_MODELS_DIR=/app/models
