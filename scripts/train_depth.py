@@ -8,7 +8,6 @@ CPU, seeded. ``--steps`` stops early (the tests' smoke run).
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -17,7 +16,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from training.data import load_depth, samples
+from training.common import batches, optimiser, start
+from training.data import load_depth
 from training.nets import CrfDepth
 
 
@@ -28,57 +28,33 @@ def silog(pred: torch.Tensor, gt: torch.Tensor, lam: float = 0.85) -> torch.Tens
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--data", type=Path, nargs="+", required=True)
-    ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--epochs", type=int, default=10)
-    ap.add_argument("--steps", type=int, default=0)
-    ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--size", default="320x192")
-    ap.add_argument("--lr", type=float, default=1e-3)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
-    a = ap.parse_args()
-    torch.manual_seed(a.seed)
-    torch.set_num_threads(a.threads)
-    rng = np.random.default_rng(a.seed)
-    w, h = (int(v) for v in a.size.split("x"))
-    items = [s for d in a.data for s in samples(d / "train")]
-    print(f"{len(items)} training images at {w}x{h}", flush=True)
-    pairs = [load_depth(s, w, h) for s in items]
+    run = start(__doc__, epochs=10, batch=8, size="320x192", lr=1e-3)
+    pairs = [load_depth(s, run.width, run.height) for s in run.items]
     imgs = np.stack([(x * 255).astype(np.uint8) for x, _ in pairs])
     depths = np.stack([d for _, d in pairs])
     model = CrfDepth()
-    total = a.steps or a.epochs * max(1, len(items) // a.batch)
-    opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=total,
-                                                pct_start=0.1)
+    opt, sched = optimiser(model, run, weight_decay=1e-4)
     model.train()
-    t0, step = time.time(), 0
-    while step < total:
-        order = rng.permutation(len(items))
-        for start in range(0, len(order) - a.batch + 1, a.batch):
-            idx = order[start:start + a.batch]
-            x = torch.from_numpy(imgs[idx].astype(np.float32) / 255.0)
-            d = torch.from_numpy(depths[idx])
-            if rng.random() < 0.5:
-                x, d = x.flip(-1), d.flip(-1)
-            x = (x * float(rng.uniform(0.7, 1.3))).clamp(0, 1)
-            lt = silog(model(x)[:, 0], d)
-            opt.zero_grad()
-            lt.backward()
-            opt.step()
-            sched.step()
-            step += 1
-            if step % 20 == 0 or step == total:
-                print(f"step {step}/{total} silog {float(lt.detach()):.3f} "
-                      f"{time.time() - t0:.0f}s", flush=True)
-            if step >= total:
-                break
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"state_dict": model.state_dict(), "size": (w, h), "seed": a.seed,
-                "steps": total, "max_depth": model.max_depth}, a.out)
-    print(f"saved {a.out}")
+    t0 = time.time()
+    for step, idx in batches(run):
+        x = torch.from_numpy(imgs[idx].astype(np.float32) / 255.0)
+        d = torch.from_numpy(depths[idx])
+        if run.rng.random() < 0.5:
+            x, d = x.flip(-1), d.flip(-1)
+        x = (x * float(run.rng.uniform(0.7, 1.3))).clamp(0, 1)
+        lt = silog(model(x)[:, 0], d)
+        opt.zero_grad()
+        lt.backward()
+        opt.step()
+        sched.step()
+        if step % 20 == 0 or step == run.total:
+            print(f"step {step}/{run.total} silog {float(lt.detach()):.3f} "
+                  f"{time.time() - t0:.0f}s", flush=True)
+    run.args.out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"state_dict": model.state_dict(), "size": (run.width, run.height),
+                "seed": run.args.seed, "steps": run.total, "max_depth": model.max_depth},
+               run.args.out)
+    print(f"saved {run.args.out}")
 
 
 if __name__ == "__main__":

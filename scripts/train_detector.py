@@ -8,7 +8,6 @@ seed and thread count give the same weights. ``--steps`` stops early (the tests'
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -18,69 +17,45 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from hdmap.mapping.types import CLASSES
-from training.data import load_detection, samples
+from training.common import batches, optimiser, start
+from training.data import load_detection
 from training.detloss import loss
 from training.nets import YoloS
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--data", type=Path, nargs="+", required=True)
-    ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--epochs", type=int, default=12)
-    ap.add_argument("--steps", type=int, default=0)
-    ap.add_argument("--batch", type=int, default=16)
-    ap.add_argument("--size", default="512x288")
-    ap.add_argument("--lr", type=float, default=2e-3)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--threads", type=int, default=2)
-    a = ap.parse_args()
-    torch.manual_seed(a.seed)
-    torch.set_num_threads(a.threads)
-    rng = np.random.default_rng(a.seed)
-    w, h = (int(v) for v in a.size.split("x"))
-    items = [s for d in a.data for s in samples(d / "train")]
-    print(f"{len(items)} training images at {w}x{h}", flush=True)
-    data = [load_detection(s, w, h) for s in items]
+    run = start(__doc__, epochs=12, batch=16, size="512x288", lr=2e-3)
+    w = run.width
+    data = [load_detection(s, run.width, run.height) for s in run.items]
     imgs = np.stack([(x * 255).astype(np.uint8) for x, _ in data])
     labels = [t for _, t in data]
     model = YoloS(len(CLASSES))
-    steps_per_epoch = max(1, len(items) // a.batch)
-    total = a.steps or a.epochs * steps_per_epoch
-    opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=5e-4)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=total,
-                                                pct_start=0.1)
+    opt, sched = optimiser(model, run, weight_decay=5e-4)
     model.train()
-    t0, step = time.time(), 0
-    while step < total:
-        order = rng.permutation(len(items))
-        for start in range(0, len(order) - a.batch + 1, a.batch):
-            idx = order[start:start + a.batch]
-            x = torch.from_numpy(imgs[idx].astype(np.float32) / 255.0)
-            tg = [torch.from_numpy(labels[i].copy()) for i in idx]
-            flip = rng.random(len(idx)) < 0.5
-            for k in np.flatnonzero(flip):
-                x[k] = x[k].flip(-1)
-                if len(tg[k]):
-                    tg[k][:, 1] = w - tg[k][:, 1]
-            x = x * float(rng.uniform(0.7, 1.3))  # brightness
-            lt, parts = loss(model(x.clamp(0, 1)), tg, len(CLASSES))  # type: ignore[arg-type]
-            opt.zero_grad()
-            lt.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-            opt.step()
-            sched.step()
-            step += 1
-            if step % 20 == 0 or step == total:
-                print(f"step {step}/{total} loss {float(lt):.3f} box {parts['box']:.3f} "
-                      f"obj {parts['obj']:.4f} cls {parts['cls']:.4f} "
-                      f"{time.time() - t0:.0f}s", flush=True)
-            if step >= total:
-                break
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"state_dict": model.state_dict(), "size": (w, h), "classes": list(CLASSES),
-                "seed": a.seed, "steps": total}, a.out)
-    print(f"saved {a.out}")
+    t0 = time.time()
+    for step, idx in batches(run):
+        x = torch.from_numpy(imgs[idx].astype(np.float32) / 255.0)
+        tg = [torch.from_numpy(labels[i].copy()) for i in idx]
+        for k in np.flatnonzero(run.rng.random(len(idx)) < 0.5):  # horizontal flips
+            x[k] = x[k].flip(-1)
+            if len(tg[k]):
+                tg[k][:, 1] = w - tg[k][:, 1]
+        x = x * float(run.rng.uniform(0.7, 1.3))  # brightness
+        lt, parts = loss(model(x.clamp(0, 1)), tg, len(CLASSES))  # type: ignore[arg-type]
+        opt.zero_grad()
+        lt.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        opt.step()
+        sched.step()
+        if step % 20 == 0 or step == run.total:
+            print(f"step {step}/{run.total} loss {float(lt):.3f} box {parts['box']:.3f} "
+                  f"obj {parts['obj']:.4f} cls {parts['cls']:.4f} {time.time() - t0:.0f}s",
+                  flush=True)
+    run.args.out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"state_dict": model.state_dict(), "size": (run.width, run.height),
+                "classes": list(CLASSES), "seed": run.args.seed, "steps": run.total},
+               run.args.out)
+    print(f"saved {run.args.out}")
 
 
 if __name__ == "__main__":

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+from tests.integration.celery_worker import celery_worker
 
 REDIS_URL = "redis://127.0.0.1:6379/14"
 REPO = Path(__file__).resolve().parents[2]
@@ -17,19 +16,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 @pytest.fixture(scope="module")
 def worker() -> Iterator[None]:
-    env = {**os.environ, "HDMAP_REDIS_URL": REDIS_URL}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "celery", "-A", "workers.app", "worker", "-Q", "bundles",
-         "--concurrency", "1", "--pool", "solo", "--loglevel", "warning"],
-        cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
+    with celery_worker({"HDMAP_REDIS_URL": REDIS_URL}):
         yield
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
 
 
 @pytest.mark.integration

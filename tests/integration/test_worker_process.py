@@ -6,8 +6,6 @@ from __future__ import annotations
 import os
 import shutil
 import sqlite3
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,9 +19,9 @@ from hdmap.sim.world import WorldSpec
 from hdmap.sim.write import simulate
 from hdmap.store.blobs import LocalBlobStore
 from hdmap.store.sqlite import SqliteMapStore
+from tests.integration.celery_worker import REPO, celery_worker
 
 REDIS_URL = "redis://127.0.0.1:6379/13"
-REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -36,20 +34,10 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     LocalBlobStore(root / "blobs").put_file(f"sessions/{sid}.zip", Path(archive))
     store = SqliteMapStore(root / "map.sqlite")
     store.import_objects(map_objects(root / "sim" / "truth" / "hdmap_before.geojson"))
-    env = {**os.environ, "HDMAP_REDIS_URL": REDIS_URL, "HDMAP_BLOB_DIR": str(root / "blobs"),
+    env = {"HDMAP_REDIS_URL": REDIS_URL, "HDMAP_BLOB_DIR": str(root / "blobs"),
            "HDMAP_MAP_URL": str(root / "map.sqlite"), "HDMAP_MODELS_DIR": str(REPO / "models")}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "celery", "-A", "workers.app", "worker", "-Q", "bundles",
-         "--concurrency", "1", "--pool", "solo", "--loglevel", "warning"],
-        cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
+    with celery_worker(env):
         yield {"key": f"sessions/{sid}.zip", "sid": sid, "db": root / "map.sqlite"}
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
 
 
 def _run(task: str, *args: str) -> dict[str, Any]:
