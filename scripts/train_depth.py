@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from training.common import batches, optimiser, start
+from training.common import batches, initialise, optimiser, start
 from training.data import load_depth
 from training.nets import CrfDepth
 
@@ -33,6 +33,7 @@ def main() -> None:
     imgs = np.stack([(x * 255).astype(np.uint8) for x, _ in pairs])
     depths = np.stack([d for _, d in pairs])
     model = CrfDepth()
+    initialise(model, run)
     opt, sched = optimiser(model, run, weight_decay=1e-4)
     model.train()
     t0 = time.time()

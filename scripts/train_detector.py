@@ -17,7 +17,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from hdmap.mapping.types import CLASSES
-from training.common import batches, optimiser, start
+from training.common import batches, initialise, optimiser, start
 from training.data import load_detection
 from training.detloss import loss
 from training.nets import YoloS
@@ -30,6 +30,7 @@ def main() -> None:
     imgs = np.stack([(x * 255).astype(np.uint8) for x, _ in data])
     labels = [t for _, t in data]
     model = YoloS(len(CLASSES))
+    initialise(model, run)
     opt, sched = optimiser(model, run, weight_decay=5e-4)
     model.train()
     t0 = time.time()

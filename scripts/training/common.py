@@ -35,6 +35,7 @@ def start(doc: str | None, epochs: int, batch: int, size: str, lr: float) -> Run
     ap.add_argument("--lr", type=float, default=lr)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--init", type=Path, help="start from this checkpoint (fine-tuning)")
     a = ap.parse_args()
     torch.manual_seed(a.seed)
     torch.set_num_threads(a.threads)
@@ -43,6 +44,13 @@ def start(doc: str | None, epochs: int, batch: int, size: str, lr: float) -> Run
     print(f"{len(items)} training images at {w}x{h}", flush=True)
     total = a.steps or a.epochs * max(1, len(items) // a.batch)
     return Run(a, np.random.default_rng(a.seed), w, h, items, total)
+
+
+def initialise(model: torch.nn.Module, run: Run) -> None:
+    """Load ``--init`` weights when given."""
+    if run.args.init is not None:
+        model.load_state_dict(torch.load(run.args.init, map_location="cpu")["state_dict"])
+        print(f"starting from {run.args.init}", flush=True)
 
 
 def optimiser(model: torch.nn.Module, run: Run, weight_decay: float,

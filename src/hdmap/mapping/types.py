@@ -28,8 +28,8 @@ DEFAULT_EPS_M: dict[str, float] = {c: 1.5 for c in CLASSES} | {
 # Distance up to which a phone detector at 640 px finds each class (its box stays at least 2
 # px on its short side and 10 px on its long side): flat markings and manholes go first.
 DEFAULT_RANGE_M: dict[str, float] = {c: 40.0 for c in CLASSES} | {
-    "post": 25.0, "manhole": 12.0, "pavement_marking_white_solid": 10.0, "hydrant": 30.0,
-    "cone": 30.0, "traffic_light_pole": 50.0, "traffic_light": 60.0, "pedestrian_bridge": 80.0,
+    "post": 30.0, "manhole": 12.0, "pavement_marking_white_solid": 10.0, "hydrant": 35.0,
+    "cone": 35.0, "traffic_light_pole": 50.0, "traffic_light": 60.0, "pedestrian_bridge": 80.0,
     "landmark": 60.0, "barrier": 50.0, "bus_stop_sign": 60.0}
 
 

@@ -5,7 +5,7 @@ or ground-plane ranging for the classes that stand on the ground (selectable).""
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,14 +22,17 @@ from hdmap.perception.manifest import load_manifest
 from hdmap.ports import Detections
 
 GROUND_CLASSES = frozenset({"traffic_light_pole", "hydrant", "cone", "post", "bus_stop_sign",
-                            "barrier", "dynamic_obstacle"})
+                            "barrier", "dynamic_obstacle", "manhole",
+                            "pavement_marking_white_solid", "landmark"})
 
 
 @dataclass(frozen=True, slots=True)
 class RangingOptions:
     window: int = 5  # median window at the box centre (pixels); 1 = the paper's centre pixel
     mode: str = "median"  # or "center"
-    ground_classes: frozenset[str] = field(default_factory=frozenset)  # ranged on the ground
+    # ranged where the box meets the ground (hdmap eval models: 2.5 % median error there
+    # against 40 % for the small depth model at thin objects); the rest by learned depth
+    ground_classes: frozenset[str] = GROUND_CLASSES
     default_height_m: float = 1.4  # camera height when the manifest gives none
 
 
@@ -40,9 +43,6 @@ class OnnxPerception:
                  ranging: RangingOptions | None = None, chunk: int = 32) -> None:
         self.detector, self.depth, self.chunk = detector, depth, chunk
         self.r = ranging or RangingOptions()
-        if depth is None and not self.r.ground_classes:
-            self.r = RangingOptions(self.r.window, self.r.mode, GROUND_CLASSES,
-                                    self.r.default_height_m)
 
     def detect(self, session: Session, frames: NDArray[np.int64]) -> Detections:
         if session.frames is None or session.intrinsics is None:
