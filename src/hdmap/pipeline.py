@@ -153,9 +153,7 @@ def corrected_poses(poses: FramePoses, keys: NDArray[np.int64], al: Alignment) -
         return poses
     pos = poses.position_llh.copy()
     R = poses.ned_from_camera.copy()
-    shift = np.column_stack([al.bias_en_m, al.up_m])
-    for j, f in enumerate(keys):
-        pos[f] = geodetic_from_enu(shift[j], pos[f])
+    pos[keys] = geodetic_from_enu(np.column_stack([al.bias_en_m, al.up_m]), pos[keys])
     R[keys] = rot_z(-al.heading_rad) @ R[keys]  # counter-clockwise from above = -about down
     return replace(poses, position_llh=pos, ned_from_camera=R)
 

@@ -102,3 +102,21 @@ def test_observation_round_trip(store: MapRepository) -> None:
     store.apply(SessionEvidence("x", 5, (o,), frozenset()), scene.region(), Params())
     (c,) = store.candidates_in(scene.region())
     assert c.observation == o
+
+
+def test_postgis_radius_and_polygon_queries(pg_url: str) -> None:
+    """Known answers: posts sit every 10 m east at +-8 m north of the scene's origin."""
+    empty_pg(pg_url)
+    from hdmap.store.postgis import PostgisMapStore
+
+    store = PostgisMapStore(pg_url)
+    store.import_objects(scene.survey())
+    lat, lon, _ = scene.llh(100, 0)  # between post-10 (-8 m) and post-11 (110 m, +8 m)
+    near = {o.object_id for o in store.objects_near(lat, lon, 13.0)}
+    # distances: post-09 (90, 8) 12.8 m, post-10 (100, -8) 8 m, post-11 (110, 8) 12.8 m
+    assert near == {"post-09", "post-10", "post-11"}
+    assert {o.object_id for o in store.objects_near(lat, lon, 9.0)} == {"post-10"}
+    corners = [scene.llh(e, n) for e, n in ((45, -20), (125, -20), (125, 0), (45, 0))]
+    ring = ", ".join(f"{c[1]!r} {c[0]!r}" for c in [*corners, corners[0]])
+    inside = {o.object_id for o in store.objects_in_polygon(f"POLYGON(({ring}))")}
+    assert inside == {f"post-{i:02d}" for i in (6, 8, 10, 12)}  # even posts lie south

@@ -77,6 +77,14 @@ class Observation:
     view_en_m: tuple[float, float] | None = None
 
 
+ADDED_PREFIX = "add:"  # ids of objects the engine added from phone evidence
+
+
+def phone_made(object_id: str) -> bool:
+    """True for an object the engine added (not from the surveyed map)."""
+    return object_id.startswith(ADDED_PREFIX)
+
+
 @dataclass(frozen=True, slots=True)
 class MapObject:
     """An HD-map object and its bookkeeping. ``seen_by``/``missed_by`` make updates idempotent."""

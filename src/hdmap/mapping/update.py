@@ -11,7 +11,15 @@ from sklearn.cluster import DBSCAN
 
 from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
 from hdmap.mapping.match import MapIndex, match
-from hdmap.mapping.types import Candidate, MapDiff, MapObject, Observation, Params, SessionEvidence
+from hdmap.mapping.types import (
+    ADDED_PREFIX,
+    Candidate,
+    MapDiff,
+    MapObject,
+    Observation,
+    Params,
+    SessionEvidence,
+)
 from hdmap.mapping.visible import visible_ids
 
 
@@ -126,7 +134,7 @@ def promote(candidates: Sequence[Candidate], params: Params,
             lat, lon, h = geodetic_from_enu(mean, origin)
             times = [c.observation.t_ns for c in members]
             adds.append(MapObject(
-                object_id="add:" + members[0].observation.obs_id, cls=cls,
+                object_id=ADDED_PREFIX + members[0].observation.obs_id, cls=cls,
                 llh=(float(lat), float(lon), float(h)), first_seen_ns=min(times),
                 last_seen_ns=max(times), support=len(sessions), seen_by=frozenset(sessions)))
     return adds, keep

@@ -15,8 +15,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from hdmap.mapping.types import CLASSES
-
 F64 = NDArray[np.float64]
 
 ORIGIN_LLH = (51.0450, -114.0745, 1030.0)  # 6th Ave SW & 4th St SW, road surface
@@ -269,6 +267,3 @@ def _ground(xs: F64, ys: F64) -> list[Box]:
         out.append(Box((float(x), (y0 + y1) / 2, -0.001), (ROAD_HALF_M, (y1 - y0) / 2, 0.0), road))
     return out
 
-
-def class_index(cls: str) -> int:
-    return CLASSES.index(cls)

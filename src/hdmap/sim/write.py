@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -221,8 +220,3 @@ def geojson(world: World, items: list[Landmark]) -> dict[str, Any]:
              for lm, p in zip(items, llh, strict=True)]
     return {"type": "FeatureCollection", "features": feats}
 
-
-def load_truth(out: Path) -> dict[str, Any]:
-    t = out / "truth"
-    return {"changes": json.loads((t / "changes.json").read_text()),
-            "world": json.loads((t / "world.json").read_text())}

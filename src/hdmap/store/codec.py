@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 from dataclasses import asdict
 from typing import Any
 
@@ -56,12 +57,14 @@ def decode_views(b: bytes | None) -> ViewTrack | None:
                      float(z["max_range_m"]))
 
 
-def object_fields(o: MapObject) -> dict[str, Any]:
-    """Columns of a map object row (without the geometry)."""
+def object_row(o: MapObject, revision: int) -> dict[str, Any]:
+    """Bind parameters of a map object row: columns, session lists as JSON text, lat / lon /
+    h, and the revision (``rev``)."""
     return {"object_id": o.object_id, "cls": o.cls, "status": o.status,
             "first_seen_ns": o.first_seen_ns, "last_seen_ns": o.last_seen_ns,
-            "support": o.support, "misses": o.misses, "seen_by": sorted(o.seen_by),
-            "missed_by": sorted(o.missed_by)}
+            "support": o.support, "misses": o.misses, "seen_by": json.dumps(sorted(o.seen_by)),
+            "missed_by": json.dumps(sorted(o.missed_by)), "lat": o.llh[0], "lon": o.llh[1],
+            "h": o.llh[2], "rev": revision}
 
 
 def object_from(r: dict[str, Any], llh: tuple[float, float, float]) -> MapObject:

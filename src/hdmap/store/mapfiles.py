@@ -17,7 +17,7 @@ import pyogrio
 import shapely
 from pyproj import CRS, Transformer
 
-from hdmap.mapping.types import CLASSES, MapObject
+from hdmap.mapping.types import CLASSES, MapObject, phone_made
 
 Progress = Callable[[int, int], None]
 CHUNK = 20_000
@@ -181,7 +181,7 @@ def write_objects(objects: list[MapObject], out: Path, fmt: str) -> int:
             np.array([o.status for o in objects], dtype=object),
             np.array([o.support for o in objects], dtype=np.int64),
             np.array([o.misses for o in objects], dtype=np.int64),
-            np.array(["phone" if o.object_id.startswith("add:") else "survey"
+            np.array(["phone" if phone_made(o.object_id) else "survey"
                       for o in objects], dtype=object)]
     pyogrio.raw.write(out, geoms, data, fields, driver=driver, crs="EPSG:4326",
                       geometry_type="Point Z")

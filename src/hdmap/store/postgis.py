@@ -21,15 +21,22 @@ from sqlalchemy import Connection, Engine, create_engine, text
 from sqlalchemy.exc import DBAPIError, OperationalError
 
 from hdmap.errors import InfraError
-from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
+from hdmap.mapping.types import (
+    Candidate,
+    MapDiff,
+    MapObject,
+    Params,
+    SessionEvidence,
+    phone_made,
+)
 from hdmap.ports import Region
 from hdmap.store.apply import Revision, apply_evidence, closure, survey_state
 from hdmap.store.codec import (
     candidate_from,
     decode_views,
     encode_views,
-    object_fields,
     object_from,
+    object_row,
     observation_from,
     observation_payload,
 )
@@ -231,15 +238,15 @@ class _Tx:
         self.c.execute(text(f"DELETE FROM map_objects WHERE source = 'phone' AND geom && {_ENV}"),
                        rp)
         self.c.execute(text(f"DELETE FROM candidates WHERE geom && {_ENV}"), rp)
-        survey = [o for o in objects if not o.object_id.startswith("add:")]
-        phone = [o for o in objects if o.object_id.startswith("add:")]
+        survey = [o for o in objects if not phone_made(o.object_id)]
+        phone = [o for o in objects if phone_made(o.object_id)]
         if survey:
             self.c.execute(text(
                 "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
                 "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
                 "seen_by = CAST(:seen_by AS jsonb), missed_by = CAST(:missed_by AS jsonb), "
                 f"geom = {_POINT}, revision = :rev WHERE object_id = :object_id"),
-                [_row(o, rev) for o in survey])
+                [object_row(o, rev) for o in survey])
         if phone:
             self.c.execute(text(
                 "INSERT INTO map_objects (object_id, cls, geom, source, attributes, status, "
@@ -247,7 +254,7 @@ class _Tx:
                 f"VALUES (:object_id, :cls, {_POINT}, 'phone', '{{}}', :status, "
                 ":first_seen_ns, :last_seen_ns, :support, :misses, :rev, "
                 "CAST(:seen_by AS jsonb), CAST(:missed_by AS jsonb))"),
-                [_row(o, rev) for o in phone])
+                [object_row(o, rev) for o in phone])
         if candidates:
             self.c.execute(text(
                 "INSERT INTO candidates (obs_id, session_id, cls, geom, payload) VALUES "
@@ -261,10 +268,5 @@ class _Tx:
             self.c.execute(text("INSERT INTO map_changes (revision, object_id, kind) VALUES "
                                 "(:r, :o, :k)"), [{"r": rev, "o": o, "k": k} for o, k in changes])
 
-
-def _row(o: MapObject, rev: int) -> dict[str, Any]:
-    d = object_fields(o)
-    d["seen_by"], d["missed_by"] = json.dumps(d["seen_by"]), json.dumps(d["missed_by"])
-    return {**d, "lat": o.llh[0], "lon": o.llh[1], "h": o.llh[2], "rev": rev}
 
 

@@ -16,15 +16,22 @@ from pathlib import Path
 from typing import Any
 
 from hdmap.errors import InfraError
-from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
+from hdmap.mapping.types import (
+    Candidate,
+    MapDiff,
+    MapObject,
+    Params,
+    SessionEvidence,
+    phone_made,
+)
 from hdmap.ports import Region
 from hdmap.store.apply import Revision, apply_evidence, survey_state
 from hdmap.store.codec import (
     candidate_from,
     decode_views,
     encode_views,
-    object_fields,
     object_from,
+    object_row,
     observation_from,
     observation_payload,
 )
@@ -212,19 +219,19 @@ class _Tx:
         rev = int(cur.lastrowid or 0)
         self.c.execute(f"DELETE FROM map_objects WHERE source = 'phone' AND {_IN}", _rp(region))
         self.c.execute(f"DELETE FROM candidates WHERE {_IN}", _rp(region))
-        rows = [_row(o, rev) for o in objects]
+        rows = [object_row(o, rev) for o in objects]
         self.c.executemany(
             "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
             "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
             "seen_by = :seen_by, missed_by = :missed_by, lat = :lat, lon = :lon, h = :h, "
             "revision = :rev WHERE object_id = :object_id AND source = 'survey'",
-            [r for r in rows if not r["object_id"].startswith("add:")])
+            [r for r in rows if not phone_made(r["object_id"])])
         self.c.executemany(
             "INSERT INTO map_objects (object_id, cls, lat, lon, h, source, status, "
             "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by) "
             "VALUES (:object_id, :cls, :lat, :lon, :h, 'phone', :status, :first_seen_ns, "
             ":last_seen_ns, :support, :misses, :rev, :seen_by, :missed_by)",
-            [r for r in rows if r["object_id"].startswith("add:")])
+            [r for r in rows if phone_made(r["object_id"])])
         self.c.executemany("INSERT INTO candidates VALUES (?, ?, ?, ?, ?, ?)", [
             (c.observation.obs_id, c.observation.session_id, c.observation.cls,
              c.observation.llh[0], c.observation.llh[1],
@@ -232,8 +239,3 @@ class _Tx:
         self.c.executemany("INSERT INTO map_changes (revision, object_id, kind) VALUES (?, ?, ?)",
                            [(rev, o, k) for o, k in revision.changes()])
 
-
-def _row(o: MapObject, rev: int) -> dict[str, Any]:
-    d = object_fields(o)
-    d["seen_by"], d["missed_by"] = json.dumps(d["seen_by"]), json.dumps(d["missed_by"])
-    return {**d, "lat": o.llh[0], "lon": o.llh[1], "h": o.llh[2], "rev": rev}
