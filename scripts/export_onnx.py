@@ -1,9 +1,11 @@
 """Export trained checkpoints to ONNX with manifests (the reference models in ``models/``).
 
 Usage: python scripts/export_onnx.py --detector CKPT --depth CKPT [--out models]
+       [--detector-recipe CMD ...] [--depth-recipe CMD ...]
 The detector's ONNX output is YOLOv5's classic layout [B, N, 5 + nc]; metadata carries
 ``names``, ``stride`` and ``imgsz`` as Ultralytics does. The depth model outputs [B, 1, H, W]
-metres. Each manifest records the sha256 of its model file.
+metres. Each manifest records the sha256 of its model file and, when given, the commands
+that made it (``training.recipe``).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from training.nets import CrfDepth, YoloS
 LICENCE = "MIT (hdmap); trained on hdmap's simulator only"
 
 
-def export_detector(ckpt: Path, out_dir: Path) -> Path:
+def export_detector(ckpt: Path, out_dir: Path, recipe: list[str]) -> Path:
     c = torch.load(ckpt, map_location="cpu")
     w, h = c["size"]
     m = YoloS(len(CLASSES))
@@ -44,11 +46,12 @@ def export_detector(ckpt: Path, out_dir: Path) -> Path:
                    task="detect", input={"width": w, "height": h},
                    class_names=list(CLASSES), layout="v5", licence=LICENCE,
                    training={"seed": c["seed"], "steps": c["steps"],
-                             "script": "scripts/train_detector.py"})
+                             "script": "scripts/train_detector.py",
+                             **({"recipe": recipe} if recipe else {})})
     return path
 
 
-def export_depth(ckpt: Path, out_dir: Path) -> Path:
+def export_depth(ckpt: Path, out_dir: Path, recipe: list[str]) -> Path:
     c = torch.load(ckpt, map_location="cpu")
     w, h = c["size"]
     m = CrfDepth(c["max_depth"])
@@ -64,7 +67,8 @@ def export_depth(ckpt: Path, out_dir: Path) -> Path:
                                   "color": "rgb"},
                    min_depth_m=0.2, max_depth_m=80.0, licence=LICENCE,
                    training={"seed": c["seed"], "steps": c["steps"],
-                             "script": "scripts/train_depth.py"})
+                             "script": "scripts/train_depth.py",
+                             **({"recipe": recipe} if recipe else {})})
     return path
 
 
@@ -73,11 +77,16 @@ def main() -> None:
     ap.add_argument("--detector", type=Path)
     ap.add_argument("--depth", type=Path)
     ap.add_argument("--out", type=Path, default=Path("models"))
+    ap.add_argument("--detector-recipe", action="append", default=[], metavar="CMD",
+                    help="a command that made the detector (repeat, in order)")
+    ap.add_argument("--depth-recipe", action="append", default=[], metavar="CMD",
+                    help="a command that made the depth model (repeat, in order)")
     a = ap.parse_args()
-    for kind, ckpt, fn in (("detector", a.detector, export_detector),
-                           ("depth", a.depth, export_depth)):
+    for kind, ckpt, fn, recipe in (("detector", a.detector, export_detector, a.detector_recipe),
+                                   ("depth", a.depth, export_depth, a.depth_recipe)):
         if ckpt is not None:
-            p = fn(ckpt, a.out / ("hdmap-det-s" if kind == "detector" else "hdmap-depth-s"))
+            p = fn(ckpt, a.out / ("hdmap-det-s" if kind == "detector" else "hdmap-depth-s"),
+                   recipe)
             print(f"{kind}: {p} ({p.stat().st_size / 1e6:.1f} MB)")
 
 

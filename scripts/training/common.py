@@ -1,9 +1,13 @@
-"""What both training scripts share: arguments, seeding, data listing, optimiser, batches."""
+"""What both training scripts share: arguments, seeding, data listing, optimiser, batches,
+the weight average that is exported, and the CPU speed-ups (channels-last, bfloat16)."""
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Iterator
+import contextlib
+import copy
+import math
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,9 +27,13 @@ class Run:
     total: int  # optimiser steps
 
 
-def start(doc: str | None, epochs: int, batch: int, size: str, lr: float) -> Run:
-    """Parse the common arguments, seed torch and numpy, list the training images."""
+def start(doc: str | None, epochs: int, batch: int, size: str, lr: float,
+          extra: Callable[[argparse.ArgumentParser], None] | None = None) -> Run:
+    """Parse the common arguments (and the script's own, through ``extra``), seed torch and
+    numpy, list the training images."""
     ap = argparse.ArgumentParser(description=doc)
+    if extra is not None:
+        extra(ap)
     ap.add_argument("--data", type=Path, nargs="+", required=True)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--epochs", type=int, default=epochs)
@@ -36,6 +44,9 @@ def start(doc: str | None, epochs: int, batch: int, size: str, lr: float) -> Run
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--init", type=Path, help="start from this checkpoint (fine-tuning)")
+    ap.add_argument("--fp32", action="store_true",
+                    help="no bfloat16 autocast (it is about 1.5x faster on CPUs with AMX or "
+                         "AVX512-BF16, and the weights and the loss stay float32)")
     a = ap.parse_args()
     torch.manual_seed(a.seed)
     torch.set_num_threads(a.threads)
@@ -72,3 +83,37 @@ def batches(run: Run) -> Iterator[tuple[int, np.ndarray]]:
             yield step, order[start_:start_ + b]
             if step >= run.total:
                 return
+
+
+def autocast(run: Run) -> contextlib.AbstractContextManager[object]:
+    """bfloat16 autocast for the forward pass unless ``--fp32``."""
+    if run.args.fp32:
+        return contextlib.nullcontext()
+    return torch.autocast("cpu", dtype=torch.bfloat16)
+
+
+def channels_last(x: torch.Tensor) -> torch.Tensor:
+    return x.contiguous(memory_format=torch.channels_last)
+
+
+class Ema:
+    """Exponential moving average of the weights (YOLOv5's ModelEMA): decay ramps up as
+    ``decay * (1 - exp(-updates / ramp))``; buffers (batch-norm statistics) are averaged
+    too. The average is what gets saved and exported."""
+
+    def __init__(self, model: torch.nn.Module, decay: float = 0.9995, ramp: float = 1000.0):
+        self.model = copy.deepcopy(model).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.decay, self.ramp, self.updates = decay, ramp, 0
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        self.updates += 1
+        d = self.decay * (1 - math.exp(-self.updates / self.ramp))
+        src = model.state_dict()
+        for k, v in self.model.state_dict().items():
+            if v.dtype.is_floating_point:
+                v.mul_(d).add_(src[k].detach(), alpha=1 - d)
+            else:
+                v.copy_(src[k])

@@ -32,13 +32,17 @@ def test_train_export_evaluate(tmp_path: Path) -> None:
     sim = tmp_path / "sim"
     simulate(sim, SimOptions(sessions=1, seed=2, fps=5.0, duration_s=4.0, train_every=2),
              WorldSpec(seed=2))
-    _run(str(SCRIPTS / "train_detector.py"), "--data", str(sim), "--out",
-         str(tmp_path / "det.pt"), "--steps", "2", "--batch", "4", "--size", "256x160")
+    log = _run(str(SCRIPTS / "train_detector.py"), "--data", str(sim), "--out",
+               str(tmp_path / "det.pt"), "--steps", "2", "--batch", "4", "--size", "256x160",
+               "--warm-size", "192x128", "--warm-fraction", "0.5")
+    assert "step 1/2 192x128" in log and "step 2/2 256x160" in log  # progressive resizing
     _run(str(SCRIPTS / "train_depth.py"), "--data", str(sim), "--out",
          str(tmp_path / "depth.pt"), "--steps", "2", "--batch", "4", "--size", "160x96")
     out = tmp_path / "models"
     _run(str(SCRIPTS / "export_onnx.py"), "--detector", str(tmp_path / "det.pt"), "--depth",
-         str(tmp_path / "depth.pt"), "--out", str(out))
+         str(tmp_path / "depth.pt"), "--out", str(out), "--detector-recipe", "train it")
+    assert json.loads((out / "hdmap-det-s" / "manifest.json").read_text())["training"][
+        "recipe"] == ["train it"]
     det = Detector(load_manifest(out / "hdmap-det-s" / "manifest.json"))
     assert (det.width, det.height) == (256, 160) and len(det.names) == 12
     img = np.zeros((360, 640, 3), np.uint8)

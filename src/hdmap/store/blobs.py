@@ -91,9 +91,12 @@ class S3BlobStore:
                           retries={"max_attempts": retries, "mode": "standard"},
                           s3={"addressing_style": "path"}))
         mb = 1024 * 1024
+        # Memory in flight is bounded: at most max_concurrency parts on upload, and on
+        # download max_io_queue x io_chunksize (256 KiB) waiting for the disk (s3transfer's
+        # default queue of 100 held 25 MB when the machine was busy).
         self.transfer = TransferConfig(multipart_threshold=multipart_mb * mb,
                                        multipart_chunksize=multipart_mb * mb,
-                                       max_concurrency=4, use_threads=True)
+                                       max_concurrency=2, max_io_queue=16, use_threads=True)
 
     def ensure_bucket(self) -> None:
         from botocore.exceptions import ClientError
