@@ -17,7 +17,16 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from training.common import Ema, autocast, batches, initialise, optimiser, start
+from training.common import (
+    Ema,
+    as_input,
+    autocast,
+    batches,
+    initialise,
+    optimiser,
+    start,
+    take_step,
+)
 from training.data import load_depth
 from training.nets import CrfDepth
 
@@ -42,8 +51,7 @@ def main() -> None:
     model.train()
     t0 = time.time()
     for step, idx in batches(run):
-        # (B, H, W, 3) uint8 -> (B, 3, H, W) float in channels-last memory
-        x = torch.from_numpy(imgs[idx]).permute(0, 3, 1, 2).float().div_(255.0)
+        x = as_input(imgs[idx])
         d = torch.from_numpy(depths[idx])
         if run.rng.random() < 0.5:
             x, d = x.flip(-1), d.flip(-1)
@@ -51,11 +59,7 @@ def main() -> None:
         with autocast(run):
             pred = model(x)
         lt = silog(pred.float()[:, 0], d)
-        opt.zero_grad()
-        lt.backward()
-        opt.step()
-        sched.step()
-        ema.update(model)
+        take_step(model, lt, opt, sched, ema)
         if step % 20 == 0 or step == run.total:
             print(f"step {step}/{run.total} silog {float(lt.detach()):.3f} "
                   f"{time.time() - t0:.0f}s", flush=True)

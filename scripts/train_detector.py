@@ -22,7 +22,16 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from hdmap.mapping.types import CLASSES
-from training.common import Ema, autocast, batches, initialise, optimiser, start
+from training.common import (
+    Ema,
+    as_input,
+    autocast,
+    batches,
+    initialise,
+    optimiser,
+    start,
+    take_step,
+)
 from training.data import letterboxed, read_detection
 from training.detloss import loss
 from training.nets import YoloS
@@ -61,8 +70,7 @@ def main() -> None:
     t0 = time.time()
     for step, idx in batches(run):
         wh = sizes[0] if step <= warm_steps else sizes[-1]
-        # (B, H, W, 3) uint8 -> (B, 3, H, W) float in channels-last memory, no copy of layout
-        x = torch.from_numpy(arrays[wh][idx]).permute(0, 3, 1, 2).float().div_(255.0)
+        x = as_input(arrays[wh][idx])
         tg = [torch.from_numpy(labels[wh][i].copy()) for i in idx]
         for k in np.flatnonzero(run.rng.random(len(idx)) < 0.5):  # horizontal flips
             x[k] = x[k].flip(-1)
@@ -72,12 +80,7 @@ def main() -> None:
         with autocast(run):
             outs = model(x.clamp(0, 1))
         lt, parts = loss([o.float() for o in outs], tg, len(CLASSES))  # type: ignore[union-attr]
-        opt.zero_grad()
-        lt.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-        opt.step()
-        sched.step()
-        ema.update(model)
+        take_step(model, lt, opt, sched, ema, clip=10.0)
         if step == 1 or step % 20 == 0 or step == run.total:
             print(f"step {step}/{run.total} {wh[0]}x{wh[1]} loss {float(lt.detach()):.3f} "
                   f"box {parts['box']:.3f} obj {parts['obj']:.4f} cls {parts['cls']:.4f} "

@@ -92,8 +92,6 @@ def autocast(run: Run) -> contextlib.AbstractContextManager[object]:
     return torch.autocast("cpu", dtype=torch.bfloat16)
 
 
-def channels_last(x: torch.Tensor) -> torch.Tensor:
-    return x.contiguous(memory_format=torch.channels_last)
 
 
 class Ema:
@@ -117,3 +115,21 @@ class Ema:
                 v.mul_(d).add_(src[k].detach(), alpha=1 - d)
             else:
                 v.copy_(src[k])
+
+
+def as_input(images: np.ndarray) -> torch.Tensor:
+    """(B, H, W, 3) RGB uint8 -> (B, 3, H, W) float 0-1, in channels-last memory."""
+    return torch.from_numpy(images).permute(0, 3, 1, 2).float().div_(255.0)
+
+
+def take_step(model: torch.nn.Module, loss: torch.Tensor, opt: torch.optim.Optimizer,
+              sched: torch.optim.lr_scheduler.LRScheduler, ema: Ema,
+              clip: float | None = None) -> None:
+    """Backward, optional gradient-norm clip, optimiser and schedule step, EMA update."""
+    opt.zero_grad()
+    loss.backward()
+    if clip is not None:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
+    opt.step()
+    sched.step()
+    ema.update(model)
