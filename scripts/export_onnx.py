@@ -1,7 +1,8 @@
 """Export trained checkpoints to ONNX with manifests (the reference models in ``models/``).
 
 Usage: python scripts/export_onnx.py --detector CKPT --depth CKPT [--out models]
-       [--detector-recipe CMD ...] [--depth-recipe CMD ...]
+       [--detector-recipe CMD ...] [--depth-recipe CMD ...] [--detector-version V]
+       [--depth-version V]
 The detector's ONNX output is YOLOv5's classic layout [B, N, 5 + nc]; metadata carries
 ``names``, ``stride`` and ``imgsz`` as Ultralytics does. The depth model outputs [B, 1, H, W]
 metres. Each manifest records the sha256 of its model file and, when given, the commands
@@ -25,7 +26,7 @@ from training.nets import CrfDepth, YoloS
 LICENCE = "MIT (hdmap); trained on hdmap's simulator only"
 
 
-def export_detector(ckpt: Path, out_dir: Path, recipe: list[str]) -> Path:
+def export_detector(ckpt: Path, out_dir: Path, recipe: list[str], version: str) -> Path:
     c = torch.load(ckpt, map_location="cpu")
     w, h = c["size"]
     m = YoloS(len(CLASSES))
@@ -42,7 +43,7 @@ def export_detector(ckpt: Path, out_dir: Path, recipe: list[str]) -> Path:
     onnx.helper.set_model_props(model, {"names": str(dict(enumerate(CLASSES))),
                                         "stride": "32", "imgsz": str([h, w])})
     onnx.save(model, str(path))
-    write_manifest(out_dir / "manifest.json", path, name="hdmap-det-s", version="1",
+    write_manifest(out_dir / "manifest.json", path, name="hdmap-det-s", version=version,
                    task="detect", input={"width": w, "height": h},
                    class_names=list(CLASSES), layout="v5", licence=LICENCE,
                    training={"seed": c["seed"], "steps": c["steps"],
@@ -51,7 +52,7 @@ def export_detector(ckpt: Path, out_dir: Path, recipe: list[str]) -> Path:
     return path
 
 
-def export_depth(ckpt: Path, out_dir: Path, recipe: list[str]) -> Path:
+def export_depth(ckpt: Path, out_dir: Path, recipe: list[str], version: str) -> Path:
     c = torch.load(ckpt, map_location="cpu")
     w, h = c["size"]
     m = CrfDepth(c["max_depth"])
@@ -61,7 +62,7 @@ def export_depth(ckpt: Path, out_dir: Path, recipe: list[str]) -> Path:
     path = out_dir / "model.onnx"
     torch.onnx.export(m, torch.zeros(1, 3, h, w), str(path), opset_version=17,
                       input_names=["image"], output_names=["depth"], dynamo=False)
-    write_manifest(out_dir / "manifest.json", path, name="hdmap-depth-s", version="1",
+    write_manifest(out_dir / "manifest.json", path, name="hdmap-depth-s", version=version,
                    task="depth", input={"width": w, "height": h, "multiple": 32},
                    normalization={"scale": "0-1", "mean": [0, 0, 0], "std": [1, 1, 1],
                                   "color": "rgb"},
@@ -81,12 +82,15 @@ def main() -> None:
                     help="a command that made the detector (repeat, in order)")
     ap.add_argument("--depth-recipe", action="append", default=[], metavar="CMD",
                     help="a command that made the depth model (repeat, in order)")
+    ap.add_argument("--detector-version", default="1", help="the manifest's version")
+    ap.add_argument("--depth-version", default="1", help="the manifest's version")
     a = ap.parse_args()
-    for kind, ckpt, fn, recipe in (("detector", a.detector, export_detector, a.detector_recipe),
-                                   ("depth", a.depth, export_depth, a.depth_recipe)):
+    for kind, ckpt, fn, recipe, version in (
+            ("detector", a.detector, export_detector, a.detector_recipe, a.detector_version),
+            ("depth", a.depth, export_depth, a.depth_recipe, a.depth_version)):
         if ckpt is not None:
             p = fn(ckpt, a.out / ("hdmap-det-s" if kind == "detector" else "hdmap-depth-s"),
-                   recipe)
+                   recipe, version)
             print(f"{kind}: {p} ({p.stat().st_size / 1e6:.1f} MB)")
 
 

@@ -2,10 +2,12 @@
 
 Usage: python scripts/train_detector.py --data DIR [DIR ...] --out CKPT [--epochs E]
        [--steps N] [--batch B] [--size 640x384] [--warm-size 512x288] [--warm-fraction F]
-       [--seed S] [--threads T] [--fp32]
+       [--seed S] [--threads T] [--fp32] [--box-loss ciou|giou] [--level-margin M]
+       [--level-by area|long] [--repeat-threshold T]
 DIR is a directory written by ``hdmap sim`` (its ``train/``). Progressive resizing: the first
 ``--warm-fraction`` of the steps run at ``--warm-size`` (cheaper), the rest at ``--size``,
-the input the model is exported with (640x384 holds a 640x360 frame at scale 1). The saved
+the input the model is exported with (640x384 holds a 640x360 frame at scale 1). Images
+holding rare classes are repeated (repeat factor sampling). The saved
 weights are the exponential moving average. CPU, seeded: the same data, seed and thread
 count give the same weights. ``--steps`` stops early (the tests' smoke run).
 """
@@ -29,6 +31,7 @@ from training.common import (
     batches,
     initialise,
     optimiser,
+    repeat_factors,
     start,
     take_step,
 )
@@ -41,6 +44,15 @@ def _args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--warm-size", default="512x288", help="input WxH of the first steps")
     ap.add_argument("--warm-fraction", type=float, default=0.6,
                     help="share of the steps at --warm-size (0: all at --size)")
+    ap.add_argument("--box-loss", choices=("ciou", "giou"), default="ciou")
+    ap.add_argument("--level-margin", type=float, default=1.5,
+                    help="a box within this factor of a level's size boundary trains both "
+                         "levels (1: one level)")
+    ap.add_argument("--level-by", choices=("area", "long"), default="long",
+                    help="a box's size for its level: sqrt(w h) or the longer side")
+    ap.add_argument("--repeat-threshold", type=float, default=0.3,
+                    help="repeat factor sampling: images with classes seen in fewer than "
+                         "this fraction of images are repeated (0: off)")
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -62,13 +74,16 @@ def main() -> None:
         for wh in sizes:
             arrays[wh][n], lab = letterboxed(bgr, rows, *wh)
             labels[wh].append(lab)
+    repeats = repeat_factors([lab[:, 0] for lab in labels[sizes[-1]]],
+                             run.args.repeat_threshold)
+    print(f"repeat factors: mean {repeats.mean():.2f}, max {repeats.max():.2f}", flush=True)
     model = YoloS(len(CLASSES)).to(memory_format=torch.channels_last)
     initialise(model, run)
     ema = Ema(model)
     opt, sched = optimiser(model, run, weight_decay=5e-4)
     model.train()
     t0 = time.time()
-    for step, idx in batches(run):
+    for step, idx in batches(run, repeats):
         wh = sizes[0] if step <= warm_steps else sizes[-1]
         x = as_input(arrays[wh][idx])
         tg = [torch.from_numpy(labels[wh][i].copy()) for i in idx]
@@ -79,7 +94,9 @@ def main() -> None:
         x = x * float(run.rng.uniform(0.7, 1.3))  # brightness
         with autocast(run):
             outs = model(x.clamp(0, 1))
-        lt, parts = loss([o.float() for o in outs], tg, len(CLASSES))  # type: ignore[union-attr]
+        lt, parts = loss([o.float() for o in outs], tg, len(CLASSES),  # type: ignore[union-attr]
+                         box=run.args.box_loss, level_margin=run.args.level_margin,
+                         level_by=run.args.level_by)
         take_step(model, lt, opt, sched, ema, clip=10.0)
         if step == 1 or step % 20 == 0 or step == run.total:
             print(f"step {step}/{run.total} {wh[0]}x{wh[1]} loss {float(lt.detach()):.3f} "

@@ -72,13 +72,18 @@ def optimiser(model: torch.nn.Module, run: Run, weight_decay: float,
     return opt, sched
 
 
-def batches(run: Run) -> Iterator[tuple[int, np.ndarray]]:
+def batches(run: Run, repeats: np.ndarray | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """(step, indices) for ``run.total`` steps of shuffled epochs (last partial batch
-    dropped)."""
+    dropped). ``repeats``: per item, how many times an epoch holds it on average (repeat
+    factor sampling, LVIS); the fraction is rounded stochastically each epoch."""
     step, n, b = 0, len(run.items), run.args.batch
     while True:
-        order = run.rng.permutation(n)
-        for start_ in range(0, n - b + 1, b):
+        if repeats is None:
+            order = run.rng.permutation(n)
+        else:
+            k = np.floor(repeats) + (run.rng.random(n) < repeats - np.floor(repeats))
+            order = run.rng.permutation(np.repeat(np.arange(n), k.astype(np.int64)))
+        for start_ in range(0, len(order) - b + 1, b):
             step += 1
             yield step, order[start_:start_ + b]
             if step >= run.total:
@@ -92,6 +97,22 @@ def autocast(run: Run) -> contextlib.AbstractContextManager[object]:
     return torch.autocast("cpu", dtype=torch.bfloat16)
 
 
+def repeat_factors(classes: list[np.ndarray], threshold: float) -> np.ndarray:
+    """Repeat factor sampling (Gupta et al., LVIS 2019): a class in a fraction ``f`` of the
+    images gets ``max(1, sqrt(threshold / f))``, an image the largest factor of its classes
+    (1 for an image without boxes). ``threshold`` 0 turns it off (all ones)."""
+    n = len(classes)
+    out = np.ones(n)
+    if threshold <= 0 or n == 0:
+        return out
+    present = [np.unique(c.astype(np.int64)) for c in classes]
+    counts = np.bincount(np.concatenate([*present, np.zeros(0, np.int64)]))
+    with np.errstate(divide="ignore"):
+        per_class = np.maximum(1.0, np.sqrt(threshold / (counts / n)))
+    for i, c in enumerate(present):
+        if len(c):
+            out[i] = float(per_class[c].max())
+    return out
 
 
 class Ema:

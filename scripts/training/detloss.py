@@ -1,31 +1,59 @@
 """YOLOv5-style training targets and loss for the anchor-free head of :class:`YoloS`:
-the GT's level is chosen by its size, the cell holding its centre and the two nearest
-neighbours are positives; GIoU box loss, objectness BCE towards the IoU, class BCE."""
+the GT's level is chosen by its longer side (near a level boundary, both levels: more
+positives, the largest gain measured in short runs), the cell holding
+its centre and the two nearest neighbours are positives; CIoU box loss (YOLOv5's; GIoU
+selectable), objectness BCE towards the IoU, class BCE."""
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import Tensor
 from torch.nn import functional as F  # noqa: N812
 
-LEVEL_MAX = (48.0, 128.0, 1e9)  # a GT whose longer side is below this goes to that level
+LEVEL_MAX = (48.0, 128.0, 1e9)  # a GT whose size is below this goes to that level
 BALANCE = (4.0, 1.0, 0.4)
 
 
-def giou(a: Tensor, b: Tensor) -> Tensor:
-    """GIoU of (n, 4) cx, cy, w, h boxes, pairwise along n."""
+def _iou_hull(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """IoU, union area and the hull's (w, h) of (n, 4) cx, cy, w, h boxes, pairwise."""
     a1, a2 = a[:, :2] - a[:, 2:] / 2, a[:, :2] + a[:, 2:] / 2
     b1, b2 = b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2
     inter = (torch.min(a2, b2) - torch.max(a1, b1)).clamp(0).prod(1)
     union = a[:, 2:].prod(1) + b[:, 2:].prod(1) - inter + 1e-9
-    iou = inter / union
-    hull = (torch.max(a2, b2) - torch.min(a1, b1)).clamp(0).prod(1) + 1e-9
+    return inter / union, union, torch.max(a2, b2) - torch.min(a1, b1)
+
+
+def giou(a: Tensor, b: Tensor) -> Tensor:
+    """GIoU of (n, 4) cx, cy, w, h boxes, pairwise along n."""
+    iou, union, hull_wh = _iou_hull(a, b)
+    hull = hull_wh.clamp(0).prod(1) + 1e-9
     return iou - (hull - union) / hull
 
 
+def ciou(a: Tensor, b: Tensor) -> Tensor:
+    """Complete IoU (Zheng et al. 2020) of (n, 4) cx, cy, w, h boxes, pairwise along n: IoU
+    less the centre distance over the hull diagonal, squared, less the aspect-ratio term."""
+    iou, _, hull_wh = _iou_hull(a, b)
+    diag2 = (hull_wh**2).sum(1) + 1e-9
+    rho2 = ((a[:, :2] - b[:, :2]) ** 2).sum(1)
+    v = (4 / math.pi**2) * (torch.atan(b[:, 2] / (b[:, 3] + 1e-9))
+                            - torch.atan(a[:, 2] / (a[:, 3] + 1e-9))) ** 2
+    with torch.no_grad():
+        alpha = v / (v + 1 - iou).clamp_min(1e-7)
+    return iou - rho2 / diag2 - alpha * v
+
+
 def loss(outs: list[Tensor], targets: list[Tensor], nc: int,
-         strides: tuple[int, ...] = (8, 16, 32)) -> tuple[Tensor, dict[str, float]]:
-    """``targets``: per image (n, 5) [class, cx, cy, w, h] in input pixels."""
+         strides: tuple[int, ...] = (8, 16, 32), box: str = "ciou",
+         level_margin: float = 1.5, level_by: str = "long") -> tuple[Tensor, dict[str, float]]:
+    """``targets``: per image (n, 5) [class, cx, cy, w, h] in input pixels. ``box``: "ciou"
+    or "giou". ``level_margin`` > 1 also trains a GT at the neighbouring level when its
+    size is within that factor of the boundary (more positives; 1: one level). ``level_by``:
+    the size is the longer side ("long") or sqrt(w h) ("area", which sends thin poles to
+    stride 8 and scored worse in short runs: docs/benchmarks.md)."""
+    overlap = ciou if box == "ciou" else giou
     dev = outs[0].device
     lbox, lobj, lcls = (torch.zeros((), device=dev) for _ in range(3))
     bsz = outs[0].shape[0]
@@ -34,12 +62,13 @@ def loss(outs: list[Tensor], targets: list[Tensor], nc: int,
         p = o.permute(0, 2, 3, 1)  # (B, H, W, 5 + nc)
         tobj = torch.zeros((b, h, w), device=dev)
         bi, gi, gj, tb, tc = [], [], [], [], []
-        lo = LEVEL_MAX[lvl - 1] if lvl else 0.0
+        lo = LEVEL_MAX[lvl - 1] / level_margin if lvl else 0.0
+        hi = LEVEL_MAX[lvl] * level_margin
         for k, t in enumerate(targets):
             if not len(t):
                 continue
-            size = t[:, 3:5].max(1).values
-            t = t[(size >= lo) & (size < LEVEL_MAX[lvl])]
+            size = (t[:, 3] * t[:, 4]).sqrt() if level_by == "area" else t[:, 3:5].max(1).values
+            t = t[(size >= lo) & (size < hi)]
             if not len(t):
                 continue
             g = t[:, 1:3] / s
@@ -62,7 +91,7 @@ def loss(outs: list[Tensor], targets: list[Tensor], nc: int,
             ps = p[bb, jj, ii]
             xy = (ps[:, :2].sigmoid() * 2 - 0.5 + torch.stack([ii, jj], 1)) * s
             wh = torch.exp(ps[:, 2:4].clamp(-6, 6)) * s
-            g_ = giou(torch.cat([xy, wh], 1), tbox)
+            g_ = overlap(torch.cat([xy, wh], 1), tbox)
             lbox = lbox + (1 - g_).mean()
             tobj[bb, jj, ii] = g_.detach().clamp(0).to(tobj.dtype)
             onehot = F.one_hot(tcls, nc).float()

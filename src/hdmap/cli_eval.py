@@ -36,7 +36,7 @@ def eval_models(
         from hdmap.sim.write import simulate
 
         with tempfile.TemporaryDirectory(prefix="hdmap-eval-") as tmp:
-            # a world and drives the reference models never saw (they train on seed 11)
+            # a world and drives the reference models never saw (they train on seeds 11 and 23)
             simulate(Path(tmp), SimOptions(sessions=2, seed=97, fps=10.0, duration_s=30.0,
                                            train_every=3), WorldSpec(seed=97))
             out = evaluate(mdir, Path(tmp), threads)
