@@ -7,7 +7,8 @@ Usage: python scripts/train_detector.py --data DIR [DIR ...] --out CKPT [--epoch
 DIR is a directory written by ``hdmap sim`` (its ``train/``). Progressive resizing: the first
 ``--warm-fraction`` of the steps run at ``--warm-size`` (cheaper), the rest at ``--size``,
 the input the model is exported with (640x384 holds a 640x360 frame at scale 1). Images
-holding rare classes are repeated (repeat factor sampling). The saved
+holding rare classes are repeated (repeat factor sampling); ``--epochs`` still counts the
+number of images, so repeats change what a step sees, not how many steps run. The saved
 weights are the exponential moving average. CPU, seeded: the same data, seed and thread
 count give the same weights. ``--steps`` stops early (the tests' smoke run).
 """
