@@ -1,16 +1,20 @@
 """Errors as data.
 
-Two families, handled differently everywhere:
+Every error hdmap raises on purpose is an :class:`HdmapError` with a stable ``code``. Two
+families are handled differently everywhere:
 
-* :class:`BundleError` -- the user's problem (a bad bundle). It carries one or more
-  :class:`Problem` records with a stable ``code``; it is recorded on the job and never retried.
-* :class:`InfraError` -- ours (database down, S3 timeout). Workers retry it with backoff.
+* the user's problem -- :class:`BundleError` (a bad bundle: one or more :class:`Problem`
+  records), :class:`RequestError` (a bad request), :class:`ConfigError` (a model or setting
+  that cannot be used). Recorded on the job or returned as a 4xx, never retried.
+* ours -- :class:`InfraError` (database, broker or object storage down or timing out).
+  Retried with backoff; :class:`TransientError` is the kind a transaction retries at once
+  (deadlock, serialisation failure, a locked SQLite file).
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Literal
+from typing import Any, Literal
 
 Severity = Literal["error", "warning"]
 
@@ -38,7 +42,13 @@ class Problem:
 
 
 class HdmapError(Exception):
-    """Base of every error hdmap raises on purpose."""
+    """Base of every error hdmap raises on purpose; ``code`` is stable, ``retry`` says whose."""
+
+    code: str = "hdmap.error"
+    retry: bool = False
+
+    def problems_dict(self) -> list[dict[str, object]]:
+        return [{"code": self.code, "message": str(self)}]
 
 
 class BundleError(HdmapError):
@@ -48,10 +58,61 @@ class BundleError(HdmapError):
         self.problems = [problems] if isinstance(problems, Problem) else list(problems)
         super().__init__("; ".join(str(p) for p in self.problems))
 
-    @property
+    @property  # type: ignore[override]
     def code(self) -> str:
-        return self.problems[0].code
+        return self.problems[0].code if self.problems else "bundle.invalid"
+
+    def problems_dict(self) -> list[dict[str, object]]:
+        return [p.to_dict() for p in self.problems]
+
+
+class RequestError(HdmapError):
+    """A request we refuse (HTTP 4xx): ``status``, a stable ``code``, what to fix."""
+
+    def __init__(self, status: int, code: str, detail: str, title: str | None = None,
+                 headers: dict[str, str] | None = None, **extra: Any) -> None:
+        self.status, self.code, self.detail = status, code, detail
+        self.title = title or code
+        self.headers = headers or {}
+        self.extra = extra
+        super().__init__(f"[{code}] {detail}")
+
+
+class ConfigError(HdmapError):
+    """A setting or a model that cannot be used: an operator must fix it; never retried."""
+
+    def __init__(self, code: str, message: str) -> None:
+        self.code = code
+        super().__init__(message)
 
 
 class InfraError(HdmapError):
     """A dependency of ours failed (database, object storage, broker). Retried with backoff."""
+
+    code = "infra.unavailable"
+    retry = True
+
+    def __init__(self, message: str, code: str | None = None) -> None:
+        if code:
+            self.code = code
+        super().__init__(message)
+
+
+class TransientError(InfraError):
+    """A transaction lost a race (deadlock, serialisation failure, a busy SQLite file):
+    run the same transaction again."""
+
+    code = "infra.transient"
+
+
+def error_code(exc: BaseException) -> str:
+    return exc.code if isinstance(exc, HdmapError) else "internal.error"
+
+
+class InternalError(HdmapError):
+    """A state our own code should never reach (a bug or a limit of ours): recorded on the
+    job with its code, not retried."""
+
+    def __init__(self, code: str, message: str) -> None:
+        self.code = code
+        super().__init__(message)

@@ -30,7 +30,9 @@ def _diff(url: str) -> list[object]:
 
 
 def test_models_and_migrations_agree(pg_url: str) -> None:
-    assert current(pg_url) == "0001"
+    from alembic.script import ScriptDirectory
+
+    assert current(pg_url) == ScriptDirectory.from_config(alembic_config(pg_url)).get_current_head()
     assert _diff(pg_url) == []
 
 

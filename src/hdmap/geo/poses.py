@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hdmap.bundle.model import Session
+from hdmap.errors import BundleError, Problem
 from hdmap.geo.frames import body_from_camera, declination_deg, ned_from_body, true_from_magnetic
 from hdmap.geo.tracks import interpolate_positions, slerp_rotations
 
@@ -39,8 +40,16 @@ def frame_poses(session: Session, provider_preference: tuple[str, ...] = ("GPS",
     session's median position and date unless the attitude is already true-north referenced
     (``declination`` overrides the model).
     """
-    if session.frames is None or session.gnss is None or session.attitude is None:
-        raise ValueError("frame poses need frames, GNSS and orientation")
+    missing = [name for name, part in (("frames", session.frames), ("GNSS", session.gnss),
+                                       ("orientation", session.attitude)) if part is None]
+    if missing:
+        raise BundleError(Problem(
+            "bundle.not_processable", f"the recording has no {' and no '.join(missing)}: "
+            "frame poses need frames, GNSS and orientation", file=session.path or None,
+            hint="upload a session bundle with camera frames (a bare GnssLogger or Sensor "
+                 "Logger log can be validated and inspected, not mapped)"))
+    assert session.frames is not None and session.gnss is not None
+    assert session.attitude is not None
     frames = session.frames
     gnss = session.gnss.preferred(provider_preference)
     order = np.argsort(gnss.t_ns, kind="stable")
@@ -60,7 +69,12 @@ def frame_poses(session: Session, provider_preference: tuple[str, ...] = ("GPS",
             decl = declination
     camera_doc = session.manifest.get("camera")
     camera: dict[str, Any] = camera_doc if isinstance(camera_doc, dict) else {}
-    b_c = body_from_camera(camera.get("mount", "portrait"), camera.get("body_from_camera"))
+    try:
+        b_c = body_from_camera(camera.get("mount", "portrait"), camera.get("body_from_camera"))
+    except ValueError as exc:
+        raise BundleError(Problem("manifest.bad_mount", str(exc), file="manifest.json",
+                                  hint="camera.mount is portrait, landscape_left, "
+                                       "landscape_right or matrix")) from exc
     ned_from_cam = true_from_magnetic(decl) @ rot.values @ b_c
     reason = np.where(pos.reason != "", np.char.add("gnss_", pos.reason),
                       np.where(rot.reason != "", np.char.add("attitude_", rot.reason), ""))

@@ -9,16 +9,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from hdmap.errors import HdmapError, Problem
+from hdmap.errors import ConfigError, Problem
 from hdmap.mapping.types import CLASSES
 
 
-class ModelError(HdmapError):
+class ModelError(ConfigError):
     """A model or manifest that cannot be used (a configuration problem, never retried)."""
 
     def __init__(self, code: str, message: str, file: str = "", hint: str = "") -> None:
         self.problem = Problem(code, message, file=file, hint=hint)
-        super().__init__(str(self.problem))
+        super().__init__(code, str(self.problem))
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,9 +18,9 @@ from contextlib import contextmanager
 from typing import Any
 
 from sqlalchemy import Connection, Engine, create_engine, text
-from sqlalchemy.exc import DBAPIError, OperationalError
+from sqlalchemy.exc import DBAPIError
 
-from hdmap.errors import InfraError
+from hdmap.errors import InfraError, TransientError
 from hdmap.mapping.types import (
     Candidate,
     MapDiff,
@@ -46,6 +46,22 @@ _COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, 
          "missed_by, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h")
 _ENV = "ST_MakeEnvelope(:min_lon, :min_lat, :max_lon, :max_lat, 4326)"
 _POINT = "ST_SetSRID(ST_MakePoint(:lon, :lat, :h), 4326)"
+
+
+TRANSIENT_SQLSTATES = frozenset({"40001", "40P01", "55P03"})  # serialisation, deadlock, lock
+
+
+def classify_db_error(exc: DBAPIError) -> Exception:
+    """Ours, typed: a lost race (:class:`TransientError`: run the transaction again), the
+    database gone or refusing (:class:`InfraError`: retried with backoff), or the original
+    error for anything else (a bug of ours: it must surface, not be retried)."""
+    state = str(getattr(exc.orig, "sqlstate", "") or "")
+    if state in TRANSIENT_SQLSTATES:
+        return TransientError(f"transaction conflict ({state}): {exc.orig}")
+    if exc.connection_invalidated or state.startswith(("08", "57P", "53")) or (
+            not state and exc.__class__.__name__ == "OperationalError"):
+        return InfraError(f"database unavailable: {exc.orig}", "infra.database")
+    return exc
 
 
 def make_engine(url: str) -> Engine:
@@ -79,8 +95,11 @@ class PostgisMapStore:
         try:
             with self.engine.begin() as conn:
                 yield conn
-        except OperationalError as exc:
-            raise InfraError(f"database unavailable: {exc.orig}") from exc
+        except DBAPIError as exc:
+            typed = classify_db_error(exc)
+            if typed is exc:
+                raise
+            raise typed from exc
 
     # -- queries
     def objects_in(self, region: Region) -> list[MapObject]:
@@ -153,10 +172,10 @@ class PostgisMapStore:
                     area, _ = closure(tx, region)
                     tx.lock(area)  # more tiles when earlier sessions reach further
                     return apply_evidence(tx, evidence, region, params)
-            except DBAPIError as exc:  # deadlock or serialisation failure: try again
+            except TransientError as exc:  # deadlock or serialisation failure: try again
                 if attempt == self.retries - 1:
-                    raise InfraError(f"could not apply session {evidence.session_id}: "
-                                     f"{exc.orig}") from exc
+                    raise InfraError(f"could not apply session {evidence.session_id} after "
+                                     f"{self.retries} tries: {exc}", "infra.contention") from exc
                 time.sleep(0.05 * 2**attempt)
         raise AssertionError("unreachable")
 

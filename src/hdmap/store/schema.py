@@ -8,6 +8,7 @@ from typing import Any
 
 from geoalchemy2 import Geometry
 from sqlalchemy import (
+    JSON,
     BigInteger,
     DateTime,
     Enum,
@@ -33,8 +34,7 @@ def point(nullable: bool = False) -> Geometry:
 
 NAMING = {"ix": "ix_%(table_name)s_%(column_0_name)s", "uq": "uq_%(table_name)s_%(column_0_name)s",
           "fk": "fk_%(table_name)s_%(column_0_name)s", "pk": "pk_%(table_name)s"}
-JOB_STATES = ("queued", "running", "succeeded", "failed", "retrying")
-UPLOAD_STATES = ("pending", "uploading", "stored", "failed")
+PORTABLE_JSON = JSON().with_variant(JSONB(), "postgresql")  # service tables run on SQLite too
 PROPOSAL_STATES = ("pending", "approved", "rejected", "applied")
 
 
@@ -66,35 +66,75 @@ class MapObjectRow(Base):
 
 
 class SessionRow(Base):
-    """An uploaded session: the device, where its bundle is stored, its checksum."""
+    """An uploaded session: who sent it, where its bundle is stored, its checksum, and (after
+    perception) its time span and trajectory. One row per session id."""
 
     __tablename__ = "sessions"
     session_id: Mapped[str] = mapped_column(String(64), primary_key=True)
     device_id: Mapped[str] = mapped_column(String(128), nullable=False, default="")
-    upload_state: Mapped[str] = mapped_column(Enum(*UPLOAD_STATES, name="upload_state"),
-                                              nullable=False, default="pending")
-    bundle_key: Mapped[str | None] = mapped_column(Text)
-    sha256: Mapped[str | None] = mapped_column(String(64))
-    bytes: Mapped[int | None] = mapped_column(BigInteger)
-    created_at: Mapped[Any] = mapped_column(DateTime(timezone=True), server_default=func.now())
+    key_id: Mapped[str | None] = mapped_column(String(32))
+    bundle_key: Mapped[str] = mapped_column(Text, nullable=False)
+    sha256: Mapped[str] = mapped_column(String(64), nullable=False)
+    bytes: Mapped[int] = mapped_column(BigInteger, nullable=False)
+    job_id: Mapped[str | None] = mapped_column(String(64))
+    t_start_ns: Mapped[int | None] = mapped_column(BigInteger)
+    t_end_ns: Mapped[int | None] = mapped_column(BigInteger)
+    trajectory: Mapped[list[Any] | None] = mapped_column(PORTABLE_JSON)  # [lon, lat, h, t_ns]
+    created_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=False)
+    __table_args__ = (Index("ix_sessions_device_id", "device_id"),)
 
 
 class JobRow(Base):
-    """A processing job: queued -> running -> succeeded, or failed with a code, or retrying."""
+    """A processing job, the source of truth (Celery carries only its id): queued ->
+    validating -> perceiving -> mapping -> succeeded, or failed (with a code) or cancelled.
+    ``claimed_by`` / ``heartbeat_at``: the task working on it and when it last said so."""
 
     __tablename__ = "jobs"
     job_id: Mapped[str] = mapped_column(String(64), primary_key=True)
-    session_id: Mapped[str] = mapped_column(ForeignKey("sessions.session_id"), nullable=False)
-    state: Mapped[str] = mapped_column(Enum(*JOB_STATES, name="job_state"), nullable=False,
-                                       default="queued")
+    session_id: Mapped[str] = mapped_column(String(64), nullable=False, unique=True)
+    device_id: Mapped[str] = mapped_column(String(128), nullable=False, default="")
+    state: Mapped[str] = mapped_column(String(16), nullable=False)
+    stage: Mapped[str | None] = mapped_column(String(16))
+    progress: Mapped[float] = mapped_column(Float, nullable=False, default=0.0)
     attempts: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     error_code: Mapped[str | None] = mapped_column(String(64))
     error_message: Mapped[str | None] = mapped_column(Text)
-    stage_timings: Mapped[dict[str, Any]] = mapped_column(JSONB, nullable=False, default=dict)
-    worker: Mapped[str | None] = mapped_column(String(128))
-    created_at: Mapped[Any] = mapped_column(DateTime(timezone=True), server_default=func.now())
-    updated_at: Mapped[Any] = mapped_column(DateTime(timezone=True), server_default=func.now())
-    __table_args__ = (Index("ix_jobs_state", "state"),)
+    problems: Mapped[list[Any] | None] = mapped_column(PORTABLE_JSON)
+    timings: Mapped[dict[str, Any]] = mapped_column(PORTABLE_JSON, nullable=False, default=dict)
+    counts: Mapped[dict[str, Any]] = mapped_column(PORTABLE_JSON, nullable=False, default=dict)
+    result: Mapped[dict[str, Any] | None] = mapped_column(PORTABLE_JSON)
+    claimed_by: Mapped[str | None] = mapped_column(String(128))
+    heartbeat_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=True)
+    published_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=True)
+    created_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=False)
+    updated_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=False)
+    finished_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=True)
+    __table_args__ = (Index("ix_jobs_state", "state"), Index("ix_jobs_device_id", "device_id"))
+
+
+class UploadRow(Base):
+    """A tus upload: its declared length, the offset received so far, its metadata, and
+    where the bytes go (an S3 multipart upload with its parts, or a local file)."""
+
+    __tablename__ = "uploads"
+    upload_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    key_id: Mapped[str | None] = mapped_column(String(32))
+    device_id: Mapped[str] = mapped_column(String(128), nullable=False, default="")
+    length: Mapped[int] = mapped_column(BigInteger, nullable=False)
+    offset: Mapped[int] = mapped_column(BigInteger, nullable=False, default=0)
+    stored: Mapped[int] = mapped_column(BigInteger, nullable=False, default=0)  # in parts
+    meta: Mapped[dict[str, Any]] = mapped_column(PORTABLE_JSON, nullable=False, default=dict)
+    session_id: Mapped[str] = mapped_column(String(64), nullable=False)
+    sha256: Mapped[str] = mapped_column(String(64), nullable=False)
+    state: Mapped[str] = mapped_column(String(16), nullable=False)
+    blob_key: Mapped[str] = mapped_column(Text, nullable=False)
+    multipart_id: Mapped[str | None] = mapped_column(Text)
+    parts: Mapped[list[Any]] = mapped_column(PORTABLE_JSON, nullable=False, default=list)
+    job_id: Mapped[str | None] = mapped_column(String(64))
+    created_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=False)
+    updated_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=False)
+    expires_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=False)
+    __table_args__ = (Index("ix_uploads_state", "state"),)
 
 
 class EvidenceRow(Base):
@@ -182,14 +222,20 @@ class ProposalRow(Base):
 
 
 class ApiKeyRow(Base):
-    """API keys, stored hashed (sha256 of the key); the key itself is shown once."""
+    """API keys, stored hashed (sha256 of the secret); the key itself is shown once.
+    ``role``: device (uploads, its own sessions and jobs), analyst, admin."""
 
     __tablename__ = "api_keys"
-    key_id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    key_id: Mapped[str] = mapped_column(String(32), primary_key=True)
     name: Mapped[str] = mapped_column(String(128), nullable=False)
+    role: Mapped[str] = mapped_column(String(16), nullable=False)
+    device_id: Mapped[str | None] = mapped_column(String(128))
     key_hash: Mapped[str] = mapped_column(String(64), nullable=False, unique=True)
-    created_at: Mapped[Any] = mapped_column(DateTime(timezone=True), server_default=func.now())
+    created_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=False)
     revoked_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=True)
+
+
+SERVICE_TABLES = ("sessions", "jobs", "uploads", "api_keys")
 
 
 metadata = Base.metadata

@@ -15,7 +15,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from hdmap.errors import InfraError
+from hdmap.errors import InfraError, TransientError
 from hdmap.mapping.types import (
     Candidate,
     MapDiff,
@@ -103,6 +103,13 @@ class SqliteMapStore:
             c.execute("BEGIN IMMEDIATE" if write else "BEGIN")
             yield c
             c.execute("COMMIT")
+        except sqlite3.OperationalError as exc:
+            if c.in_transaction:
+                c.execute("ROLLBACK")
+            if "locked" in str(exc) or "busy" in str(exc):
+                raise TransientError(f"the map database {self.path} stayed locked for "
+                                     f"{self.timeout_s:g} s: {exc}") from exc
+            raise InfraError(f"map database {self.path}: {exc}", "infra.database") from exc
         except BaseException:
             if c.in_transaction:
                 c.execute("ROLLBACK")
@@ -153,9 +160,16 @@ class SqliteMapStore:
                 "'[]', '[]')", rows)
             return int(cur.rowcount)
 
-    def apply(self, evidence: SessionEvidence, region: Region, params: Params) -> MapDiff:
-        with self._conn(write=True) as c:
-            return apply_evidence(_Tx(c), evidence, region, params)
+    def apply(self, evidence: SessionEvidence, region: Region, params: Params,
+              retries: int = 3) -> MapDiff:
+        for attempt in range(retries):
+            try:
+                with self._conn(write=True) as c:
+                    return apply_evidence(_Tx(c), evidence, region, params)
+            except TransientError:
+                if attempt == retries - 1:
+                    raise
+        raise AssertionError("unreachable")
 
 
 def _obj(r: sqlite3.Row) -> MapObject:
