@@ -83,11 +83,12 @@ class OnnxPerception:
         if on_ground.any() and poses is not None:
             k = session.intrinsics
             assert k is not None
-            und = np.asarray(xyxy, dtype=np.float64).copy()
-            und[:, [0, 3]] = undistort_pixels(und[:, [0, 3]], k.K, k.distortion_model,
-                                              k.distortion)
-            und[:, [2, 3]] = undistort_pixels(und[:, [2, 3]], k.K, k.distortion_model,
-                                              k.distortion)
+            # ground_depth ranges the bottom-centre pixel: undistort that point itself, from
+            # the detector's (distorted) box, and hand it on as a zero-width box
+            raw = np.asarray(xyxy, dtype=np.float64)
+            foot = undistort_pixels(np.column_stack([(raw[:, 0] + raw[:, 2]) / 2, raw[:, 3]]),
+                                    k.K, k.distortion_model, k.distortion)
+            und = np.column_stack([foot[:, 0], raw[:, 1], foot[:, 0], foot[:, 1]])
             depth[on_ground] = ground_depth(und[on_ground], k.K, poses.ned_from_camera[f], height)
         return Detections(np.full(len(name), f, np.int64), name, score.astype(np.float64),
                           xyxy.astype(np.float64), depth)
