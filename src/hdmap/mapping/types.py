@@ -3,11 +3,15 @@ ellipsoidal height m); spreads are ENU covariances in m^2; times ``t_ns`` (Unix 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from hdmap.mapping.existence import ExistenceParams, Pass
 
 F64 = NDArray[np.float64]
 
@@ -33,6 +37,12 @@ DEFAULT_RANGE_M: dict[str, float] = {c: 40.0 for c in CLASSES} | {
     "landmark": 60.0, "barrier": 50.0, "bus_stop_sign": 60.0}
 
 
+def _existence_params() -> ExistenceParams:
+    from hdmap.mapping.existence import ExistenceParams  # existence imports this module
+
+    return ExistenceParams()
+
+
 @dataclass(frozen=True, slots=True)
 class Params:
     """Every knob of the engine; docs/algorithm.md gives each default and why."""
@@ -45,7 +55,10 @@ class Params:
     adding_threshold: int = 2  # ADD when supported by MORE than this many distinct sessions
     duplicate_factor: float = 2.0  # see mapping.update.promote: the duplicate guard
     deleting_threshold: int = 3  # DELETE when misses exceed this
-    delete_rule: Literal["visible", "region"] = "visible"
+    # "visible": misses counted by sessions that faced the object; "region": by every session
+    # over the region (the paper); "evidence": a log-odds existence belief (mapping.existence)
+    delete_rule: Literal["visible", "region", "evidence"] = "visible"
+    existence: ExistenceParams = field(default_factory=_existence_params)
     reset_misses_on_match: bool = True
     refine_position: bool = False
     skip_dynamic: bool = True  # dynamic obstacles never become map objects
@@ -99,6 +112,8 @@ class MapObject:
     misses: int = 0
     seen_by: frozenset[str] = frozenset()
     missed_by: frozenset[str] = frozenset()
+    # delete_rule "evidence": the sum of the log-likelihood ratios of the passes so far
+    existence_llr: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,6 +141,7 @@ class ViewTrack:
     occ_box_xyxy: F64
     occ_depth_m: F64
     max_range_m: float = 40.0
+    light: str = "day"  # day, dusk or night (hdmap.mapping.existence.light_from_manifest)
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,6 +154,8 @@ class SessionEvidence:
     observations: tuple[Observation, ...]
     visible_ids: frozenset[str] = frozenset()
     views: ViewTrack | None = None
+    # without views, for delete_rule "evidence": how it faced each object (ids as visible_ids)
+    passes: Mapping[str, Pass] = field(default_factory=dict)
 
 
 @dataclass(slots=True)

@@ -3,13 +3,15 @@ which derives the map from every session's evidence in recording-time order."""
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import replace
+from typing import Literal
 
 import numpy as np
 from sklearn.cluster import DBSCAN
 
 from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
+from hdmap.mapping.existence import Pass, exists, hit_llr, miss_llr
 from hdmap.mapping.match import MapIndex, match
 from hdmap.mapping.types import (
     ADDED_PREFIX,
@@ -20,13 +22,15 @@ from hdmap.mapping.types import (
     Params,
     SessionEvidence,
 )
-from hdmap.mapping.visible import visible_ids
+from hdmap.mapping.visible import visible_ids, visible_passes
 
 
 def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
-           observations: Sequence[Observation], visibility: Iterable[str], params: Params,
-           session_id: str | None = None) -> MapDiff:
-    """Apply one session. ``visibility``: ids of map objects the session could have seen.
+           observations: Sequence[Observation], visibility: Iterable[str] | Mapping[str, Pass],
+           params: Params, session_id: str | None = None) -> MapDiff:
+    """Apply one session. ``visibility``: ids of map objects the session could have seen
+    (for ``delete_rule="evidence"`` a mapping id -> :class:`Pass`, how it saw each; plain ids
+    count as passes of unknown geometry, see :func:`hdmap.mapping.existence.miss_llr`).
 
     Idempotent: a session already applied (its id is in an object's ``seen_by``/``missed_by``
     or among the candidates) changes nothing and returns ``applied=False``.
@@ -36,7 +40,10 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
     if sid and _already_applied(sid, objects, candidates):
         return MapDiff(objects=objects, candidates=list(candidates),
                        counters={o.object_id: o.misses for o in objects}, applied=False)
-    index = MapIndex(objects, _origin(objects, observations), params.horizontal)
+    evidence = params.delete_rule == "evidence"
+    # under the existence estimate a deleted object can still be matched: seen again, it is back
+    index = MapIndex([replace(o, status="active") if evidence and o.status == "deleted" else o
+                      for o in objects], _origin(objects, observations), params.horizontal)
     matched = match(observations, index, params)
     by_id = {o.object_id: o for o in objects}
     keeps: list[str] = []
@@ -46,6 +53,10 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
         keeps.append(oid)
         by_id[oid] = _seen(by_id[oid], obs, sid, params)
     seen_ids = set(keeps)
+    if evidence:
+        passes = visibility if isinstance(visibility, Mapping) else dict.fromkeys(visibility)
+        gone = _existence_step(by_id, seen_ids, passes, sid, params)
+        return _finish(by_id, candidates, observations, matched, keeps, gone, params)
     region = params.delete_rule == "region"
     looked_at = set(visibility)
     deletes: list[str] = []
@@ -58,6 +69,12 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
                              status="deleted" if deleted else "active")
         if deleted:
             deletes.append(oid)
+    return _finish(by_id, candidates, observations, matched, keeps, deletes, params)
+
+
+def _finish(by_id: dict[str, MapObject], candidates: Sequence[Candidate],
+            observations: Sequence[Observation], matched: Sequence[str | None],
+            keeps: list[str], deletes: list[str], params: Params) -> MapDiff:
     new_cands = list(candidates) + [
         Candidate(o) for o, m in zip(observations, matched, strict=True)
         if m is None and not (params.skip_dynamic and o.cls == "dynamic_obstacle")]
@@ -67,6 +84,33 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
     final = sorted(by_id.values(), key=lambda o: o.object_id)
     return MapDiff(adds=adds, deletes=sorted(deletes), keeps=sorted(set(keeps)), objects=final,
                    candidates=remaining, counters={o.object_id: o.misses for o in final})
+
+
+def _existence_step(by_id: dict[str, MapObject], seen_ids: set[str],
+                    passes: Mapping[str, Pass | None], sid: str, params: Params) -> list[str]:
+    """Delete rule "evidence": every object the session observed gains its detection's
+    log-likelihood ratio, every other object it faced loses its miss's; an object is deleted
+    while its belief is below the threshold and active again once it is not. Updates
+    ``by_id`` in place; returns the ids this session deleted."""
+    ep = params.existence
+    deletes: list[str] = []
+    for oid in sorted(seen_ids | set(passes)):
+        obj = by_id.get(oid)
+        if obj is None:
+            continue
+        mf = params.min_samples.get(obj.cls, 3)
+        if oid in seen_ids:
+            llr = obj.existence_llr + hit_llr(obj.cls, passes.get(oid), ep, mf)
+            obj = replace(obj, existence_llr=llr)
+        else:
+            llr = obj.existence_llr + miss_llr(obj.cls, passes[oid], ep, mf)
+            obj = replace(obj, existence_llr=llr, misses=obj.misses + 1,
+                          missed_by=obj.missed_by | {sid})
+        status: Literal["active", "deleted"] = "active" if exists(llr, ep) else "deleted"
+        if status == "deleted" and obj.status == "active":
+            deletes.append(oid)
+        by_id[oid] = replace(obj, status=status)
+    return deletes
 
 
 def _already_applied(sid: str, objects: Sequence[MapObject],
@@ -155,6 +199,16 @@ def _duplicate(guard: MapIndex, cls: str, mean: np.ndarray, sessions: set[str],
     return False
 
 
+def _facing(objects: Sequence[MapObject], ev: SessionEvidence,
+            params: Params) -> Iterable[str] | Mapping[str, Pass]:
+    """The objects a session faced: ids for the count rules, passes for "evidence"."""
+    if params.delete_rule != "evidence":
+        return ev.visible_ids if ev.views is None else visible_ids(objects, ev.views, params)
+    if ev.views is not None:
+        return visible_passes(objects, ev.views, params)
+    return ev.passes if ev.passes else ev.visible_ids
+
+
 def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
            params: Params) -> MapDiff:
     """The map after every session's evidence, applied in recording-time order (ties by
@@ -169,7 +223,7 @@ def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
     objects: list[MapObject] = list(base)
     candidates: list[Candidate] = []
     for ev in sorted(unique.values(), key=lambda e: (e.t_ns, e.session_id)):
-        seen = ev.visible_ids if ev.views is None else visible_ids(objects, ev.views, params)
+        seen = _facing(objects, ev, params)
         step = update(objects, candidates, ev.observations, seen, params,
                       session_id=ev.session_id)
         objects, candidates = step.objects, step.candidates

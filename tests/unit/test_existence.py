@@ -1,0 +1,184 @@
+"""The existence estimate (``delete_rule="evidence"``): misses weighed by how likely the
+session was to see the object, detections raising the belief again, order never mattering."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+from scipy.stats import binom
+
+from hdmap.geo.geodesy import geodetic_from_enu
+from hdmap.mapping import MapObject, Observation, Params, SessionEvidence, replay
+from hdmap.mapping.existence import (
+    DetectionModel,
+    ExistenceParams,
+    Pass,
+    at_least,
+    hit_llr,
+    light_from_manifest,
+    miss_llr,
+)
+from hdmap.mapping.types import ViewTrack
+from hdmap.mapping.visible import visible_ids, visible_passes
+
+ORIGIN = np.array([51.0466, -114.0719, 1048.0])
+EVIDENCE = Params(delete_rule="evidence")
+
+
+def llh(e: float, n: float, u: float = 0.0) -> tuple[float, float, float]:
+    lat, lon, h = geodetic_from_enu(np.array([e, n, u]), ORIGIN)
+    return float(lat), float(lon), float(h)
+
+
+HYDRANT = MapObject("hydrant-1", "hydrant", llh(3.0, 8.0))
+POLE = MapObject("pole-1", "traffic_light_pole", llh(4.0, 45.0))
+
+
+def close_day(n: int = 12) -> Pass:
+    """A drive-by in daylight: in view in n keyframes from 12 m down to 8 m, near the centre."""
+    return Pass(tuple(np.linspace(12.0, 8.0, n)), tuple(np.linspace(0.1, 0.35, n)), 0.6, "day")
+
+
+def far_night(n: int = 20) -> Pass:
+    """In view for n keyframes at 43-47 m, at night."""
+    return Pass(tuple(np.linspace(47.0, 43.0, n)), (0.1,) * n, 0.6, "night")
+
+
+def miss(session: str, t: int, oid: str, p: Pass) -> SessionEvidence:
+    return SessionEvidence(session, t, (), frozenset({oid}), passes={oid: p})
+
+
+def hit(session: str, t: int, o: MapObject, p: Pass) -> SessionEvidence:
+    obs = Observation(f"{session}:{o.cls}:0", session, "d", t, o.cls, o.llh, n_frames=8)
+    return SessionEvidence(session, t, (obs,), frozenset({o.object_id}),
+                           passes={o.object_id: p})
+
+
+def status(diff_objects: list[MapObject], oid: str) -> str:
+    return next(o.status for o in diff_objects if o.object_id == oid)
+
+
+def test_hydrant_missed_from_close_in_daylight_by_two_sessions_goes() -> None:
+    one = replay([HYDRANT], [miss("s1", 1, "hydrant-1", close_day())], EVIDENCE)
+    assert one.deletes == []  # a bus in the way happens once
+    two = replay([HYDRANT], [miss("s1", 1, "hydrant-1", close_day()),
+                             miss("s2", 2, "hydrant-1", close_day())], EVIDENCE)
+    assert two.deletes == ["hydrant-1"]
+    # the same two sessions counted as misses by the count rule are not enough there
+    assert replay([HYDRANT], [miss("s1", 1, "hydrant-1", close_day()),
+                              miss("s2", 2, "hydrant-1", close_day())], Params()).deletes == []
+
+
+def test_thin_pole_missed_at_long_range_at_night_by_six_stays() -> None:
+    sessions = [miss(f"s{i}", i, "pole-1", far_night()) for i in range(6)]
+    d = replay([POLE], sessions, EVIDENCE)
+    assert d.deletes == []
+    obj = d.objects[0]
+    assert obj.misses == 6 and len(obj.missed_by) == 6  # they were counted, and weighed little
+    assert EVIDENCE.existence.prior_logodds + obj.existence_llr > 1.5
+    # the same six misses in daylight from close by delete it
+    close = [miss(f"s{i}", i, "pole-1", close_day()) for i in range(6)]
+    assert replay([POLE], close, EVIDENCE).deletes == ["pole-1"]
+
+
+def test_detections_after_misses_bring_it_back() -> None:
+    misses = [miss("s1", 1, "hydrant-1", close_day()), miss("s2", 2, "hydrant-1", close_day())]
+    gone = replay([HYDRANT], misses, EVIDENCE)
+    assert status(gone.objects, "hydrant-1") == "deleted"
+    back = replay([HYDRANT], [*misses, hit("s3", 3, HYDRANT, close_day())], EVIDENCE)
+    assert status(back.objects, "hydrant-1") == "active" and back.deletes == []
+    assert back.keeps == ["hydrant-1"]  # matched although it had been deleted
+    assert not back.adds and not back.candidates  # the sighting did not become a new object
+
+
+def test_order_of_sessions_does_not_change_the_result() -> None:
+    """Every assignment of recording times to two hits, three close misses and two far night
+    misses gives the same beliefs and the same statuses."""
+    kinds = [("h", close_day()), ("h", close_day(6)), ("m", close_day()), ("m", close_day(8)),
+             ("m", close_day(5)), ("m", far_night()), ("m", far_night(30))]
+    results = set()
+    for perm in itertools.permutations(range(len(kinds)), len(kinds)):
+        if perm[0] > 2:  # 5040 orders; a third of them is plenty and keeps the test quick
+            continue
+        evid = []
+        for t, k in zip(perm, range(len(kinds)), strict=True):
+            kind, p = kinds[k]
+            sid = f"s{k}"
+            evid.append(hit(sid, t, HYDRANT, p) if kind == "h" else miss(sid, t, "hydrant-1", p))
+        d = replay([HYDRANT], evid, EVIDENCE)
+        o = d.objects[0]
+        results.add((o.status, round(o.existence_llr, 9), o.support, o.missed_by))
+    assert len(results) == 1
+    only = results.pop()
+    assert only[0] == "active"
+    # and the belief is the plain sum of the terms
+    ep = EVIDENCE.existence
+    total = sum(hit_llr("hydrant", p, ep) if kind == "h" else miss_llr("hydrant", p, ep)
+                for kind, p in kinds)
+    assert math.isclose(only[1], round(total, 9), abs_tol=1e-8)
+
+
+def test_count_rules_leave_the_belief_alone() -> None:
+    evid = [miss("s1", 1, "hydrant-1", close_day()), hit("s2", 2, HYDRANT, close_day())]
+    for rule in ("visible", "region"):
+        d = replay([HYDRANT], evid, Params(delete_rule=rule))  # type: ignore[arg-type]
+        assert d.objects[0].existence_llr == 0.0
+
+
+def test_detection_model_weighs_range_angle_and_light() -> None:
+    m = DetectionModel()
+    assert m.q("hydrant", 8.0, 0.0, 0.6, "day") > 0.85
+    assert m.q("hydrant", 8.0, 0.0, 0.6, "night") < m.q("hydrant", 8.0, 0.0, 0.6, "day")
+    assert m.q("hydrant", 8.0, 0.6, 0.6, "day") < m.q("hydrant", 8.0, 0.0, 0.6, "day")
+    assert m.q("traffic_light_pole", 45.0, 0.0, 0.6, "night") < 0.05
+    assert m.q("hydrant", 8.0, 0.0, 0.6, "unknown") == m.q("hydrant", 8.0, 0.0, 0.6, "day")
+    ep = ExistenceParams()
+    assert miss_llr("hydrant", close_day(), ep) < -2.5
+    assert miss_llr("traffic_light_pole", far_night(), ep) > -0.1
+    assert miss_llr("traffic_light_pole", far_night(), ep) <= 0.0
+
+
+def test_at_least_is_the_binomial_tail() -> None:
+    for n, q, m in ((10, 0.3, 3), (30, 0.05, 3), (5, 0.9, 5), (4, 0.5, 1)):
+        assert math.isclose(at_least([q] * n, m), float(binom.sf(m - 1, n, q)), rel_tol=1e-9)
+    assert at_least([0.2, 0.9], 3) == 0.0 and at_least([], 0) == 1.0
+
+
+def test_light_from_manifest() -> None:
+    assert light_from_manifest({"conditions": {"light": "night"}}) == "night"
+    assert light_from_manifest({"look": {"condition": "dusk"}}) == "dusk"
+    assert light_from_manifest({"conditions": {"light": "moonlit"}}) == "day"
+    assert light_from_manifest({}) == "day"
+
+
+def _views(light: str) -> ViewTrack:
+    """A camera 1.5 m up driving north along x = 0 from n = 0 to 20 m, looking north, level:
+    ``ned_from_camera`` maps camera x (right) to east, y (down) to down, z (forward) to north."""
+    n = np.arange(0.0, 20.0, 1.0)
+    pos = np.array([llh(0.0, float(v), 1.5) for v in n])
+    R = np.repeat(np.array([[[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]]), len(n), 0)
+    K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 180.0], [0.0, 0.0, 1.0]])
+    return ViewTrack(pos, R, K, 640, 360, np.zeros(0, np.int64), np.zeros((0, 4)),
+                     np.zeros(0), 40.0, light)
+
+
+def test_visible_passes_carry_range_and_angle_and_agree_with_visible_ids() -> None:
+    objs = [MapObject("h", "hydrant", llh(3.0, 30.0)), MapObject("far", "post", llh(3.0, 90.0)),
+            MapObject("behind", "post", llh(0.5, -10.0)),
+            MapObject("wide", "hydrant", llh(25.0, 12.0)),
+            MapObject("gone", "hydrant", llh(-3.0, 25.0), status="deleted")]
+    views = _views("night")
+    p = visible_passes(objs, views, EVIDENCE)
+    assert set(p) == {"h", "gone"}
+    assert set(visible_passes(objs, views, EVIDENCE, statuses=("active",))) == visible_ids(
+        objs, views, EVIDENCE)
+    # independent: the camera at north n sees the hydrant at depth 30 - n, off axis by
+    # atan(hypot(3, 1.5) / (30 - n)) (it stands on the ground 1.5 m below the camera)
+    n = np.arange(0.0, 20.0, 1.0)
+    np.testing.assert_allclose(p["h"].range_m, 30.0 - n, atol=1e-3)
+    np.testing.assert_allclose(p["h"].off_axis_rad, np.arctan2(np.hypot(3.0, 1.5), 30.0 - n),
+                               atol=1e-4)
+    assert p["h"].light == "night"
+    assert math.isclose(p["h"].half_fov_rad, math.atan2(320.0, 500.0))
