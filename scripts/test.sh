@@ -4,6 +4,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/setup-env.sh dev,api,worker,train
 bash scripts/test-services.sh
+bash scripts/test-browser.sh
 set +e
 .venv/bin/python -m pytest "$@"
 rc=$?

@@ -205,6 +205,9 @@
   };
   var sessionLines = {};  // session id -> polyline
 
+  // Leaflet puts a string tooltip in with innerHTML: give it a text node instead
+  function tip(text) { return el("span", { text: text }); }
+
   function tag(layer, name, id, extra) {
     layer.on("add", function () {
       var e = layer.getElement && layer.getElement();
@@ -235,7 +238,8 @@
     }
   }
 
-  function stop(ev) { if (ev && ev.originalEvent) { L.DomEvent.stopPropagation(ev.originalEvent); } }
+  // a Leaflet event: marks its originalEvent _stopped, so the map does not also see the click
+  function stop(ev) { if (ev) { L.DomEvent.stopPropagation(ev); } }
 
   function drawObject(f) {
     var c = pointOf(f);
@@ -247,7 +251,7 @@
       className: "hdmap-object"
     });
     tag(m, "objects", f.id, { "class": p["class"], status: p.status || "" });
-    m.bindTooltip(String(p["class"]) + " " + String(f.id) + (deleted ? " (deleted)" : ""));
+    m.bindTooltip(tip(String(p["class"]) + " " + String(f.id) + (deleted ? " (deleted)" : "")));
     m.on("click", function (ev) { stop(ev); select("objects", f.id); });
     groups.objects.addLayer(m);
     if (isKept(f) && state.actionOn.keep !== false) {
@@ -288,7 +292,8 @@
       weight: pending ? 3 : 2, dashArray: st.dashArray || (pending ? null : "1 3"),
       fill: true, fillColor: st.color, fillOpacity: 0.08, className: "hdmap-change" });
     tag(ring, "changes", f.id, extra);
-    ring.bindTooltip(String(p.action) + " " + String(p["class"]) + " (" + String(p.review_state) + ")");
+    ring.bindTooltip(tip(String(p.action) + " " + String(p["class"]) + " (" +
+      String(p.review_state) + ")"));
     ring.on("click", onClick);
     groups.changes.addLayer(ring);
     state.drawn.byAction[p.action] = (state.drawn.byAction[p.action] || 0) + 1;
@@ -301,7 +306,7 @@
     var line = L.polyline(coords.map(latLngOf), { pane: "sessionsPane", color: "#5a5a5a",
       weight: 2, opacity: 0.7, className: "hdmap-session" });
     tag(line, "sessions", f.id, {});
-    line.bindTooltip("session " + String(f.id));
+    line.bindTooltip(tip("session " + String(f.id)));
     line.on("click", function (ev) { stop(ev); select("sessions", f.id); });
     sessionLines[String(f.id)] = line;
     groups.sessions.addLayer(line);
