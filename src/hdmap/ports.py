@@ -4,12 +4,21 @@ PostGIS, SQLite, memory, S3) implement them. The pipeline imports only these."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hdmap.bundle.model import Session
+from hdmap.mapping.history import (
+    Box,
+    Change,
+    ChangeFilter,
+    DiffEntry,
+    ObjectFilter,
+    RevisionInfo,
+    StoredObject,
+)
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
 
 F64 = NDArray[np.float64]
@@ -97,3 +106,37 @@ class MapStore(Protocol):
     def apply(self, evidence: SessionEvidence, region: Region, params: Params) -> MapDiff: ...
 
     def all_objects(self) -> list[MapObject]: ...
+
+
+@runtime_checkable
+class MapHistory(Protocol):
+    """The read side of a map store's history (every store implements it): revisions (one
+    per applied session, numbered in the order applied), their changes with positions before
+    and after and the evidence, net diffs between two revisions, and the current objects.
+    Paged reads return ``(items, number_matched)``; items are in a stable order (changes by
+    id, objects by id), so ``offset`` pages through them."""
+
+    def revisions(self) -> list[RevisionInfo]: ...
+
+    def revision_at(self, t_ns: int) -> int:
+        """The last revision applied at or before ``t_ns`` (0 before the first)."""
+        ...
+
+    def changes(self, where: ChangeFilter, limit: int | None = None,
+                offset: int = 0) -> tuple[list[Change], int]: ...
+
+    def change(self, change_id: int) -> Change | None: ...
+
+    def object_history(self, object_id: str) -> list[Change]:
+        """Every change of one object (all actions, keeps included), oldest first."""
+        ...
+
+    def diff(self, rev_from: int, rev_to: int, box: Box | None = None) -> list[DiffEntry]:
+        """The net change of each object from the map after ``rev_from`` to the map after
+        ``rev_to`` (``rev_from`` < ``rev_to``)."""
+        ...
+
+    def objects(self, where: ObjectFilter, limit: int | None = None,
+                offset: int = 0) -> tuple[list[StoredObject], int]: ...
+
+    def object(self, object_id: str) -> StoredObject | None: ...

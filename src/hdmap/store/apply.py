@@ -4,14 +4,18 @@ Inside the store's transaction (and lock): if the session is known, nothing chan
 Otherwise its evidence is saved; the *closure* of its region (grown until no stored evidence
 outside it touches it) is re-derived by :func:`hdmap.mapping.replay` from the surveyed
 objects and all evidence touching it, in recording-time order; the derived objects and
-candidates replace what the closure held, and one revision with its changes is recorded.
+candidates replace what the closure held, and one revision with its changes is recorded
+(each object's action, position before and after, and evidence).
 So the map is a function of the set of sessions applied, whatever their order.
 """
 
 from __future__ import annotations
 
+import time
 from typing import Protocol
 
+from hdmap.errors import InternalError
+from hdmap.mapping.history import ChangeRecord, changes_between
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
 from hdmap.mapping.update import replay
 from hdmap.ports import Region
@@ -37,16 +41,16 @@ class EvidenceTx(Protocol):
 
 
 class Revision:
-    """One applied session's record: what it changed in the current map."""
+    """One applied session's record: when, and one change per object it touched (with the
+    positions before and after and the evidence; :mod:`hdmap.mapping.history`)."""
 
-    def __init__(self, session_id: str, t_ns: int, adds: list[str], deletes: list[str],
-                 keeps: list[str], updated: list[str]) -> None:
-        self.session_id, self.t_ns = session_id, t_ns
-        self.adds, self.deletes, self.keeps, self.updated = adds, deletes, keeps, updated
+    def __init__(self, session_id: str, t_ns: int, applied_ns: int,
+                 records: list[ChangeRecord], n_keeps: int) -> None:
+        self.session_id, self.t_ns, self.applied_ns = session_id, t_ns, applied_ns
+        self.records, self.n_keeps = records, n_keeps
 
-    def changes(self) -> list[tuple[str, str]]:
-        return ([(o, "add") for o in self.adds] + [(o, "delete") for o in self.deletes]
-                + [(o, "keep") for o in self.keeps] + [(o, "update") for o in self.updated])
+    def count(self, action: str) -> int:
+        return sum(1 for r in self.records if r.action == action)
 
 
 def closure(tx: EvidenceTx, region: Region) -> tuple[Region, list[SessionEvidence]]:
@@ -59,7 +63,8 @@ def closure(tx: EvidenceTx, region: Region) -> tuple[Region, list[SessionEvidenc
         if grown == area:
             return area, [e for e, _ in found]
         area = grown
-    raise RuntimeError("the evidence closure did not settle; the map is one huge area")
+    raise InternalError("map.closure_unsettled", "the evidence closure did not settle "
+                        f"after {MAX_CLOSURE_STEPS} steps; the map is one huge area")
 
 
 def apply_evidence(tx: EvidenceTx, evidence: SessionEvidence, region: Region,
@@ -78,10 +83,10 @@ def apply_evidence(tx: EvidenceTx, evidence: SessionEvidence, region: Region,
                      and before[k].status == "active")
     gone = sorted(k for k in before if k not in after and before[k].status == "active")
     keeps = sorted(k for k, o in after.items() if sid in o.seen_by)
-    updated = sorted(k for k, o in after.items() if k in before and o != before[k]
-                     and k not in adds and k not in deletes)
+    records = changes_between(before.values(), derived.objects, sid)
+    applied_ns = time.time_ns() // 1000 * 1000  # microseconds: what PostgreSQL keeps
     tx.write_state(area, derived.objects, derived.candidates,
-                   Revision(sid, evidence.t_ns, adds, deletes + gone, keeps, updated))
+                   Revision(sid, evidence.t_ns, applied_ns, records, len(keeps)))
     return MapDiff(adds=[after[k] for k in adds], deletes=deletes + gone, keeps=keeps,
                    objects=derived.objects, candidates=derived.candidates,
                    counters={o.object_id: o.misses for o in derived.objects}, applied=True)

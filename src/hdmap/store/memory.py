@@ -1,5 +1,6 @@
 """An in-memory :class:`hdmap.ports.MapStore` (tests, benchmarks, the demo until a database
-is configured). Same contract as the database stores: atomic, idempotent per session."""
+is configured). Same contract as the database stores: atomic, idempotent per session, and
+the same history (:class:`hdmap.ports.MapHistory`)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,17 @@ import threading
 from collections.abc import Iterable
 from typing import Any
 
+from hdmap.mapping.history import (
+    ACTIONS,
+    Box,
+    Change,
+    ChangeFilter,
+    DiffEntry,
+    ObjectFilter,
+    RevisionInfo,
+    StoredObject,
+    net_diff,
+)
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
 from hdmap.ports import Region
 from hdmap.store.apply import Revision, apply_evidence, survey_state
@@ -18,7 +30,9 @@ class MemoryMapStore:
         self._objects: dict[str, MapObject] = dict(self._survey)
         self._candidates: dict[str, Candidate] = {}
         self._evidence: dict[str, tuple[SessionEvidence, Region]] = {}
-        self.revisions: list[Revision] = []
+        self._revisions: list[RevisionInfo] = []
+        self._changes: list[Change] = []
+        self._object_rev: dict[str, int] = {}
         self._lock = threading.RLock()
 
     def import_objects(self, objects: Iterable[MapObject],
@@ -93,4 +107,57 @@ class MemoryMapStore:
             self._objects[o.object_id] = o
         for c in candidates:
             self._candidates[c.observation.obs_id] = c
-        self.revisions.append(revision)
+        rev = len(self._revisions) + 1
+        self._revisions.append(RevisionInfo(
+            rev, revision.session_id, revision.t_ns, revision.applied_ns, revision.count("add"),
+            revision.count("delete"), revision.count("move"), revision.n_keeps))
+        first = len(self._changes) + 1
+        for i, r in enumerate(revision.records):
+            self._changes.append(Change(first + i, rev, revision.session_id,
+                                        revision.applied_ns, r))
+            self._object_rev[r.object_id] = rev
+
+    # -- MapHistory
+    def revisions(self) -> list[RevisionInfo]:
+        with self._lock:
+            return list(self._revisions)
+
+    def revision_at(self, t_ns: int) -> int:
+        with self._lock:
+            return max((r.revision for r in self._revisions if r.applied_ns <= t_ns), default=0)
+
+    def changes(self, where: ChangeFilter, limit: int | None = None,
+                offset: int = 0) -> tuple[list[Change], int]:
+        with self._lock:
+            found = [c for c in self._changes if where.matches(c)]
+        return found[offset:None if limit is None else offset + limit], len(found)
+
+    def change(self, change_id: int) -> Change | None:
+        with self._lock:
+            ok = 1 <= change_id <= len(self._changes)
+            return self._changes[change_id - 1] if ok else None
+
+    def object_history(self, object_id: str) -> list[Change]:
+        return self.changes(ChangeFilter(actions=frozenset(ACTIONS), object_id=object_id))[0]
+
+    def diff(self, rev_from: int, rev_to: int, box: Box | None = None) -> list[DiffEntry]:
+        with self._lock:
+            run = [c for c in self._changes if rev_from < c.revision <= rev_to]
+        return net_diff(run, box)
+
+    def objects(self, where: ObjectFilter, limit: int | None = None,
+                offset: int = 0) -> tuple[list[StoredObject], int]:
+        with self._lock:
+            found = [self._stored(o) for o in sorted(self._objects.values(),
+                                                     key=lambda o: o.object_id)
+                     if where.matches(o)]
+        return found[offset:None if limit is None else offset + limit], len(found)
+
+    def object(self, object_id: str) -> StoredObject | None:
+        with self._lock:
+            o = self._objects.get(object_id)
+            return None if o is None else self._stored(o)
+
+    def _stored(self, o: MapObject) -> StoredObject:
+        return StoredObject(o, "survey" if o.object_id in self._survey else "phone",
+                            self._object_rev.get(o.object_id, 0))

@@ -15,12 +15,24 @@ import math
 import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
+from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import Connection, Engine, create_engine, text
 from sqlalchemy.exc import DBAPIError
 
 from hdmap.errors import InfraError, TransientError
+from hdmap.mapping.history import (
+    ACTIONS,
+    Box,
+    Change,
+    ChangeFilter,
+    DiffEntry,
+    ObjectFilter,
+    RevisionInfo,
+    StoredObject,
+    net_diff,
+)
 from hdmap.mapping.types import (
     Candidate,
     MapDiff,
@@ -39,6 +51,15 @@ from hdmap.store.codec import (
     object_row,
     observation_from,
     observation_payload,
+)
+from hdmap.store.history_sql import (
+    Dialect,
+    change_from,
+    change_params,
+    change_where,
+    diff_where,
+    object_where,
+    revision_from,
 )
 
 TILE_DEG = 0.01  # advisory-lock tile: about 1.1 km north-south, 0.7 km east-west at 51 N
@@ -142,6 +163,61 @@ class PostgisMapStore:
         with self._conn() as c:
             return int(c.execute(text("SELECT count(*) FROM map_objects")).scalar_one())
 
+    # -- MapHistory
+    def revisions(self) -> list[RevisionInfo]:
+        with self._conn() as c:
+            rows = c.execute(text(
+                f"SELECT r.*, {_APPLIED_NS} FROM map_revisions r ORDER BY revision")).mappings()
+            return [revision_from(r) for r in rows.all()]
+
+    def revision_at(self, t_ns: int) -> int:
+        with self._conn() as c:
+            v = c.execute(text("SELECT max(revision) FROM map_revisions WHERE applied_at <= :t"),
+                          {"t": _utc(t_ns)}).scalar()
+        return int(v or 0)
+
+    def changes(self, where: ChangeFilter, limit: int | None = None,
+                offset: int = 0) -> tuple[list[Change], int]:
+        sql, p = change_where(where, DIALECT)
+        with self._conn() as c:
+            n = int(c.execute(text("SELECT count(*) FROM map_changes c JOIN map_revisions r ON "
+                                   f"r.revision = c.revision WHERE {sql}"), p).scalar_one())
+            rows = c.execute(text(f"{_CHANGE_SQL} WHERE {sql} ORDER BY c.change_id LIMIT :lim "
+                                  "OFFSET :off"), {**p, "lim": limit, "off": offset}).mappings()
+            return [change_from(r) for r in rows.all()], n
+
+    def change(self, change_id: int) -> Change | None:
+        with self._conn() as c:
+            r = c.execute(text(f"{_CHANGE_SQL} WHERE c.change_id = :i"),
+                          {"i": change_id}).mappings().first()
+        return None if r is None else change_from(r)
+
+    def object_history(self, object_id: str) -> list[Change]:
+        return self.changes(ChangeFilter(actions=frozenset(ACTIONS), object_id=object_id))[0]
+
+    def diff(self, rev_from: int, rev_to: int, box: Box | None = None) -> list[DiffEntry]:
+        sql, p = diff_where(rev_from, rev_to, box, DIALECT)
+        with self._conn() as c:
+            rows = c.execute(text(f"{_CHANGE_SQL} WHERE {sql}"), p).mappings().all()
+        return net_diff([change_from(r) for r in rows], box)
+
+    def objects(self, where: ObjectFilter, limit: int | None = None,
+                offset: int = 0) -> tuple[list[StoredObject], int]:
+        sql, p = object_where(where, DIALECT)
+        with self._conn() as c:
+            n = int(c.execute(text(f"SELECT count(*) FROM map_objects WHERE {sql}"),
+                              p).scalar_one())
+            rows = c.execute(text(f"SELECT {_COLS}, source, revision FROM map_objects WHERE "
+                                  f"{sql} ORDER BY object_id LIMIT :lim OFFSET :off"),
+                             {**p, "lim": limit, "off": offset}).mappings()
+            return [_stored(r) for r in rows.all()], n
+
+    def object(self, object_id: str) -> StoredObject | None:
+        with self._conn() as c:
+            r = c.execute(text(f"SELECT {_COLS}, source, revision FROM map_objects WHERE "
+                               "object_id = :i"), {"i": object_id}).mappings().first()
+        return None if r is None else _stored(r)
+
     # -- writes
     def import_objects(self, objects: Iterable[MapObject],
                        attributes: Iterable[dict[str, Any]] | None = None,
@@ -182,6 +258,11 @@ class PostgisMapStore:
 
 def _obj(r: Any) -> MapObject:
     return object_from(dict(r), (float(r["lat"]), float(r["lon"]), float(r["h"])))
+
+
+def _stored(r: Any) -> StoredObject:
+    return StoredObject(_obj(r), "phone" if r["source"] == "phone" else "survey",
+                        int(r["revision"]))
 
 
 class _Tx:
@@ -250,30 +331,37 @@ class _Tx:
                     candidates: list[Candidate], revision: Revision) -> None:
         rp = _region_params(region)
         rev = int(self.c.execute(text(
-            "INSERT INTO map_revisions (session_id, t_ns, n_adds, n_deletes, n_keeps) VALUES "
-            "(:s, :t, :a, :d, :k) RETURNING revision"),
-            {"s": revision.session_id, "t": revision.t_ns, "a": len(revision.adds),
-             "d": len(revision.deletes), "k": len(revision.keeps)}).scalar_one())
+            "INSERT INTO map_revisions (session_id, t_ns, applied_at, n_adds, n_deletes, "
+            "n_moves, n_keeps) VALUES (:s, :t, :at, :a, :d, :m, :k) RETURNING revision"),
+            {"s": revision.session_id, "t": revision.t_ns, "at": _utc(revision.applied_ns),
+             "a": revision.count("add"), "d": revision.count("delete"),
+             "m": revision.count("move"), "k": revision.n_keeps}).scalar_one())
+        touched = {r.object_id for r in revision.records}
+        old_rev: dict[str, int] = {
+            str(k): int(v) for k, v in self.c.execute(text(
+                f"SELECT object_id, revision FROM map_objects WHERE geom && {_ENV}"), rp)}
         self.c.execute(text(f"DELETE FROM map_objects WHERE source = 'phone' AND geom && {_ENV}"),
                        rp)
         self.c.execute(text(f"DELETE FROM candidates WHERE geom && {_ENV}"), rp)
-        survey = [o for o in objects if not phone_made(o.object_id)]
-        phone = [o for o in objects if phone_made(o.object_id)]
+
+        def row(o: MapObject) -> dict[str, Any]:
+            return object_row(o, rev if o.object_id in touched else old_rev.get(o.object_id, rev))
+
+        survey = [row(o) for o in objects if not phone_made(o.object_id)]
+        phone = [row(o) for o in objects if phone_made(o.object_id)]
         if survey:
             self.c.execute(text(
                 "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
                 "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
                 "seen_by = CAST(:seen_by AS jsonb), missed_by = CAST(:missed_by AS jsonb), "
-                f"geom = {_POINT}, revision = :rev WHERE object_id = :object_id"),
-                [object_row(o, rev) for o in survey])
+                f"geom = {_POINT}, revision = :rev WHERE object_id = :object_id"), survey)
         if phone:
             self.c.execute(text(
                 "INSERT INTO map_objects (object_id, cls, geom, source, attributes, status, "
                 "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by) "
                 f"VALUES (:object_id, :cls, {_POINT}, 'phone', '{{}}', :status, "
                 ":first_seen_ns, :last_seen_ns, :support, :misses, :rev, "
-                "CAST(:seen_by AS jsonb), CAST(:missed_by AS jsonb))"),
-                [object_row(o, rev) for o in phone])
+                "CAST(:seen_by AS jsonb), CAST(:missed_by AS jsonb))"), phone)
         if candidates:
             self.c.execute(text(
                 "INSERT INTO candidates (obs_id, session_id, cls, geom, payload) VALUES "
@@ -282,10 +370,33 @@ class _Tx:
                   "cls": c.observation.cls, "lat": c.observation.llh[0],
                   "lon": c.observation.llh[1], "h": c.observation.llh[2],
                   "p": json.dumps(observation_payload(c.observation))} for c in candidates])
-        changes = revision.changes()
-        if changes:
-            self.c.execute(text("INSERT INTO map_changes (revision, object_id, kind) VALUES "
-                                "(:r, :o, :k)"), [{"r": rev, "o": o, "k": k} for o, k in changes])
+        if revision.records:
+            self.c.execute(text(
+                "INSERT INTO map_changes (revision, object_id, kind, cls, geom, before_geom, "
+                "after_geom, evidence) VALUES (:rev, :object_id, :kind, :cls, "
+                f"{_POINT}, {_maybe_point('b_')}, {_maybe_point('a_')}, "
+                "CAST(:evidence AS jsonb))"),
+                [change_params(rev, r) for r in revision.records])
 
 
+def _maybe_point(p: str) -> str:
+    return (f"CASE WHEN CAST(:{p}lat AS float8) IS NULL THEN NULL ELSE ST_SetSRID(ST_MakePoint("
+            f":{p}lon, :{p}lat, :{p}h), 4326) END")
 
+
+def _utc(t_ns: int) -> datetime:
+    return datetime.fromtimestamp(t_ns // 1000 / 1e6, tz=UTC).replace(
+        microsecond=(t_ns // 1000) % 1_000_000)
+
+
+DIALECT = Dialect(
+    change_box=f"c.geom && {_ENV}", change_before_box=f"c.before_geom && {_ENV}",
+    change_h="ST_Z(c.geom)", object_box=f"geom && {_ENV}", object_h="ST_Z(geom)",
+    applied="r.applied_at", time_param=_utc)
+_APPLIED_NS = "(EXTRACT(EPOCH FROM r.applied_at) * 1000000)::bigint * 1000 AS applied_ns"
+_CHANGE_SQL = (
+    f"SELECT c.change_id, c.revision, r.session_id, {_APPLIED_NS}, c.object_id, c.cls, c.kind, "
+    "ST_Y(c.geom) AS lat, ST_X(c.geom) AS lon, ST_Z(c.geom) AS h, "
+    "ST_Y(c.before_geom) AS b_lat, ST_X(c.before_geom) AS b_lon, ST_Z(c.before_geom) AS b_h, "
+    "ST_Y(c.after_geom) AS a_lat, ST_X(c.after_geom) AS a_lon, ST_Z(c.after_geom) AS a_h, "
+    "c.evidence FROM map_changes c JOIN map_revisions r ON r.revision = c.revision")

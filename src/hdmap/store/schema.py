@@ -182,7 +182,7 @@ class CandidateRow(Base):
 
 
 class RevisionRow(Base):
-    """The history: one revision per applied session."""
+    """The history: one revision per applied session (numbered in the order applied)."""
 
     __tablename__ = "map_revisions"
     revision: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
@@ -192,18 +192,31 @@ class RevisionRow(Base):
     n_adds: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     n_deletes: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     n_keeps: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    n_moves: Mapped[int] = mapped_column(Integer, nullable=False, default=0, server_default="0")
+    __table_args__ = (Index("ix_map_revisions_applied_at", "applied_at"),)
 
 
 class ChangeRow(Base):
-    """What each revision changed: add, delete, keep or update of one object."""
+    """What each revision changed, one row per object it touched: ``kind`` add / delete /
+    move / keep / update (``hdmap.mapping.history``), the position before and after (null
+    where the object was not active), ``geom`` the change's place (after, or before for a
+    delete; GiST), and the evidence (sessions, support, misses, first / last seen,
+    confidence)."""
 
     __tablename__ = "map_changes"
     change_id: Mapped[int] = mapped_column(BigInteger, primary_key=True, autoincrement=True)
     revision: Mapped[int] = mapped_column(ForeignKey("map_revisions.revision"), nullable=False)
     object_id: Mapped[str] = mapped_column(String(128), nullable=False)
     kind: Mapped[str] = mapped_column(String(16), nullable=False)
+    cls: Mapped[str | None] = mapped_column(String(64))
+    geom: Mapped[Any] = mapped_column(point(True), nullable=True)
+    before_geom: Mapped[Any] = mapped_column(point(True), nullable=True)
+    after_geom: Mapped[Any] = mapped_column(point(True), nullable=True)
+    evidence: Mapped[dict[str, Any]] = mapped_column(JSONB, nullable=False, default=dict,
+                                                     server_default="{}")
     __table_args__ = (Index("ix_map_changes_revision", "revision"),
-                      Index("ix_map_changes_object_id", "object_id"))
+                      Index("ix_map_changes_object_id", "object_id"),
+                      Index("ix_map_changes_geom", "geom", postgresql_using="gist"))
 
 
 class ProposalRow(Base):

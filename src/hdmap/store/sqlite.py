@@ -16,6 +16,17 @@ from pathlib import Path
 from typing import Any
 
 from hdmap.errors import InfraError, TransientError
+from hdmap.mapping.history import (
+    ACTIONS,
+    Box,
+    Change,
+    ChangeFilter,
+    DiffEntry,
+    ObjectFilter,
+    RevisionInfo,
+    StoredObject,
+    net_diff,
+)
 from hdmap.mapping.types import (
     Candidate,
     MapDiff,
@@ -35,8 +46,17 @@ from hdmap.store.codec import (
     observation_from,
     observation_payload,
 )
+from hdmap.store.history_sql import (
+    Dialect,
+    change_from,
+    change_params,
+    change_where,
+    diff_where,
+    object_where,
+    revision_from,
+)
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 DDL = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS map_objects (
@@ -67,6 +87,31 @@ CREATE TABLE IF NOT EXISTS map_changes (
   change_id INTEGER PRIMARY KEY AUTOINCREMENT, revision INTEGER NOT NULL
   REFERENCES map_revisions(revision), object_id TEXT NOT NULL, kind TEXT NOT NULL);
 """
+# each step takes the file from version N - 1 to N (a new file starts at 1 and takes them all)
+MIGRATIONS: dict[int, tuple[str, ...]] = {2: (  # history: positions, evidence, applied time
+    "ALTER TABLE map_revisions ADD COLUMN applied_ns INTEGER NOT NULL DEFAULT 0",
+    "ALTER TABLE map_revisions ADD COLUMN n_moves INTEGER NOT NULL DEFAULT 0",
+    "UPDATE map_revisions SET applied_ns = CAST(strftime('%s', applied_at) AS INTEGER) "
+    "* 1000000000",
+    *(f"ALTER TABLE map_changes ADD COLUMN {c}" for c in (
+        "cls TEXT", "lat REAL", "lon REAL", "h REAL", "b_lat REAL", "b_lon REAL", "b_h REAL",
+        "a_lat REAL", "a_lon REAL", "a_h REAL", "evidence TEXT NOT NULL DEFAULT '{}'")),
+    "UPDATE map_changes SET (cls, lat, lon, h) = (SELECT o.cls, o.lat, o.lon, o.h FROM "
+    "map_objects o WHERE o.object_id = map_changes.object_id)",
+    "CREATE INDEX ix_map_changes_lat_lon ON map_changes (lat, lon)",
+    "CREATE INDEX ix_map_changes_revision ON map_changes (revision)",
+    "CREATE INDEX ix_map_changes_object_id ON map_changes (object_id)",
+    "CREATE INDEX ix_map_revisions_applied_ns ON map_revisions (applied_ns)",
+)}
+_BOX = "BETWEEN :min_lat AND :max_lat AND {p}lon BETWEEN :min_lon AND :max_lon"
+DIALECT = Dialect(
+    change_box="c.lat " + _BOX.format(p="c."), change_before_box="c.b_lat " + _BOX.format(p="c.b_"),
+    change_h="c.h", object_box="lat " + _BOX.format(p=""), object_h="h",
+    applied="r.applied_ns", time_param=lambda t: t)
+_CHANGE_SQL = ("SELECT c.change_id, c.revision, r.session_id, r.applied_ns, c.object_id, "
+               "c.cls, c.kind, c.lat, c.lon, c.h, c.b_lat, c.b_lon, c.b_h, c.a_lat, c.a_lon, "
+               "c.a_h, c.evidence FROM map_changes c JOIN map_revisions r ON "
+               "r.revision = c.revision")
 _COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
          "missed_by, lat, lon, h")
 _IN = "lat BETWEEN :min_lat AND :max_lat AND lon BETWEEN :min_lon AND :max_lon"
@@ -81,13 +126,21 @@ class SqliteMapStore:
     def __init__(self, path: str | Path, timeout_s: float = 60.0) -> None:
         self.path = str(path).removeprefix("sqlite:///")
         self.timeout_s = timeout_s
-        c = sqlite3.connect(self.path, timeout=self.timeout_s)
+        c = sqlite3.connect(self.path, timeout=self.timeout_s, isolation_level=None)
         try:
             c.executescript(DDL)  # idempotent: IF NOT EXISTS; commits itself
-            c.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)",
-                      (str(SCHEMA_VERSION),))
-            c.commit()
+            c.execute("BEGIN IMMEDIATE")
+            c.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', '1')")
+            version = int(c.execute("SELECT value FROM meta WHERE key = 'schema_version'")
+                          .fetchone()[0])
+            for v in range(version + 1, SCHEMA_VERSION + 1):
+                for stmt in MIGRATIONS[v]:
+                    c.execute(stmt)
+                c.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(v),))
+            c.execute("COMMIT")
         except sqlite3.Error as exc:
+            if c.in_transaction:
+                c.execute("ROLLBACK")
             raise InfraError(f"cannot open the map database {self.path}: {exc}") from exc
         finally:
             c.close()
@@ -146,6 +199,59 @@ class SqliteMapStore:
         with self._conn() as c:
             return int(c.execute("SELECT count(*) FROM map_objects").fetchone()[0])
 
+    # -- MapHistory
+    def revisions(self) -> list[RevisionInfo]:
+        with self._conn() as c:
+            rows = c.execute("SELECT * FROM map_revisions ORDER BY revision").fetchall()
+        return [revision_from(r) for r in rows]
+
+    def revision_at(self, t_ns: int) -> int:
+        with self._conn() as c:
+            v = c.execute("SELECT max(revision) FROM map_revisions WHERE applied_ns <= ?",
+                          (t_ns,)).fetchone()[0]
+        return int(v or 0)
+
+    def changes(self, where: ChangeFilter, limit: int | None = None,
+                offset: int = 0) -> tuple[list[Change], int]:
+        sql, p = change_where(where, DIALECT)
+        with self._conn() as c:
+            n = int(c.execute("SELECT count(*) FROM map_changes c JOIN map_revisions r ON "
+                              f"r.revision = c.revision WHERE {sql}", p).fetchone()[0])
+            rows = c.execute(f"{_CHANGE_SQL} WHERE {sql} ORDER BY c.change_id LIMIT :lim "
+                             "OFFSET :off", {**p, "lim": -1 if limit is None else limit,
+                                             "off": offset}).fetchall()
+        return [change_from(r) for r in rows], n
+
+    def change(self, change_id: int) -> Change | None:
+        with self._conn() as c:
+            r = c.execute(f"{_CHANGE_SQL} WHERE c.change_id = ?", (change_id,)).fetchone()
+        return None if r is None else change_from(r)
+
+    def object_history(self, object_id: str) -> list[Change]:
+        return self.changes(ChangeFilter(actions=frozenset(ACTIONS), object_id=object_id))[0]
+
+    def diff(self, rev_from: int, rev_to: int, box: Box | None = None) -> list[DiffEntry]:
+        sql, p = diff_where(rev_from, rev_to, box, DIALECT)
+        with self._conn() as c:
+            rows = c.execute(f"{_CHANGE_SQL} WHERE {sql}", p).fetchall()
+        return net_diff([change_from(r) for r in rows], box)
+
+    def objects(self, where: ObjectFilter, limit: int | None = None,
+                offset: int = 0) -> tuple[list[StoredObject], int]:
+        sql, p = object_where(where, DIALECT)
+        with self._conn() as c:
+            n = int(c.execute(f"SELECT count(*) FROM map_objects WHERE {sql}", p).fetchone()[0])
+            rows = c.execute(f"SELECT {_COLS}, source, revision FROM map_objects WHERE {sql} "
+                             "ORDER BY object_id LIMIT :lim OFFSET :off",
+                             {**p, "lim": -1 if limit is None else limit, "off": offset})
+            return [_stored(r) for r in rows.fetchall()], n
+
+    def object(self, object_id: str) -> StoredObject | None:
+        with self._conn() as c:
+            r = c.execute(f"SELECT {_COLS}, source, revision FROM map_objects WHERE "
+                          "object_id = ?", (object_id,)).fetchone()
+        return None if r is None else _stored(r)
+
     # -- writes
     def import_objects(self, objects: Iterable[MapObject],
                        attributes: Iterable[dict[str, Any]] | None = None) -> int:
@@ -176,6 +282,11 @@ def _obj(r: sqlite3.Row) -> MapObject:
     d = dict(r)
     d["seen_by"], d["missed_by"] = json.loads(d["seen_by"]), json.loads(d["missed_by"])
     return object_from(d, (float(r["lat"]), float(r["lon"]), float(r["h"])))
+
+
+def _stored(r: sqlite3.Row) -> StoredObject:
+    return StoredObject(_obj(r), "phone" if r["source"] == "phone" else "survey",
+                        int(r["revision"]))
 
 
 class _Tx:
@@ -227,13 +338,18 @@ class _Tx:
     def write_state(self, region: Region, objects: list[MapObject],
                     candidates: list[Candidate], revision: Revision) -> None:
         cur = self.c.execute(
-            "INSERT INTO map_revisions (session_id, t_ns, n_adds, n_deletes, n_keeps) "
-            "VALUES (?, ?, ?, ?, ?)", (revision.session_id, revision.t_ns, len(revision.adds),
-                                       len(revision.deletes), len(revision.keeps)))
+            "INSERT INTO map_revisions (session_id, t_ns, applied_ns, n_adds, n_deletes, "
+            "n_moves, n_keeps) VALUES (?, ?, ?, ?, ?, ?, ?)",
+            (revision.session_id, revision.t_ns, revision.applied_ns, revision.count("add"),
+             revision.count("delete"), revision.count("move"), revision.n_keeps))
         rev = int(cur.lastrowid or 0)
+        touched = {r.object_id for r in revision.records}
+        old_rev = dict(self.c.execute(
+            f"SELECT object_id, revision FROM map_objects WHERE {_IN}", _rp(region)).fetchall())
         self.c.execute(f"DELETE FROM map_objects WHERE source = 'phone' AND {_IN}", _rp(region))
         self.c.execute(f"DELETE FROM candidates WHERE {_IN}", _rp(region))
-        rows = [object_row(o, rev) for o in objects]
+        rows = [object_row(o, rev if o.object_id in touched else old_rev.get(o.object_id, rev))
+                for o in objects]
         self.c.executemany(
             "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
             "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
@@ -250,6 +366,8 @@ class _Tx:
             (c.observation.obs_id, c.observation.session_id, c.observation.cls,
              c.observation.llh[0], c.observation.llh[1],
              json.dumps(observation_payload(c.observation))) for c in candidates])
-        self.c.executemany("INSERT INTO map_changes (revision, object_id, kind) VALUES (?, ?, ?)",
-                           [(rev, o, k) for o, k in revision.changes()])
-
+        self.c.executemany(
+            "INSERT INTO map_changes (revision, object_id, kind, cls, lat, lon, h, b_lat, "
+            "b_lon, b_h, a_lat, a_lon, a_h, evidence) VALUES (:rev, :object_id, :kind, :cls, "
+            ":lat, :lon, :h, :b_lat, :b_lon, :b_h, :a_lat, :a_lon, :a_h, :evidence)",
+            [change_params(rev, r) for r in revision.records])

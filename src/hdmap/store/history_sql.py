@@ -1,0 +1,170 @@
+"""The SQL both database stores share for the map's history: change rows to bind, rows back
+to :class:`hdmap.mapping.history.Change`, and WHERE clauses built from the filters. A
+:class:`Dialect` says how each store spells a box, a height and the time a revision was
+applied (SQLite: lat / lon columns and Unix ns; PostGIS: GiST ``&&`` and ``timestamptz``)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from hdmap.mapping.history import (
+    ACTIONS,
+    Box,
+    Change,
+    ChangeFilter,
+    ChangeRecord,
+    Evidence,
+    Llh,
+    ObjectFilter,
+    RevisionInfo,
+)
+
+# selected columns of a change, aliased the same on both stores: c = map_changes,
+# r = map_revisions; positions as lat / lon / h (the change's), b_* (before), a_* (after)
+CHANGE_KEYS = ("change_id", "revision", "session_id", "applied_ns", "object_id", "cls", "kind",
+               "lat", "lon", "h", "b_lat", "b_lon", "b_h", "a_lat", "a_lon", "a_h", "evidence")
+
+
+@dataclass(frozen=True, slots=True)
+class Dialect:
+    change_box: str  # the change's position inside :min_lat.. :max_lon
+    change_before_box: str  # the change's position before inside the box
+    change_h: str  # the height of the change's position
+    object_box: str  # a map object inside the box
+    object_h: str
+    applied: str  # the revision's applied time, compared with time_param values
+    time_param: Callable[[int], Any]
+
+
+def evidence_json(e: Evidence) -> str:
+    return json.dumps({"sessions": list(e.sessions), "support": e.support, "misses": e.misses,
+                       "first_seen_ns": e.first_seen_ns, "last_seen_ns": e.last_seen_ns,
+                       "confidence": e.confidence})
+
+
+def evidence_from(v: str | Mapping[str, Any] | None) -> Evidence:
+    d: Mapping[str, Any] = json.loads(v) if isinstance(v, str) else (v or {})
+    return Evidence(tuple(d.get("sessions", ())), int(d.get("support", 0)),
+                    int(d.get("misses", 0)), d.get("first_seen_ns"), d.get("last_seen_ns"),
+                    float(d.get("confidence", 0.5)))
+
+
+def change_params(rev: int, r: ChangeRecord) -> dict[str, Any]:
+    """Bind parameters of one change row: its position (lat, lon, h), before and after
+    (``None`` each when absent) and the evidence as JSON text."""
+    b, a, p = r.before, r.after, r.position
+    return {"rev": rev, "object_id": r.object_id, "cls": r.cls, "kind": r.action,
+            "lat": p[0], "lon": p[1], "h": p[2],
+            "b_lat": b[0] if b else None, "b_lon": b[1] if b else None,
+            "b_h": b[2] if b else None, "a_lat": a[0] if a else None,
+            "a_lon": a[1] if a else None, "a_h": a[2] if a else None,
+            "evidence": evidence_json(r.evidence)}
+
+
+def _llh(lat: Any, lon: Any, h: Any) -> Llh | None:
+    return None if lat is None else (float(lat), float(lon), float(h))
+
+
+def change_from(r: Any) -> Change:
+    """A change from a row with :data:`CHANGE_KEYS` (sqlite3.Row or a SQLAlchemy mapping)."""
+    at = _llh(r["lat"], r["lon"], r["h"])
+    rec = ChangeRecord(r["object_id"], r["cls"] or "", r["kind"], at or (0.0, 0.0, 0.0),
+                       _llh(r["b_lat"], r["b_lon"], r["b_h"]),
+                       _llh(r["a_lat"], r["a_lon"], r["a_h"]), evidence_from(r["evidence"]))
+    return Change(int(r["change_id"]), int(r["revision"]), r["session_id"],
+                  int(r["applied_ns"] or 0), rec)
+
+
+def revision_from(r: Any) -> RevisionInfo:
+    return RevisionInfo(int(r["revision"]), r["session_id"], int(r["t_ns"]),
+                        int(r["applied_ns"] or 0), int(r["n_adds"]), int(r["n_deletes"]),
+                        int(r["n_moves"]), int(r["n_keeps"]))
+
+
+def _box_params(b: Box) -> dict[str, float]:
+    return {"min_lat": b.min_lat, "min_lon": b.min_lon, "max_lat": b.max_lat,
+            "max_lon": b.max_lon}
+
+
+def _in(name: str, values: frozenset[str], col: str, params: dict[str, Any]) -> str:
+    keys = [f"{name}{i}" for i in range(len(values))]
+    params.update(zip(keys, sorted(values), strict=True))
+    return f"{col} IN ({', '.join(':' + k for k in keys)})" if keys else "FALSE"
+
+
+def change_where(f: ChangeFilter, d: Dialect) -> tuple[str, dict[str, Any]]:
+    """A WHERE clause (over ``c`` and ``r``) and its parameters."""
+    parts: list[str] = []
+    p: dict[str, Any] = {}
+    if f.box is not None:
+        parts.append(d.change_box)
+        p.update(_box_params(f.box))
+        if f.box.min_h is not None and f.box.max_h is not None:
+            parts.append(f"{d.change_h} BETWEEN :min_h AND :max_h")
+            p.update(min_h=f.box.min_h, max_h=f.box.max_h)
+    if f.time is not None and f.time.start_ns is not None:
+        parts.append(f"{d.applied} >= :t_start")
+        p["t_start"] = d.time_param(f.time.start_ns)
+    if f.time is not None and f.time.end_ns is not None:
+        parts.append(f"{d.applied} <= :t_end")
+        p["t_end"] = d.time_param(f.time.end_ns)
+    if f.classes is not None:
+        parts.append(_in("cls", f.classes, "c.cls", p))
+    if f.actions != frozenset(ACTIONS):
+        parts.append(_in("act", f.actions, "c.kind", p))
+    if f.session_id is not None:
+        parts.append("r.session_id = :session_id")
+        p["session_id"] = f.session_id
+    if f.rev_min is not None:
+        parts.append("c.revision >= :rev_min")
+        p["rev_min"] = f.rev_min
+    if f.rev_max is not None:
+        parts.append("c.revision <= :rev_max")
+        p["rev_max"] = f.rev_max
+    if f.object_id is not None:
+        parts.append("c.object_id = :object_id")
+        p["object_id"] = f.object_id
+    return (" AND ".join(parts) or "TRUE"), p
+
+
+def object_where(f: ObjectFilter, d: Dialect) -> tuple[str, dict[str, Any]]:
+    """A WHERE clause over ``map_objects`` and its parameters."""
+    parts: list[str] = []
+    p: dict[str, Any] = {}
+    if f.box is not None:
+        parts.append(d.object_box)
+        p.update(_box_params(f.box))
+        if f.box.min_h is not None and f.box.max_h is not None:
+            parts.append(f"{d.object_h} BETWEEN :min_h AND :max_h")
+            p.update(min_h=f.box.min_h, max_h=f.box.max_h)
+    if f.time is not None:
+        parts.append("first_seen_ns IS NOT NULL AND last_seen_ns IS NOT NULL")
+        if f.time.end_ns is not None:
+            parts.append("first_seen_ns <= :t_end")
+            p["t_end"] = f.time.end_ns
+        if f.time.start_ns is not None:
+            parts.append("last_seen_ns >= :t_start")
+            p["t_start"] = f.time.start_ns
+    if f.classes is not None:
+        parts.append(_in("cls", f.classes, "cls", p))
+    if f.status is not None:
+        parts.append("status = :status")
+        p["status"] = f.status
+    return (" AND ".join(parts) or "TRUE"), p
+
+
+def diff_where(rev_from: int, rev_to: int, box: Box | None,
+               d: Dialect) -> tuple[str, dict[str, Any]]:
+    """Every change in ``(rev_from, rev_to]`` of the objects that some change in that range
+    places inside ``box`` (before or after), so each object's run is complete."""
+    p: dict[str, Any] = {"rev_from": rev_from, "rev_to": rev_to}
+    where = "c.revision > :rev_from AND c.revision <= :rev_to"
+    if box is not None:
+        p.update(_box_params(box))
+        where += (" AND c.object_id IN (SELECT c.object_id FROM map_changes c WHERE "
+                  f"c.revision > :rev_from AND c.revision <= :rev_to AND "
+                  f"(({d.change_box}) OR ({d.change_before_box})))")
+    return where, p
