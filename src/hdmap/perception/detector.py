@@ -129,6 +129,7 @@ class Detector:
             imgsz[0] if imgsz else 640)
         self.batch = batch if not isinstance(shp[0], int) else max(1, int(shp[0]))
         self.layout: Layout | None = manifest.extra.get("layout")
+        self.recognised: Layout | None = None  # the layout of the last output decoded
         self.ours = np.array([manifest.our_class(n) or "" for n in self.names])
 
     def __call__(self, images: list[NDArray[np.uint8]]) -> list[Boxes]:
@@ -142,6 +143,7 @@ class Detector:
             (y,) = self.session.run(None, {self.input_name: x})[:1]
             y = np.asarray(y)
             layout = self.layout or recognise_layout(tuple(y.shape), len(self.names))
+            self.recognised = layout
             for k, (im, (_, lb)) in enumerate(zip(chunk, boxed, strict=True)):
                 out.append(self._decode(y[k], layout, lb, im.shape[1], im.shape[0]))
         return out
