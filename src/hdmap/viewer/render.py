@@ -37,7 +37,8 @@ def _static_text(name: str) -> str:
 
 
 @cache
-def _static_bytes(name: str) -> bytes:
+def static_bytes(name: str) -> bytes:
+    """The bytes of one file under ``static/`` (``leaflet/leaflet.js``, ``viewer.js``, ...)."""
     return (resources.files(STATIC_PACKAGE) / "static" / name).read_bytes()
 
 
@@ -66,7 +67,7 @@ def _leaflet_css_inlined() -> str:
     """Leaflet's CSS with ``url(images/x.png)`` replaced by ``data:`` URIs."""
 
     def data_uri(match: re.Match[str]) -> str:
-        png = _static_bytes(f"leaflet/images/{match.group(1)}")
+        png = static_bytes(f"leaflet/images/{match.group(1)}")
         return f"url(data:image/png;base64,{base64.b64encode(png).decode('ascii')})"
 
     css = _static_text("leaflet/leaflet.css")

@@ -241,9 +241,19 @@
   // a Leaflet event: marks its originalEvent _stopped, so the map does not also see the click
   function stop(ev) { if (ev) { L.DomEvent.stopPropagation(ev); } }
 
-  function drawObject(f) {
+  // Each feature's Leaflet layers are made once (makeEntries); a filter only adds or removes
+  // the entries whose visibility changed (redraw), which keeps 10,000 features responsive.
+  var entries = [];
+
+  function entry(layer, f, parts, visible, extra) {
+    var e = { layer: layer, f: f, parts: parts, visible: visible, shown: false };
+    Object.keys(extra || {}).forEach(function (k) { e[k] = extra[k]; });
+    entries.push(e);
+  }
+
+  function makeObject(f) {
     var c = pointOf(f);
-    if (!c) { return 0; }
+    if (!c) { return; }
     var p = props(f), deleted = p.status === "deleted", color = classColor(p["class"]);
     var m = L.circleMarker(latLngOf(c), {
       pane: "objectsPane", radius: 5, color: deleted ? color : "#222", weight: deleted ? 1.5 : 1,
@@ -253,82 +263,83 @@
     tag(m, "objects", f.id, { "class": p["class"], status: p.status || "" });
     m.bindTooltip(tip(String(p["class"]) + " " + String(f.id) + (deleted ? " (deleted)" : "")));
     m.on("click", function (ev) { stop(ev); select("objects", f.id); });
-    groups.objects.addLayer(m);
-    if (isKept(f) && state.actionOn.keep !== false) {
-      var k = L.circleMarker(latLngOf(c), { pane: "keptPane", radius: 8, color: ACTION_STYLE.keep.color,
-        weight: 1.5, fill: true, fillOpacity: 0.04, className: "hdmap-kept" });
+    entry("objects", f, [m], function () { return objectVisible(f); }, { cls: p["class"] });
+    if (isKept(f)) {
+      var k = L.circleMarker(latLngOf(c), { pane: "keptPane", radius: 8,
+        color: ACTION_STYLE.keep.color, weight: 1.5, fill: true, fillOpacity: 0.04,
+        className: "hdmap-kept" });
       tag(k, "kept", f.id, { "class": p["class"], action: "keep" });
       k.on("click", function (ev) { stop(ev); select("objects", f.id); });
-      groups.kept.addLayer(k);
-      state.drawn.byAction.keep += 1;
-      state.drawn.kept += 1;
+      entry("kept", f, [k], function () { return state.actionOn.keep !== false && objectVisible(f); },
+        { action: "keep" });
     }
-    return 1;
   }
 
-  function drawChange(f) {
+  function makeChange(f) {
     var p = props(f), c = pointOf(f);
     var after = posOf(p.after), before = posOf(p.before);
     var at = c || after || before;
-    if (!at) { return 0; }
+    if (!at) { return; }
     var st = ACTION_STYLE[p.action] || { color: "#444" };
     var pending = p.review_state === "pending";
     var extra = { action: String(p.action), "class": String(p["class"]),
       "review-state": String(p.review_state) };
     var onClick = function (ev) { stop(ev); select("changes", f.id); };
+    var parts = [];
     if (p.action === "move" && before && after) {
-      var line = L.polyline([latLngOf(before), latLngOf(after)], { pane: "changesPane",
-        color: st.color, weight: 2, dashArray: "5 4", className: "hdmap-change" });
-      var from = L.circleMarker(latLngOf(before), { pane: "changesPane", radius: 4,
+      parts.push(L.polyline([latLngOf(before), latLngOf(after)], { pane: "changesPane",
+        color: st.color, weight: 2, dashArray: "5 4", className: "hdmap-change" }));
+      parts.push(L.circleMarker(latLngOf(before), { pane: "changesPane", radius: 4,
         color: st.color, weight: 1.5, fill: true, fillColor: "#fff", fillOpacity: 0.8,
-        className: "hdmap-change" });
-      [line, from].forEach(function (l) {
-        tag(l, "changes", f.id, extra);
-        l.on("click", onClick);
-        groups.changes.addLayer(l);
-      });
+        className: "hdmap-change" }));
     }
     var ring = L.circleMarker(latLngOf(at), { pane: "changesPane", radius: 10, color: st.color,
       weight: pending ? 3 : 2, dashArray: st.dashArray || (pending ? null : "1 3"),
       fill: true, fillColor: st.color, fillOpacity: 0.08, className: "hdmap-change" });
-    tag(ring, "changes", f.id, extra);
     ring.bindTooltip(tip(String(p.action) + " " + String(p["class"]) + " (" +
       String(p.review_state) + ")"));
-    ring.on("click", onClick);
-    groups.changes.addLayer(ring);
-    state.drawn.byAction[p.action] = (state.drawn.byAction[p.action] || 0) + 1;
-    return 1;
+    parts.push(ring);
+    parts.forEach(function (l) { tag(l, "changes", f.id, extra); l.on("click", onClick); });
+    entry("changes", f, parts, function () { return changeVisible(f); }, { action: p.action });
   }
 
-  function drawSession(f) {
+  function makeSession(f) {
     var coords = lineOf(f);
-    if (coords.length < 1) { return 0; }
+    if (coords.length < 1) { return; }
     var line = L.polyline(coords.map(latLngOf), { pane: "sessionsPane", color: "#5a5a5a",
       weight: 2, opacity: 0.7, className: "hdmap-session" });
     tag(line, "sessions", f.id, {});
     line.bindTooltip(tip("session " + String(f.id)));
     line.on("click", function (ev) { stop(ev); select("sessions", f.id); });
     sessionLines[String(f.id)] = line;
-    groups.sessions.addLayer(line);
-    return 1;
+    entry("sessions", f, [line], function () { return sessionVisible(f); });
+  }
+
+  function makeEntries() {
+    ["sessions", "kept", "changes", "objects"].forEach(function (k) { groups[k].clearLayers(); });
+    entries = [];
+    sessionLines = {};
+    state.sessions.forEach(makeSession);
+    state.changes.forEach(makeChange);
+    state.objects.forEach(makeObject);
   }
 
   function redraw() {
-    Object.keys(groups).forEach(function (k) { if (k !== "graticule" && k !== "evidence") {
-      groups[k].clearLayers(); } });
-    sessionLines = {};
-    state.drawn = { objects: 0, changes: 0, sessions: 0, kept: 0,
+    var d = { objects: 0, changes: 0, sessions: 0, kept: 0,
       byAction: { add: 0, "delete": 0, move: 0, keep: 0 }, byClass: {} };
-    state.sessions.forEach(function (f) { if (sessionVisible(f)) { state.drawn.sessions += drawSession(f); } });
-    state.changes.forEach(function (f) { if (changeVisible(f)) { state.drawn.changes += drawChange(f); } });
-    state.objects.forEach(function (f) {
-      if (objectVisible(f)) {
-        var n = drawObject(f);
-        state.drawn.objects += n;
-        var cls = props(f)["class"];
-        state.drawn.byClass[cls] = (state.drawn.byClass[cls] || 0) + n;
+    entries.forEach(function (e) {
+      var v = !!e.visible();
+      if (v !== e.shown) {
+        var g = groups[e.layer];
+        e.parts.forEach(function (l) { if (v) { g.addLayer(l); } else { g.removeLayer(l); } });
+        e.shown = v;
       }
+      if (!v) { return; }
+      d[e.layer] += 1;
+      if (e.action) { d.byAction[e.action] = (d.byAction[e.action] || 0) + 1; }
+      if (e.layer === "objects") { d.byClass[e.cls] = (d.byClass[e.cls] || 0) + 1; }
     });
+    state.drawn = d;
     highlightSelection();
     updateLegendCounts();
   }
@@ -734,6 +745,7 @@
       result.setAttribute("data-state", st);
       var s = $("review-state");
       if (s) { s.textContent = st; }
+      makeEntries();
       redraw();
       return loadFromApi(null, false).then(function () {
         if (state.selected) { select(state.selected.layer, state.selected.id); }
@@ -766,6 +778,7 @@
     state.changedObjects = {};
     state.changes.forEach(function (f) { state.changedObjects[String(props(f).object_id)] = true; });
     buildFilters();
+    makeEntries();
     if (refit !== false) { fitAll(); }
     redraw();
     if (state.selected && !find(state.selected.layer, state.selected.id)) { clearSelection(); }
