@@ -206,6 +206,8 @@ def draw(image: U8, found: Found) -> U8:
     red, far blue; untrusted black) with a scale bar in metres."""
     out = image.copy()
     boxes, names = found.boxes, found.names or []
+    k = max(1.0, min(image.shape[:2]) / 360)  # lines and labels grow with large photos
+    font, thick = 0.4 * k, max(1, round(k))
     if boxes is not None:
         for i in np.argsort(boxes.score):  # best drawn last, on top
             b = np.round(boxes.xyxy[i]).astype(int)
@@ -214,14 +216,14 @@ def draw(image: U8, found: Found) -> U8:
             label = ours or (f"({names[k]})" if 0 <= k < len(names) else f"(class {k})")
             colour = CLASS_COLOURS.get(ours, UNMAPPED_COLOUR)
             cv2.rectangle(out, (int(b[0]), int(b[1])), (int(b[2]), int(b[3])), colour,
-                          2 if ours else 1)
+                          2 * thick if ours else thick)
             text = f"{label} {float(boxes.score[i]):.2f}"
-            (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)
-            y = max(int(b[1]) - 3, th + 2)
+            (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font, thick)
+            y = max(int(b[1]) - 3 * thick, th + 2)
             cv2.rectangle(out, (int(b[0]), y - th - 2), (int(b[0]) + tw + 2, y + 2), (0, 0, 0),
                           -1)
-            cv2.putText(out, text, (int(b[0]) + 1, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1,
-                        cv2.LINE_AA)
+            cv2.putText(out, text, (int(b[0]) + 1, y), cv2.FONT_HERSHEY_SIMPLEX, font, colour,
+                        thick, cv2.LINE_AA)
     if found.depth_m is None:
         return out
     return np.concatenate([out, depth_colour(found.depth_m, found.max_depth_m)], axis=1)
@@ -236,16 +238,18 @@ def depth_colour(depth: NDArray[np.float32], max_depth_m: float = 80.0) -> U8:
     img = cv2.applyColorMap(((1 - t) * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
     img[~np.isfinite(depth)] = 0
     h, w = img.shape[:2]
-    bar_w = max(min(w - 20, 200), 10)
+    k = max(1.0, min(h, w) / 360)
+    bar_w, bar_h, pad = max(min(w - 20, int(200 * k)), 10), int(8 * k), int(10 * k)
     ramp = np.linspace(0, 1, bar_w)
-    bar = cv2.applyColorMap(((1 - ramp) * 255).astype(np.uint8)[None].repeat(8, 0),
+    bar = cv2.applyColorMap(((1 - ramp) * 255).astype(np.uint8)[None].repeat(bar_h, 0),
                             cv2.COLORMAP_TURBO)
-    y0 = max(h - 24, 0)
-    img[y0:y0 + 8, 10:10 + bar_w] = bar[: min(8, h - y0)]
+    y0 = max(h - 3 * bar_h, 0)
+    img[y0:y0 + bar_h, pad:pad + bar_w] = bar[: min(bar_h, h - y0)]
     for frac in (0.0, 0.5, 1.0):
         metres = lo * (hi / lo) ** frac
-        x = 10 + int(frac * (bar_w - 1))
+        x = pad + int(frac * (bar_w - 1))
         cv2.putText(img, f"{metres:.0f} m" if metres >= 1 else f"{metres:.1f} m",
-                    (min(x, w - 40), min(y0 + 20, h - 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
-                    (255, 255, 255), 1, cv2.LINE_AA)
+                    (min(x, w - int(40 * k)), min(y0 + int(20 * k), h - 1)),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.35 * k, (255, 255, 255), max(1, round(k)),
+                    cv2.LINE_AA)
     return np.asarray(img, dtype=np.uint8)
