@@ -8,7 +8,11 @@ NLP are interleaved; all are kept, and :meth:`GnssTrack.preferred` picks one.
 Times: ``Fix`` rows use ``UnixTimeMillis`` (v1.4: ``(UTC)TimeInMs``); sensor rows use
 ``utcTimeMillis``. Both are Unix epoch milliseconds; they become ``t_ns``.
 A row with the wrong number of fields or an unreadable required value is skipped, counted and
-reported as a warning (``gnsslogger.damaged_row``): real logs contain such rows.
+reported as a warning (``gnsslogger.damaged_row``): real logs contain such rows. A damaged
+optional value (a real Pixel 4 log has altitude ``-29co.199999``) is read as missing, counted
+in ``damaged_values`` and warned about (``gnsslogger.damaged_value``); the row is kept. A row
+whose time lies outside 2000..2100 is skipped and warned about
+(``gnsslogger.time_out_of_range``). The bytes are checked first (UTF-8, line length).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from hdmap.bundle.model import AttitudeTrack, GnssTrack, Session, Vector3Stream
+from hdmap.bundle.textcheck import checked_text, escaped, quoted, shown
 from hdmap.errors import BundleError, Problem
 
 FIX_ALIASES = {
@@ -35,6 +40,9 @@ FIX_ALIASES = {
     "time_ms": ("UnixTimeMillis", "(UTC)TimeInMs", "utcTimeMillis"),
 }
 FIX_REQUIRED = ("lat_deg", "lon_deg", "time_ms")
+FIX_OPTIONAL = ("height_m", "speed_mps", "h_acc_m", "bearing_deg", "v_acc_m")
+#: plausible recording times, Unix epoch ms (2000-01-01 .. 2100-01-01 UTC)
+PLAUSIBLE_MS = (946_684_800_000.0, 4_102_444_800_000.0)
 SENSOR_TYPES = {  # record type -> (session attribute, unit); calibrated forms win
     "Accel": ("accel", "m/s^2"), "UncalAccel": ("accel", "m/s^2"),
     "Gyro": ("gyro", "rad/s"), "UncalGyro": ("gyro", "rad/s"),
@@ -59,7 +67,7 @@ def looks_like_gnsslogger(head: bytes) -> bool:
 
 def parse(data: bytes, file: str, session: Session) -> None:
     """Fill ``session``'s gnss, orientation and IMU streams from a GnssLogger log."""
-    text = data.decode("utf-8", errors="replace")
+    text = checked_text(data, file).decode("utf-8")
     wanted = {"Fix", ORIENTATION_TYPE, *SENSOR_TYPES}
     records: dict[str, _Records] = {}
     for lineno, line in enumerate(text.splitlines(), start=1):
@@ -126,22 +134,63 @@ def _damage(rec: _Records, bad: NDArray[np.bool_], kind: str, file: str,
     return len(lines)
 
 
+def _implausible_time(rec: _Records, t_ms: NDArray[np.float64], kind: str, file: str,
+                      session: Session) -> NDArray[np.bool_]:
+    """Rows with a readable time outside 2000..2100 (warned about; the caller skips them)."""
+    lo, hi = PLAUSIBLE_MS
+    out = np.isfinite(t_ms) & ((t_ms < lo) | (t_ms >= hi))
+    for i in np.flatnonzero(out)[:20]:
+        session.problems.append(Problem(
+            "gnsslogger.time_out_of_range", f"{kind} row time {t_ms[i]:.0f} ms is outside "
+            "2000..2100; skipped", file=file, row=rec.lines[i], severity="warning",
+            hint="the phone's clock was not set; set it and record again"))
+    return out
+
+
+def _damaged_values(rec: _Records, idx: dict[str, int | None], v: dict[str, NDArray[np.float64]],
+                    keep: NDArray[np.bool_], file: str, session: Session) -> int:
+    """Damaged optional values of kept rows: set to NaN in ``v``, warned about, counted."""
+    count = 0
+    for name in FIX_OPTIONAL:
+        i = idx[name]
+        if i is None:
+            continue
+        raw = np.array([r[i] for r in rec.rows], dtype=str)
+        damaged = keep & ~np.isfinite(v[name]) & (np.char.strip(raw) != "") & (
+            np.char.lower(raw) != "nan")
+        for k in np.flatnonzero(damaged)[:20]:
+            session.problems.append(Problem(
+                "gnsslogger.damaged_value", f"Fix column {quoted(rec.header[i])} value "
+                f"{quoted(raw[k])} is not a number; read as missing", file=file,
+                row=rec.lines[k], severity="warning",
+                hint="nothing to do if rare; the fix is kept without this value"))
+        v[name] = np.where(damaged, np.nan, v[name])
+        count += int(damaged.sum())
+    return count
+
+
 def _fixes(rec: _Records, file: str, session: Session) -> GnssTrack:
     idx = {k: _column(rec, v) for k, v in FIX_ALIASES.items()}
     missing = [k for k in FIX_REQUIRED if idx[k] is None]
     if missing:
         raise BundleError(Problem(
-            "csv.bad_header", f"Fix header lacks {', '.join(missing)}: {','.join(rec.header)}",
+            "csv.bad_header", f"Fix header lacks {', '.join(missing)}: "
+            f"{shown(','.join(rec.header))}",
             file=file, hint="this GnssLogger version is not known; please report it"))
     v = {k: _numbers(rec, i) for k, i in idx.items() if k != "provider"}
     bad = ~np.isfinite(v["lat_deg"]) | ~np.isfinite(v["lon_deg"]) | ~np.isfinite(v["time_ms"])
     skipped = _damage(rec, bad, "Fix", file, session)
-    keep = ~bad
+    late = _implausible_time(rec, v["time_ms"], "Fix", file, session)
+    skipped += int(late.sum())
+    keep = ~bad & ~late
+    damaged_values = _damaged_values(rec, idx, v, keep, file, session)
     pi = idx["provider"]
-    provider = np.array([r[pi] if pi is not None else "GPS" for r in rec.rows], dtype="<U8")
+    provider = np.array([escaped(r[pi]) if pi is not None else "GPS" for r in rec.rows],
+                        dtype="<U8")
     return GnssTrack(
         name="gnss", file=file, t_ns=ns_from_ms(v["time_ms"][keep]),
         line=np.array(rec.lines, dtype=np.int64)[keep], skipped=skipped,
+        damaged_values=damaged_values,
         lat_deg=v["lat_deg"][keep], lon_deg=v["lon_deg"][keep], height_m=v["height_m"][keep],
         h_acc_m=v["h_acc_m"][keep], v_acc_m=v["v_acc_m"][keep],
         speed_mps=v["speed_mps"][keep], bearing_deg=v["bearing_deg"][keep],
@@ -165,7 +214,9 @@ def _orientation(rec: _Records, file: str, session: Session) -> AttitudeTrack:
     values = np.column_stack(cols) if rec.rows else np.empty((0, 3))
     bad = ~np.isfinite(t) | ~np.isfinite(values).all(axis=1)
     skipped = _damage(rec, bad, ORIENTATION_TYPE, file, session)
-    keep = ~bad
+    late = _implausible_time(rec, t, ORIENTATION_TYPE, file, session)
+    skipped += int(late.sum())
+    keep = ~bad & ~late
     return AttitudeTrack(
         name="orientation", file=file, t_ns=ns_from_ms(t[keep]),
         line=np.array(rec.lines, dtype=np.int64)[keep], skipped=skipped, values=values[keep],
@@ -181,7 +232,9 @@ def _vector(kind: str, rec: _Records, file: str, unit: str,
     xyz = np.column_stack([_numbers(rec, axes[a]) for a in "XYZ"])
     bad = ~np.isfinite(t) | ~np.isfinite(xyz).all(axis=1)
     skipped = _damage(rec, bad, kind, file, session)
-    keep = ~bad
+    late = _implausible_time(rec, t, kind, file, session)
+    skipped += int(late.sum())
+    keep = ~bad & ~late
     name = SENSOR_TYPES[kind][0]
     return Vector3Stream(name=name, file=file, t_ns=ns_from_ms(t[keep]),
                          line=np.array(rec.lines, dtype=np.int64)[keep], skipped=skipped,

@@ -1,9 +1,17 @@
 """Camera frames: the frame table (``frames.csv``), Sensor Logger's ``Camera/`` folder, and
-decoding frames from image files or a video with OpenCV."""
+decoding frames from image files or a video with OpenCV.
+
+An image is judged from its bytes before it is decoded: only PNG and JPEG are decoded, their
+width and height are read from the header (PNG ``IHDR``, JPEG ``SOFn``) and a frame over
+``Limits.max_image_pixels`` is ``frames.image_too_large`` (a 30 KB PNG can claim 24000 x 24000,
+1.7 GB decoded); a JPEG without its end marker or a PNG without ``IEND`` is truncated
+(``frames.unreadable_image``). Frame indices must be integers 0 <= i < 10^8.
+"""
 
 from __future__ import annotations
 
 import re
+import struct
 from collections.abc import Iterator
 from typing import Any
 
@@ -12,13 +20,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hdmap.bundle.csvtable import read_table
-from hdmap.bundle.fs import BundleFS
+from hdmap.bundle.fs import BundleFS, Limits
 from hdmap.bundle.model import Frames
+from hdmap.bundle.textcheck import quoted
 from hdmap.errors import BundleError, Problem
 
 FRAMES_FILE = "frames.csv"
 VIDEO_FILE = "video.mp4"
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+MAX_FRAME_INDEX = 100_000_000
+MAX_IMAGE_BYTES = 64 * 1024**2
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+JPEG_MAGIC = b"\xff\xd8\xff"
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 _CAMERA = re.compile(r"^(?P<prefix>.*)Camera/(?P<ms>\d{10,16})\.(?:jpe?g|png)$", re.I)
 
 
@@ -27,17 +41,25 @@ def read_frames(fs: BundleFS, manifest: dict[str, Any], sensor_prefix: str | Non
     Sensor Logger source without one, the ``Camera/<epoch-ms>.jpg`` files."""
     offset = int(manifest.get("camera", {}).get("clock_offset_ns", 0))
     if fs.exists(FRAMES_FILE):
-        data = fs.read_bytes(FRAMES_FILE)
+        data = fs.read_text(FRAMES_FILE)
         header = data.split(b"\n", 1)[0].decode("utf-8", errors="replace")
-        if "frame_index" in header.split(","):
+        if "frame_index" in [c.strip() for c in header.split(",")]:
             t = read_table(data, FRAMES_FILE, ("frame_index",))
             if not fs.exists(VIDEO_FILE):
                 raise BundleError(Problem(
                     "bundle.missing_file", f"{FRAMES_FILE} lists frame indices but there is no "
                     f"{VIDEO_FILE}", file=VIDEO_FILE, hint="add the video or list image files"))
-            frames = Frames(name="frames", file=FRAMES_FILE, t_ns=t.t_ns + offset, line=t.line,
-                            skipped=t.skipped, video=VIDEO_FILE,
-                            frame_index=t.columns["frame_index"].astype(np.int64), fs=fs)
+            index = t.columns["frame_index"]
+            bad = ~((index >= 0) & (index < MAX_FRAME_INDEX) & (index == np.floor(index)))
+            for i in np.flatnonzero(bad)[:20]:
+                t.problems.append(Problem(
+                    "frames.bad_frame_index", f"frame_index {index[i]:g} is not a whole number "
+                    f"from 0 to {MAX_FRAME_INDEX - 1}", file=FRAMES_FILE, row=int(t.line[i]),
+                    hint="frame_index counts the video's frames from 0"))
+            frames = Frames(name="frames", file=FRAMES_FILE, t_ns=t.t_ns[~bad] + offset,
+                            line=t.line[~bad], skipped=t.skipped + int(bad.sum()),
+                            video=VIDEO_FILE,
+                            frame_index=index[~bad].astype(np.int64), fs=fs)
         else:
             t = read_table(data, FRAMES_FILE, (), (), ("file",))
             frames = Frames(name="frames", file=FRAMES_FILE, t_ns=t.t_ns + offset, line=t.line,
@@ -67,15 +89,84 @@ def decode_frame(frames: Frames, i: int) -> NDArray[np.uint8]:
         if not frames.fs.exists(name):
             raise BundleError(Problem("bundle.missing_file", f"frame file {name!r} is missing",
                                       file=name, hint="add the file or drop its frames.csv row"))
-        buf = np.frombuffer(frames.fs.read_bytes(name), dtype=np.uint8)
-        img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None
+        row = int(frames.line[i])
+        limits = getattr(frames.fs, "limits", Limits())
+        if frames.fs.size(name) > MAX_IMAGE_BYTES:
+            raise BundleError(Problem(
+                "frames.image_too_large", f"image file is {frames.fs.size(name)} bytes, over "
+                f"the limit of {MAX_IMAGE_BYTES}", file=name, row=row,
+                hint="store frames as JPEG or PNG at the camera's video resolution"))
+        data = frames.fs.read_bytes(name)
+        check_image_bytes(data, name, row, limits.max_image_pixels)
+        try:
+            img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+        except cv2.error as exc:
+            raise _unreadable(name, row, f"the decoder failed ({quoted(exc, 80)})") from exc
         if img is None:
-            raise BundleError(Problem("frames.unreadable_image", "image cannot be decoded",
-                                      file=name, row=int(frames.line[i]),
-                                      hint="store frames as JPEG or PNG"))
+            raise _unreadable(name, row, "image cannot be decoded")
         return np.asarray(img, dtype=np.uint8)
     assert frames.video is not None and frames.frame_index is not None
     return video_frames(frames, [i])[0]
+
+
+def _unreadable(name: str, row: int | None, why: str) -> BundleError:
+    return BundleError(Problem("frames.unreadable_image", why, file=name, row=row,
+                               hint="store frames as JPEG or PNG, written completely"))
+
+
+def image_header_size(data: bytes) -> tuple[int, int] | None:
+    """``(width, height)`` from a PNG's ``IHDR`` or a JPEG's ``SOFn`` header; None if absent."""
+    if data.startswith(PNG_MAGIC):
+        if len(data) < 24 or data[12:16] != b"IHDR":
+            return None
+        w, h = struct.unpack(">II", data[16:24])
+        return int(w), int(h)
+    if not data.startswith(JPEG_MAGIC):
+        return None
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD8)):
+            i += 2
+            continue
+        if marker in (0xD9, 0xDA):  # end of image, or scan data before any frame header
+            return None
+        (length,) = struct.unpack(">H", data[i + 2:i + 4])
+        if marker in _JPEG_SOF:
+            if i + 9 > len(data):
+                return None
+            h, w = struct.unpack(">HH", data[i + 5:i + 9])
+            return int(w), int(h)
+        i += 2 + length
+    return None
+
+
+def check_image_bytes(data: bytes, name: str, row: int | None, max_pixels: int) -> None:
+    """Raise unless ``data`` is a complete PNG or JPEG of at most ``max_pixels`` pixels --
+    judged from its header, before anything is decoded."""
+    if not data:
+        raise BundleError(Problem("bundle.empty_file", "image file is empty (0 bytes)",
+                                  file=name, row=row, hint="write the frame, or drop its row"))
+    size = image_header_size(data)
+    if size is None:
+        raise _unreadable(name, row, "not a JPEG or PNG image (or its header is damaged)")
+    w, h = size
+    if w == 0 or h == 0 or w * h > max_pixels:
+        raise BundleError(Problem(
+            "frames.image_too_large" if w and h else "frames.unreadable_image",
+            f"image header says {w}x{h} pixels (limit {max_pixels} pixels)", file=name, row=row,
+            hint="store frames at the camera's video resolution"))
+    if data.startswith(PNG_MAGIC):
+        if b"IEND" not in data[-64:]:
+            raise _unreadable(name, row, "PNG is truncated (no IEND chunk at its end)")
+    elif data.rfind(b"\xff\xd9") < max(data.rfind(b"\xff\xda"), 2):
+        raise _unreadable(name, row, "JPEG is truncated (no end-of-image marker after its "
+                                     "scan data)")
 
 
 def video_frames(frames: Frames, which: list[int]) -> list[NDArray[np.uint8]]:

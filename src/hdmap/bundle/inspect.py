@@ -12,7 +12,8 @@ def stream_stats(session: Session) -> dict[str, Any]:
     streams: dict[str, Any] = {}
     for name, s in session.streams().items():
         entry: dict[str, Any] = {
-            "rows": len(s), "skipped": s.skipped, "file": s.file,
+            "rows": len(s), "skipped": s.skipped, "damaged_values": s.damaged_values,
+            "file": s.file,
             "t_start_ns": int(s.t_ns.min()) if len(s) else None,
             "t_end_ns": int(s.t_ns.max()) if len(s) else None,
         }

@@ -38,6 +38,7 @@ class Stream:
     t_ns: I64
     line: I64  # 1-based line number of each row in ``file`` (for error messages)
     skipped: int = 0
+    damaged_values: int = 0  # optional values of kept rows that were damaged, read as NaN
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
@@ -63,7 +64,8 @@ class GnssTrack(Stream):
     def select(self, mask: NDArray[np.bool_]) -> GnssTrack:
         return GnssTrack(
             name=self.name, file=self.file, t_ns=self.t_ns[mask], line=self.line[mask],
-            skipped=self.skipped, lat_deg=self.lat_deg[mask], lon_deg=self.lon_deg[mask],
+            skipped=self.skipped, damaged_values=self.damaged_values,
+            lat_deg=self.lat_deg[mask], lon_deg=self.lon_deg[mask],
             height_m=self.height_m[mask], h_acc_m=self.h_acc_m[mask],
             v_acc_m=self.v_acc_m[mask], speed_mps=self.speed_mps[mask],
             bearing_deg=self.bearing_deg[mask], provider=self.provider[mask],
@@ -99,6 +101,7 @@ class Vector3Stream(Stream):
 
     xyz: F64 = field(default_factory=lambda: np.empty((0, 3)))
     unit: str = ""
+    with_gravity: bool = True  # accelerometers: False for linear (gravity removed) acceleration
 
 
 @dataclass(slots=True)

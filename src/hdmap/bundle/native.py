@@ -37,6 +37,7 @@ def gnss_from_table(table: Table, file: str, provider: np.ndarray | None = None)
     c = table.columns
     return GnssTrack(
         name="gnss", file=file, t_ns=table.t_ns, line=table.line, skipped=table.skipped,
+        damaged_values=table.damaged_values,
         lat_deg=c["lat_deg"], lon_deg=c["lon_deg"], height_m=c["height_m"],
         h_acc_m=c["h_acc_m"], v_acc_m=c["v_acc_m"], speed_mps=c["speed_mps"],
         bearing_deg=c["bearing_deg"],
@@ -47,7 +48,7 @@ def gnss_from_table(table: Table, file: str, provider: np.ndarray | None = None)
 def _read(fs: BundleFS, file: str, *args: Any, **kw: Any) -> Table | None:
     if not fs.exists(file):
         return None
-    return read_table(fs.read_bytes(file), file, *args, **kw)
+    return read_table(fs.read_text(file), file, *args, **kw)
 
 
 def read_native_streams(fs: BundleFS, manifest: dict[str, Any], session: Session) -> None:
@@ -68,7 +69,7 @@ def read_native_streams(fs: BundleFS, manifest: dict[str, Any], session: Session
     def orientation() -> None:
         spec = manifest.get("sensors", {}).get("orientation", {})
         convention = spec.get("convention", "quat_ned_from_body")
-        cols = ORIENTATION_COLUMNS[convention]
+        cols = ORIENTATION_COLUMNS.get(convention, ORIENTATION_COLUMNS["quat_ned_from_body"])
         t = _read(fs, ORIENTATION_FILE, cols)
         if t is not None:
             session.problems.extend(t.problems)

@@ -21,11 +21,11 @@ import io
 import numpy as np
 import pandas as pd
 
-from hdmap.bundle.csvtable import read_table
+from hdmap.bundle.csvtable import Table, read_table
 from hdmap.bundle.fs import BundleFS
 from hdmap.bundle.model import AttitudeTrack, Session, Vector3Stream
 from hdmap.bundle.native import gnss_from_table
-from hdmap.errors import BundleError
+from hdmap.errors import BundleError, Problem
 
 LOCATION = "Location.csv"
 ORIENTATION = "Orientation.csv"
@@ -35,6 +35,7 @@ VECTORS = {"accel": ("TotalAcceleration.csv", "Accelerometer.csv"),
 UNITS = {"accel": "m/s^2", "gyro": "rad/s", "mag": "uT"}
 KNOWN_FILES = frozenset([LOCATION, ORIENTATION, METADATA, *(f for fs in VECTORS.values()
                                                             for f in fs)])
+ANGLES_RAD = ("roll", "pitch", "yaw")
 LOCATION_RENAME = {"latitude": "lat_deg", "longitude": "lon_deg", "altitude": "height_m",
                    "horizontalAccuracy": "h_acc_m", "verticalAccuracy": "v_acc_m",
                    "speed": "speed_mps", "bearing": "bearing_deg"}
@@ -44,13 +45,18 @@ def is_sensorlogger(fs: BundleFS, prefix: str = "") -> bool:
     return fs.exists(prefix + LOCATION) or fs.exists(prefix + METADATA)
 
 
-def platform(fs: BundleFS, prefix: str) -> str:
-    """``android`` or ``ios`` from Metadata.csv (Android when the file does not say)."""
+def platform(fs: BundleFS, prefix: str, session: Session | None = None) -> str:
+    """``android`` or ``ios`` from Metadata.csv (Android when the file does not say; a
+    Metadata.csv that cannot be read is a problem in ``session``)."""
     if not fs.exists(prefix + METADATA):
         return "android"
     try:
-        meta = pd.read_csv(io.BytesIO(fs.read_bytes(prefix + METADATA)), dtype=str)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError):
+        meta = pd.read_csv(io.BytesIO(fs.read_text(prefix + METADATA)), dtype=str)
+    except BundleError as exc:
+        if session is not None:
+            session.problems.extend(exc.problems)
+        return "android"
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError):
         return "android"
     col = next((c for c in meta.columns if c.strip().lower() == "platform"), None)
     if col is None or meta.empty:
@@ -62,7 +68,7 @@ def parse(fs: BundleFS, prefix: str, session: Session) -> None:
     """Fill ``session`` from the Sensor Logger CSVs under ``prefix`` in ``fs``."""
     try:
         if fs.exists(prefix + LOCATION):
-            raw = fs.read_bytes(prefix + LOCATION)
+            raw = fs.read_text(prefix + LOCATION)
             t = read_table(_renamed(raw, LOCATION_RENAME), prefix + LOCATION,
                            ("lat_deg", "lon_deg"),
                            ("height_m", "h_acc_m", "v_acc_m", "speed_mps", "bearing_deg"),
@@ -76,13 +82,14 @@ def parse(fs: BundleFS, prefix: str, session: Session) -> None:
         session.problems.extend(exc.problems)
     try:
         if fs.exists(prefix + ORIENTATION):
-            t = read_table(fs.read_bytes(prefix + ORIENTATION), prefix + ORIENTATION,
-                           ("qw", "qx", "qy", "qz"), time="time", strict=False)
+            t = read_table(fs.read_text(prefix + ORIENTATION), prefix + ORIENTATION,
+                           ("qw", "qx", "qy", "qz"), ANGLES_RAD, time="time", strict=False)
             session.problems.extend(t.problems)
-            ios = platform(fs, prefix) == "ios"
+            session.problems.extend(_angle_units(t, prefix + ORIENTATION))
+            ios = platform(fs, prefix, session) == "ios"
             session.attitude = AttitudeTrack(
                 name="orientation", file=prefix + ORIENTATION, t_ns=t.t_ns, line=t.line,
-                skipped=t.skipped,
+                skipped=t.skipped, damaged_values=t.damaged_values,
                 values=np.column_stack([t.columns[c] for c in ("qw", "qx", "qy", "qz")]),
                 convention="quat_nwu_from_body" if ios else "quat_enu_from_body",
                 heading_reference="true" if ios else "magnetic")
@@ -93,7 +100,7 @@ def parse(fs: BundleFS, prefix: str, session: Session) -> None:
         if name is None:
             continue
         try:
-            t = read_table(fs.read_bytes(name), name, ("x", "y", "z"), time="time",
+            t = read_table(fs.read_text(name), name, ("x", "y", "z"), time="time",
                            strict=False)
         except BundleError as exc:
             session.problems.extend(exc.problems)
@@ -101,11 +108,29 @@ def parse(fs: BundleFS, prefix: str, session: Session) -> None:
         session.problems.extend(t.problems)
         setattr(session, attr, Vector3Stream(
             name=attr, file=name, t_ns=t.t_ns, line=t.line, skipped=t.skipped,
-            xyz=np.column_stack([t.columns[c] for c in "xyz"]), unit=UNITS[attr]))
+            damaged_values=t.damaged_values, xyz=np.column_stack([t.columns[c] for c in "xyz"]),
+            unit=UNITS[attr], with_gravity=not name.endswith(VECTORS["accel"][1])))
+
+
+def _angle_units(t: Table, file: str) -> list[Problem]:
+    """``orientation.wrong_unit`` when roll, pitch or yaw exceed 2 pi: degrees, not radians."""
+    out: list[Problem] = []
+    for name in ANGLES_RAD:
+        values = t.columns[name]
+        over = np.flatnonzero(np.isfinite(values) & (np.abs(values) > 2 * np.pi + 0.01))
+        if over.size:
+            i = int(over[0])
+            out.append(Problem(
+                "orientation.wrong_unit", f"{over.size} {name} values exceed 2 pi (first "
+                f"{values[i]:g}): degrees where radians are expected", file=file,
+                row=int(t.line[i]), hint="Sensor Logger writes roll, pitch and yaw in radians; "
+                "convert degrees (divide by 57.2958)"))
+    return out
 
 
 def _renamed(data: bytes, mapping: dict[str, str]) -> bytes:
     """``data`` with its header row's column names renamed by ``mapping``."""
     head, sep, rest = data.partition(b"\n")
-    cols = [mapping.get(c.strip(), c.strip()) for c in head.decode("utf-8").split(",")]
+    cols = [mapping.get(c.strip(), c.strip())
+            for c in head.decode("utf-8", errors="replace").split(",")]
     return ",".join(cols).encode() + sep + rest

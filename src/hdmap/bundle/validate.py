@@ -4,7 +4,11 @@ Codes (see docs/bundle-format.md for the full table): ``bundle.*`` (files), ``zi
 ``manifest.*``, ``intrinsics.*``, ``csv.*`` (headers and values), ``<stream>.duplicate_time``,
 ``<stream>.non_monotonic_time``, ``gnss.lat_out_of_range``, ``gnss.lon_out_of_range``,
 ``gnss.gap``, ``orientation.bad_quaternion``, ``frames.outside_gnss_span``,
-``frames.unreadable_image``, ``frames.wrong_size``, ``frames.video_*``, ``gnsslogger.*``.
+``frames.unreadable_image``, ``frames.wrong_size``, ``frames.video_*``, ``gnsslogger.*``;
+plausibility: ``<stream>.empty``, ``<stream>.time_out_of_range`` (outside 2000..2100),
+``accel.wrong_unit`` (g for m/s^2), ``gyro.wrong_unit`` (deg/s for rad/s), ``mag.wrong_unit``,
+``orientation.out_of_range``, ``gnss.bad_accuracy``, ``gnss.height_out_of_range``,
+``manifest.bad_mount``. Every message is escaped and bounded before it is returned.
 """
 
 from __future__ import annotations
@@ -15,13 +19,28 @@ from typing import Any
 
 import numpy as np
 
+from hdmap.bundle.fs import Limits
 from hdmap.bundle.images import decode_frame, video_frame_count, video_size
-from hdmap.bundle.model import Frames, GnssTrack, Session, Stream
+from hdmap.bundle.model import (
+    AttitudeTrack,
+    Frames,
+    GnssTrack,
+    Intrinsics,
+    Session,
+    Stream,
+    Vector3Stream,
+)
 from hdmap.bundle.open import ReadOptions, load_session
+from hdmap.bundle.textcheck import clean_problems, quoted
 from hdmap.errors import BundleError, Problem
 
 IMAGE_SAMPLE = 50  # frames decoded per bundle (first, last and evenly spaced between)
 OUTSIDE_SPAN_ERROR_FRACTION = 0.5
+#: plausible recording times, t_ns (2000-01-01 .. 2100-01-01 UTC)
+PLAUSIBLE_T_NS = (946_684_800 * 10**9, 4_102_444_800 * 10**9)
+REQUIRED_STREAMS = ("gnss", "orientation", "frames")
+UNIT_MIN_ROWS = 10  # unit checks need this many rows
+G_MPS2 = 9.80665
 
 
 @dataclass(slots=True)
@@ -49,7 +68,7 @@ def validate(path: str | Path, options: ReadOptions | None = None) -> tuple[Repo
         report.problems.extend(exc.problems)
         return report, None
     report.problems.extend(session.problems)
-    report.problems.extend(check_session(session, options))
+    report.problems.extend(clean_problems(check_session(session, options)))
     report.summary = summarize(session, options)
     return report, session
 
@@ -66,13 +85,17 @@ def read_session(path: str | Path, options: ReadOptions | None = None) -> Sessio
 def check_session(session: Session, options: ReadOptions) -> list[Problem]:
     out: list[Problem] = []
     for name, stream in session.streams().items():
+        out += _plausible_times(stream, name, session.source)
+    out += _units(session)
+    out += _mount(session.manifest)
+    for name, stream in session.streams().items():
         if isinstance(stream, GnssTrack):
             for prov in stream.providers():
                 out += _time_order(stream.select(stream.provider == prov), name)
         else:
             out += _time_order(stream, name)
     if session.gnss is not None:
-        out += _gnss(session.gnss, session.frames, options)
+        out += _gnss(session.gnss, session.frames, options, session.source == "native")
     att = session.attitude
     if att is not None and att.convention.startswith("quat") and len(att):
         norm = np.linalg.norm(att.values, axis=1)
@@ -92,6 +115,95 @@ def check_session(session: Session, options: ReadOptions) -> list[Problem]:
     return out
 
 
+def _plausible_times(stream: Stream, name: str, source: str) -> list[Problem]:
+    """``<stream>.empty`` (no rows) and ``<stream>.time_out_of_range`` (outside 2000..2100)."""
+    if not len(stream):
+        required = name in REQUIRED_STREAMS
+        return [Problem(
+            f"{name}.empty", "the stream has no usable rows" + (
+                f" ({stream.skipped} skipped as damaged)" if stream.skipped else
+                " (a header only)"), file=stream.file,
+            severity="error" if required or source == "native" else "warning",
+            hint="record the stream, or leave its file out" if not required
+            else f"every bundle needs {name} rows; see docs/bundle-format.md")]
+    lo, hi = PLAUSIBLE_T_NS
+    bad = np.flatnonzero((stream.t_ns < lo) | (stream.t_ns >= hi))
+    if not bad.size:
+        return []
+    i = int(bad[0])
+    return [Problem(
+        f"{name}.time_out_of_range", f"{bad.size} of {len(stream)} rows have times outside "
+        f"2000..2100 (first t={int(stream.t_ns[i])} ns)", file=stream.file,
+        row=int(stream.line[i]),
+        hint="t_ns counts nanoseconds since 1970-01-01 UTC; check the phone's clock, the unit "
+             "(ns, not ms or s) and camera.clock_offset_ns")]
+
+
+def _units(session: Session) -> list[Problem]:
+    """Sensor values off by a unit factor: accelerometer in g, gyro in deg/s, magnetometer in
+    gauss or nT, Android orientation angles beyond their ranges."""
+    out: list[Problem] = []
+    acc, gyro, mag = session.accel, session.gyro, session.mag
+    if acc is not None and acc.with_gravity and len(acc) >= UNIT_MIN_ROWS:
+        g = float(np.median(np.linalg.norm(acc.xyz, axis=1)))
+        if not 0.5 * G_MPS2 <= g <= 2.0 * G_MPS2:
+            in_g = 0.5 <= g <= 2.0
+            out.append(_unit_problem(acc, f"median acceleration is {g:.3g}, gravity is "
+                                     f"{G_MPS2} m/s^2" + (": the values look like g" if in_g
+                                                          else ""),
+                                     "write m/s^2 including gravity (g x 9.80665)"))
+    if gyro is not None and len(gyro) >= UNIT_MIN_ROWS:
+        w = float(np.percentile(np.linalg.norm(gyro.xyz, axis=1), 95))
+        if w > 10.0:
+            out.append(_unit_problem(gyro, f"95% of angular rates reach {w:.3g} rad/s, more "
+                                     "than a phone in a car turns: the values look like deg/s",
+                                     "write rad/s (deg/s / 57.2958)"))
+    if mag is not None and len(mag) >= UNIT_MIN_ROWS:
+        b = float(np.median(np.linalg.norm(mag.xyz, axis=1)))
+        if not 1.0 <= b <= 5000.0:
+            out.append(_unit_problem(mag, f"median field is {b:.3g}; the Earth's is 25..65 uT "
+                                     "(gauss or nT?)", "write microtesla (gauss x 100)"))
+    att = session.attitude
+    if att is not None and att.convention == "android_orientation_deg" and len(att):
+        out += _angle_ranges(att)
+    return out
+
+
+def _unit_problem(stream: Vector3Stream, message: str, hint: str) -> Problem:
+    return Problem(f"{stream.name}.wrong_unit", message, file=stream.file, hint=hint)
+
+
+def _angle_ranges(att: AttitudeTrack) -> list[Problem]:
+    out: list[Problem] = []
+    for k, (name, limit) in enumerate((("azimuth", 360.0), ("pitch", 180.0), ("roll", 180.0))):
+        over = np.flatnonzero(np.abs(att.values[:, k]) > limit)
+        if over.size:
+            i = int(over[0])
+            out.append(Problem(
+                "orientation.out_of_range", f"{over.size} {name} angles exceed +-{limit:g} "
+                f"degrees (first {att.values[i, k]:g})", file=att.file, row=int(att.line[i]),
+                hint="android_orientation_deg takes degrees: azimuth 0..360, pitch and roll "
+                     "within +-180"))
+    return out
+
+
+def _mount(manifest: dict[str, object]) -> list[Problem]:
+    camera = manifest.get("camera")
+    if not isinstance(camera, dict) or camera.get("mount") != "matrix":
+        return []
+    m = camera.get("body_from_camera")
+    if m is None:
+        return [Problem("manifest.bad_mount", "mount 'matrix' needs camera.body_from_camera",
+                        file="manifest.json", hint="give the 3x3 rotation camera -> body")]
+    r = np.asarray(m, dtype=np.float64)
+    if (r.shape != (3, 3) or not np.allclose(r @ r.T, np.eye(3), atol=1e-3)
+            or np.linalg.det(r) < 0):
+        return [Problem("manifest.bad_mount", "camera.body_from_camera is not a rotation "
+                        "(orthonormal, determinant +1)", file="manifest.json",
+                        hint="give the 3x3 rotation camera -> body")]
+    return []
+
+
 def _time_order(stream: Stream, name: str) -> list[Problem]:
     out: list[Problem] = []
     if len(stream) < 2:
@@ -107,8 +219,23 @@ def _time_order(stream: Stream, name: str) -> list[Problem]:
     return out
 
 
-def _gnss(gnss: GnssTrack, frames: Frames | None, options: ReadOptions) -> list[Problem]:
+def _gnss(gnss: GnssTrack, frames: Frames | None, options: ReadOptions,
+          native: bool = True) -> list[Problem]:
     out: list[Problem] = []
+    for code, bad, what in (
+            ("gnss.bad_accuracy", (gnss.h_acc_m < 0) & native, "h_acc_m is negative"),
+            ("gnss.height_out_of_range", np.abs(gnss.height_m) > 10_000.0,
+             "height_m is outside +-10 km")):
+        idx = np.flatnonzero(bad)
+        if idx.size:
+            i = int(idx[0])
+            out.append(Problem(code, f"{idx.size} fixes: {what} (first {gnss.h_acc_m[i]:g})"
+                               if code == "gnss.bad_accuracy" else
+                               f"{idx.size} fixes: {what} (first {gnss.height_m[i]:g})",
+                               file=gnss.file, row=int(gnss.line[i]),
+                               severity="error" if native else "warning",
+                               hint="accuracies are 1-sigma metres; heights are ellipsoidal "
+                                    "metres"))
     for code, values, limit in (("gnss.lat_out_of_range", gnss.lat_deg, 90.0),
                                 ("gnss.lon_out_of_range", gnss.lon_deg, 180.0)):
         for i in np.flatnonzero(np.abs(values) > limit)[:20]:
@@ -155,23 +282,14 @@ def _images(session: Session, frames: Frames) -> list[Problem]:
     out: list[Problem] = []
     k = session.intrinsics
     if frames.video is not None:
-        count = video_frame_count(frames)
-        if count < 0:
-            return [Problem("frames.video_unreadable", "video cannot be opened",
-                            file=frames.video, hint="encode the video as H.264 or MPEG-4")]
-        assert frames.frame_index is not None
-        if len(frames) and int(frames.frame_index.max()) >= count:
-            out.append(Problem("frames.video_frame_missing", f"frames.csv names frame "
-                               f"{int(frames.frame_index.max())} but the video has {count}",
-                               file=frames.file, hint="list only frames the video holds"))
-        size = video_size(frames)
-        if k is not None and size is not None and size != (k.width, k.height):
-            out.append(_wrong_size(frames.video, size, k.width, k.height))
-        return out
+        try:
+            return _video(frames, k)
+        except BundleError as exc:
+            return exc.problems
     assert frames.files is not None and frames.fs is not None
     for i, name in enumerate(frames.files):
         if not frames.fs.exists(name):
-            out.append(Problem("bundle.missing_file", f"frame file {name!r} is missing",
+            out.append(Problem("bundle.missing_file", f"frame file {quoted(name)} is missing",
                                file=frames.file, row=int(frames.line[i]),
                                hint="add the file or drop its row"))
     n = len(frames.files)
@@ -187,6 +305,35 @@ def _images(session: Session, frames: Frames) -> list[Problem]:
             continue
         if k is not None and (img.shape[1], img.shape[0]) != (k.width, k.height):
             out.append(_wrong_size(name, (img.shape[1], img.shape[0]), k.width, k.height))
+    return out
+
+
+def _video(frames: Frames, k: Intrinsics | None) -> list[Problem]:
+    assert frames.fs is not None and frames.video is not None
+    out: list[Problem] = []
+    if frames.fs.size(frames.video) == 0:
+        return [Problem("bundle.empty_file", "video file is empty (0 bytes)", file=frames.video,
+                        hint="write the video, or list image files in frames.csv")]
+    size = video_size(frames)
+    if size is None:
+        return [Problem("frames.video_unreadable", "video cannot be opened",
+                        file=frames.video, hint="encode the video as H.264 or MPEG-4")]
+    max_pixels = getattr(frames.fs, "limits", Limits()).max_image_pixels
+    if size[0] * size[1] > max_pixels or min(size) <= 0:
+        return [Problem("frames.image_too_large", f"video frames are {size[0]}x{size[1]} "
+                        f"pixels (limit {max_pixels} pixels)", file=frames.video,
+                        hint="record at the camera's video resolution")]
+    if k is not None and size != (k.width, k.height):
+        out.append(_wrong_size(frames.video, size, k.width, k.height))
+    count = video_frame_count(frames)
+    if count < 0:
+        return [Problem("frames.video_unreadable", "video cannot be opened",
+                        file=frames.video, hint="encode the video as H.264 or MPEG-4")]
+    assert frames.frame_index is not None
+    if len(frames) and int(frames.frame_index.max()) >= count:
+        out.append(Problem("frames.video_frame_missing", f"frames.csv names frame "
+                           f"{int(frames.frame_index.max())} but the video has {count}",
+                           file=frames.file, hint="list only frames the video holds"))
     return out
 
 
