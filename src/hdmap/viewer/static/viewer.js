@@ -266,7 +266,7 @@
     entry("objects", f, [m], function () { return objectVisible(f); }, { cls: p["class"] });
     if (isKept(f)) {
       var k = L.circleMarker(latLngOf(c), { pane: "keptPane", radius: 8,
-        color: ACTION_STYLE.keep.color, weight: 1.5, fill: true, fillOpacity: 0.04,
+        color: ACTION_STYLE.keep.color, weight: 1, opacity: 0.7, fill: true, fillOpacity: 0.03,
         className: "hdmap-kept" });
       tag(k, "kept", f.id, { "class": p["class"], action: "keep" });
       k.on("click", function (ev) { stop(ev); select("objects", f.id); });
@@ -281,7 +281,7 @@
     var at = c || after || before;
     if (!at) { return; }
     var st = ACTION_STYLE[p.action] || { color: "#444" };
-    var pending = p.review_state === "pending";
+    var pending = p.review_state === "pending", rejected = p.review_state === "rejected";
     var extra = { action: String(p.action), "class": String(p["class"]),
       "review-state": String(p.review_state) };
     var onClick = function (ev) { stop(ev); select("changes", f.id); };
@@ -293,9 +293,10 @@
         color: st.color, weight: 1.5, fill: true, fillColor: "#fff", fillOpacity: 0.8,
         className: "hdmap-change" }));
     }
-    var ring = L.circleMarker(latLngOf(at), { pane: "changesPane", radius: 10, color: st.color,
-      weight: pending ? 3 : 2, dashArray: st.dashArray || (pending ? null : "1 3"),
-      fill: true, fillColor: st.color, fillOpacity: 0.08, className: "hdmap-change" });
+    var ring = L.circleMarker(latLngOf(at), { pane: "changesPane", radius: pending ? 11 : 10,
+      color: st.color, weight: pending ? 4 : 2.5, opacity: rejected ? 0.45 : 1,
+      dashArray: rejected ? "1 3" : (st.dashArray || null),
+      fill: true, fillColor: st.color, fillOpacity: 0.1, className: "hdmap-change" });
     ring.bindTooltip(tip(String(p.action) + " " + String(p["class"]) + " (" +
       String(p.review_state) + ")"));
     parts.push(ring);
@@ -384,7 +385,7 @@
     ll.appendChild(el("div", { "class": "layer-row" }, [swatchSvg("line", "#d73027", "4 3"),
       "missed the selected object"]));
     ll.appendChild(el("div", { "class": "layer-row" }, [swatchSvg("ring", "#444"),
-      "pending review: solid ring; reviewed or applied: dotted"]));
+      "change: a thick ring while its proposal is pending, dotted once rejected"]));
     buildTimeFilter();
   }
 
