@@ -201,3 +201,81 @@ def test_broken_manifest_from_the_command_line_has_no_traceback(tmp_path: Path) 
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 1
     assert "model.manifest_unreadable" in r.stderr and "Traceback" not in r.stderr + r.stdout
+
+
+COCO = ["person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck", "boat",
+        "traffic light", "fire hydrant", "stop sign", "parking meter", "bench", "bird", "cat",
+        "dog", "horse", "sheep", "cow", "elephant", "bear", "zebra", "giraffe", "backpack",
+        "umbrella", "handbag", "tie", "suitcase", "frisbee", "skis", "snowboard", "sports ball",
+        "kite", "baseball bat", "baseball glove", "skateboard", "surfboard", "tennis racket",
+        "bottle", "wine glass", "cup", "fork", "knife", "spoon", "bowl", "banana", "apple",
+        "sandwich", "orange", "broccoli", "carrot", "hot dog", "pizza", "donut", "cake", "chair",
+        "couch", "potted plant", "bed", "dining table", "toilet", "tv", "laptop", "mouse",
+        "remote", "keyboard", "cell phone", "microwave", "oven", "toaster", "sink",
+        "refrigerator", "book", "clock", "vase", "scissors", "teddy bear", "hair drier",
+        "toothbrush"]
+
+
+def _doc_manifest(title: str) -> dict[str, Any]:
+    """The first JSON block after ``title`` in docs/perception.md."""
+    text = (REPO / "docs" / "perception.md").read_text()
+    block = text[text.index(title):].split("```json\n", 1)[1].split("```", 1)[0]
+    doc: dict[str, Any] = json.loads(block)
+    return doc
+
+
+def test_the_documented_ultralytics_manifest_on_an_ultralytics_shaped_graph(
+        tmp_path: Path) -> None:
+    """[1, 84, N] output, COCO names and imgsz in the metadata as Ultralytics writes them,
+    the manifest of docs/perception.md: v8, COCO classes mapped onto ours, the rest dropped."""
+    planted = [  # cx, cy, w, h in the 640 x 384 input, COCO class, score
+        (100, 100, 20, 50, 9, 0.9),  # traffic light
+        (300, 300, 30, 60, 10, 0.8),  # fire hydrant
+        (500, 250, 60, 150, 0, 0.7),  # person
+        (400, 100, 40, 40, 74, 0.95)]  # clock: none of ours, dropped
+    out = np.zeros((1, 84, len(planted)), np.float32)
+    for j, (cx, cy, w, h, c, sc) in enumerate(planted):
+        out[0, :4, j] = cx, cy, w, h
+        out[0, 4 + c, j] = sc
+    d = tmp_path / "models" / "yolo11n-coco"
+    d.mkdir(parents=True)
+    model = _constant_model(out, d / "yolo11n.onnx", ["batch", 3, "h", "w"],
+                            names=dict(enumerate(COCO)))
+    write_manifest(d / "manifest.json", model, **_doc_manifest("### Detector: an Ultralytics"))
+    img = tmp_path / "frame.png"
+    cv2.imwrite(str(img), np.zeros((360, 640, 3), np.uint8))  # letterboxed: 12 px pad on top
+    png = tmp_path / "out.png"
+    rc, rep = check(str(d), "--image", str(img), "--out", str(png))
+    assert rc == 0, rep
+    (m,) = rep["models"]
+    assert m["layout"] == "v8" and m["classes"] == 80 and m["input"] == [640, 384]
+    assert m["found"] == {"dynamic_obstacle": 1, "hydrant": 1, "traffic_light": 1}
+    assert m["boxes_unmapped"] == 1 and "clock" in m["unmapped"]
+    assert m["class_map"]["traffic light"] == "traffic_light"
+    assert_edges_640(png, {"traffic_light": (90, 75 - 12, 110, 125 - 12),
+                           "hydrant": (285, 270 - 12, 315, 330 - 12)})
+
+
+def assert_edges_640(png: Path, boxes: dict[str, tuple[int, int, int, int]]) -> None:
+    img = cv2.imread(str(png))
+    assert img is not None and img.shape[:2] == (360, 640)
+    for cls, (x0, y0, x1, y1) in boxes.items():
+        assert img[(y0 + y1) // 2, x0].tolist() == list(CLASS_COLOURS[cls])
+        assert img[y1, (x0 + x1) // 2].tolist() == list(CLASS_COLOURS[cls])
+
+
+def test_the_documented_depth_manifest_reads(tmp_path: Path) -> None:
+    doc = _doc_manifest("### Depth: Depth Anything V2")
+    d = tmp_path / "da2"
+    d.mkdir()
+    model = _depth_model(d / "da2.onnx", 3, [1, 3, "h", "w"])  # [B, H, W] like DA-V2
+    write_manifest(d / "manifest.json", model, **doc)
+    img = tmp_path / "frame.png"
+    cv2.imwrite(str(img), np.full((360, 640, 3), 128, np.uint8))
+    rc, rep = check(str(d), "--image", str(img), "--out", str(tmp_path / "o.png"))
+    assert rc == 0, rep
+    (m,) = rep["models"]
+    assert m["input"] == [924, 518]
+    # ImageNet-normalised red channel of grey 128: (128/255 - 0.485) / 0.229, depth 10 x + 1
+    expect = 10 * (128 / 255 - 0.485) / 0.229 + 1
+    np.testing.assert_allclose(m["depth_m_p1_p50_p99"], [round(expect, 2)] * 3, atol=0.011)
