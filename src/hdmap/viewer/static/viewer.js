@@ -16,7 +16,9 @@
   var MODE = cfg.mode === "api" ? "api" : "standalone";
   var API_BASE = cfg.apiBase || "/v1";
   var KEY_STORAGE = "hdmap.apiKey";
-  var PAGE_LIMIT = 10000;
+  // features per request (the API's maximum); the page URL's ?limit= lowers it (paging tests)
+  var PAGE_LIMIT = Math.max(1, Math.min(10000, Math.floor(
+    Number(new URLSearchParams(window.location.search).get("limit")) || cfg.pageLimit || 10000)));
   var MAX_PAGES = 1000;
 
   var CLASS_COLORS = {
@@ -807,6 +809,7 @@
     $("api-key").value = apiKey();
     $("auth-form").addEventListener("submit", function (ev) {
       ev.preventDefault();
+      setStatus("checking the key...");
       try { window.localStorage.setItem(KEY_STORAGE, $("api-key").value.trim()); } catch (e) {
         setStatus("cannot store the key: " + e.message, true);
       }
