@@ -90,16 +90,17 @@ def main() -> None:
         page.wait_for_function("window.hdmapViewer !== undefined")
         page.evaluate("window.hdmapViewer.ready")
         load_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        page.locator(f'input[data-filter="class"][value="{CLASSES[0]}"]').uncheck()
-        filter_s = time.perf_counter() - t0
+        # in the page: the viewer's own redraw, without the driver's round trips
+        filter_s = page.evaluate("""cls => { const t = performance.now();
+            window.hdmapViewer.setClassFilter(cls, false);
+            return (performance.now() - t) / 1000; }""", CLASSES[0])
         counts = page.evaluate("window.hdmapViewer.counts()")
         browser.close()
     print(f"{args.objects} objects, {args.changes} changes, {args.sessions} sessions x 600 points")
     print(f"standalone file: {len(html.encode()) / 1e6:.2f} MB (empty page {empty / 1e3:.0f} kB), "
           f"rendered in {render_s * 1e3:.0f} ms")
-    print(f"Chromium: loaded and drawn in {load_s:.2f} s; one class filter click redraws in "
-          f"{filter_s:.2f} s; drawn after it: {counts['objects']} objects, "
+    print(f"Chromium: loaded and drawn in {load_s:.2f} s; one class filter redraws in "
+          f"{filter_s * 1e3:.0f} ms; drawn after it: {counts['objects']} objects, "
           f"{counts['changes']} changes, {counts['sessions']} sessions")
 
 
