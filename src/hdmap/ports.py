@@ -19,6 +19,7 @@ from hdmap.mapping.history import (
     RevisionInfo,
     StoredObject,
 )
+from hdmap.mapping.review import Decision, Proposal
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
 
 F64 = NDArray[np.float64]
@@ -140,3 +141,22 @@ class MapHistory(Protocol):
                 offset: int = 0) -> tuple[list[StoredObject], int]: ...
 
     def object(self, object_id: str) -> StoredObject | None: ...
+
+
+@runtime_checkable
+class MapReview(Protocol):
+    """Review of the map's changes (``hdmap.mapping.review``): one proposal per add, delete
+    and move, settled by the auto-apply policy or by a reviewer; every store implements it.
+    ``decide`` is a compare-and-set on the proposal's version: it raises
+    ``RequestError`` 412 ``review.stale`` when ``if_version`` is not the current one, 409
+    ``review.bad_transition``, 404 ``review.not_found``, 400 ``review.bad_action``."""
+
+    def proposals(self, states: frozenset[str] | None = None, limit: int | None = None,
+                  offset: int = 0) -> tuple[list[Proposal], int]: ...
+
+    def proposal(self, proposal_id: int) -> Proposal | None: ...
+
+    def decisions(self, proposal_id: int) -> list[Decision]: ...
+
+    def decide(self, proposal_id: int, action: str, reviewer: str, comment: str,
+               if_version: int) -> Proposal: ...

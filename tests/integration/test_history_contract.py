@@ -23,18 +23,8 @@ from hdmap.mapping.types import MapDiff, Observation, Params, SessionEvidence
 from hdmap.ports import MapHistory
 from hdmap.store.open import MapRepository
 from tests.integration import scene
-
-MOVED = "post-20"  # every session sees it 2.5 m east of where it was surveyed
-PARAMS = Params(refine_position=True)  # so the first sighting moves it there
-
-
-def _sessions() -> list[SessionEvidence]:
-    out = []
-    for ev in scene.sessions():
-        obs = tuple(dataclasses.replace(o, llh=scene.llh(200 + 2.5, -8.0))
-                    if o.obs_id.endswith(":post:20") else o for o in ev.observations)
-        out.append(dataclasses.replace(ev, observations=obs))
-    return out
+from tests.integration.history_scene import MOVED, PARAMS
+from tests.integration.history_scene import sessions as _sessions
 
 
 def _box(e0: float, n0: float, e1: float, n1: float) -> Box:
@@ -202,7 +192,7 @@ def test_an_unseen_session_still_makes_a_revision(store: MapRepository) -> None:
 def test_a_version_1_sqlite_file_is_migrated(tmp_path: Path) -> None:
     """A file written before the history columns: its changes read back with the class and
     place of their object."""
-    from hdmap.store.sqlite import DDL, SqliteMapStore
+    from hdmap.store.sqlite import DDL, SCHEMA_VERSION, SqliteMapStore
 
     path = tmp_path / "old.sqlite"
     c = sqlite3.connect(path)
@@ -217,8 +207,8 @@ def test_a_version_1_sqlite_file_is_migrated(tmp_path: Path) -> None:
     c.commit()
     c.close()
     store = SqliteMapStore(path)
-    assert store.schema_version() == 2
+    assert store.schema_version() == SCHEMA_VERSION == 3
     (ch,), n = store.changes(ChangeFilter())
     assert n == 1 and ch.record.cls == "post" and ch.record.position == (51.0, -114.0, 1.0)
     assert ch.applied_ns == 1_797_069_600 * 10**9  # 2026-12-12T10:00:00Z
-    assert SqliteMapStore(path).schema_version() == 2  # opening again changes nothing
+    assert SqliteMapStore(path).schema_version() == 3  # opening again changes nothing

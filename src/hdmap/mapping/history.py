@@ -95,6 +95,7 @@ class StoredObject:
     obj: MapObject
     source: Literal["survey", "phone"]
     revision: int
+    review_state: str | None = None  # "pending" while a change of it waits for a reviewer
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,6 +148,7 @@ class ChangeFilter:
     rev_min: int | None = None
     rev_max: int | None = None
     object_id: str | None = None
+    review_states: frozenset[str] | None = None
 
     def matches(self, c: Change) -> bool:
         r = c.record
@@ -157,7 +159,8 @@ class ChangeFilter:
                 and (self.session_id is None or c.session_id == self.session_id)
                 and (self.rev_min is None or c.revision >= self.rev_min)
                 and (self.rev_max is None or c.revision <= self.rev_max)
-                and (self.object_id is None or r.object_id == self.object_id))
+                and (self.object_id is None or r.object_id == self.object_id)
+                and (self.review_states is None or c.review_state in self.review_states))
 
 
 @dataclass(frozen=True, slots=True)

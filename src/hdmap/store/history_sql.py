@@ -12,6 +12,7 @@ from typing import Any
 
 from hdmap.mapping.history import (
     ACTIONS,
+    MAP_ACTIONS,
     Box,
     Change,
     ChangeFilter,
@@ -21,11 +22,19 @@ from hdmap.mapping.history import (
     ObjectFilter,
     RevisionInfo,
 )
+from hdmap.mapping.review import Decision, Proposal, initial_status
 
 # selected columns of a change, aliased the same on both stores: c = map_changes,
-# r = map_revisions; positions as lat / lon / h (the change's), b_* (before), a_* (after)
+# r = map_revisions, p = change_proposals (left join); positions as lat / lon / h (the
+# change's), b_* (before), a_* (after)
 CHANGE_KEYS = ("change_id", "revision", "session_id", "applied_ns", "object_id", "cls", "kind",
-               "lat", "lon", "h", "b_lat", "b_lon", "b_h", "a_lat", "a_lon", "a_h", "evidence")
+               "lat", "lon", "h", "b_lat", "b_lon", "b_h", "a_lat", "a_lon", "a_h", "evidence",
+               "review_state", "proposal_id")
+CHANGE_FROM = ("map_changes c JOIN map_revisions r ON r.revision = c.revision LEFT JOIN "
+               "change_proposals p ON p.change_id = c.change_id")
+# an object's review state: pending while one of its changes waits for a reviewer
+OBJECT_REVIEW = ("(SELECT 'pending' FROM change_proposals p WHERE p.object_id = "
+                 "map_objects.object_id AND p.status = 'pending' LIMIT 1) AS review_state")
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,8 +83,10 @@ def change_from(r: Any) -> Change:
     rec = ChangeRecord(r["object_id"], r["cls"] or "", r["kind"], at or (0.0, 0.0, 0.0),
                        _llh(r["b_lat"], r["b_lon"], r["b_h"]),
                        _llh(r["a_lat"], r["a_lon"], r["a_h"]), evidence_from(r["evidence"]))
+    pid = r["proposal_id"]
     return Change(int(r["change_id"]), int(r["revision"]), r["session_id"],
-                  int(r["applied_ns"] or 0), rec)
+                  int(r["applied_ns"] or 0), rec, r["review_state"] or "auto_applied",
+                  None if pid is None else int(pid))
 
 
 def revision_from(r: Any) -> RevisionInfo:
@@ -127,6 +138,8 @@ def change_where(f: ChangeFilter, d: Dialect) -> tuple[str, dict[str, Any]]:
     if f.object_id is not None:
         parts.append("c.object_id = :object_id")
         p["object_id"] = f.object_id
+    if f.review_states is not None:
+        parts.append(_in("rs", f.review_states, "COALESCE(p.status, 'auto_applied')", p))
     return (" AND ".join(parts) or "TRUE"), p
 
 
@@ -168,3 +181,29 @@ def diff_where(rev_from: int, rev_to: int, box: Box | None,
                   f"c.revision > :rev_from AND c.revision <= :rev_to AND "
                   f"(({d.change_box}) OR ({d.change_before_box})))")
     return where, p
+
+
+# -- review (hdmap.mapping.review): both stores name the times *_ns in their SELECTs
+
+def proposal_from(r: Any) -> Proposal:
+    dec = r["decided_ns"]
+    return Proposal(int(r["proposal_id"]), int(r["change_id"]), int(r["revision"]), r["kind"],
+                    r["object_id"], r["status"], int(r["version"]), r["comment"],
+                    int(r["created_ns"] or 0), None if dec is None else int(dec))
+
+
+def decision_from(r: Any) -> Decision:
+    return Decision(int(r["decision_id"]), int(r["proposal_id"]), r["action"],
+                    r["from_status"], r["to_status"], r["comment"], r["reviewer"],
+                    int(r["decided_ns"] or 0))
+
+
+def proposal_rows(rev: int, records: list[ChangeRecord]) -> list[dict[str, Any]]:
+    """One proposal per add / delete / move of a revision, with the policy's status."""
+    return [{"rev": rev, "object_id": r.object_id, "status": initial_status(r)}
+            for r in records if r.action in MAP_ACTIONS]
+
+
+def proposal_states_where(states: frozenset[str] | None) -> tuple[str, dict[str, Any]]:
+    p: dict[str, Any] = {}
+    return ("TRUE" if states is None else _in("st", states, "status", p)), p

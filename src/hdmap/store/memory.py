@@ -4,20 +4,33 @@ the same history (:class:`hdmap.ports.MapHistory`)."""
 
 from __future__ import annotations
 
+import dataclasses
 import threading
+import time
 from collections.abc import Iterable
 from typing import Any
 
 from hdmap.mapping.history import (
     ACTIONS,
+    MAP_ACTIONS,
     Box,
     Change,
     ChangeFilter,
+    ChangeRecord,
     DiffEntry,
     ObjectFilter,
     RevisionInfo,
     StoredObject,
     net_diff,
+)
+from hdmap.mapping.review import (
+    POLICY,
+    Decision,
+    Proposal,
+    initial_status,
+    next_status,
+    not_found,
+    policy_comment,
 )
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
 from hdmap.ports import Region
@@ -33,6 +46,9 @@ class MemoryMapStore:
         self._revisions: list[RevisionInfo] = []
         self._changes: list[Change] = []
         self._object_rev: dict[str, int] = {}
+        self._proposals: dict[int, Proposal] = {}  # by proposal id
+        self._proposal_of: dict[int, int] = {}  # change id -> proposal id
+        self._decisions: list[Decision] = []
         self._lock = threading.RLock()
 
     def import_objects(self, objects: Iterable[MapObject],
@@ -116,6 +132,56 @@ class MemoryMapStore:
             self._changes.append(Change(first + i, rev, revision.session_id,
                                         revision.applied_ns, r))
             self._object_rev[r.object_id] = rev
+            if r.action in MAP_ACTIONS:
+                self._propose(first + i, rev, r, revision.applied_ns)
+
+    def _propose(self, change_id: int, rev: int, r: ChangeRecord, now: int) -> None:
+        status = initial_status(r)
+        pid = len(self._proposals) + 1
+        auto = status == "auto_applied"
+        self._proposals[pid] = Proposal(pid, change_id, rev, r.action, r.object_id, status, 1,
+                                        None, now, now if auto else None)
+        self._proposal_of[change_id] = pid
+        if auto:
+            self._decisions.append(Decision(len(self._decisions) + 1, pid, "auto_apply", None,
+                                            status, policy_comment(), POLICY, now))
+
+    def _view(self, c: Change) -> Change:
+        pid = self._proposal_of.get(c.change_id)
+        if pid is None:
+            return c
+        return dataclasses.replace(c, review_state=self._proposals[pid].status, proposal_id=pid)
+
+    # -- MapReview
+    def proposals(self, states: frozenset[str] | None = None, limit: int | None = None,
+                  offset: int = 0) -> tuple[list[Proposal], int]:
+        with self._lock:
+            found = [p for _, p in sorted(self._proposals.items())
+                     if states is None or p.status in states]
+        return found[offset:None if limit is None else offset + limit], len(found)
+
+    def proposal(self, proposal_id: int) -> Proposal | None:
+        with self._lock:
+            return self._proposals.get(proposal_id)
+
+    def decisions(self, proposal_id: int) -> list[Decision]:
+        with self._lock:
+            return [d for d in self._decisions if d.proposal_id == proposal_id]
+
+    def decide(self, proposal_id: int, action: str, reviewer: str, comment: str,
+               if_version: int) -> Proposal:
+        with self._lock:
+            p = self._proposals.get(proposal_id)
+            if p is None:
+                raise not_found(proposal_id)
+            to = next_status(p, action, if_version)
+            now = time.time_ns()
+            new = dataclasses.replace(p, status=to, version=p.version + 1, comment=comment,
+                                      decided_ns=now)
+            self._proposals[proposal_id] = new
+            self._decisions.append(Decision(len(self._decisions) + 1, proposal_id, action,
+                                            p.status, to, comment, reviewer, now))
+            return new
 
     # -- MapHistory
     def revisions(self) -> list[RevisionInfo]:
@@ -129,13 +195,13 @@ class MemoryMapStore:
     def changes(self, where: ChangeFilter, limit: int | None = None,
                 offset: int = 0) -> tuple[list[Change], int]:
         with self._lock:
-            found = [c for c in self._changes if where.matches(c)]
+            found = [v for v in map(self._view, self._changes) if where.matches(v)]
         return found[offset:None if limit is None else offset + limit], len(found)
 
     def change(self, change_id: int) -> Change | None:
         with self._lock:
             ok = 1 <= change_id <= len(self._changes)
-            return self._changes[change_id - 1] if ok else None
+            return self._view(self._changes[change_id - 1]) if ok else None
 
     def object_history(self, object_id: str) -> list[Change]:
         return self.changes(ChangeFilter(actions=frozenset(ACTIONS), object_id=object_id))[0]
@@ -148,16 +214,21 @@ class MemoryMapStore:
     def objects(self, where: ObjectFilter, limit: int | None = None,
                 offset: int = 0) -> tuple[list[StoredObject], int]:
         with self._lock:
-            found = [self._stored(o) for o in sorted(self._objects.values(),
-                                                     key=lambda o: o.object_id)
+            pending = self._pending()
+            found = [self._stored(o, pending) for o in sorted(self._objects.values(),
+                                                              key=lambda o: o.object_id)
                      if where.matches(o)]
         return found[offset:None if limit is None else offset + limit], len(found)
 
     def object(self, object_id: str) -> StoredObject | None:
         with self._lock:
             o = self._objects.get(object_id)
-            return None if o is None else self._stored(o)
+            return None if o is None else self._stored(o, self._pending())
 
-    def _stored(self, o: MapObject) -> StoredObject:
+    def _stored(self, o: MapObject, pending: set[str]) -> StoredObject:
         return StoredObject(o, "survey" if o.object_id in self._survey else "phone",
-                            self._object_rev.get(o.object_id, 0))
+                            self._object_rev.get(o.object_id, 0),
+                            "pending" if o.object_id in pending else None)
+
+    def _pending(self) -> set[str]:
+        return {p.object_id for p in self._proposals.values() if p.status == "pending"}

@@ -33,6 +33,15 @@ from hdmap.mapping.history import (
     StoredObject,
     net_diff,
 )
+from hdmap.mapping.review import (
+    POLICY,
+    Decision,
+    Proposal,
+    next_status,
+    not_found,
+    policy_comment,
+    stale,
+)
 from hdmap.mapping.types import (
     Candidate,
     MapDiff,
@@ -53,12 +62,18 @@ from hdmap.store.codec import (
     observation_payload,
 )
 from hdmap.store.history_sql import (
+    CHANGE_FROM,
+    OBJECT_REVIEW,
     Dialect,
     change_from,
     change_params,
     change_where,
+    decision_from,
     diff_where,
     object_where,
+    proposal_from,
+    proposal_rows,
+    proposal_states_where,
     revision_from,
 )
 
@@ -180,8 +195,8 @@ class PostgisMapStore:
                 offset: int = 0) -> tuple[list[Change], int]:
         sql, p = change_where(where, DIALECT)
         with self._conn() as c:
-            n = int(c.execute(text("SELECT count(*) FROM map_changes c JOIN map_revisions r ON "
-                                   f"r.revision = c.revision WHERE {sql}"), p).scalar_one())
+            n = int(c.execute(text(f"SELECT count(*) FROM {CHANGE_FROM} WHERE {sql}"),
+                              p).scalar_one())
             rows = c.execute(text(f"{_CHANGE_SQL} WHERE {sql} ORDER BY c.change_id LIMIT :lim "
                                   "OFFSET :off"), {**p, "lim": limit, "off": offset}).mappings()
             return [change_from(r) for r in rows.all()], n
@@ -207,16 +222,68 @@ class PostgisMapStore:
         with self._conn() as c:
             n = int(c.execute(text(f"SELECT count(*) FROM map_objects WHERE {sql}"),
                               p).scalar_one())
-            rows = c.execute(text(f"SELECT {_COLS}, source, revision FROM map_objects WHERE "
+            rows = c.execute(text(f"SELECT {_COLS}, source, revision, {OBJECT_REVIEW} FROM "
+                                  "map_objects WHERE "
                                   f"{sql} ORDER BY object_id LIMIT :lim OFFSET :off"),
                              {**p, "lim": limit, "off": offset}).mappings()
             return [_stored(r) for r in rows.all()], n
 
     def object(self, object_id: str) -> StoredObject | None:
         with self._conn() as c:
-            r = c.execute(text(f"SELECT {_COLS}, source, revision FROM map_objects WHERE "
-                               "object_id = :i"), {"i": object_id}).mappings().first()
+            r = c.execute(text(f"SELECT {_COLS}, source, revision, {OBJECT_REVIEW} FROM "
+                               "map_objects WHERE object_id = :i"),
+                          {"i": object_id}).mappings().first()
         return None if r is None else _stored(r)
+
+    # -- MapReview
+    def proposals(self, states: frozenset[str] | None = None, limit: int | None = None,
+                  offset: int = 0) -> tuple[list[Proposal], int]:
+        sql, p = proposal_states_where(states)
+        with self._conn() as c:
+            n = int(c.execute(text(f"SELECT count(*) FROM change_proposals WHERE {sql}"),
+                              p).scalar_one())
+            rows = c.execute(text(f"{_PROPOSAL_SQL} WHERE {sql} ORDER BY proposal_id LIMIT "
+                                  ":lim OFFSET :off"), {**p, "lim": limit, "off": offset})
+            return [proposal_from(r) for r in rows.mappings().all()], n
+
+    def proposal(self, proposal_id: int) -> Proposal | None:
+        with self._conn() as c:
+            r = c.execute(text(f"{_PROPOSAL_SQL} WHERE proposal_id = :i"),
+                          {"i": proposal_id}).mappings().first()
+        return None if r is None else proposal_from(r)
+
+    def decisions(self, proposal_id: int) -> list[Decision]:
+        with self._conn() as c:
+            rows = c.execute(text(f"{_DECISION_SQL} WHERE proposal_id = :i ORDER BY "
+                                  "decision_id"), {"i": proposal_id}).mappings().all()
+        return [decision_from(r) for r in rows]
+
+    def decide(self, proposal_id: int, action: str, reviewer: str, comment: str,
+               if_version: int) -> Proposal:
+        """Compare-and-set on the version: of two reviewers who saw the same version, the
+        second's UPDATE waits for the first's row lock, then matches no row (stale)."""
+        with self._conn() as c:
+            r = c.execute(text(f"{_PROPOSAL_SQL} WHERE proposal_id = :i"),
+                          {"i": proposal_id}).mappings().first()
+            if r is None:
+                raise not_found(proposal_id)
+            p = proposal_from(r)
+            to = next_status(p, action, if_version)
+            now = datetime.now(UTC)
+            n = c.execute(text(
+                "UPDATE change_proposals SET status = :to, version = version + 1, comment = :c, "
+                "decided_at = :now WHERE proposal_id = :i AND version = :v"),
+                {"to": to, "c": comment, "now": now, "i": proposal_id, "v": if_version}).rowcount
+            if n != 1:
+                raise stale(p, if_version)
+            c.execute(text(
+                "INSERT INTO review_decisions (proposal_id, action, from_status, to_status, "
+                "comment, reviewer, decided_at) VALUES (:i, :a, :f, :to, :c, :who, :now)"),
+                {"i": proposal_id, "a": action, "f": p.status, "to": to, "c": comment,
+                 "who": reviewer, "now": now})
+            r = c.execute(text(f"{_PROPOSAL_SQL} WHERE proposal_id = :i"),
+                          {"i": proposal_id}).mappings().first()
+        return proposal_from(r)
 
     # -- writes
     def import_objects(self, objects: Iterable[MapObject],
@@ -262,7 +329,7 @@ def _obj(r: Any) -> MapObject:
 
 def _stored(r: Any) -> StoredObject:
     return StoredObject(_obj(r), "phone" if r["source"] == "phone" else "survey",
-                        int(r["revision"]))
+                        int(r["revision"]), r["review_state"])
 
 
 class _Tx:
@@ -377,6 +444,22 @@ class _Tx:
                 f"{_POINT}, {_maybe_point('b_')}, {_maybe_point('a_')}, "
                 "CAST(:evidence AS jsonb))"),
                 [change_params(rev, r) for r in revision.records])
+        proposals = proposal_rows(rev, revision.records)
+        if proposals:
+            now = _utc(revision.applied_ns)
+            self.c.execute(text(
+                "INSERT INTO change_proposals (change_id, revision, kind, object_id, status, "
+                "version, created_at, decided_at) SELECT c.change_id, c.revision, c.kind, "
+                "c.object_id, :status, 1, :now, CAST(:decided AS timestamptz) FROM map_changes c "
+                "WHERE c.revision = :rev AND c.object_id = :object_id"),
+                [{**p, "now": now, "decided": None if p["status"] == "pending" else now}
+                 for p in proposals])
+            self.c.execute(text(
+                "INSERT INTO review_decisions (proposal_id, action, from_status, to_status, "
+                "comment, reviewer, decided_at) SELECT proposal_id, 'auto_apply', NULL, "
+                "'auto_applied', :c, :who, :now FROM change_proposals WHERE revision = :rev "
+                "AND status = 'auto_applied'"),
+                {"c": policy_comment(), "who": POLICY, "now": now, "rev": rev})
 
 
 def _maybe_point(p: str) -> str:
@@ -399,4 +482,15 @@ _CHANGE_SQL = (
     "ST_Y(c.geom) AS lat, ST_X(c.geom) AS lon, ST_Z(c.geom) AS h, "
     "ST_Y(c.before_geom) AS b_lat, ST_X(c.before_geom) AS b_lon, ST_Z(c.before_geom) AS b_h, "
     "ST_Y(c.after_geom) AS a_lat, ST_X(c.after_geom) AS a_lon, ST_Z(c.after_geom) AS a_h, "
-    "c.evidence FROM map_changes c JOIN map_revisions r ON r.revision = c.revision")
+    f"c.evidence, p.status AS review_state, p.proposal_id FROM {CHANGE_FROM}")
+
+
+def _ns(col: str) -> str:
+    return f"(EXTRACT(EPOCH FROM {col}) * 1000000)::bigint * 1000"
+
+
+_PROPOSAL_SQL = ("SELECT proposal_id, change_id, revision, kind, object_id, status, version, "
+                 f"comment, {_ns('created_at')} AS created_ns, {_ns('decided_at')} AS decided_ns "
+                 "FROM change_proposals")
+_DECISION_SQL = ("SELECT decision_id, proposal_id, action, from_status, to_status, comment, "
+                 f"reviewer, {_ns('decided_at')} AS decided_ns FROM review_decisions")

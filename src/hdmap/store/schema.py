@@ -11,7 +11,6 @@ from sqlalchemy import (
     JSON,
     BigInteger,
     DateTime,
-    Enum,
     Float,
     ForeignKey,
     Index,
@@ -35,7 +34,6 @@ def point(nullable: bool = False) -> Geometry:
 NAMING = {"ix": "ix_%(table_name)s_%(column_0_name)s", "uq": "uq_%(table_name)s_%(column_0_name)s",
           "fk": "fk_%(table_name)s_%(column_0_name)s", "pk": "pk_%(table_name)s"}
 PORTABLE_JSON = JSON().with_variant(JSONB(), "postgresql")  # service tables run on SQLite too
-PROPOSAL_STATES = ("pending", "approved", "rejected", "applied")
 
 
 class Base(DeclarativeBase):
@@ -220,18 +218,40 @@ class ChangeRow(Base):
 
 
 class ProposalRow(Base):
-    """Change proposals for review: add or delete, with evidence; pending -> approved /
-    rejected -> applied."""
+    """A map change put to review (one per add / delete / move): ``status`` pending ->
+    accepted / rejected (a reviewer), or auto_applied (the policy); reopen sends it back to
+    pending. ``version`` grows with each decision (the ETag that ``If-Match`` must name)."""
 
     __tablename__ = "change_proposals"
     proposal_id: Mapped[int] = mapped_column(BigInteger, primary_key=True, autoincrement=True)
+    change_id: Mapped[int] = mapped_column(ForeignKey("map_changes.change_id"), nullable=False,
+                                           unique=True)
+    revision: Mapped[int] = mapped_column(Integer, nullable=False)
     kind: Mapped[str] = mapped_column(String(16), nullable=False)
     object_id: Mapped[str] = mapped_column(String(128), nullable=False)
-    evidence: Mapped[dict[str, Any]] = mapped_column(JSONB, nullable=False, default=dict)
-    status: Mapped[str] = mapped_column(Enum(*PROPOSAL_STATES, name="proposal_status"),
-                                        nullable=False, default="pending")
+    status: Mapped[str] = mapped_column(String(16), nullable=False)
+    version: Mapped[int] = mapped_column(Integer, nullable=False, default=1)
+    comment: Mapped[str | None] = mapped_column(Text)
     created_at: Mapped[Any] = mapped_column(DateTime(timezone=True), server_default=func.now())
     decided_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=True)
+    __table_args__ = (Index("ix_change_proposals_status", "status"),
+                      Index("ix_change_proposals_object_id", "object_id"))
+
+
+class ReviewDecisionRow(Base):
+    """Every decision on a proposal: who (key id, or ``policy``), what, the comment, when."""
+
+    __tablename__ = "review_decisions"
+    decision_id: Mapped[int] = mapped_column(BigInteger, primary_key=True, autoincrement=True)
+    proposal_id: Mapped[int] = mapped_column(ForeignKey("change_proposals.proposal_id"),
+                                             nullable=False)
+    action: Mapped[str] = mapped_column(String(16), nullable=False)
+    from_status: Mapped[str | None] = mapped_column(String(16))
+    to_status: Mapped[str] = mapped_column(String(16), nullable=False)
+    comment: Mapped[str] = mapped_column(Text, nullable=False, default="")
+    reviewer: Mapped[str] = mapped_column(String(64), nullable=False)
+    decided_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=False)
+    __table_args__ = (Index("ix_review_decisions_proposal_id", "proposal_id"),)
 
 
 class ApiKeyRow(Base):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
+import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -26,6 +27,15 @@ from hdmap.mapping.history import (
     RevisionInfo,
     StoredObject,
     net_diff,
+)
+from hdmap.mapping.review import (
+    POLICY,
+    Decision,
+    Proposal,
+    next_status,
+    not_found,
+    policy_comment,
+    stale,
 )
 from hdmap.mapping.types import (
     Candidate,
@@ -47,16 +57,22 @@ from hdmap.store.codec import (
     observation_payload,
 )
 from hdmap.store.history_sql import (
+    CHANGE_FROM,
+    OBJECT_REVIEW,
     Dialect,
     change_from,
     change_params,
     change_where,
+    decision_from,
     diff_where,
     object_where,
+    proposal_from,
+    proposal_rows,
+    proposal_states_where,
     revision_from,
 )
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 DDL = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS map_objects (
@@ -102,6 +118,18 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {2: (  # history: positions, evidence, 
     "CREATE INDEX ix_map_changes_revision ON map_changes (revision)",
     "CREATE INDEX ix_map_changes_object_id ON map_changes (object_id)",
     "CREATE INDEX ix_map_revisions_applied_ns ON map_revisions (applied_ns)",
+), 3: (  # review: proposals tied to changes, and every decision
+    "CREATE TABLE change_proposals (proposal_id INTEGER PRIMARY KEY AUTOINCREMENT, "
+    "change_id INTEGER NOT NULL UNIQUE REFERENCES map_changes(change_id), revision INTEGER "
+    "NOT NULL, kind TEXT NOT NULL, object_id TEXT NOT NULL, status TEXT NOT NULL, version "
+    "INTEGER NOT NULL DEFAULT 1, comment TEXT, created_ns INTEGER NOT NULL, decided_ns INTEGER)",
+    "CREATE INDEX ix_change_proposals_status ON change_proposals (status)",
+    "CREATE INDEX ix_change_proposals_object_id ON change_proposals (object_id)",
+    "CREATE TABLE review_decisions (decision_id INTEGER PRIMARY KEY AUTOINCREMENT, "
+    "proposal_id INTEGER NOT NULL REFERENCES change_proposals(proposal_id), action TEXT NOT "
+    "NULL, from_status TEXT, to_status TEXT NOT NULL, comment TEXT NOT NULL, reviewer TEXT "
+    "NOT NULL, decided_ns INTEGER NOT NULL)",
+    "CREATE INDEX ix_review_decisions_proposal_id ON review_decisions (proposal_id)",
 )}
 _BOX = "BETWEEN :min_lat AND :max_lat AND {p}lon BETWEEN :min_lon AND :max_lon"
 DIALECT = Dialect(
@@ -110,8 +138,9 @@ DIALECT = Dialect(
     applied="r.applied_ns", time_param=lambda t: t)
 _CHANGE_SQL = ("SELECT c.change_id, c.revision, r.session_id, r.applied_ns, c.object_id, "
                "c.cls, c.kind, c.lat, c.lon, c.h, c.b_lat, c.b_lon, c.b_h, c.a_lat, c.a_lon, "
-               "c.a_h, c.evidence FROM map_changes c JOIN map_revisions r ON "
-               "r.revision = c.revision")
+               f"c.a_h, c.evidence, p.status AS review_state, p.proposal_id FROM {CHANGE_FROM}")
+_PROPOSAL_SQL = ("SELECT proposal_id, change_id, revision, kind, object_id, status, version, "
+                 "comment, created_ns, decided_ns FROM change_proposals")
 _COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
          "missed_by, lat, lon, h")
 _IN = "lat BETWEEN :min_lat AND :max_lat AND lon BETWEEN :min_lon AND :max_lon"
@@ -215,8 +244,8 @@ class SqliteMapStore:
                 offset: int = 0) -> tuple[list[Change], int]:
         sql, p = change_where(where, DIALECT)
         with self._conn() as c:
-            n = int(c.execute("SELECT count(*) FROM map_changes c JOIN map_revisions r ON "
-                              f"r.revision = c.revision WHERE {sql}", p).fetchone()[0])
+            n = int(c.execute(f"SELECT count(*) FROM {CHANGE_FROM} WHERE {sql}",
+                              p).fetchone()[0])
             rows = c.execute(f"{_CHANGE_SQL} WHERE {sql} ORDER BY c.change_id LIMIT :lim "
                              "OFFSET :off", {**p, "lim": -1 if limit is None else limit,
                                              "off": offset}).fetchall()
@@ -241,16 +270,60 @@ class SqliteMapStore:
         sql, p = object_where(where, DIALECT)
         with self._conn() as c:
             n = int(c.execute(f"SELECT count(*) FROM map_objects WHERE {sql}", p).fetchone()[0])
-            rows = c.execute(f"SELECT {_COLS}, source, revision FROM map_objects WHERE {sql} "
+            rows = c.execute(f"SELECT {_COLS}, source, revision, {OBJECT_REVIEW} FROM "
+                             f"map_objects WHERE {sql} "
                              "ORDER BY object_id LIMIT :lim OFFSET :off",
                              {**p, "lim": -1 if limit is None else limit, "off": offset})
             return [_stored(r) for r in rows.fetchall()], n
 
     def object(self, object_id: str) -> StoredObject | None:
         with self._conn() as c:
-            r = c.execute(f"SELECT {_COLS}, source, revision FROM map_objects WHERE "
-                          "object_id = ?", (object_id,)).fetchone()
+            r = c.execute(f"SELECT {_COLS}, source, revision, {OBJECT_REVIEW} FROM "
+                          "map_objects WHERE object_id = ?", (object_id,)).fetchone()
         return None if r is None else _stored(r)
+
+    # -- MapReview
+    def proposals(self, states: frozenset[str] | None = None, limit: int | None = None,
+                  offset: int = 0) -> tuple[list[Proposal], int]:
+        sql, p = proposal_states_where(states)
+        with self._conn() as c:
+            n = int(c.execute(f"SELECT count(*) FROM change_proposals WHERE {sql}",
+                              p).fetchone()[0])
+            rows = c.execute(f"{_PROPOSAL_SQL} WHERE {sql} ORDER BY proposal_id LIMIT :lim "
+                             "OFFSET :off", {**p, "lim": -1 if limit is None else limit,
+                                             "off": offset}).fetchall()
+        return [proposal_from(r) for r in rows], n
+
+    def proposal(self, proposal_id: int) -> Proposal | None:
+        with self._conn() as c:
+            r = c.execute(f"{_PROPOSAL_SQL} WHERE proposal_id = ?", (proposal_id,)).fetchone()
+        return None if r is None else proposal_from(r)
+
+    def decisions(self, proposal_id: int) -> list[Decision]:
+        with self._conn() as c:
+            rows = c.execute("SELECT * FROM review_decisions WHERE proposal_id = ? ORDER BY "
+                             "decision_id", (proposal_id,)).fetchall()
+        return [decision_from(r) for r in rows]
+
+    def decide(self, proposal_id: int, action: str, reviewer: str, comment: str,
+               if_version: int) -> Proposal:
+        with self._conn(write=True) as c:
+            r = c.execute(f"{_PROPOSAL_SQL} WHERE proposal_id = ?", (proposal_id,)).fetchone()
+            if r is None:
+                raise not_found(proposal_id)
+            p = proposal_from(r)
+            to = next_status(p, action, if_version)
+            now = time.time_ns()
+            n = c.execute("UPDATE change_proposals SET status = ?, version = version + 1, "
+                          "comment = ?, decided_ns = ? WHERE proposal_id = ? AND version = ?",
+                          (to, comment, now, proposal_id, if_version)).rowcount
+            if n != 1:
+                raise stale(p, if_version)
+            c.execute("INSERT INTO review_decisions (proposal_id, action, from_status, "
+                      "to_status, comment, reviewer, decided_ns) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                      (proposal_id, action, p.status, to, comment, reviewer, now))
+            r = c.execute(f"{_PROPOSAL_SQL} WHERE proposal_id = ?", (proposal_id,)).fetchone()
+        return proposal_from(r)
 
     # -- writes
     def import_objects(self, objects: Iterable[MapObject],
@@ -286,7 +359,7 @@ def _obj(r: sqlite3.Row) -> MapObject:
 
 def _stored(r: sqlite3.Row) -> StoredObject:
     return StoredObject(_obj(r), "phone" if r["source"] == "phone" else "survey",
-                        int(r["revision"]))
+                        int(r["revision"]), r["review_state"])
 
 
 class _Tx:
@@ -371,3 +444,15 @@ class _Tx:
             "b_lon, b_h, a_lat, a_lon, a_h, evidence) VALUES (:rev, :object_id, :kind, :cls, "
             ":lat, :lon, :h, :b_lat, :b_lon, :b_h, :a_lat, :a_lon, :a_h, :evidence)",
             [change_params(rev, r) for r in revision.records])
+        now = time.time_ns()
+        self.c.executemany(
+            "INSERT INTO change_proposals (change_id, revision, kind, object_id, status, "
+            "version, created_ns, decided_ns) SELECT c.change_id, c.revision, c.kind, "
+            "c.object_id, :status, 1, :now, CASE WHEN :status = 'pending' THEN NULL ELSE :now "
+            "END FROM map_changes c WHERE c.revision = :rev AND c.object_id = :object_id",
+            [{**p, "now": now} for p in proposal_rows(rev, revision.records)])
+        self.c.execute(
+            "INSERT INTO review_decisions (proposal_id, action, from_status, to_status, "
+            "comment, reviewer, decided_ns) SELECT proposal_id, 'auto_apply', NULL, "
+            "'auto_applied', ?, ?, ? FROM change_proposals WHERE revision = ? AND status = "
+            "'auto_applied'", (policy_comment(), POLICY, now, rev))

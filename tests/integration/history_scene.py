@@ -1,0 +1,23 @@
+"""The store tests' scene (tests/integration/scene.py) with one more planted change: every
+session sees ``MOVED`` 2.5 m east of where it was surveyed, and with ``PARAMS``
+(refine_position) the first sighting moves it there. So applying ``sessions()`` makes adds,
+deletes and a move."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from hdmap.mapping.types import Params, SessionEvidence
+from tests.integration import scene
+
+MOVED = "post-20"
+PARAMS = Params(refine_position=True)
+
+
+def sessions() -> list[SessionEvidence]:
+    out = []
+    for ev in scene.sessions():
+        obs = tuple(dataclasses.replace(o, llh=scene.llh(200 + 2.5, -8.0))
+                    if o.obs_id.endswith(":post:20") else o for o in ev.observations)
+        out.append(dataclasses.replace(ev, observations=obs))
+    return out
