@@ -410,6 +410,17 @@ def _encoding(c: _Corpus) -> None:
             for _ in range(size // len(chunk)):
                 f.write(chunk)
     c.bundle(f"one_line_csv_{size // 1024**2}mb", "bundle.line_too_long", "encoding", one_line)
+    def long_cell(b: Path) -> None:  # 200,000 rows and one 60 KB cell: no fixed-width blow-up
+        t0 = 1780000000000000000
+        rows = [f"{t0 + k * 5_000_000},9.80665,0,0" for k in range(200_000)]
+        rows[1000] = f"{t0 + 1000 * 5_000_000},{'x' * 60_000},0,0"
+        (b / "accel.csv").write_text("t_ns,x,y,z\n" + "\n".join(rows) + "\n")
+    c.bundle("one_60kb_cell_in_200000_rows", "csv.bad_value", "encoding", long_cell)
+
+    def too_big(b: Path) -> None:
+        with (b / "mag.csv").open("r+b") as f:
+            f.truncate(129 * 1024**2)
+    c.bundle("csv_over_128_mib", "bundle.file_too_large", "files", too_big, upload=False)
     c.bundle("huge_header_line", "bundle.line_too_long", "encoding",
              lambda b: (b / "gnss.csv").write_text("t_ns," + "lat_deg" * 20_000 + "\n1,2\n"))
     c.bundle("header_echo_capped", "csv.bad_header", "escapes",

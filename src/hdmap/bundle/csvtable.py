@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import io
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -26,6 +27,8 @@ from hdmap.bundle.textcheck import checked_text, quoted, shown
 from hdmap.errors import BundleError, Problem, Severity
 
 MAX_ROW_PROBLEMS = 20  # per column; the count of skipped rows is always exact
+CHUNK_ROWS = 100_000  # rows parsed at a time
+MAX_TEXT_CHARS = 32  # characters kept of a text cell (provider names, cell ids)
 INT64_MAX = "9223372036854775807"
 
 
@@ -54,87 +57,127 @@ def read_table(
     strict: bool = True,
     negative_is_missing: tuple[str, ...] = (),
 ) -> Table:
-    """Parse ``data`` (CSV with a header row) into a :class:`Table` of the valid rows."""
+    """Parse ``data`` (CSV with a header row) into a :class:`Table` of the valid rows.
+
+    Read in chunks of :data:`CHUNK_ROWS` rows and kept as numpy columns only, so memory is
+    bounded by the file's numbers, not by its strings (a cell is never widened to the longest
+    cell of its column).
+    """
     data = checked_text(data, file)
+    reader = _Reader(file, required, optional, text_columns, time, strict, negative_is_missing)
     try:
-        df = pd.read_csv(io.BytesIO(data), dtype=str, keep_default_na=False, na_filter=False,
-                         skipinitialspace=True)
+        head = pd.read_csv(io.BytesIO(data), dtype=str, keep_default_na=False, na_filter=False,
+                           skipinitialspace=True, nrows=0)
+        missing = [c for c in (time, *required, *text_columns) if c not in head.columns]
+        if missing:
+            raise header_error(file, f"header lacks column(s) {', '.join(missing)}; it has "
+                                     f"{shown(', '.join(map(str, head.columns))) or 'none'}")
+        for chunk in pd.read_csv(io.BytesIO(data), dtype=str, keep_default_na=False,
+                                 na_filter=False, skipinitialspace=True, chunksize=CHUNK_ROWS):
+            reader.add(chunk)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError,
             ValueError, OverflowError) as exc:
         raise header_error(file, f"cannot be parsed as CSV ({shown(exc)})") from exc
-    missing = [c for c in (time, *required, *text_columns) if c not in df.columns]
-    if missing:
-        raise header_error(file, f"header lacks column(s) {', '.join(missing)}; it has "
-                                 f"{shown(', '.join(map(str, df.columns))) or 'none'}")
-    severity: Severity = "error" if strict else "warning"
-    problems: list[Problem] = []
-    raw_t = df[time].to_numpy(dtype=str)
-    t_ok = integer_text(raw_t)
-    bad = ~t_ok
-    _report(problems, ~t_ok, raw_t, time, "csv.bad_value", "is not an integer timestamp",
-            file, severity)
-    columns: dict[str, NDArray[np.float64]] = {}
-    damaged_values = 0
-    n = len(df)
-    for name in (*required, *optional):
-        if name not in df.columns:
-            columns[name] = np.full(n, np.nan)
-            continue
-        raw = df[name].to_numpy(dtype=str)
-        values = pd.to_numeric(df[name], errors="coerce").to_numpy(dtype=np.float64)
-        empty = raw == ""
-        literal_nan = np.char.lower(raw) == "nan"
-        not_number = np.isnan(values) & ~empty & ~literal_nan
-        non_finite = (~np.isfinite(values) & ~empty & ~not_number)
-        required_gap = empty if name in required else np.zeros(n, dtype=bool)
-        as_missing = not strict and name not in required
-        after = "; read as missing" if as_missing else ""
-        _report(problems, not_number | required_gap, raw, name, "csv.bad_value",
-                "is not a number" + after, file, severity)
-        _report(problems, non_finite, raw, name, "csv.non_finite", "is NaN or infinite" + after,
-                file, severity)
-        damaged = not_number | non_finite
-        if not as_missing:
-            bad |= damaged | required_gap
-        else:  # a phone log's damaged optional value: read as missing, counted, warned about
-            values = np.where(damaged, np.nan, values)
-            damaged_values += int(damaged.sum())
-        if name in negative_is_missing:
-            values = np.where(values < 0, np.nan, values)
-        columns[name] = values
-    keep = ~bad
-    t_ns = np.zeros(int(keep.sum()), dtype=np.int64)
-    if keep.any():
-        t_ns = raw_t[keep].astype(np.int64)
-    return Table(
-        t_ns=t_ns,
-        columns={k: v[keep] for k, v in columns.items()},
-        text={c: df[c].to_numpy(dtype=str)[keep] for c in text_columns},
-        line=np.flatnonzero(keep).astype(np.int64) + 2,
-        skipped=int(bad.sum()),
-        problems=problems,
-        damaged_values=damaged_values,
-    )
+    return reader.table()
 
 
-def _report(problems: list[Problem], mask: NDArray[np.bool_], raw: NDArray[np.str_], column: str,
-            code: str, what: str, file: str, severity: Severity) -> None:
-    for i in np.flatnonzero(mask)[:MAX_ROW_PROBLEMS]:
-        problems.append(Problem(code, f"column {quoted(column)} value {quoted(raw[i])} {what}",
-                                file=file,
-                                row=int(i) + 2, severity=severity,
-                                hint="write a finite number in every required column; "
-                                     "leave optional ones empty when unknown"))
+class _Reader:
+    """Accumulates the valid rows of successive chunks of one CSV file."""
+
+    def __init__(self, file: str, required: tuple[str, ...], optional: tuple[str, ...],
+                 text_columns: tuple[str, ...], time: str, strict: bool,
+                 negative_is_missing: tuple[str, ...]) -> None:
+        self.file, self.required, self.optional = file, required, optional
+        self.text_columns, self.time, self.strict = text_columns, time, strict
+        self.negative_is_missing = negative_is_missing
+        self.severity: Severity = "error" if strict else "warning"
+        self.problems: list[Problem] = []
+        self.reported: dict[tuple[str, str], int] = {}
+        self.rows = 0
+        self.skipped = 0
+        self.damaged_values = 0
+        self.t_ns: list[NDArray[np.int64]] = []
+        self.line: list[NDArray[np.int64]] = []
+        self.columns: dict[str, list[NDArray[np.float64]]] = {
+            c: [] for c in (*required, *optional)}
+        self.text: dict[str, list[NDArray[np.str_]]] = {c: [] for c in text_columns}
+
+    def add(self, df: pd.DataFrame) -> None:
+        df = df.fillna("")  # cells missing from a short row
+        n = len(df)
+        raw_t = df[self.time]
+        bad = ~integer_cells(raw_t)
+        self._report(bad, raw_t, self.time, "csv.bad_value", "is not an integer timestamp")
+        values_of: dict[str, NDArray[np.float64]] = {}
+        for name in (*self.required, *self.optional):
+            if name not in df.columns:
+                values_of[name] = np.full(n, np.nan)
+                continue
+            raw = df[name]
+            values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=np.float64)
+            empty = (raw == "").to_numpy(dtype=bool)
+            literal_nan = (raw.str.lower() == "nan").to_numpy(dtype=bool)
+            not_number = np.isnan(values) & ~empty & ~literal_nan
+            non_finite = ~np.isfinite(values) & ~empty & ~not_number
+            required_gap = empty if name in self.required else np.zeros(n, dtype=bool)
+            as_missing = not self.strict and name not in self.required
+            after = "; read as missing" if as_missing else ""
+            self._report(not_number | required_gap, raw, name, "csv.bad_value",
+                         "is not a number" + after)
+            self._report(non_finite, raw, name, "csv.non_finite", "is NaN or infinite" + after)
+            damaged = not_number | non_finite
+            if not as_missing:
+                bad |= damaged | required_gap
+            else:  # a phone log's damaged optional value: read as missing, counted, warned
+                values = np.where(damaged, np.nan, values)
+                self.damaged_values += int(damaged.sum())
+            if name in self.negative_is_missing:
+                values = np.where(values < 0, np.nan, values)
+            values_of[name] = values
+        keep = ~bad
+        self.t_ns.append(raw_t[keep].to_numpy(dtype=str).astype(np.int64) if keep.any()
+                         else np.zeros(0, dtype=np.int64))
+        self.line.append(np.flatnonzero(keep).astype(np.int64) + self.rows + 2)
+        for name, values in values_of.items():
+            self.columns[name].append(values[keep])
+        for name in self.text_columns:
+            self.text[name].append(df[name].str.slice(0, MAX_TEXT_CHARS)[keep]
+                                   .to_numpy(dtype=str))
+        self.skipped += int(bad.sum())
+        self.rows += n
+
+    def _report(self, mask: NDArray[np.bool_], raw: pd.Series, column: str, code: str,
+                what: str) -> None:
+        done = self.reported.get((column, code), 0)
+        for i in np.flatnonzero(mask)[:max(0, MAX_ROW_PROBLEMS - done)]:
+            self.problems.append(Problem(
+                code, f"column {quoted(column)} value {quoted(raw.iloc[i])} {what}",
+                file=self.file, row=self.rows + int(i) + 2, severity=self.severity,
+                hint="write a finite number in every required column; "
+                     "leave optional ones empty when unknown"))
+        self.reported[(column, code)] = done + int(mask.sum())
+
+    def table(self) -> Table:
+        def cat(parts: list[Any], dtype: Any) -> Any:
+            return np.concatenate(parts) if parts else np.zeros(0, dtype=dtype)
+        return Table(
+            t_ns=cat(self.t_ns, np.int64),
+            columns={k: cat(v, np.float64) for k, v in self.columns.items()},
+            text={k: cat(v, str) for k, v in self.text.items()},
+            line=cat(self.line, np.int64),
+            skipped=self.skipped,
+            problems=self.problems,
+            damaged_values=self.damaged_values,
+        )
 
 
-def integer_text(raw: NDArray[np.str_]) -> NDArray[np.bool_]:
-    """Which cells are a non-negative integer that fits int64, in ASCII digits."""
-    if raw.size == 0:
-        return np.zeros(0, dtype=bool)
-    length = np.char.str_len(raw)
-    ascii_digits = np.array([s.isascii() for s in raw.tolist()]) & np.char.isdigit(raw)
-    fits = (length < 19) | ((length == 19) & (raw <= INT64_MAX))
-    return ascii_digits & fits & (length > 0)
+def integer_cells(raw: pd.Series) -> NDArray[np.bool_]:
+    """Which cells are a non-negative integer that fits int64, written in ASCII digits
+    (``str.isdigit`` would also take Arabic-Indic or superscript digits)."""
+    digits = raw.str.fullmatch(r"[0-9]{1,19}").eq(True).to_numpy(dtype=bool)
+    length = raw.str.len().to_numpy()
+    fits = (length < 19) | (raw <= INT64_MAX).to_numpy(dtype=bool)
+    return np.asarray(digits & fits, dtype=bool)
 
 
 def header_error(file: str, message: str) -> BundleError:

@@ -43,7 +43,7 @@ class Limits:
     max_uncompressed_bytes: int = 16 * 1024**3
     max_zip_ratio: float = 200.0
     max_entries: int = 50_000  # files in a bundle (a 10-minute drive at 30 fps is 18,000)
-    max_text_bytes: int = 256 * 1024**2  # one CSV, JSON or log file
+    max_text_bytes: int = 128 * 1024**2  # one CSV or log file (a 128 MB CSV peaks ~300 MB)
     max_line_bytes: int = MAX_LINE_BYTES
     max_image_pixels: int = 50_000_000  # per frame, judged from the header before decoding
 
