@@ -29,7 +29,7 @@ from hdmap.bundle.model import Session
 from hdmap.bundle.validate import read_session
 from hdmap.geo.geodesy import enu_from_geodetic
 from hdmap.geo.poses import frame_poses
-from hdmap.mapping.gates import GateLimits, gate_detections, measure
+from hdmap.mapping.gates import GateLimits, camera_height_m, gate_located, measure
 from hdmap.ports import Detections, Perception
 from hdmap.sim.oracle import OracleNoise, OraclePerception
 from hdmap.sim.truth import load_cameras, load_world
@@ -85,12 +85,9 @@ def run(sim_dir: Path, limits: GateLimits, perception: str = "oracle") -> dict[s
         llh = pl._locate(s, poses, det)
         k = s.intrinsics
         assert k is not None
-        cam = s.manifest.get("camera")
-        height = float(cam.get("height_m", 1.4)) if isinstance(cam, dict) else 1.4
-        args = (det, llh, poses.position_llh[det.frame], k.K, poses.position_llh[keys])
-        keep, counts = gate_detections(*args, limits=limits, camera_height_m=height,
-                                       image_wh=(k.width, k.height))
-        m = measure(*args, camera_height_m=height, image_wh=(k.width, k.height))
+        keep, counts = gate_located(s, poses, keys, det, llh, limits)
+        m = measure(det, llh, poses.position_llh[det.frame], k.K, poses.position_llh[keys],
+                    camera_height_m(s), (k.width, k.height))
         assert s.frames is not None
         fp = ~true_detections(det, truth, s.session_id, s.frames.t_ns)
         for key, n in counts.items():
@@ -134,13 +131,7 @@ class GatedPerception:
                             opts.read.max_gnss_gap_s)
         det = pl._usable_detections(det, opts)
         llh = pl._locate(session, poses, det)
-        k = session.intrinsics
-        assert k is not None
-        cam = session.manifest.get("camera")
-        height = float(cam.get("height_m", 1.4)) if isinstance(cam, dict) else 1.4
-        keep, counts = gate_detections(det, llh, poses.position_llh[det.frame], k.K,
-                                       poses.position_llh[np.asarray(frames)], self.limits,
-                                       height, (k.width, k.height))
+        keep, counts = gate_located(session, poses, np.asarray(frames), det, llh, self.limits)
         for key, n in counts.items():
             self.counts[key] = self.counts.get(key, 0) + n
         return det.select(keep)

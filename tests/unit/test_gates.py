@@ -117,6 +117,19 @@ def test_height_gate_keeps_each_class_at_its_height_and_drops_the_misplaced() ->
                       "pedestrian_bridge:too_low": 1, "traffic_light:too_low": 1}
 
 
+def test_height_range_widens_with_distance_for_pitch_errors() -> None:
+    # 1.5 degrees of pitch slack: 0.21 m at 8 m, 0.92 m at 35 m
+    objs = [("hydrant", 8, 2, 1.9, 0.3, 0.8), ("hydrant", 35, 2, 1.9, 0.3, 0.8)]
+    det, llh, cams = scene(objs, pose(0, 2))
+    m = measure(det, llh, cams, K, path_north(), CAM_H, WH)
+    np.testing.assert_allclose(m.range_m, np.hypot([8, 35], 2), atol=1e-6)
+    keep, counts = gate_detections(det, llh, cams, K, path_north(), None, CAM_H, WH)
+    assert keep.tolist() == [False, True] and counts == {"hydrant:too_high": 1}
+    keep, _ = gate_detections(det, llh, cams, K, path_north(), GateLimits(pitch_slack_deg=0),
+                              CAM_H, WH)
+    assert keep.tolist() == [False, False]
+
+
 def test_size_gate_from_the_box_and_the_depth() -> None:
     keep, counts = run([
         ("hydrant", 12, 4, 0.4, 0.3, 0.8),  # 0.3 x 0.8 m: kept
@@ -226,3 +239,45 @@ def test_gates_keep_the_simulators_true_objects() -> None:
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert out["true"] > 300 and out["true_dropped_pct"] < 1.0
+
+
+def test_gate_located_takes_the_pipelines_data_from_a_real_bundle() -> None:
+    """On the example bundle (tests/data): camera positions, path, K, image size and camera
+    height come from the session and its poses, the same answer as gate_detections."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from hdmap.bundle.validate import read_session
+    from hdmap.geo.poses import frame_poses
+    from hdmap.mapping.gates import camera_height_m, gate_located
+
+    session = read_session(Path(__file__).resolve().parents[1] / "data" / "example_bundle")
+    poses = frame_poses(session)
+    k = session.intrinsics
+    assert k is not None
+    keys = np.flatnonzero(poses.usable)[:5]
+    f = int(keys[0])
+    # a hydrant-sized box on the ground 8 m ahead and one 4 m up: the real pose decides
+    R = poses.ned_from_camera[f]
+    rows, depth = [], []
+    for h in (0.4, 4.0):
+        p = R.T @ np.array([8.0 * np.cos(0.3), 8.0 * np.sin(0.3), camera_height_m(session) - h])
+        # the box centre is the projection of the object's centre; 0.3 x 0.8 m at depth Z
+        u, v = k.fx * p[0] / p[2] + k.cx, k.fy * p[1] / p[2] + k.cy
+        rows.append([u - 0.15 * k.fx / p[2], v - 0.4 * k.fy / p[2],
+                     u + 0.15 * k.fx / p[2], v + 0.4 * k.fy / p[2]])
+        depth.append(p[2])
+    det = Detections(np.array([f, f]), np.array(["hydrant", "hydrant"]), np.full(2, 0.9),
+                     np.array(rows), np.array(depth))
+    llh = locate(det.centre_uv(), det.depth_m, k.K, poses.ned_from_camera[det.frame],
+                 poses.position_llh[det.frame])
+    assert camera_height_m(session) == 1.4
+    keep, counts = gate_located(session, poses, keys, det, llh)
+    same = gate_detections(det, llh, poses.position_llh[det.frame], k.K,
+                           poses.position_llh[keys], None, 1.4, (k.width, k.height))
+    assert keep.tolist() == same[0].tolist() and counts == same[1]
+    assert keep.tolist() == [True, False] and counts == {"hydrant:too_high": 1}
+    no_height = replace(session, manifest={**session.manifest, "camera": {"mount": "x"}})
+    assert camera_height_m(no_height) == 1.4 and camera_height_m(no_height, 1.2) == 1.2
+    no_k = replace(session, intrinsics=None)
+    assert gate_located(no_k, poses, keys, det, llh)[0].all()

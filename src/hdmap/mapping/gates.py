@@ -6,7 +6,10 @@ depends on the GNSS height, which phones get wrong by metres):
 * **height above the road** of the located point (the box centre's ray at the detection's
   depth): the camera's height above the road minus the NED down component of the located
   point relative to the camera. Traffic light heads hang a few metres up, hydrants and cones
-  stand on the ground, manholes and markings lie on the road, bridges pass overhead;
+  stand on the ground, manholes and markings lie on the road, bridges pass overhead. A phone's
+  pitch is off by a degree or two (more while the car brakes), so the class's height range is
+  widened by the horizontal distance from the camera times ``tan(pitch_slack_deg)`` (1.5
+  degrees: 0.26 m at 10 m, 1 m at 40 m);
 * **size**: the box's width and height in metres at its depth (``w_px * depth_m / fx``,
   ``h_px * depth_m / fy``), widened by ``slack_px`` pixels each way so that a box a few
   pixels off at long range is not judged; a box touching the image border (clipped) is not
@@ -28,7 +31,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from hdmap.bundle.model import Session
 from hdmap.geo.geodesy import enu_from_geodetic, ned_from_geodetic
+from hdmap.geo.poses import FramePoses
 from hdmap.ports import Detections
 
 F64 = NDArray[np.float64]
@@ -70,11 +75,13 @@ DEFAULT_CLASS_LIMITS: dict[str, ClassLimits] = {
 
 @dataclass(frozen=True, slots=True)
 class GateLimits:
-    """Per-class limits, the pixel slack of the size gate, how close to the border a box
-    counts as clipped, and which gates run (``height``, ``size``, ``path``)."""
+    """Per-class limits, the pitch slack of the height gate, the pixel slack of the size
+    gate, how close to the border a box counts as clipped, and which gates run (``height``,
+    ``size``, ``path``)."""
 
     classes: dict[str, ClassLimits] = field(
         default_factory=lambda: dict(DEFAULT_CLASS_LIMITS))
+    pitch_slack_deg: float = 1.5
     slack_px: float = 3.0
     edge_px: float = 1.0
     gates: frozenset[str] = frozenset({"height", "size", "path"})
@@ -83,14 +90,15 @@ class GateLimits:
 @dataclass(frozen=True, slots=True)
 class GateMeasures:
     """Per detection (N,): height of the located point above the road, box width and height
-    at the depth, horizontal distance from the drive path (metres), box clipped by the
-    image border."""
+    at the depth, horizontal distance from the drive path and from its camera (metres), box
+    clipped by the image border."""
 
     height_m: F64
     width_m: F64
     tall_m: F64
     path_m: F64
     clipped: NDArray[np.bool_]
+    range_m: F64
 
 
 def measure(det: Detections, located_llh: F64, camera_llh: F64, K: F64, path_llh: F64,
@@ -106,7 +114,7 @@ def measure(det: Detections, located_llh: F64, camera_llh: F64, K: F64, path_llh
     if len(loc) != n or len(cam) != n:
         raise ValueError(f"{n} detections but {len(loc)} located points and {len(cam)} "
                          "camera positions")
-    down = ned_from_geodetic(loc, cam)[:, 2] if n else np.empty(0)
+    ned = ned_from_geodetic(loc, cam) if n else np.empty((0, 3))
     b = np.asarray(det.box_xyxy, dtype=np.float64).reshape(-1, 4)
     depth = np.asarray(det.depth_m, dtype=np.float64)
     width = (b[:, 2] - b[:, 0]) * depth / K[0, 0]
@@ -117,8 +125,8 @@ def measure(det: Detections, located_llh: F64, camera_llh: F64, K: F64, path_llh
         w, h = image_wh
         clipped = (b[:, 0] <= edge_px) | (b[:, 1] <= edge_px) | (b[:, 2] >= w - 1 - edge_px) | (
             b[:, 3] >= h - 1 - edge_px)
-    return GateMeasures(camera_height_m - down, width, tall, path_distance(loc, path_llh),
-                        clipped)
+    return GateMeasures(camera_height_m - ned[:, 2], width, tall, path_distance(loc, path_llh),
+                        clipped, np.hypot(ned[:, 0], ned[:, 1]))
 
 
 def path_distance(points_llh: F64, path_llh: F64) -> F64:
@@ -179,8 +187,9 @@ def gate_detections(det: Detections, located_llh: F64, camera_llh: F64, K: F64,
         checks: list[tuple[str, str, NDArray[np.bool_]]] = []
         slack = lim.slack_px * depth / K[0, 0]
         slack_v = lim.slack_px * depth / K[1, 1]
-        checks += [("height", "too_low", m.height_m < c.height_m[0]),
-                   ("height", "too_high", m.height_m > c.height_m[1]),
+        slack_h = m.range_m * np.tan(np.radians(lim.pitch_slack_deg))
+        checks += [("height", "too_low", m.height_m + slack_h < c.height_m[0]),
+                   ("height", "too_high", m.height_m - slack_h > c.height_m[1]),
                    ("size", "too_narrow", ~m.clipped & (m.width_m + slack < c.width_m[0])),
                    ("size", "too_wide", m.width_m - slack > c.width_m[1]),
                    ("size", "too_short", ~m.clipped & (m.tall_m + slack_v < c.tall_m[0])),
@@ -197,3 +206,26 @@ def gate_detections(det: Detections, located_llh: F64, camera_llh: F64, K: F64,
         key = f"{cls}:{why}"
         counts[key] = counts.get(key, 0) + 1
     return keep.astype(bool), dict(sorted(counts.items()))
+
+
+def camera_height_m(session: Session, default: float = 1.4) -> float:
+    """The camera's height above the road: the bundle manifest's ``camera.height_m``."""
+    cam = session.manifest.get("camera")
+    h = cam.get("height_m") if isinstance(cam, dict) else None
+    return float(h) if isinstance(h, int | float) and np.isfinite(h) and h > 0 else default
+
+
+def gate_located(session: Session, poses: FramePoses, keyframes: NDArray[np.int64],
+                 det: Detections, located_llh: F64, limits: GateLimits | None = None,
+                 ) -> tuple[NDArray[np.bool_], dict[str, int]]:
+    """:func:`gate_detections` with what the pipeline holds after locating: each detection's
+    camera position from ``poses`` at its frame, the drive path from the keyframes' poses,
+    ``K`` and the image size from the session's intrinsics, the camera height from its
+    manifest. Without intrinsics every detection is kept."""
+    k = session.intrinsics
+    if k is None or not len(det):
+        return np.ones(len(det), dtype=bool), {}
+    return gate_detections(det, located_llh, poses.position_llh[det.frame], k.K,
+                           poses.position_llh[np.asarray(keyframes, dtype=np.int64)], limits,
+                           camera_height_m(session), (k.width, k.height))
+
