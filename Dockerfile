@@ -5,7 +5,7 @@ WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY src ./src
 COPY workers ./workers
-RUN pip install --no-cache-dir ".[worker]"
+RUN pip install --no-cache-dir ".[api]" "flower>=2.0"
 # not inside the installed package: point hdmap at them
 COPY migrations ./migrations
 COPY models ./models

@@ -1,54 +1,69 @@
-"""Task shells: ids and keys in, the same functions the CLI calls, plain data out.
-A BundleError is the user's: returned as data (with its stable code), never retried.
-An InfraError is ours (database down, storage timeout): retried with exponential backoff."""
+"""Task shells: a job id in, :func:`hdmap.service.process.run_phase`, nothing else. Each
+worker process builds its :class:`~hdmap.service.context.AppContext` (stores, blobs, models)
+once, on its first task. Only ``InfraError`` (ours: database, broker, storage) is retried,
+with exponential backoff; everything else is recorded on the job by ``run_phase``."""
 
 from __future__ import annotations
 
-import tempfile
-from pathlib import Path
+import logging
 from typing import Any
 
-from hdmap.bundle.validate import validate
+from celery import shared_task
+from celery.exceptions import SoftTimeLimitExceeded
+
 from hdmap.config import load_settings
-from hdmap.errors import BundleError, InfraError, Problem
-from workers.app import app
+from hdmap.errors import InfraError
+from hdmap.service.context import AppContext
+from hdmap.service.jobs import Phase
+from hdmap.service.process import run_phase
 
-RETRY = {"autoretry_for": (InfraError,), "retry_backoff": True, "retry_backoff_max": 300,
-         "max_retries": 8}
-
-
-@app.task(name="hdmap.validate_bundle", bind=True, **RETRY)
-def validate_bundle(self: Any, path: str) -> dict[str, Any]:
-    """Validate the bundle at ``path``; the report (ok, summary, problems) is the result."""
-    report, _ = validate(path)
-    return report.to_dict()
+log = logging.getLogger("hdmap.tasks")
+_ctx: AppContext | None = None
 
 
-@app.task(name="hdmap.process_bundle", bind=True, **RETRY)
-def process_bundle(self: Any, bundle_key: str) -> dict[str, Any]:
-    """Fetch the bundle stored at ``bundle_key``, run the pipeline with the ONNX models
-    against the map store of the settings, and return what changed."""
-    from hdmap.perception.onnx import load_models
-    from hdmap.pipeline import process_bundle as run
-    from hdmap.store.open import open_blobs, open_store
-
-    s = load_settings()
-    blobs, store = open_blobs(s), open_store(s.map_url)
-    with tempfile.TemporaryDirectory(prefix="hdmap-job-") as tmp:
-        local = Path(tmp) / Path(bundle_key).name
-        try:
-            blobs.get_file(bundle_key, local)
-        except KeyError:
-            return _failed([Problem("bundle.not_found", f"no stored bundle {bundle_key!r}",
-                                    hint="upload the bundle before queueing its job")])
-        try:
-            r = run(local, load_models(), store)
-        except BundleError as exc:
-            return _failed(exc.problems)
-    return {"ok": True, "session_id": r.session_id, "applied": r.applied, "adds": r.adds,
-            "deletes": r.deletes, "keeps": len(r.keeps), "counts": r.counts,
-            "timings_s": r.timings_s}
+def context() -> AppContext:
+    global _ctx
+    if _ctx is None:
+        _ctx = AppContext(load_settings())
+    return _ctx
 
 
-def _failed(problems: list[Problem]) -> dict[str, Any]:
-    return {"ok": False, "problems": [p.to_dict() for p in problems]}
+def _run(task: Any, job_id: str, phase: Phase) -> str:
+    ctx = context()
+    claimer = str(task.request.id or job_id)
+    try:
+        outcome = run_phase(ctx, job_id, phase, claimer)
+    except InfraError as exc:
+        delay = min(2 ** task.request.retries, 60)
+        log.warning("job %s %s: %s; retrying in %s s", job_id, phase, exc, delay)
+        raise task.retry(exc=exc, countdown=delay, max_retries=8) from exc
+    except SoftTimeLimitExceeded:
+        ctx.jobs.fail(job_id, claimer, "job.timeout", f"{phase} ran past "
+                      f"{ctx.settings.task_soft_time_limit_s} s and was stopped")
+        return "failed (job.timeout)"
+    log.info("job %s %s: %s", job_id, phase, outcome)
+    return outcome
+
+
+@shared_task(name="hdmap.perceive", bind=True)
+def perceive(self: Any, job_id: str) -> str:
+    """Perception phase of a job (queue ``perception``)."""
+    return _run(self, job_id, "perception")
+
+
+@shared_task(name="hdmap.map", bind=True)
+def map_job(self: Any, job_id: str) -> str:
+    """Mapping phase of a job (queue ``mapping``)."""
+    return _run(self, job_id, "mapping")
+
+
+def _start_reaper(**_: Any) -> None:
+    """The worker's main process runs the reaper too (one per worker node is plenty)."""
+    from hdmap.service.reaper import start_reaper
+
+    start_reaper(context())
+
+
+from celery.signals import worker_ready  # noqa: E402
+
+worker_ready.connect(_start_reaper, weak=False)

@@ -16,6 +16,7 @@ from hdmap.bundle.open import ReadOptions, load_session
 from hdmap.bundle.validate import validate as validate_bundle
 from hdmap.cli_eval import register as register_eval
 from hdmap.cli_map import register as register_map
+from hdmap.cli_service import register as register_service
 from hdmap.cli_sim import register as register_sim
 from hdmap.config import load_settings
 from hdmap.errors import BundleError
@@ -32,13 +33,9 @@ JsonOpt = Annotated[bool, typer.Option("--json", help="print one JSON object")]
 
 def read_options() -> ReadOptions:
     """Reader options from the settings (``HDMAP_*`` environment variables)."""
-    s = load_settings()
-    from hdmap.bundle.fs import Limits
+    from hdmap.service.options import read_options as from_settings
 
-    return ReadOptions(gnss_provider_preference=tuple(s.gnss_provider_preference),
-                       max_gnss_gap_s=s.max_gnss_gap_s,
-                       limits=Limits(max_bundle_bytes=s.max_bundle_bytes,
-                                     max_zip_ratio=s.max_zip_ratio))
+    return from_settings(load_settings())
 
 
 @app.command()
@@ -139,6 +136,7 @@ def _fail(exc: BundleError, as_json: bool) -> Any:
 
 
 register_sim(app)
+register_service(app)
 register_map(app)
 register_eval(app)
 

@@ -39,6 +39,7 @@ class Settings(BaseSettings):
     blob_backend: Literal["auto", "local", "s3"] = "auto"  # auto: s3 when an endpoint is set
     blob_dir: str | None = None  # local bundle directory; None: data_dir/blobs
     models_dir: str | None = None  # None: the reference models shipped with hdmap
+    perception: str = "onnx"  # or "module:factory" (a plug-in; the demo's oracle is one)
     # -- reading bundles
     gnss_provider_preference: tuple[str, ...] = ("GPS", "FLP", "NLP")
     max_gnss_gap_s: float = Field(2.0, gt=0)
@@ -55,6 +56,7 @@ class Settings(BaseSettings):
     # -- uploads
     oneshot_max_bytes: int = Field(64 * 1024**2, gt=0)
     upload_expiry_s: int = Field(24 * 3600, gt=0)
+    upload_idle_timeout_s: float = Field(60.0, gt=0)  # a PATCH silent this long is cut
     # -- jobs and workers
     job_max_attempts: int = Field(3, ge=1)
     job_heartbeat_s: float = Field(5.0, gt=0)

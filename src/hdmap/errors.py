@@ -56,11 +56,8 @@ class BundleError(HdmapError):
 
     def __init__(self, problems: list[Problem] | Problem) -> None:
         self.problems = [problems] if isinstance(problems, Problem) else list(problems)
+        self.code = self.problems[0].code if self.problems else "bundle.invalid"
         super().__init__("; ".join(str(p) for p in self.problems))
-
-    @property  # type: ignore[override]
-    def code(self) -> str:
-        return self.problems[0].code if self.problems else "bundle.invalid"
 
     def problems_dict(self) -> list[dict[str, object]]:
         return [p.to_dict() for p in self.problems]

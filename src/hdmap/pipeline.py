@@ -9,6 +9,7 @@ against a :class:`hdmap.ports.MapStore`, with a :class:`hdmap.ports.Perception` 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -75,15 +76,68 @@ def select_keyframes(t_ns: NDArray[np.int64], position_enu: F64, usable: NDArray
     return np.array(out, dtype=np.int64)
 
 
+ProgressFn = Callable[[str, float], None]  # (stage, fraction done 0-1)
+
+
+@dataclass(slots=True)
+class PerceivedSession:
+    """What the perception stage hands the mapping stage (stored between them, so mapping
+    can be redone alone): the keyframe poses, the usable detections (``det.frame`` indexes
+    the keyframes), the session's observations before the map-aided correction, and the
+    camera. Plain arrays; :mod:`hdmap.pipeline_codec` turns it into bytes and back."""
+
+    session_id: str
+    device_id: str
+    key_t_ns: NDArray[np.int64]
+    key_position_llh: F64
+    key_ned_from_camera: F64
+    det: Detections
+    observations: list[Observation]
+    K: F64 | None
+    width: int
+    height: int
+    counts: dict[str, int]
+    timings_s: dict[str, float]
+
+    def key_poses(self) -> FramePoses:
+        n = len(self.key_t_ns)
+        return FramePoses(self.key_t_ns, self.key_position_llh, self.key_ned_from_camera,
+                          np.ones(n, bool), np.full(n, "", "<U1"), 0.0)
+
+    def trajectory(self, max_points: int = 2000) -> list[list[float]]:
+        """[lon, lat, h, t_ns] of the keyframes, thinned to at most ``max_points``."""
+        n = len(self.key_t_ns)
+        idx: list[int] = np.unique(np.linspace(0, n - 1, min(n, max_points)).astype(int)
+                                   ).tolist() if n else []
+        return [[float(self.key_position_llh[i, 1]), float(self.key_position_llh[i, 0]),
+                 float(self.key_position_llh[i, 2]), int(self.key_t_ns[i])] for i in idx]
+
+
 def process_bundle(path: str | Path, perception: Perception, store: MapStore,
                    options: PipelineOptions | None = None) -> SessionResult:
     """Read and check ``path`` (raises :class:`BundleError`), then :func:`process_session`."""
     opts = options or PipelineOptions()
-    return process_session(read_session(path, opts.read), perception, store, opts)
+    clock = _Clock()
+    session = read_session(path, opts.read)
+    clock.lap("read")
+    result = process_session(session, perception, store, opts)
+    result.timings_s = {**clock.laps, **result.timings_s}
+    return result
 
 
 def process_session(session: Session, perception: Perception, store: MapStore,
                     options: PipelineOptions | None = None) -> SessionResult:
+    """Both stages in one process: :func:`perceive_session`, then :func:`map_perceived`."""
+    opts = options or PipelineOptions()
+    return map_perceived(perceive_session(session, perception, opts), store, opts)
+
+
+def perceive_session(session: Session, perception: Perception,
+                     options: PipelineOptions | None = None,
+                     progress: ProgressFn | None = None) -> PerceivedSession:
+    """Stage 1 (GPU-capable, no map needed): poses, keyframes, detections with depth,
+    located detections, per-session clusters. Raises :class:`BundleError` for a session that
+    cannot be placed."""
     opts = options or PipelineOptions()
     clock = _Clock()
     sid = session.session_id
@@ -100,8 +154,14 @@ def process_session(session: Session, perception: Perception, store: MapStore,
     keys = select_keyframes(poses.t_ns, cam_enu, usable, opts.keyframe_every_s,
                             opts.keyframe_every_m)
     clock.lap("poses")
-    det = perception.detect(session, keys)
+    det = perception.detect(session, keys, poses=poses,
+                            progress=None if progress is None else
+                            (lambda done, total: progress("perceiving", done / max(total, 1))))
     clock.lap("perceive")
+    sub = _stage_timings(det)  # decode / detect / depth, when the perception measures them
+    if sub:
+        clock.laps["perceive"] = round(max(0.0, clock.laps["perceive"] - sum(sub.values())), 4)
+        clock.laps.update(sub)
     det = _usable_detections(det, opts)
     llh = _locate(session, poses, det)
     clock.lap("locate")
@@ -111,38 +171,57 @@ def process_session(session: Session, perception: Perception, store: MapStore,
                           device, opts.params, float(np.nanmedian(h_acc[keys])) if len(keys)
                           else 0.0, camera_llh=poses.position_llh[det.frame])
     clock.lap("cluster")
-    region = _region(poses.position_llh[keys] if len(keys) else origin[None], origin,
+    k = session.intrinsics
+    pos = np.searchsorted(keys, det.frame)  # detections index the keyframes from here on
+    key_det = Detections(pos.astype(np.int64), det.cls, det.confidence, det.box_xyxy,
+                         det.depth_m, det.meta)
+    return PerceivedSession(
+        sid, device, poses.t_ns[keys], poses.position_llh[keys], poses.ned_from_camera[keys],
+        key_det, obs, None if k is None else np.asarray(k.K, np.float64),
+        0 if k is None else k.width, 0 if k is None else k.height,
+        {"frames": len(poses.t_ns), "keyframes": len(keys), "detections": len(det),
+         "observations": len(obs)}, clock.laps)
+
+
+def map_perceived(p: PerceivedSession, store: MapStore,
+                  options: PipelineOptions | None = None) -> SessionResult:
+    """Stage 2 (database-bound): fetch the surveyed map around the drive, map-aided
+    correction, where the session looked, and the atomic, idempotent apply."""
+    opts = options or PipelineOptions()
+    clock = _Clock()
+    keys = np.arange(len(p.key_t_ns), dtype=np.int64)
+    poses = p.key_poses()
+    origin = p.key_position_llh[0] if len(keys) else np.zeros(3)
+    region = _region(p.key_position_llh if len(keys) else origin[None], origin,
                      opts.region_margin_m)
     survey = store.survey_objects_in(region)
     clock.lap("fetch")
+    obs = p.observations
     key_poses = poses
     if opts.align:
-        obs, al = align_session(obs, survey, opts.align_params, poses.t_ns[keys])
+        obs, al = align_session(obs, survey, opts.align_params, p.key_t_ns)
         key_poses = corrected_poses(poses, keys, al)
-    t_ns = int(poses.t_ns[keys[0]]) if len(keys) else int(poses.t_ns[0])
-    views = view_track(key_poses, keys, session, det, opts.max_range_m)
-    evidence = SessionEvidence(sid, t_ns, tuple(obs), views=views)
+    t_ns = int(p.key_t_ns[0]) if len(keys) else 0
+    views = view_track(key_poses, keys, p.K, p.width, p.height, p.det, opts.max_range_m)
+    evidence = SessionEvidence(p.session_id, t_ns, tuple(obs), views=views)
     clock.lap("align")
     diff = store.apply(evidence, region, opts.params)
     clock.lap("apply")
     return SessionResult(
-        sid, diff.applied, [a.object_id for a in diff.adds], diff.deletes, diff.keeps,
-        {"frames": len(poses.t_ns), "keyframes": len(keys), "detections": len(det),
-         "observations": len(obs), "survey_objects": len(survey),
-         "candidates": len(diff.candidates)},
-        clock.laps, obs)
+        p.session_id, diff.applied, [a.object_id for a in diff.adds], diff.deletes, diff.keeps,
+        {**p.counts, "survey_objects": len(survey), "candidates": len(diff.candidates)},
+        {**p.timings_s, **clock.laps}, list(obs))
 
 
-def view_track(poses: FramePoses, keys: NDArray[np.int64], session: Session,
-               det: Detections, max_range_m: float) -> ViewTrack | None:
-    """Where the session looked (keyframe poses) and what it detected (occluders)."""
-    k = session.intrinsics
-    if k is None:
+def view_track(poses: FramePoses, keys: NDArray[np.int64], K: F64 | None, width: int,
+               height: int, det: Detections, max_range_m: float) -> ViewTrack | None:
+    """Where the session looked (keyframe poses) and what it detected (occluders);
+    ``det.frame`` indexes ``keys``."""
+    if K is None:
         return None
-    pos = np.searchsorted(keys, det.frame)
-    order = np.argsort(pos, kind="stable")
-    return ViewTrack(poses.position_llh[keys], poses.ned_from_camera[keys], k.K, k.width,
-                     k.height, pos[order].astype(np.int64), det.box_xyxy[order],
+    order = np.argsort(det.frame, kind="stable")
+    return ViewTrack(poses.position_llh[keys], poses.ned_from_camera[keys], K, width,
+                     height, det.frame[order].astype(np.int64), det.box_xyxy[order],
                      det.depth_m[order], max_range_m)
 
 
@@ -156,6 +235,11 @@ def corrected_poses(poses: FramePoses, keys: NDArray[np.int64], al: Alignment) -
     pos[keys] = geodetic_from_enu(np.column_stack([al.bias_en_m, al.up_m]), pos[keys])
     R[keys] = rot_z(-al.heading_rad) @ R[keys]  # counter-clockwise from above = -about down
     return replace(poses, position_llh=pos, ned_from_camera=R)
+
+
+def _stage_timings(det: Detections) -> dict[str, float]:
+    t = det.meta.get("timings_s")
+    return {str(k): float(v) for k, v in t.items()} if isinstance(t, dict) else {}
 
 
 def _frame_h_acc(session: Session, poses: FramePoses, opts: PipelineOptions) -> F64:

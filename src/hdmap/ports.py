@@ -3,6 +3,7 @@ PostGIS, SQLite, memory, S3) implement them. The pipeline imports only these."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -10,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hdmap.bundle.model import Session
+from hdmap.geo.poses import FramePoses
 from hdmap.mapping.history import (
     Box,
     Change,
@@ -57,11 +59,16 @@ class Detections:
 
 
 class Perception(Protocol):
-    """Detector + depth for a session's frames (``frames``: indices to process)."""
+    """Detector + depth for a session's frames (``frames``: indices to process). ``poses``:
+    the frame poses the pipeline computed (from the one set of options), for perceptions
+    that range by geometry; ``progress(done, total)`` is called as frames are processed.
+    ``Detections.meta["timings_s"]`` may hold seconds per sub-stage (decode, detect, depth)."""
 
     name: str
 
-    def detect(self, session: Session, frames: NDArray[np.int64]) -> Detections: ...
+    def detect(self, session: Session, frames: NDArray[np.int64], *,
+               poses: FramePoses | None = None,
+               progress: Callable[[int, int], None] | None = None) -> Detections: ...
 
 
 @dataclass(frozen=True, slots=True)

@@ -5,6 +5,8 @@ or ground-plane ranging for the classes that stand on the ground (selectable).""
 from __future__ import annotations
 
 import os
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,6 +15,7 @@ from numpy.typing import NDArray
 
 from hdmap.bundle.images import iter_frames
 from hdmap.bundle.model import Session
+from hdmap.errors import BundleError, Problem
 from hdmap.geo.poses import FramePoses, frame_poses
 from hdmap.geo.projection import undistort_pixels
 from hdmap.perception.depth import DepthModel, depth_at_boxes
@@ -44,41 +47,63 @@ class OnnxPerception:
         self.detector, self.depth, self.chunk = detector, depth, chunk
         self.r = ranging or RangingOptions()
 
-    def detect(self, session: Session, frames: NDArray[np.int64]) -> Detections:
+    def detect(self, session: Session, frames: NDArray[np.int64], *,
+               poses: FramePoses | None = None,
+               progress: Callable[[int, int], None] | None = None) -> Detections:
+        """Detect and range ``frames``. ``poses``: the pipeline's frame poses (computed from
+        the service's options); only a caller without them gets default-option poses."""
         if session.frames is None or session.intrinsics is None:
-            raise ValueError("the session has no frames or intrinsics")
+            raise BundleError(Problem("bundle.not_processable", "the session has no frames or "
+                                      "no intrinsics", hint="record camera frames and write "
+                                      "intrinsics.json"))
         idx = [int(f) for f in frames]
-        poses = frame_poses(session) if self.r.ground_classes else None
+        if poses is None and self.r.ground_classes:
+            poses = frame_poses(session)
         cam = session.manifest.get("camera")
         height = float(cam.get("height_m", self.r.default_height_m)) if isinstance(
             cam, dict) else self.r.default_height_m
         parts: list[Detections] = []
+        clock = {"decode": 0.0, "detect": 0.0, "depth": 0.0}
         it = iter_frames(session.frames, idx)
         for start in range(0, len(idx), self.chunk):
             chunk = idx[start:start + self.chunk]
+            t0 = time.perf_counter()
             images = [next(it) for _ in chunk]
-            for f, img, boxes in zip(chunk, images, self.detector(images), strict=True):
-                part = self._range(session, f, img, boxes, poses, height)
+            t1 = time.perf_counter()
+            found = self.detector(images)
+            clock["decode"] += t1 - t0
+            clock["detect"] += time.perf_counter() - t1
+            for f, img, boxes in zip(chunk, images, found, strict=True):
+                part = self._range(session, f, img, boxes, poses, height, clock)
                 if part is not None:
                     parts.append(part)
+            if progress is not None:
+                progress(start + len(chunk), len(idx))
+        meta: dict[str, object] = {"perception": self.name,
+                                   "timings_s": {k: round(v, 4) for k, v in clock.items()}}
         if not parts:
-            return Detections.empty()
+            empty = Detections.empty()
+            return Detections(empty.frame, empty.cls, empty.confidence, empty.box_xyxy,
+                              empty.depth_m, meta)
         return Detections(np.concatenate([p.frame for p in parts]),
                           np.concatenate([p.cls for p in parts]),
                           np.concatenate([p.confidence for p in parts]),
                           np.concatenate([p.box_xyxy for p in parts]),
-                          np.concatenate([p.depth_m for p in parts]), {"perception": self.name})
+                          np.concatenate([p.depth_m for p in parts]), meta)
 
     def _range(self, session: Session, f: int, img: NDArray[np.uint8], boxes: Boxes,
-               poses: FramePoses | None, height: float) -> Detections | None:
+               poses: FramePoses | None, height: float,
+               clock: dict[str, float]) -> Detections | None:
         keep = boxes.name != ""
         xyxy, score, name = boxes.xyxy[keep], boxes.score[keep], boxes.name[keep]
         if not len(name):
             return None
         depth = np.full(len(name), np.nan)
         if self.depth is not None:
+            t0 = time.perf_counter()
             depth = depth_at_boxes(self.depth(img), xyxy, self.r.window, self.r.mode).astype(
                 np.float64)
+            clock["depth"] += time.perf_counter() - t0
         on_ground = np.isin(name, list(self.r.ground_classes))
         if on_ground.any() and poses is not None:
             k = session.intrinsics

@@ -12,12 +12,14 @@ error, false positives.
 from __future__ import annotations
 
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from hdmap.bundle.model import Session
+from hdmap.geo.poses import FramePoses
 from hdmap.mapping.types import CLASSES
 from hdmap.ports import Detections
 from hdmap.sim.raycast import own_and_nearest_other, pixel_rays, project_boxes
@@ -130,7 +132,9 @@ class OraclePerception:
         depth = np.where(hits[:, 0], own[:, 0], np.where(hits.any(1), centre_z, np.nan))
         return vis, depth
 
-    def detect(self, session: Session, frames: NDArray[np.int64]) -> Detections:
+    def detect(self, session: Session, frames: NDArray[np.int64], *,
+               poses: FramePoses | None = None,
+               progress: Callable[[int, int], None] | None = None) -> Detections:
         cam = self.cameras.get(session.session_id)
         if cam is None:
             raise KeyError(f"the oracle has no ground truth for session {session.session_id}")

@@ -6,9 +6,11 @@ Timeouts and connection failures are :class:`hdmap.errors.InfraError` (ours: ret
 from __future__ import annotations
 
 import hashlib
+import io
+import os
 import shutil
 from pathlib import Path
-from typing import Protocol
+from typing import Any, BinaryIO, Protocol
 
 from hdmap.errors import InfraError
 
@@ -20,9 +22,29 @@ class BlobStore(Protocol):
 
     def get_file(self, key: str, path: Path) -> None: ...
 
+    def put_bytes(self, key: str, data: bytes) -> None: ...
+
+    def get_bytes(self, key: str) -> bytes: ...
+
+    def open_read(self, key: str) -> BinaryIO:
+        """A seekable reader (S3: ranged GETs), for looking into a zip without fetching it."""
+        ...
+
+    def size(self, key: str) -> int: ...
+
     def exists(self, key: str) -> bool: ...
 
     def delete(self, key: str) -> None: ...
+
+    # multipart writes (tus uploads): parts numbered from 1, written in any order, each
+    # idempotent; all but the last at least 5 MiB on S3
+    def start_multipart(self, key: str) -> str: ...
+
+    def put_part(self, key: str, upload_id: str, number: int, path: Path) -> str: ...
+
+    def complete_multipart(self, key: str, upload_id: str, etags: list[str]) -> None: ...
+
+    def abort_multipart(self, key: str, upload_id: str) -> None: ...
 
 
 def sha256_file(path: Path) -> str:
@@ -66,11 +88,71 @@ class LocalBlobStore:
         with src.open("rb") as s, path.open("wb") as d:
             shutil.copyfileobj(s, d, CHUNK)
 
+    def put_bytes(self, key: str, data: bytes) -> None:
+        dest = self._path(key)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dest.with_name(dest.name + ".part")
+        tmp.write_bytes(data)
+        tmp.replace(dest)
+
+    def get_bytes(self, key: str) -> bytes:
+        try:
+            return self._path(key).read_bytes()
+        except FileNotFoundError:
+            raise KeyError(key) from None
+
+    def open_read(self, key: str) -> BinaryIO:
+        try:
+            return self._path(key).open("rb")
+        except FileNotFoundError:
+            raise KeyError(key) from None
+
+    def size(self, key: str) -> int:
+        try:
+            return self._path(key).stat().st_size
+        except FileNotFoundError:
+            raise KeyError(key) from None
+
     def exists(self, key: str) -> bool:
         return self._path(key).exists()
 
     def delete(self, key: str) -> None:
         self._path(key).unlink(missing_ok=True)
+
+    def _parts_dir(self, key: str, upload_id: str) -> Path:
+        return self._path(key).with_name(self._path(key).name + f".mp-{_safe_key(upload_id)}")
+
+    def start_multipart(self, key: str) -> str:
+        upload_id = os.urandom(8).hex()
+        self._parts_dir(key, upload_id).mkdir(parents=True, exist_ok=True)
+        return upload_id
+
+    def put_part(self, key: str, upload_id: str, number: int, path: Path) -> str:
+        d = self._parts_dir(key, upload_id)
+        if not d.is_dir():
+            raise KeyError(f"{key} (multipart {upload_id})")
+        tmp = d / f"{number:05d}.tmp"
+        shutil.copyfile(path, tmp)
+        tmp.replace(d / f"{number:05d}")  # idempotent: a part written twice is one part
+        return sha256_file(d / f"{number:05d}")[:32]
+
+    def complete_multipart(self, key: str, upload_id: str, etags: list[str]) -> None:
+        d = self._parts_dir(key, upload_id)
+        dest = self._path(key)
+        if not d.is_dir():
+            if dest.exists():
+                return  # completed before
+            raise KeyError(f"{key} (multipart {upload_id})")
+        tmp = dest.with_name(dest.name + ".part")
+        with tmp.open("wb") as out:
+            for n in range(1, len(etags) + 1):
+                with (d / f"{n:05d}").open("rb") as part:
+                    shutil.copyfileobj(part, out, CHUNK)
+        tmp.replace(dest)
+        shutil.rmtree(d, ignore_errors=True)
+
+    def abort_multipart(self, key: str, upload_id: str) -> None:
+        shutil.rmtree(self._parts_dir(key, upload_id), ignore_errors=True)
 
 
 class S3BlobStore:
@@ -131,6 +213,28 @@ class S3BlobStore:
         self._call(self.client.download_file, self.bucket, _safe_key(key), str(path),
                    Config=self.transfer)
 
+    def put_bytes(self, key: str, data: bytes) -> None:
+        self._call(self.client.put_object, Bucket=self.bucket, Key=_safe_key(key), Body=data)
+
+    def get_bytes(self, key: str) -> bytes:
+        r: Any = self._call(self.client.get_object, Bucket=self.bucket, Key=_safe_key(key))
+        return bytes(r["Body"].read())
+
+    def open_read(self, key: str) -> BinaryIO:
+        return _S3RangeReader(self, _safe_key(key), self.size(key))  # type: ignore[return-value]
+
+    def size(self, key: str) -> int:
+        r: Any = self._call(self.client.head_object, Bucket=self.bucket, Key=_safe_key(key))
+        return int(r["ContentLength"])
+
+    def read_range(self, key: str, start: int, end: int) -> bytes:
+        """Bytes ``start`` to ``end`` (exclusive)."""
+        if end <= start:
+            return b""
+        r: Any = self._call(self.client.get_object, Bucket=self.bucket, Key=key,
+                            Range=f"bytes={start}-{end - 1}")
+        return bytes(r["Body"].read())
+
     def exists(self, key: str) -> bool:
         try:
             self._call(self.client.head_object, Bucket=self.bucket, Key=_safe_key(key))
@@ -140,3 +244,59 @@ class S3BlobStore:
 
     def delete(self, key: str) -> None:
         self._call(self.client.delete_object, Bucket=self.bucket, Key=_safe_key(key))
+
+    def start_multipart(self, key: str) -> str:
+        r: Any = self._call(self.client.create_multipart_upload, Bucket=self.bucket,
+                            Key=_safe_key(key))
+        return str(r["UploadId"])
+
+    def put_part(self, key: str, upload_id: str, number: int, path: Path) -> str:
+        with path.open("rb") as f:  # one part: at most s3_multipart_mb plus one request
+            r: Any = self._call(self.client.upload_part, Bucket=self.bucket,
+                                Key=_safe_key(key), UploadId=upload_id, PartNumber=number,
+                                Body=f)
+        return str(r["ETag"])
+
+    def complete_multipart(self, key: str, upload_id: str, etags: list[str]) -> None:
+        self._call(self.client.complete_multipart_upload, Bucket=self.bucket,
+                   Key=_safe_key(key), UploadId=upload_id,
+                   MultipartUpload={"Parts": [{"ETag": e, "PartNumber": i + 1}
+                                              for i, e in enumerate(etags)]})
+
+    def abort_multipart(self, key: str, upload_id: str) -> None:
+        try:
+            self._call(self.client.abort_multipart_upload, Bucket=self.bucket,
+                       Key=_safe_key(key), UploadId=upload_id)
+        except KeyError:
+            return  # already gone: nothing left to pay for
+
+
+class _S3RangeReader(io.RawIOBase):
+    """A seekable, read-only file over one S3 object, reading by ranged GETs (zipfile reads
+    the central directory at the end and one member: a few requests, not the whole object)."""
+
+    def __init__(self, store: S3BlobStore, key: str, size: int) -> None:
+        self.store, self.key, self.length, self.pos = store, key, size, 0
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def tell(self) -> int:
+        return self.pos
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        base = {io.SEEK_SET: 0, io.SEEK_CUR: self.pos, io.SEEK_END: self.length}[whence]
+        self.pos = max(0, base + offset)
+        return self.pos
+
+    def readinto(self, b: Any) -> int:
+        n = min(len(b), self.length - self.pos)
+        if n <= 0:
+            return 0
+        data = self.store.read_range(self.key, self.pos, self.pos + n)
+        b[:len(data)] = data
+        self.pos += len(data)
+        return len(data)

@@ -4,7 +4,6 @@ SQLite file path (``sqlite:///path`` or a plain path)."""
 from __future__ import annotations
 
 from collections.abc import Iterable
-from pathlib import Path
 from typing import Any, Protocol
 
 from hdmap.config import Settings
@@ -25,9 +24,10 @@ class MapRepository(MapStore, Protocol):
 
 
 def open_blobs(settings: Settings) -> BlobStore:
-    """Bundle storage from the settings: a local directory if ``blob_dir`` is set, else S3."""
-    if settings.blob_dir:
-        return LocalBlobStore(Path(settings.blob_dir))
+    """Bundle storage from the settings: S3 when an endpoint is set (or ``blob_backend`` is
+    s3), else a local directory (``blob_dir``, by default under ``data_dir``)."""
+    if settings.blob_kind() == "local":
+        return LocalBlobStore(settings.blob_path())
     return S3BlobStore(settings.s3_bucket, settings.s3_endpoint_url, settings.s3_region,
                        settings.s3_access_key, settings.s3_secret_key,
                        settings.s3_multipart_mb)

@@ -1,0 +1,238 @@
+"""Phone uploads: tus 1.0.0 at ``/v1/uploads`` (core, creation, creation-with-upload,
+checksum, termination, expiration: the protocol every tus client speaks), and a one-shot
+upload of a small zipped bundle at ``/v1/bundles``. A finished upload answers with the job
+to poll (``Hdmap-Job-Id`` / ``Hdmap-Job-Url`` headers; ``GET /v1/uploads/{id}`` as JSON)."""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import tempfile
+from email.utils import format_datetime
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Header, Query, Request, Response
+from fastapi.responses import JSONResponse
+from starlette.concurrency import run_in_threadpool
+from starlette.requests import ClientDisconnect
+
+from hdmap.api.deps import CtxDep, Device
+from hdmap.errors import BundleError, RequestError
+from hdmap.service.context import AppContext
+from hdmap.service.ingest import Ingested, check_ids, quick_check, register
+from hdmap.service.keys import Principal
+from hdmap.service.uploads import (
+    CHECKSUM_ALGORITHMS,
+    TUS_EXTENSIONS,
+    TUS_VERSION,
+    Upload,
+    parse_checksum,
+    parse_metadata,
+)
+
+router = APIRouter(tags=["uploads"])
+OCTETS = "application/offset+octet-stream"
+
+
+def _tus_headers(ctx: AppContext) -> dict[str, str]:
+    return {"Tus-Resumable": TUS_VERSION, "Tus-Version": TUS_VERSION,
+            "Tus-Extension": ",".join(TUS_EXTENSIONS),
+            "Tus-Max-Size": str(ctx.settings.max_bundle_bytes),
+            "Tus-Checksum-Algorithm": ",".join(CHECKSUM_ALGORITHMS)}
+
+
+def _check_version(tus_resumable: str | None) -> None:
+    if tus_resumable != TUS_VERSION:
+        raise RequestError(412, "tus.version", f"send 'Tus-Resumable: {TUS_VERSION}' (got "
+                           f"{(tus_resumable or 'none')[:20]!r})",
+                           headers={"Tus-Version": TUS_VERSION, "Tus-Resumable": TUS_VERSION})
+
+
+def _upload_headers(up: Upload, request: Request) -> dict[str, str]:
+    h = {"Tus-Resumable": TUS_VERSION, "Upload-Offset": str(up.offset),
+         "Upload-Length": str(up.length), "Cache-Control": "no-store",
+         "Upload-Expires": format_datetime(up.expires_at, usegmt=True)}
+    if up.job_id:
+        h["Hdmap-Session-Id"] = up.session_id
+        h["Hdmap-Job-Id"] = up.job_id
+        h["Hdmap-Job-Url"] = str(request.url_for("get_job", job_id=up.job_id))
+    return h
+
+
+def upload_json(up: Upload, request: Request) -> dict[str, Any]:
+    return {"upload_id": up.upload_id, "session_id": up.session_id, "state": up.state,
+            "offset": up.offset, "length": up.length, "sha256": up.sha256,
+            "expires_at": up.expires_at.isoformat().replace("+00:00", "Z"),
+            "job_id": up.job_id,
+            "job_url": str(request.url_for("get_job", job_id=up.job_id)) if up.job_id else None}
+
+
+async def _body(request: Request) -> Any:
+    """The request body as it streams in; a link that goes silent for
+    ``upload_idle_timeout_s`` (a half-open mobile connection) ends it like a disconnect, so
+    the bytes that came are kept and the upload is free to resume."""
+    idle = request.app.state.ctx.settings.upload_idle_timeout_s
+    counter = request.app.state.upload_counter
+    stream = request.stream().__aiter__()
+    while True:
+        try:
+            chunk = await asyncio.wait_for(stream.__anext__(), idle)
+        except StopAsyncIteration:
+            return
+        except TimeoutError:
+            raise ClientDisconnect() from None
+        counter.add(len(chunk))
+        yield chunk
+
+
+@router.options("/uploads", include_in_schema=True, status_code=204,
+                summary="tus discovery: version, extensions, size limit (no key needed)")
+async def tus_options(ctx: CtxDep) -> Response:
+    return Response(status_code=204, headers=_tus_headers(ctx))
+
+
+@router.post("/uploads", status_code=201, summary="Create a tus upload",
+             responses={201: {"description": "Created; Location names the upload",
+                              "headers": {"Location": {"schema": {"type": "string"}}}},
+                        413: {"description": "Upload-Length over Tus-Max-Size"}})
+async def create_upload(
+        request: Request, ctx: CtxDep, who: Device,
+        upload_length: Annotated[int | None, Header(description="bytes of the bundle")] = None,
+        upload_metadata: Annotated[str | None, Header(
+            description="tus metadata: session_id and sha256 (base64 values), filename")] =
+        None,
+        tus_resumable: Annotated[str | None, Header()] = None,
+        content_type: Annotated[str | None, Header()] = None,
+        upload_checksum: Annotated[str | None, Header()] = None) -> Response:
+    """tus creation (and creation-with-upload when a body comes with it). Metadata must
+    name ``session_id`` (the manifest's) and ``sha256`` (of the whole zip). The same session
+    id and sha256 again answers with the finished upload (offset = length): nothing is sent
+    twice."""
+    _check_version(tus_resumable)
+    meta = parse_metadata(upload_metadata)
+    up = await run_in_threadpool(ctx.uploads.create, who, upload_length, meta)
+    if content_type == OCTETS and up.state == "uploading" and up.offset == 0:
+        try:
+            up = await ctx.uploads.append(up.upload_id, who, 0, _body(request),
+                                          parse_checksum(upload_checksum))
+        except ClientDisconnect:
+            return Response(status_code=400)
+    headers = _upload_headers(up, request)
+    headers["Location"] = str(request.url_for("head_upload", upload_id=up.upload_id))
+    return Response(status_code=201, headers=headers)
+
+
+@router.head("/uploads/{upload_id}", name="head_upload", summary="tus: the offset to resume")
+async def head_upload(upload_id: str, request: Request, ctx: CtxDep, who: Device,
+                      tus_resumable: Annotated[str | None, Header()] = None) -> Response:
+    _check_version(tus_resumable)
+    up = await run_in_threadpool(ctx.uploads.get, upload_id, who)
+    return Response(status_code=200, headers=_upload_headers(up, request))
+
+
+@router.patch("/uploads/{upload_id}", status_code=204, summary="tus: append bytes",
+              responses={204: {"description": "Accepted; Upload-Offset is the new offset"},
+                         409: {"description": "Upload-Offset does not match"},
+                         460: {"description": "Upload-Checksum mismatch: chunk dropped"}})
+async def patch_upload(
+        upload_id: str, request: Request, ctx: CtxDep, who: Device,
+        upload_offset: Annotated[int | None, Header()] = None,
+        content_type: Annotated[str | None, Header()] = None,
+        upload_checksum: Annotated[str | None, Header()] = None,
+        tus_resumable: Annotated[str | None, Header()] = None) -> Response:
+    """Append at ``Upload-Offset``. When the last byte arrives the bundle's sha256 is checked,
+    the quick checks run, and the session and its job are created: the answer then carries
+    ``Hdmap-Job-Id`` and ``Hdmap-Job-Url``."""
+    _check_version(tus_resumable)
+    if content_type != OCTETS:
+        raise RequestError(415, "tus.content_type", f"PATCH needs Content-Type: {OCTETS}")
+    if upload_offset is None or upload_offset < 0:
+        raise RequestError(400, "tus.offset_required", "send Upload-Offset (from HEAD)")
+    try:
+        up = await ctx.uploads.append(upload_id, who, upload_offset, _body(request),
+                                      parse_checksum(upload_checksum))
+    except ClientDisconnect:
+        return Response(status_code=400)  # nobody is listening; the bytes that came are kept
+    return Response(status_code=204, headers=_upload_headers(up, request))
+
+
+@router.delete("/uploads/{upload_id}", status_code=204, summary="tus termination")
+async def delete_upload(upload_id: str, ctx: CtxDep, who: Device,
+                        tus_resumable: Annotated[str | None, Header()] = None) -> Response:
+    _check_version(tus_resumable)
+    await run_in_threadpool(ctx.uploads.terminate, upload_id, who)
+    return Response(status_code=204, headers={"Tus-Resumable": TUS_VERSION})
+
+
+@router.get("/uploads/{upload_id}", summary="An upload's state as JSON (and its job)")
+async def get_upload(upload_id: str, request: Request, ctx: CtxDep,
+                     who: Device) -> dict[str, Any]:
+    up = await run_in_threadpool(ctx.uploads.get, upload_id, who)
+    return upload_json(up, request)
+
+
+@router.post("/bundles", status_code=201, summary="One-shot upload of a small zipped bundle",
+             openapi_extra={"requestBody": {"required": True, "content": {
+                 "application/zip": {"schema": {"type": "string", "format": "binary"}}}}})
+async def oneshot_upload(
+        request: Request, ctx: CtxDep, who: Device,
+        session_id: Annotated[str, Query(description="the manifest's session_id")],
+        sha256: Annotated[str | None, Query(description="SHA-256 of the zip (checked)")] = None,
+        content_length: Annotated[int | None, Header()] = None) -> JSONResponse:
+    """The whole zip in one request body (at most ``HDMAP_ONESHOT_MAX_BYTES``, 64 MiB by
+    default; use tus above that). Answers with the session and its job."""
+    limit = ctx.settings.oneshot_max_bytes
+    if content_length is not None and content_length > limit:
+        raise RequestError(413, "upload.too_large", f"{content_length} bytes is over the "
+                           f"one-shot limit of {limit}; use the tus endpoint /v1/uploads")
+    check_ids(session_id, sha256 or "0" * 64)
+    spool = ctx.settings.spool_dir()
+    spool.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile(dir=spool, prefix="oneshot-", suffix=".zip") as f:
+        h = hashlib.sha256()
+        n = 0
+        try:
+            async for chunk in _body(request):
+                n += len(chunk)
+                if n > limit:
+                    raise RequestError(413, "upload.too_large", f"the body is over the "
+                                       f"one-shot limit of {limit} bytes; use /v1/uploads")
+                h.update(chunk)
+                f.write(chunk)
+        except ClientDisconnect:
+            return JSONResponse({}, status_code=400)
+        f.flush()
+        digest = h.hexdigest()
+        if sha256 and digest != sha256.lower():
+            raise RequestError(422, "upload.sha256_mismatch", f"the body hashes to {digest}, "
+                               f"not {sha256}: it was damaged on the way; send it again")
+        done = await run_in_threadpool(_store_oneshot, ctx, who, session_id, digest, n,
+                                       Path(f.name))
+    return JSONResponse(ingest_json(done, request), status_code=201 if done.created else 200)
+
+
+def _store_oneshot(ctx: AppContext, who: Principal, session_id: str, digest: str, size: int,
+                   path: Path) -> Ingested:
+    from hdmap.service.ingest import existing_session
+
+    done = existing_session(ctx, who, session_id, digest)
+    if done is not None:
+        return done
+    try:
+        with path.open("rb") as reader:
+            quick_check(reader, ctx.read_options.limits, session_id)
+    except BundleError as exc:
+        raise RequestError(422, exc.code, "the bundle cannot be processed: "
+                           + "; ".join(p.message for p in exc.problems[:5]),
+                           problems=exc.problems_dict()) from exc
+    key = f"bundles/{session_id}/oneshot-{digest[:16]}.zip"
+    ctx.blobs.put_file(key, path)
+    return register(ctx, who, session_id, digest, size, key)
+
+
+def ingest_json(done: Ingested, request: Request) -> dict[str, Any]:
+    return {"session_id": done.session.session_id, "created": done.created,
+            "job_id": done.job.job_id, "job_state": done.job.state,
+            "job_url": str(request.url_for("get_job", job_id=done.job.job_id))}
+

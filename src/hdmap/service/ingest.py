@@ -1,0 +1,178 @@
+"""A finished upload becomes a session and a job: the quick checks (zip safety, manifest), one
+transaction writing the session row and its job, and the job published after the commit.
+
+The same session id with the same sha256 again is the same session (its job is returned);
+with another sha256 it is a conflict. The full validation runs in the worker (``validating``).
+"""
+
+from __future__ import annotations
+
+import re
+import stat
+import zipfile
+from dataclasses import dataclass
+from pathlib import PurePosixPath
+from typing import TYPE_CHECKING, BinaryIO
+
+from sqlalchemy.exc import IntegrityError
+
+from hdmap.bundle.fs import Limits
+from hdmap.bundle.jsonparts import parse_json
+from hdmap.errors import BundleError, Problem, RequestError
+from hdmap.service.db import transaction
+from hdmap.service.jobs import Job, JobStore
+from hdmap.service.keys import Principal
+from hdmap.service.sessions import SessionInfo, SessionStore
+
+if TYPE_CHECKING:
+    from hdmap.service.context import AppContext
+
+SESSION_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+SHA256 = re.compile(r"^[0-9a-f]{64}$")
+MAX_MEMBERS = 200_000
+MAX_MANIFEST_BYTES = 1 << 20
+
+
+@dataclass(frozen=True, slots=True)
+class Ingested:
+    session: SessionInfo
+    job: Job
+    created: bool  # False: this session id and sha256 had been uploaded before
+
+
+def check_ids(session_id: str, sha256: str) -> None:
+    if not SESSION_ID.match(session_id or ""):
+        raise RequestError(400, "upload.bad_session_id", "the session id must be 1-64 letters, "
+                           "digits, '.', '_' or '-' (the manifest's session_id)")
+    if not SHA256.match(sha256 or ""):
+        raise RequestError(400, "upload.bad_sha256", "sha256 must be the bundle's SHA-256 as "
+                           "64 lowercase hex digits")
+
+
+def device_of(p: Principal) -> str:
+    return p.device_id or f"{p.role}:{p.key_id}"
+
+
+def quick_check(reader: BinaryIO, limits: Limits, session_id: str) -> dict[str, object]:
+    """Zip safety and the manifest, read from ``reader`` without extracting anything; raises
+    :class:`BundleError` (the worker's ``validating`` stage checks everything else)."""
+    try:
+        zf = zipfile.ZipFile(reader)
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+        raise BundleError(Problem("zip.bad_zip", f"not a readable zip archive ({exc})",
+                                  hint="zip the bundle directory and upload it again")) from exc
+    with zf:
+        infos = zf.infolist()
+        if len(infos) > MAX_MEMBERS:
+            raise BundleError(Problem("zip.too_many_members", f"{len(infos)} members, over "
+                                      f"the limit of {MAX_MEMBERS}",
+                                      hint="split the recording into shorter sessions"))
+        problems: list[Problem] = []
+        total = 0
+        for i in infos:
+            name = i.filename.replace("\\", "/")
+            if name.startswith("/") or ".." in PurePosixPath(name).parts or (
+                    len(name) > 1 and name[1] == ":"):
+                problems.append(Problem("zip.unsafe_path", f"entry {name[:200]!r} points "
+                                        "outside the bundle", hint="zip the bundle with paths "
+                                        "relative to its root"))
+            if stat.S_ISLNK(i.external_attr >> 16):
+                problems.append(Problem("zip.link", f"entry {name[:200]!r} is a symbolic link",
+                                        hint="store files themselves, not links"))
+            if i.file_size > 1_000_000 and i.file_size > limits.max_zip_ratio * max(
+                    i.compress_size, 1):
+                problems.append(Problem("zip.bomb_ratio", f"entry {name[:200]!r} expands "
+                                        f"{i.file_size / max(i.compress_size, 1):.0f}x",
+                                        hint="this does not look like a recording"))
+            total += i.file_size
+        if total > limits.max_uncompressed_bytes:
+            problems.append(Problem("zip.too_large", f"entries expand to {total} bytes, over "
+                                    f"the limit of {limits.max_uncompressed_bytes}",
+                                    hint="split the recording into shorter sessions"))
+        if problems:
+            raise BundleError(problems[:50])
+        names = [i.filename for i in infos if not i.is_dir()]
+        manifest = next((n for n in names if n == "manifest.json" or (
+            n.count("/") == 1 and n.endswith("/manifest.json"))), None)
+        if manifest is None:
+            raise BundleError(Problem("bundle.missing_file", "no manifest.json",
+                                      file="manifest.json", hint="every bundle starts with "
+                                      "its manifest; see docs/bundle-format.md"))
+        if zf.getinfo(manifest).file_size > MAX_MANIFEST_BYTES:
+            raise BundleError(Problem("manifest.too_large", "manifest.json is over 1 MiB",
+                                      file="manifest.json", hint="the manifest holds metadata "
+                                      "only"))
+        try:
+            data = zf.read(manifest)
+        except (zipfile.BadZipFile, OSError, ValueError, EOFError, NotImplementedError,
+                RuntimeError) as exc:
+            raise BundleError(Problem("zip.bad_member", f"manifest.json cannot be read: {exc}",
+                                      file="manifest.json",
+                                      hint="zip the bundle again")) from exc
+    doc = parse_json(data, "manifest.json", "manifest")
+    declared = str(doc.get("session_id", ""))
+    if declared and declared != session_id:
+        raise BundleError(Problem("upload.session_mismatch", f"the manifest names session "
+                                  f"{declared[:80]!r}, the upload {session_id!r}",
+                                  file="manifest.json", hint="upload with the manifest's "
+                                  "session_id"))
+    return doc
+
+
+def register(ctx: AppContext, principal: Principal, session_id: str, sha256: str, size: int,
+             bundle_key: str) -> Ingested:
+    """Write the session and its job in one transaction (or find them, for the same bytes
+    again), then publish the job. A conflicting session id is ``409 session.conflict``."""
+    device = device_of(principal)
+
+    def run(c: object) -> tuple[SessionInfo, Job, bool]:
+        from sqlalchemy import Connection
+
+        assert isinstance(c, Connection)
+        existing = SessionStore.get_in(c, session_id)
+        if existing is not None:
+            _same_or_conflict(existing, sha256, device, principal)
+            job = JobStore._get(c, existing.job_id or "")
+            assert job is not None
+            return existing, job, False
+        job_id = JobStore.insert(c, session_id, device)
+        SessionStore.insert(c, session_id, device, principal.key_id, bundle_key, sha256, size,
+                            job_id)
+        found = SessionStore.get_in(c, session_id)
+        job = JobStore._get(c, job_id)
+        assert found is not None and job is not None
+        return found, job, True
+
+    try:
+        session, job, created = transaction(ctx.engine, run)
+    except IntegrityError:  # the same session completed concurrently: now it exists
+        session, job, created = transaction(ctx.engine, run)
+    if created:
+        ctx.queue.publish(job.job_id, "perception")
+    elif session.bundle_key != bundle_key:
+        ctx.blobs.delete(bundle_key)  # the same bytes again: keep one copy
+    job = ctx.jobs.get(job.job_id) or job
+    return Ingested(session, job, created)
+
+
+def existing_session(ctx: AppContext, principal: Principal, session_id: str,
+                     sha256: str) -> Ingested | None:
+    """The session already uploaded under this id with these bytes (None if there is none;
+    409 if the id is taken by other bytes or another device)."""
+    s = ctx.sessions.get(session_id)
+    if s is None:
+        return None
+    _same_or_conflict(s, sha256, device_of(principal), principal)
+    job = ctx.jobs.get(s.job_id or "")
+    assert job is not None
+    return Ingested(s, job, False)
+
+
+def _same_or_conflict(s: SessionInfo, sha256: str, device: str, p: Principal) -> None:
+    if s.sha256 != sha256:
+        raise RequestError(409, "session.conflict", f"session {s.session_id} was uploaded "
+                           "before with other bytes (another sha256); a session id names one "
+                           "recording", session_id=s.session_id)
+    if p.role == "device" and s.device_id != device:
+        raise RequestError(409, "session.conflict", f"session {s.session_id} belongs to "
+                           "another device", session_id=s.session_id)

@@ -1,0 +1,22 @@
+"""Settings -> the options every face passes down: the one place where defaults meet."""
+
+from __future__ import annotations
+
+from hdmap.bundle.fs import Limits
+from hdmap.bundle.open import ReadOptions
+from hdmap.config import Settings
+from hdmap.pipeline import PipelineOptions
+
+
+def read_options(s: Settings) -> ReadOptions:
+    return ReadOptions(gnss_provider_preference=tuple(s.gnss_provider_preference),
+                       max_gnss_gap_s=s.max_gnss_gap_s,
+                       limits=Limits(max_bundle_bytes=s.max_bundle_bytes,
+                                     max_zip_ratio=s.max_zip_ratio))
+
+
+def pipeline_options(s: Settings) -> PipelineOptions:
+    return PipelineOptions(read=read_options(s), keyframe_every_s=s.keyframe_every_s,
+                           keyframe_every_m=s.keyframe_every_m,
+                           min_confidence=s.min_confidence, max_range_m=s.max_range_m,
+                           max_h_acc_m=s.max_h_acc_m, align=s.align)

@@ -1,0 +1,168 @@
+"""The two job phases the workers run (and ``hdmap process`` runs in one go):
+
+* **perception** (queue ``perception``, GPU-capable): fetch the bundle, validate it fully,
+  run the models, locate and cluster; the result is stored (``perceived/<session>.npz``) so
+  mapping can be redone alone; then the mapping task is published.
+* **mapping** (queue ``mapping``, database-bound): the map-aided correction and the atomic,
+  idempotent apply (a session applied before changes nothing).
+
+Errors are data: the user's (``BundleError``), a configuration problem (``ConfigError``) and
+our own dead ends (``InternalError``) fail the job with their code; an outage
+(``InfraError``) gives the phase back and is re-raised for Celery to retry with backoff.
+Anything else is a bug: the job fails with ``internal.error`` and the traceback goes to the
+worker's log, not to the user.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from hdmap.bundle.validate import read_session
+from hdmap.errors import HdmapError, InfraError, Problem
+from hdmap.pipeline import SessionResult, map_perceived, perceive_session
+from hdmap.pipeline_codec import decode_perceived, encode_perceived
+from hdmap.service.context import AppContext
+from hdmap.service.jobs import Phase
+
+log = logging.getLogger("hdmap.process")
+
+
+class JobStoppedError(Exception):
+    """The job was cancelled, or another task took it over: stop quietly."""
+
+
+def perceived_key(session_id: str) -> str:
+    return f"perceived/{session_id}.npz"
+
+
+class Heartbeat:
+    """Refreshes the job's claim every ``interval_s`` in a thread, carries progress, and
+    notices a cancel or a lost claim (``check`` then raises :class:`JobStoppedError`)."""
+
+    def __init__(self, ctx: AppContext, job_id: str, claimer: str) -> None:
+        self.ctx, self.job_id, self.claimer = ctx, job_id, claimer
+        self.progress_value: float | None = None
+        self.stop_reason: str | None = None
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="hdmap-heartbeat")
+
+    def __enter__(self) -> Heartbeat:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._done.set()
+        self._thread.join(timeout=5)
+
+    def _run(self) -> None:
+        while not self._done.wait(self.ctx.settings.job_heartbeat_s):
+            try:
+                state = self.ctx.jobs.heartbeat(self.job_id, self.claimer, self.progress_value)
+            except InfraError as exc:
+                log.warning("heartbeat of %s failed (will try again): %s", self.job_id, exc)
+                continue
+            if state in ("cancelled", "lost"):
+                self.stop_reason = state
+
+    def check(self) -> None:
+        if self.stop_reason:
+            raise JobStoppedError(self.stop_reason)
+
+    def progress(self, stage: str, fraction: float) -> None:
+        self.progress_value = max(0.0, min(1.0, fraction))
+        self.check()
+
+
+def run_phase(ctx: AppContext, job_id: str, phase: Phase, claimer: str) -> str:
+    """Claim and run one phase of a job; returns what happened (for the task's log)."""
+    job = ctx.jobs.claim(job_id, phase, claimer)
+    if job is None:
+        return "skipped"
+    try:
+        with Heartbeat(ctx, job_id, claimer) as hb:
+            if phase == "perception":
+                _perception(ctx, job_id, job.session_id, claimer, hb)
+            else:
+                _mapping(ctx, job_id, job.session_id, claimer, hb)
+    except JobStoppedError as stop:
+        return f"stopped ({stop})"
+    except InfraError:
+        ctx.jobs.release(job_id, claimer)
+        raise
+    except HdmapError as exc:
+        ctx.jobs.fail(job_id, claimer, exc.code, str(exc)[:2000], exc.problems_dict())
+        return f"failed ({exc.code})"
+    except Exception as exc:  # a bug of ours: fail the job with a code, log the traceback
+        log.exception("job %s: %s failed unexpectedly", job_id, phase)
+        ctx.jobs.fail(job_id, claimer, "internal.error", f"{phase} failed unexpectedly "
+                      f"({type(exc).__name__}); the operators have the details in the "
+                      "worker log")
+        return "failed (internal.error)"
+    if phase == "perception":
+        ctx.queue.publish(job_id, "mapping")
+    return "done"
+
+
+def _perception(ctx: AppContext, job_id: str, session_id: str, claimer: str,
+                hb: Heartbeat) -> None:
+    info = ctx.sessions.get(session_id)
+    if info is None:
+        raise _missing(f"no session row for {session_id}")
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="hdmap-job-") as tmp:
+        local = Path(tmp) / "bundle.zip"
+        try:
+            ctx.blobs.get_file(info.bundle_key, local)
+        except KeyError:
+            raise _missing(f"the stored bundle {info.bundle_key} is gone") from None
+        fetch_s = time.perf_counter() - t0
+        hb.check()
+        session = read_session(local, ctx.read_options)
+        validate_s = time.perf_counter() - t0 - fetch_s
+        hb.check()
+        if not ctx.jobs.enter_stage(job_id, claimer, "perceiving"):
+            raise JobStoppedError("lost")
+        perceived = perceive_session(session, ctx.perception, ctx.pipeline_options,
+                                     progress=hb.progress)
+    hb.check()
+    ctx.blobs.put_bytes(perceived_key(session_id), encode_perceived(perceived))
+    ctx.sessions.set_track(session_id, perceived.trajectory())
+    timings = {"download": round(fetch_s, 4), "validate": round(validate_s, 4),
+               **perceived.timings_s}
+    if not ctx.jobs.to_mapping(job_id, claimer, dict(perceived.counts), timings):
+        raise JobStoppedError("lost")
+
+
+def _mapping(ctx: AppContext, job_id: str, session_id: str, claimer: str,
+             hb: Heartbeat) -> None:
+    try:
+        data = ctx.blobs.get_bytes(perceived_key(session_id))
+    except KeyError:
+        raise _missing(f"the perception output of {session_id} is gone; retry the job "
+                       "from perception") from None
+    perceived = decode_perceived(data)
+    hb.check()
+    result = map_perceived(perceived, ctx.map_store, ctx.pipeline_options)
+    hb.check()
+    ctx.jobs.succeed(job_id, claimer, result_dict(result),
+                     {k: v for k, v in result.counts.items()
+                      if k in ("survey_objects", "candidates")},
+                     {k: v for k, v in result.timings_s.items()
+                      if k in ("fetch", "align", "apply")})
+
+
+def result_dict(r: SessionResult) -> dict[str, Any]:
+    return {"session_id": r.session_id, "applied": r.applied, "adds": r.adds,
+            "deletes": r.deletes, "keeps": len(r.keeps), "counts": r.counts}
+
+
+def _missing(message: str) -> HdmapError:
+    from hdmap.errors import BundleError
+
+    return BundleError(Problem("bundle.not_found", message,
+                               hint="upload the bundle again"))

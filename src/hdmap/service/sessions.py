@@ -1,0 +1,70 @@
+"""Session rows: one per uploaded session id, with its bundle's key and sha256, its job, and
+(once perceived) its time span and trajectory."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import Connection, Engine, insert, select, update
+
+from hdmap.service.db import as_utc, now, transaction
+from hdmap.store.schema import metadata
+
+_T = metadata.tables["sessions"]
+
+
+@dataclass(slots=True)
+class SessionInfo:
+    session_id: str
+    device_id: str
+    key_id: str | None
+    bundle_key: str
+    sha256: str
+    bytes: int
+    job_id: str | None
+    t_start_ns: int | None
+    t_end_ns: int | None
+    trajectory: list[Any] | None
+    created_at: datetime
+
+    @staticmethod
+    def from_row(r: Any) -> SessionInfo:
+        m = dict(r._mapping)
+        m["created_at"] = as_utc(m["created_at"])
+        return SessionInfo(**m)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"session_id": self.session_id, "device_id": self.device_id,
+                "sha256": self.sha256, "bytes": self.bytes, "job_id": self.job_id,
+                "t_start_ns": self.t_start_ns, "t_end_ns": self.t_end_ns,
+                "created_at": self.created_at.isoformat().replace("+00:00", "Z")}
+
+
+class SessionStore:
+    def __init__(self, engine: Engine) -> None:
+        self.engine = engine
+
+    def get(self, session_id: str) -> SessionInfo | None:
+        row = transaction(self.engine, lambda c: self.get_in(c, session_id))
+        return row
+
+    @staticmethod
+    def get_in(c: Connection, session_id: str) -> SessionInfo | None:
+        row = c.execute(select(_T).where(_T.c.session_id == session_id)).first()
+        return None if row is None else SessionInfo.from_row(row)
+
+    @staticmethod
+    def insert(c: Connection, session_id: str, device_id: str, key_id: str | None,
+               bundle_key: str, sha256: str, size: int, job_id: str) -> None:
+        c.execute(insert(_T).values(session_id=session_id, device_id=device_id, key_id=key_id,
+                                    bundle_key=bundle_key, sha256=sha256, bytes=size,
+                                    job_id=job_id, created_at=now()))
+
+    def set_track(self, session_id: str, trajectory: list[list[float]]) -> None:
+        t = [int(p[3]) for p in trajectory]
+        transaction(self.engine, lambda c: c.execute(update(_T).where(
+            _T.c.session_id == session_id).values(
+                trajectory=trajectory, t_start_ns=min(t) if t else None,
+                t_end_ns=max(t) if t else None)))
