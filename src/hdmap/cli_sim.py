@@ -116,13 +116,17 @@ def bench_accuracy(
         duration: Annotated[float, typer.Option(help="seconds per drive")] = 180.0,
         seed: Annotated[int, typer.Option(help="world and drives seed")] = 0,
         no_align: Annotated[bool, typer.Option("--no-align", help="skip the map-aided "
-                                                                  "correction")] = False) -> None:
+                                                                  "correction")] = False,
+        rule: Annotated[list[str] | None, typer.Option(
+            "--rule", help="delete rules (repeat): visible, region, evidence")] = None) -> None:
     """Map-update accuracy on simulated drives with oracle perception: ADD / DELETE
-    precision and recall, KEEP accuracy, position errors; both delete rules."""
+    precision and recall, KEEP accuracy, position errors, for each delete rule; and how many
+    sessions each change needed before it was found (k = 1 .. the largest K)."""
     from hdmap.bench.accuracy import AccuracyOptions, run
 
     opts = AccuracyOptions(ks=tuple(sorted(set(k or [1, 3, 10]))), seed=seed,
-                           duration_s=duration, align=not no_align)
+                           duration_s=duration, align=not no_align,
+                           rules=tuple(rule or ("visible", "region", "evidence")))
     err = Console(stderr=True)
     out = run(opts, progress=lambda msg: err.print(f"[dim]{msg}[/dim]"))
     if as_json:
@@ -138,6 +142,17 @@ def bench_accuracy(
     for r in out["rows"]:
         table.add_row(*("-" if r[c] is None else str(r[c]) for c in cols))
     console.print(table)
+    setup = out["setup"]
+    curve = Table(title=f"changes found after k sessions (of {setup['added']} added, "
+                        f"{setup['removed']} removed): adds / deletes (false deletes)")
+    curve.add_column("k")
+    for name in opts.rules:
+        curve.add_column(name)
+    by = {(c["k"], c["delete_rule"]): c for c in out["curve"]}
+    for kk in sorted({c["k"] for c in out["curve"]}):
+        curve.add_row(str(kk), *(f"{by[kk, n]['adds_found']} / {by[kk, n]['deletes_found']} "
+                                 f"({by[kk, n]['false_deletes']})" for n in opts.rules))
+    console.print(curve)
 
 
 def register(app: typer.Typer) -> None:

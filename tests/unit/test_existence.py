@@ -182,3 +182,19 @@ def test_visible_passes_carry_range_and_angle_and_agree_with_visible_ids() -> No
                                atol=1e-4)
     assert p["h"].light == "night"
     assert math.isclose(p["h"].half_fov_rad, math.atan2(320.0, 500.0))
+
+
+def test_a_twin_seen_by_the_session_makes_its_miss_say_nothing() -> None:
+    """Two hydrants 0.6 m apart are one cluster to a session, matched to one of them: the
+    other's miss is no evidence (it would be deleted after two sessions otherwise)."""
+    a = MapObject("a", "hydrant", llh(3.0, 8.0))
+    b = MapObject("b", "hydrant", llh(3.6, 8.0))
+    evid = [SessionEvidence(f"s{i}", i, (Observation(f"s{i}:h:0", f"s{i}", "d", i, "hydrant",
+                                                     llh(3.1, 8.0), n_frames=8),),
+                            frozenset({"a", "b"}), passes={"a": close_day(), "b": close_day()})
+            for i in range(6)]
+    d = replay([a, b], evid, EVIDENCE)
+    assert d.deletes == [] and {o.object_id: o.support for o in d.objects} == {"a": 6, "b": 0}
+    # 3 m apart they are told apart: the unseen one goes
+    far_b = MapObject("b", "hydrant", llh(6.0, 8.0))
+    assert replay([a, far_b], evid, EVIDENCE).deletes == ["b"]

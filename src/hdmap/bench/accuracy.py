@@ -7,13 +7,19 @@ ADD precision / recall: new objects against the truly added ones (same class, wi
 objects against the truly removed ones; KEEP accuracy: share of truly unchanged map objects
 still active; position errors (horizontal, metres) of correctly added objects and of the
 observations matched to kept objects.
+
+Sessions needed (``curve``): after each session k = 1..K, how many of the true changes are
+found (an added object paired with a true one; a removed object deleted) and how many false
+deletes stand; ``first_found`` gives, per true change, the first k at which it was found.
+Each session's light (day, dusk, night) comes from the simulator's truth and is stamped on
+its evidence, as the pipeline does from a bundle manifest that states it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +27,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from hdmap.geo.geodesy import enu_from_geodetic
-from hdmap.mapping.types import MapObject, Params
+from hdmap.mapping.types import MapDiff, MapObject, Params, SessionEvidence
 from hdmap.pipeline import PipelineOptions, SessionResult, process_bundle
+from hdmap.ports import Region
 from hdmap.sim.oracle import OracleNoise, OraclePerception
 from hdmap.sim.session import SimOptions
 from hdmap.sim.truth import load_cameras, load_world, map_objects
@@ -39,7 +46,7 @@ class AccuracyOptions:
     seed: int = 0
     duration_s: float = 120.0
     fps: float = 30.0
-    rules: tuple[str, ...] = ("visible", "region")
+    rules: tuple[str, ...] = ("visible", "region")  # hdmap bench accuracy: also "evidence"
     align: bool = True
     noise: OracleNoise = dataclasses.field(default_factory=OracleNoise)
     match_m: float = 2.0  # scoring: an added object must lie this close to a true one
@@ -61,24 +68,82 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
     world = load_world(workdir)
     oracle = OraclePerception(world, load_cameras(workdir), opts.noise, seed=opts.seed)
     bundles = [result.bundle(s) for s in sorted(result.sessions, key=lambda s: s.t0_ns)]
-    rows = []
+    light = {s.session_id: s.look.condition for s in result.sessions}
+    rows: list[dict[str, Any]] = []
+    curve: list[dict[str, Any]] = []
+    first_found: dict[str, dict[str, int | None]] = {}
     for rule in opts.rules:
         pipe = PipelineOptions(params=Params(delete_rule=rule),  # type: ignore[arg-type]
                                align=opts.align)
-        store = MemoryMapStore(map_objects(workdir / "truth" / "hdmap_before.geojson"))
+        store = LitMemoryStore(map_objects(workdir / "truth" / "hdmap_before.geojson"), light)
         done: list[SessionResult] = []
+        first: dict[str, int | None] = dict.fromkeys(
+            sorted(set(world.added) | set(world.removed)))
         for i, b in enumerate(bundles, start=1):
             if progress:
                 progress(f"rule {rule}: session {i}/{k_max}")
             done.append(process_bundle(b, oracle, store, pipe))
+            final = store.all_objects()
+            found = changes_found(world, final, opts.match_m)
+            for cid in found:
+                if first.get(cid, 0) is None:
+                    first[cid] = i
+            curve.append({"k": i, "delete_rule": rule,
+                          "adds_found": len(found & set(world.added)),
+                          "deletes_found": len(found & set(world.removed)),
+                          "false_deletes": _false_deletes(world, final)})
             if i in opts.ks:
                 rows.append({"k": i, "delete_rule": rule,
-                             **score(world, store.all_objects(), done, opts.match_m)})
-    return {"rows": rows, "setup": {
+                             **score(world, final, done, opts.match_m)})
+        first_found[rule] = first
+    return {"rows": rows, "curve": curve, "first_found": first_found, "setup": {
         "seed": opts.seed, "duration_s": opts.duration_s, "fps": opts.fps,
         "align": opts.align, "noise": dataclasses.asdict(opts.noise),
         "world": dataclasses.asdict(world.spec), "objects_before": len(world.before),
-        "added": len(world.added), "removed": len(world.removed)}}
+        "added": len(world.added), "removed": len(world.removed),
+        "light": dict(sorted(light.items()))}}
+
+
+class LitMemoryStore(MemoryMapStore):
+    """The benchmark's map store: stamps each session's light (from the simulator's truth;
+    the simulated manifests do not state it) on its evidence before applying it."""
+
+    def __init__(self, survey: Sequence[MapObject], light: Mapping[str, str]) -> None:
+        super().__init__(survey)
+        self.light = dict(light)
+
+    def apply(self, evidence: SessionEvidence, region: Region, params: Params) -> MapDiff:
+        lit = self.light.get(evidence.session_id)
+        if lit is not None and evidence.views is not None:
+            evidence = dataclasses.replace(
+                evidence, views=dataclasses.replace(evidence.views, light=lit))
+        return super().apply(evidence, region, params)
+
+
+def changes_found(world: World, final: Sequence[MapObject], match_m: float) -> set[str]:
+    """Ids of the true changes the map holds: truly added objects paired (one-to-one, same
+    class, within ``match_m``) with a new active object, and truly removed objects deleted."""
+    origin = np.array(world.origin_llh)
+    base = {lm.object_id for lm in world.before}
+    added = set(world.added)
+    truth_added = [lm for lm in world.after if lm.object_id in added]
+    new = [o for o in final if o.object_id not in base and o.status == "active"]
+    pairs = _pairs(new, truth_added, origin, match_m)
+    deleted = {o.object_id for o in final if o.object_id in base and o.status == "deleted"}
+    return {truth_added[j].object_id for _, j, _ in pairs} | (deleted & set(world.removed))
+
+
+def _false_deletes(world: World, final: Sequence[MapObject]) -> int:
+    base, removed = {lm.object_id for lm in world.before}, set(world.removed)
+    return sum(1 for o in final if o.object_id in base and o.object_id not in removed
+               and o.status == "deleted")
+
+
+def sessions_needed(first: Mapping[str, int | None], ids: set[str],
+                    ks: Sequence[int]) -> list[int]:
+    """For each k in ``ks``, how many of the changes ``ids`` were first found by session k."""
+    return [sum(1 for c in ids if first.get(c) is not None and (first[c] or 0) <= k)
+            for k in ks]
 
 
 def score(world: World, final: Sequence[MapObject], results: Sequence[SessionResult],
@@ -88,7 +153,8 @@ def score(world: World, final: Sequence[MapObject], results: Sequence[SessionRes
     removed, added = set(world.removed), {a for a in world.added}
     truth_added = [lm for lm in world.after if lm.object_id in added]
     new = [o for o in final if o.object_id not in base and o.status == "active"]
-    tp_add, err_add = _pair(new, truth_added, world, origin, match_m)
+    err_add = [d for _, _, d in _pairs(new, truth_added, origin, match_m)]
+    tp_add = len(err_add)
     deleted = {o.object_id for o in final if o.object_id in base and o.status == "deleted"}
     unchanged = base - removed
     kept = {o.object_id for o in final if o.object_id in unchanged and o.status == "active"}
@@ -106,25 +172,26 @@ def score(world: World, final: Sequence[MapObject], results: Sequence[SessionRes
     }
 
 
-def _pair(pred: Sequence[MapObject], truth: Sequence[Any], world: World, origin: np.ndarray,
-          radius: float) -> tuple[int, list[float]]:
-    """Greedy one-to-one pairing, nearest first, same class, horizontal distance."""
+def _pairs(pred: Sequence[MapObject], truth: Sequence[Any], origin: np.ndarray,
+           radius: float) -> list[tuple[int, int, float]]:
+    """Greedy one-to-one pairing, nearest first, same class, horizontal distance:
+    (index in ``pred``, index in ``truth``, distance m)."""
     if not pred or not truth:
-        return 0, []
+        return []
     p = enu_from_geodetic(np.array([o.llh for o in pred]), origin)[:, :2]
     t = np.array([lm.box.centre[:2] for lm in truth])
     d = np.linalg.norm(p[:, None] - t[None], axis=2)
     same = np.array([[o.cls == lm.cls for lm in truth] for o in pred])
     d = np.where(same, d, np.inf)
-    errs: list[float] = []
+    out: list[tuple[int, int, float]] = []
     while np.isfinite(d).any():
         i, j = np.unravel_index(np.argmin(d), d.shape)
         if d[i, j] > radius:
             break
-        errs.append(float(d[i, j]))
+        out.append((int(i), int(j), float(d[i, j])))
         d[i, :] = np.inf
         d[:, j] = np.inf
-    return len(errs), errs
+    return out
 
 
 def _observation_errors(world: World, results: Sequence[SessionResult],

@@ -55,7 +55,8 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
     seen_ids = set(keeps)
     if evidence:
         passes = visibility if isinstance(visibility, Mapping) else dict.fromkeys(visibility)
-        gone = _existence_step(by_id, seen_ids, passes, sid, params)
+        gone = _existence_step(by_id, seen_ids, passes, sid, params,
+                               _twins_seen(index, seen_ids, passes, params))
         return _finish(by_id, candidates, observations, matched, keeps, gone, params)
     region = params.delete_rule == "region"
     looked_at = set(visibility)
@@ -87,16 +88,18 @@ def _finish(by_id: dict[str, MapObject], candidates: Sequence[Candidate],
 
 
 def _existence_step(by_id: dict[str, MapObject], seen_ids: set[str],
-                    passes: Mapping[str, Pass | None], sid: str, params: Params) -> list[str]:
+                    passes: Mapping[str, Pass | None], sid: str, params: Params,
+                    ambiguous: set[str]) -> list[str]:
     """Delete rule "evidence": every object the session observed gains its detection's
-    log-likelihood ratio, every other object it faced loses its miss's; an object is deleted
-    while its belief is below the threshold and active again once it is not. Updates
-    ``by_id`` in place; returns the ids this session deleted."""
+    log-likelihood ratio, every other object it faced loses its miss's (except the
+    ``ambiguous`` ones, see :func:`_twins_seen`); an object is deleted while its belief is
+    below the threshold and active again once it is not. Updates ``by_id`` in place; returns
+    the ids this session deleted."""
     ep = params.existence
     deletes: list[str] = []
     for oid in sorted(seen_ids | set(passes)):
         obj = by_id.get(oid)
-        if obj is None:
+        if obj is None or oid in ambiguous:
             continue
         mf = params.min_samples.get(obj.cls, 3)
         if oid in seen_ids:
@@ -111,6 +114,25 @@ def _existence_step(by_id: dict[str, MapObject], seen_ids: set[str],
             deletes.append(oid)
         by_id[oid] = replace(obj, status=status)
     return deletes
+
+
+def _twins_seen(index: MapIndex, seen_ids: set[str], passes: Mapping[str, Pass | None],
+                params: Params) -> set[str]:
+    """Faced, unseen objects with a same-class object the session did see within the class's
+    clustering distance ``eps_m``: one session cannot tell the two apart (its detections of
+    both form one cluster, matched to one of them), so its miss of the other says nothing."""
+    out: set[str] = set()
+    for cls, ix in index.by_class.items():
+        row = {str(i): r for r, i in enumerate(ix.ids)}
+        cls_eps = params.eps_m.get(cls, 1.5)
+        for oid in passes:
+            r = row.get(oid)
+            if r is None or oid in seen_ids:
+                continue
+            near = ix.tree.query_ball_point(ix.enu[r, :index.dims], r=cls_eps)
+            if any(str(ix.ids[j]) in seen_ids for j in near if j != r):
+                out.add(oid)
+    return out
 
 
 def _already_applied(sid: str, objects: Sequence[MapObject],
