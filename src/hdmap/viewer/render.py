@@ -118,11 +118,13 @@ def render_standalone(objects_fc: FeatureCollection | None, changes_fc: FeatureC
 
 
 def render_served(static_url: str = "/viewer/static", api_base: str = "/v1",
-                  whoami_url: str | None = "/viewer/whoami", title: str = "hdmap map viewer",
+                  whoami_url: str | None = "/viewer/whoami",
+                  proposals_url: str = "/v1/review/proposals", title: str = "hdmap map viewer",
                   tile_url: str | None = None, tile_attribution: str | None = None) -> str:
-    """The page the API serves at ``/viewer``: static files by URL, data read from the API."""
+    """The page the API serves at ``/viewer``: static files by URL, data read from the API,
+    review decisions sent to ``proposals_url/{id}/accept|reject``."""
     config = _config("api", title, tile_url, tile_attribution, apiBase=api_base,
-                     whoamiUrl=whoami_url)
+                     whoamiUrl=whoami_url, proposalsUrl=proposals_url)
     s = html.escape(static_url.rstrip("/"), quote=True)
     head = (f'<link rel="stylesheet" href="{s}/leaflet/leaflet.css">\n'
             f'<link rel="stylesheet" href="{s}/viewer.css">')

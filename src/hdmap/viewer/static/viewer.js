@@ -15,6 +15,7 @@
   var cfg = window.HDMAP_VIEWER_CONFIG || {};
   var MODE = cfg.mode === "api" ? "api" : "standalone";
   var API_BASE = cfg.apiBase || "/v1";
+  var PROPOSALS_URL = cfg.proposalsUrl || API_BASE + "/review/proposals";
   var KEY_STORAGE = "hdmap.apiKey";
   // features per request (the API's maximum); the page URL's ?limit= lowers it (paging tests)
   var PAGE_LIMIT = Math.max(1, Math.min(10000, Math.floor(
@@ -590,6 +591,9 @@
       n.frames + " frames"]); }
     var out = [el("div", { id: "evidence", "data-kind": "change", "data-id": String(f.id) }, [table(rows)])];
     if (canReview(p)) { out.push(reviewBox(f)); }
+    if (MODE === "api" && p.proposal_id !== null && p.proposal_id !== undefined) {
+      out.push(reviewResult(p));
+    }
     details(out);
   }
 
@@ -713,53 +717,80 @@
     return MODE === "api" && p.proposal_id !== null && p.proposal_id !== undefined &&
       p.review_state === "pending" && (state.role === "analyst" || state.role === "admin");
   }
-  function reviewBox(f) {
-    var p = props(f);
-    var comment = el("textarea", { id: "review-comment", placeholder: "comment (optional)" });
-    var result = el("div", { id: "review-result", "class": "review-result" });
-    var buttons = ["accept", "reject"].map(function (verb) {
-      return el("button", { type: "button", id: "review-" + verb, text: verb === "accept" ? "Accept" : "Reject",
-        onclick: function () { review(f, verb, comment.value, result, buttons); } });
-    });
-    return el("div", { "class": "review", "data-proposal": String(p.proposal_id) }, [
-      el("div", { text: "Proposal " + String(p.proposal_id) }), comment,
-      el("div", { "class": "buttons" }, buttons), result]);
+  // The proposal's ETag is read when its change is opened, and sent back in If-Match: if
+  // someone decides it in between, the API answers 412 and the page says so.
+  var lastReview = null;  // {proposal, text, state, status, error}: shown with its change
+
+  function reviewResult(p) {
+    var r = el("div", { id: "review-result", "class": "review-result" });
+    if (lastReview && String(lastReview.proposal) === String(p.proposal_id)) {
+      r.textContent = lastReview.text;
+      if (lastReview.error) { r.className = "review-result error"; }
+      if (lastReview.state) { r.setAttribute("data-state", lastReview.state); }
+      if (lastReview.status) { r.setAttribute("data-status", String(lastReview.status)); }
+    }
+    return r;
   }
-  function review(f, verb, comment, result, buttons) {
-    var p = props(f), id = encodeURIComponent(String(p.proposal_id));
-    var url = API_BASE + "/proposals/" + id;
-    buttons.forEach(function (b) { b.disabled = true; });
-    result.className = "review-result";
-    result.textContent = verb + "ing...";
+  function showReviewOutcome(p, outcome) {
+    lastReview = Object.assign({ proposal: p.proposal_id }, outcome);
+    var old = $("review-result");
+    if (old) { old.replaceWith(reviewResult(p)); }
+  }
+
+  function reviewBox(f) {
+    var p = props(f), url = PROPOSALS_URL + "/" + encodeURIComponent(String(p.proposal_id));
+    var comment = el("textarea", { id: "review-comment", placeholder: "comment (optional)" });
+    var info = el("div", { id: "review-proposal", text: "Proposal " + String(p.proposal_id) + ": reading..." });
+    var box = el("div", { "class": "review", "data-proposal": String(p.proposal_id) });
+    var buttons = ["accept", "reject"].map(function (verb) {
+      var b = el("button", { type: "button", id: "review-" + verb,
+        text: verb === "accept" ? "Accept" : "Reject",
+        onclick: function () { review(f, url, verb, comment.value, box.getAttribute("data-etag"), buttons); } });
+      b.disabled = true;
+      return b;
+    });
+    getJsonWithEtag(url).then(function (got) {
+      var doc = got.body || {};
+      var etag = got.etag || doc.etag || "";
+      box.setAttribute("data-etag", etag);
+      info.textContent = "Proposal " + String(p.proposal_id) + ": " + String(doc.state) +
+        (doc.version !== undefined ? " (version " + String(doc.version) + ")" : "");
+      buttons.forEach(function (b) { b.disabled = !etag || doc.state !== "pending"; });
+    }, function (err) {
+      info.textContent = "Proposal " + String(p.proposal_id) + ": " + err.message;
+      info.className = "review-result error";
+    });
+    box.appendChild(info);
+    box.appendChild(comment);
+    box.appendChild(el("div", { "class": "buttons" }, buttons));
+    return box;
+  }
+  function getJsonWithEtag(url) {
     return fetch(url, { headers: authHeaders() }).then(function (r) {
       if (!r.ok) { return readProblem(r); }
       var etag = r.headers.get("ETag");
-      var headers = Object.assign({ "Content-Type": "application/json" }, authHeaders());
-      if (etag) { headers["If-Match"] = etag; }
-      return fetch(url + "/" + verb, { method: "POST", headers: headers,
-        body: JSON.stringify({ comment: comment || "" }) });
-    }).then(function (r) {
+      return r.json().then(function (body) { return { body: body, etag: etag }; });
+    });
+  }
+  function review(f, url, verb, comment, etag, buttons) {
+    var p = props(f);
+    buttons.forEach(function (b) { b.disabled = true; });
+    showReviewOutcome(p, { text: verb + "ing..." });
+    var headers = Object.assign({ "Content-Type": "application/json" }, authHeaders());
+    if (etag) { headers["If-Match"] = etag; }
+    return fetch(url + "/" + verb, { method: "POST", headers: headers,
+      body: JSON.stringify({ comment: comment || "" }) }).then(function (r) {
       if (!r.ok) { return readProblem(r); }
-      return r.json().catch(function () { return {}; });
+      return r.json();
     }).then(function (body) {
-      var st = (body && (body.state || body.review_state)) || (verb === "accept" ? "accepted" : "rejected");
+      var st = String((body && (body.state || body.review_state)) || "?");
       p.review_state = st;
-      result.textContent = "proposal " + String(p.proposal_id) + " is now " + st;
-      result.setAttribute("data-state", st);
-      var s = $("review-state");
-      if (s) { s.textContent = st; }
-      makeEntries();
-      redraw();
+      showReviewOutcome(p, { text: "proposal " + String(p.proposal_id) + " is now " + st, state: st });
       return loadFromApi(null, false).then(function () {
         if (state.selected) { select(state.selected.layer, state.selected.id); }
-        var r2 = $("review-result") || result;
-        r2.textContent = "proposal " + String(p.proposal_id) + " is now " + st;
-        r2.setAttribute("data-state", st);
       });
     }, function (err) {
-      result.className = "review-result error";
-      result.textContent = err.message;
-      result.setAttribute("data-status", String(err.status || ""));
+      showReviewOutcome(p, { text: err.message, error: true, status: err.status });
       buttons.forEach(function (b) { b.disabled = false; });
     });
   }
