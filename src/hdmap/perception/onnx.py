@@ -93,18 +93,22 @@ class OnnxPerception:
 
     def _range(self, session: Session, f: int, img: NDArray[np.uint8], boxes: Boxes,
                poses: FramePoses | None, height: float,
-               clock: dict[str, float]) -> Detections | None:
+               clock: dict[str, float] | None = None) -> Detections | None:
+        clock = clock if clock is not None else {"depth": 0.0}
         keep = boxes.name != ""
         xyxy, score, name = boxes.xyxy[keep], boxes.score[keep], boxes.name[keep]
         if not len(name):
             return None
         depth = np.full(len(name), np.nan)
-        if self.depth is not None:
+        on_ground = np.isin(name, list(self.r.ground_classes))
+        geometric = on_ground if poses is not None else np.zeros(len(name), bool)
+        # the depth network runs only for frames with a box that ground-plane ranging does
+        # not cover (overhead classes): most frames need no depth map at all
+        if self.depth is not None and (~geometric).any():
             t0 = time.perf_counter()
             depth = depth_at_boxes(self.depth(img), xyxy, self.r.window, self.r.mode).astype(
                 np.float64)
             clock["depth"] += time.perf_counter() - t0
-        on_ground = np.isin(name, list(self.r.ground_classes))
         if on_ground.any() and poses is not None:
             k = session.intrinsics
             assert k is not None
