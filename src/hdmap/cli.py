@@ -18,6 +18,7 @@ from hdmap.cli_eval import register as register_eval
 from hdmap.cli_map import register as register_map
 from hdmap.cli_service import register as register_service
 from hdmap.cli_sim import register as register_sim
+from hdmap.cli_viewer import register as register_viewer
 from hdmap.config import load_settings
 from hdmap.errors import BundleError
 
@@ -139,6 +140,7 @@ register_sim(app)
 register_service(app)
 register_map(app)
 register_eval(app)
+register_viewer(app)
 
 
 def main() -> None:  # pragma: no cover - console entry

@@ -309,3 +309,30 @@ def test_an_analyst_sees_the_buttons_and_the_403(
     assert "403 auth.forbidden" in page.locator("#review-result").inner_text()
     assert _proposal(served, move["properties"]["proposal_id"])["state"] == "pending"
     assert all("status of 403" in e for e in log.errors), log.errors
+
+
+def test_hdmap_viewer_export_writes_the_service_into_one_offline_file(
+        served: Served, page_and_log: tuple[Any, PageLog], tmp_path: Path) -> None:
+    page, log = page_and_log
+    out = tmp_path / "viewer.html"
+    run = subprocess.run([sys.executable, "-m", "hdmap", "viewer", "export", "--api",
+                          served.base, "--key", served.keys["analyst"], "--out", str(out)],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    objects, changes = served.features("objects"), served.features("changes")
+    sessions = served.features("sessions")
+    assert f"{len(objects)} objects, {len(changes)} changes, {len(sessions)} sessions" in (
+        " ".join(run.stdout.split()))  # rich wraps long lines
+    page.goto(out.as_uri())
+    page.evaluate("window.hdmapViewer.ready")
+    assert dom_ids(page, "objects") == drawable(objects)
+    assert dom_ids(page, "changes") == drawable(changes)
+    assert dom_ids(page, "sessions") == drawable(sessions)
+    assert page.locator("#auth").is_hidden()
+    assert all(u.startswith(("file:", "data:")) for u in log.requests)
+    assert log.errors == []
+    bad = subprocess.run([sys.executable, "-m", "hdmap", "viewer", "export", "--api",
+                          served.base, "--key", "hdm_nope_nope", "--out", str(out)],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 1 and "[auth.invalid_key]" in bad.stderr
+    assert "Traceback" not in bad.stderr
