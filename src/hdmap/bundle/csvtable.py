@@ -28,7 +28,6 @@ from hdmap.errors import BundleError, Problem, Severity
 
 MAX_ROW_PROBLEMS = 20  # per column; the count of skipped rows is always exact
 CHUNK_ROWS = 100_000  # rows parsed at a time
-MAX_TEXT_CHARS = 32  # characters kept of a text cell (provider names, cell ids)
 INT64_MAX = "9223372036854775807"
 
 
@@ -36,7 +35,7 @@ INT64_MAX = "9223372036854775807"
 class Table:
     t_ns: NDArray[np.int64]
     columns: dict[str, NDArray[np.float64]]
-    text: dict[str, NDArray[np.str_]]
+    text: dict[str, NDArray[np.object_]]  # Python strings
     line: NDArray[np.int64]
     skipped: int
     problems: list[Problem] = field(default_factory=list)
@@ -100,7 +99,7 @@ class _Reader:
         self.line: list[NDArray[np.int64]] = []
         self.columns: dict[str, list[NDArray[np.float64]]] = {
             c: [] for c in (*required, *optional)}
-        self.text: dict[str, list[NDArray[np.str_]]] = {c: [] for c in text_columns}
+        self.text: dict[str, list[NDArray[np.object_]]] = {c: [] for c in text_columns}
 
     def add(self, df: pd.DataFrame) -> None:
         df = df.fillna("")  # cells missing from a short row
@@ -140,9 +139,8 @@ class _Reader:
         self.line.append(np.flatnonzero(keep).astype(np.int64) + self.rows + 2)
         for name, values in values_of.items():
             self.columns[name].append(values[keep])
-        for name in self.text_columns:
-            self.text[name].append(df[name].str.slice(0, MAX_TEXT_CHARS)[keep]
-                                   .to_numpy(dtype=str))
+        for name in self.text_columns:  # Python strings: never widened to the longest cell
+            self.text[name].append(df[name][keep].to_numpy(dtype=object))
         self.skipped += int(bad.sum())
         self.rows += n
 
@@ -163,7 +161,7 @@ class _Reader:
         return Table(
             t_ns=cat(self.t_ns, np.int64),
             columns={k: cat(v, np.float64) for k, v in self.columns.items()},
-            text={k: cat(v, str) for k, v in self.text.items()},
+            text={k: cat(v, object) for k, v in self.text.items()},
             line=cat(self.line, np.int64),
             skipped=self.skipped,
             problems=self.problems,

@@ -33,7 +33,8 @@ MAX_IMAGE_BYTES = 64 * 1024**2
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 JPEG_MAGIC = b"\xff\xd8\xff"
 _JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
-_CAMERA = re.compile(r"^(?P<prefix>.*)Camera/(?P<ms>\d{10,16})\.(?:jpe?g|png)$", re.I)
+#: Sensor Logger frames: ``Camera/<Unix epoch ms>.jpg``, 13 digits (2001-09-09 .. 2286)
+_CAMERA = re.compile(r"^(?P<prefix>.*)Camera/(?P<ms>[0-9]{13})\.(?:jpe?g|png)$", re.I)
 
 
 def read_frames(fs: BundleFS, manifest: dict[str, Any], sensor_prefix: str | None) -> Frames:

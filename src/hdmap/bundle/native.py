@@ -12,7 +12,10 @@ import numpy as np
 from hdmap.bundle.csvtable import Table, read_table
 from hdmap.bundle.fs import BundleFS
 from hdmap.bundle.model import AttitudeTrack, GnssTrack, Session, TableStream, Vector3Stream
+from hdmap.bundle.textcheck import escaped
 from hdmap.errors import BundleError
+
+PROVIDER_CHARS = 16
 
 GNSS_FILE = "gnss.csv"
 ORIENTATION_FILE = "orientation.csv"
@@ -41,7 +44,8 @@ def gnss_from_table(table: Table, file: str, provider: np.ndarray | None = None)
         lat_deg=c["lat_deg"], lon_deg=c["lon_deg"], height_m=c["height_m"],
         h_acc_m=c["h_acc_m"], v_acc_m=c["v_acc_m"], speed_mps=c["speed_mps"],
         bearing_deg=c["bearing_deg"],
-        provider=provider if provider is not None else table.text["provider"],
+        provider=provider if provider is not None else np.array(
+            [escaped(str(p)[:PROVIDER_CHARS]) for p in table.text["provider"]], dtype=str),
     )
 
 
