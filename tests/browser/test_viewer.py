@@ -192,3 +192,28 @@ def test_embedded_data_round_trips() -> None:
     assert config["data"] == {"objects": objects_fc(), "changes": changes_fc(),
                               "sessions": sessions_fc()}
     assert "<script src=" not in html and "<link rel=\"stylesheet\"" not in html
+
+
+def test_a_basemap_is_optional_and_read_from_the_tile_url(
+        tmp_path: Path, page_and_log: tuple[Any, PageLog]) -> None:
+    page, log = page_and_log
+    png = (Path(__file__).resolve().parents[2] / "src/hdmap/viewer/static/leaflet/images/"
+           "layers.png").read_bytes()
+    served: list[str] = []
+
+    def tile(route: Any) -> None:
+        served.append(route.request.url)
+        route.fulfill(status=200, content_type="image/png", body=png)
+
+    page.route("https://tiles.example.test/**", tile)
+    path = tmp_path / "tiles.html"
+    path.write_text(render_standalone(
+        objects_fc(), None, None, tile_url="https://tiles.example.test/{z}/{x}/{y}.png",
+        tile_attribution="test tiles"), encoding="utf-8")
+    page.goto(path.as_uri())
+    page.evaluate("window.hdmapViewer.ready")
+    page.wait_for_selector("img.leaflet-tile-loaded")
+    assert served and all(re.fullmatch(r"https://tiles\.example\.test/\d+/\d+/\d+\.png", u)
+                          for u in served)
+    assert "test tiles" in page.locator(".leaflet-control-attribution").inner_text()
+    assert log.errors == []
