@@ -14,6 +14,7 @@ from rich.table import Table
 from hdmap.bundle.inspect import stream_stats
 from hdmap.bundle.open import ReadOptions, load_session
 from hdmap.bundle.validate import validate as validate_bundle
+from hdmap.cli_demo import register as register_demo
 from hdmap.cli_eval import register as register_eval
 from hdmap.cli_map import register as register_map
 from hdmap.cli_service import register as register_service
@@ -138,6 +139,7 @@ def _fail(exc: BundleError, as_json: bool) -> Any:
 
 register_sim(app)
 register_service(app)
+register_demo(app)
 register_map(app)
 register_eval(app)
 register_viewer(app)

@@ -52,6 +52,7 @@ class Settings(BaseSettings):
     max_range_m: float = Field(40.0, gt=0)
     max_h_acc_m: float = Field(8.0, gt=0)
     align: bool = True
+    delete_rule: Literal["visible", "region", "evidence"] = "visible"  # docs/algorithm.md
     perception_threads: int = Field(2, ge=1)
     # -- uploads
     oneshot_max_bytes: int = Field(64 * 1024**2, gt=0)

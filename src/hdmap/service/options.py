@@ -5,6 +5,7 @@ from __future__ import annotations
 from hdmap.bundle.fs import Limits
 from hdmap.bundle.open import ReadOptions
 from hdmap.config import Settings
+from hdmap.mapping.types import Params
 from hdmap.pipeline import PipelineOptions
 
 
@@ -16,7 +17,8 @@ def read_options(s: Settings) -> ReadOptions:
 
 
 def pipeline_options(s: Settings) -> PipelineOptions:
-    return PipelineOptions(read=read_options(s), keyframe_every_s=s.keyframe_every_s,
+    return PipelineOptions(read=read_options(s), params=Params(delete_rule=s.delete_rule),
+                           keyframe_every_s=s.keyframe_every_s,
                            keyframe_every_m=s.keyframe_every_m,
                            min_confidence=s.min_confidence, max_range_m=s.max_range_m,
                            max_h_acc_m=s.max_h_acc_m, align=s.align)
