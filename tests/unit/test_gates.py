@@ -194,6 +194,8 @@ def test_path_gate_drops_far_detections_per_class() -> None:
     np.testing.assert_allclose(m.path_m, [17.3, 34.6, 34.6], atol=0.01)
     keep, counts = run(objs, R)
     assert keep == [True, True, False] and counts == {"manhole:off_path": 1}
+    mask, counts = gate_detections(det, llh, cams, K, np.empty((0, 3)), None, CAM_H, WH)
+    assert mask.all() and counts == {}  # no path: the path gate cannot judge
 
 
 def test_first_failing_gate_counts_only_gates_asked_for_and_no_position() -> None:

@@ -169,7 +169,7 @@ def gate_detections(det: Detections, located_llh: F64, camera_llh: F64, K: F64,
     ``camera_llh`` (N, 3) each one's camera position, ``K`` (3, 3) intrinsics, ``path_llh``
     (F, 3) the session's camera positions, ``camera_height_m`` the camera above the road
     (manifest ``camera.height_m``, else 1.4), ``image_wh`` the image size for the clipped
-    test."""
+    test. With an empty path the path gate passes everything."""
     lim = limits or GateLimits()
     m = measure(det, located_llh, camera_llh, K, path_llh, camera_height_m, image_wh,
                 lim.edge_px)
@@ -179,22 +179,23 @@ def gate_detections(det: Detections, located_llh: F64, camera_llh: F64, K: F64,
     finite = np.isfinite(np.asarray(located_llh, dtype=np.float64).reshape(-1, 3)).all(1) & (
         np.isfinite(depth))
     reason[~finite] = "no_position"
+    slack_u = lim.slack_px * depth / K[0, 0]  # metres at each detection's depth
+    slack_v = lim.slack_px * depth / K[1, 1]
+    slack_h = m.range_m * np.tan(np.radians(lim.pitch_slack_deg))
+    judged_path = np.isfinite(m.path_m)  # without a path the path gate cannot judge
     for cls in np.unique(det.cls) if n else ():
         c = lim.classes.get(str(cls))
         if c is None:
             continue
         sel = (det.cls == cls) & finite
-        checks: list[tuple[str, str, NDArray[np.bool_]]] = []
-        slack = lim.slack_px * depth / K[0, 0]
-        slack_v = lim.slack_px * depth / K[1, 1]
-        slack_h = m.range_m * np.tan(np.radians(lim.pitch_slack_deg))
-        checks += [("height", "too_low", m.height_m + slack_h < c.height_m[0]),
-                   ("height", "too_high", m.height_m - slack_h > c.height_m[1]),
-                   ("size", "too_narrow", ~m.clipped & (m.width_m + slack < c.width_m[0])),
-                   ("size", "too_wide", m.width_m - slack > c.width_m[1]),
-                   ("size", "too_short", ~m.clipped & (m.tall_m + slack_v < c.tall_m[0])),
-                   ("size", "too_tall", m.tall_m - slack_v > c.tall_m[1]),
-                   ("path", "off_path", m.path_m > c.path_m)]
+        checks: list[tuple[str, str, NDArray[np.bool_]]] = [
+            ("height", "too_low", m.height_m + slack_h < c.height_m[0]),
+            ("height", "too_high", m.height_m - slack_h > c.height_m[1]),
+            ("size", "too_narrow", ~m.clipped & (m.width_m + slack_u < c.width_m[0])),
+            ("size", "too_wide", m.width_m - slack_u > c.width_m[1]),
+            ("size", "too_short", ~m.clipped & (m.tall_m + slack_v < c.tall_m[0])),
+            ("size", "too_tall", m.tall_m - slack_v > c.tall_m[1]),
+            ("path", "off_path", judged_path & (m.path_m > c.path_m))]
         for gate, why, bad in checks:
             if gate not in lim.gates:
                 continue
