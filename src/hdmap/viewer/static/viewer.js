@@ -420,10 +420,16 @@
     box.hidden = false;
     state.tMin = Math.min.apply(null, ts);
     state.tMax = Math.max.apply(null, ts);
-    state.tFrom = null;
-    state.tTo = null;
-    $("t-from").value = "0";
-    $("t-to").value = "1000";
+    placeSliders();  // a window chosen before a reload stays
+  }
+  function placeSliders() {
+    var span = state.tMax - state.tMin;
+    function at(t, dflt) {
+      return String(t === null || !(span > 0) ? dflt :
+        Math.max(0, Math.min(1000, Math.round((t - state.tMin) / span * 1000))));
+    }
+    $("t-from").value = at(state.tFrom, 0);
+    $("t-to").value = at(state.tTo, 1000);
     showTimeLabels();
   }
   function sliderTime(v) {
@@ -460,14 +466,7 @@
   function setTimeRange(fromIso, toIso) {
     state.tFrom = parseTime(fromIso);
     state.tTo = parseTime(toIso);
-    if (state.tMin !== null && state.tMax > state.tMin) {
-      var span = state.tMax - state.tMin;
-      $("t-from").value = String(state.tFrom === null ? 0 :
-        Math.max(0, Math.min(1000, Math.round((state.tFrom - state.tMin) / span * 1000))));
-      $("t-to").value = String(state.tTo === null ? 1000 :
-        Math.max(0, Math.min(1000, Math.round((state.tTo - state.tMin) / span * 1000))));
-    }
-    showTimeLabels();
+    if (state.tMin !== null) { placeSliders(); }
     redraw();
   }
 
