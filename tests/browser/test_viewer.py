@@ -84,6 +84,12 @@ def test_action_filter_hides_one_kind_of_change(standalone: tuple[Any, PageLog])
     page.locator('input[data-filter="action"][value="keep"]').uncheck()
     assert dom_ids(page, "kept") == set()
     assert dom_ids(page, "objects") == fc_ids(objects_fc())  # the map itself stays
+    page.locator('input[data-filter="action"][value="add"]').check()
+    # review states: only what waits for a reviewer
+    for other in ("accepted", "auto_applied", "rejected"):
+        page.locator(f'input[data-filter="review"][value="{other}"]').uncheck()
+    assert dom_ids(page, "changes") == fc_ids(
+        changes_fc(), lambda f: f["properties"]["review_state"] == "pending") == {"1"}
     assert log.errors == []
 
 

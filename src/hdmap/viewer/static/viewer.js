@@ -96,7 +96,7 @@
   // ---------------------------------------------------------------- state
   var state = {
     objects: [], changes: [], sessions: [],
-    classOn: {}, actionOn: { add: true, "delete": true, move: true, keep: true },
+    classOn: {}, reviewOn: {}, actionOn: { add: true, "delete": true, move: true, keep: true },
     tMin: null, tMax: null, tFrom: null, tTo: null,
     changedObjects: {}, selected: null, role: null, drawn: {}
   };
@@ -129,7 +129,7 @@
     var p = props(f);
     var t = parseTime(p.time);
     return state.classOn[p["class"]] !== false && state.actionOn[p.action] !== false &&
-      inTime(t, t);
+      state.reviewOn[String(p.review_state)] !== false && inTime(t, t);
   }
   function sessionVisible(f) {
     var p = props(f);
@@ -375,6 +375,23 @@
       af.appendChild(el("label", {}, [box, swatchSvg("ring", st.color, st.dashArray), st.label,
         el("span", { "class": "count", "data-count-action": a })]));
     });
+    var reviews = {};
+    state.changes.forEach(function (f) {
+      var r = String(props(f).review_state);
+      reviews[r] = (reviews[r] || 0) + 1;
+    });
+    var rf = $("review-filter");
+    rf.textContent = "";
+    var rkeys = Object.keys(reviews).sort();
+    $("review-filter-title").hidden = rf.hidden = rkeys.length === 0;
+    rkeys.forEach(function (r) {
+      if (state.reviewOn[r] === undefined) { state.reviewOn[r] = true; }
+      var box = el("input", { type: "checkbox", "data-filter": "review", value: r });
+      box.checked = state.reviewOn[r];
+      box.addEventListener("change", function () { setReviewFilter(r, box.checked); });
+      rf.appendChild(el("label", {}, [box, r.replace("_", " "),
+        el("span", { "class": "count", text: String(reviews[r]) })]));
+    });
     var ll = $("layer-legend");
     ll.textContent = "";
     ll.appendChild(el("div", { "class": "layer-row" }, [swatchSvg("dot", "#999"), "map object",
@@ -454,6 +471,12 @@
   function setClassFilter(cls, on) {
     state.classOn[cls] = !!on;
     var box = document.querySelector('input[data-filter="class"][value="' + CSS.escape(cls) + '"]');
+    if (box) { box.checked = !!on; }
+    redraw();
+  }
+  function setReviewFilter(r, on) {
+    state.reviewOn[r] = !!on;
+    var box = document.querySelector('input[data-filter="review"][value="' + CSS.escape(r) + '"]');
     if (box) { box.checked = !!on; }
     redraw();
   }
@@ -827,6 +850,7 @@
     counts: function () { return JSON.parse(JSON.stringify(state.drawn)); },
     setClassFilter: setClassFilter,
     setActionFilter: setActionFilter,
+    setReviewFilter: setReviewFilter,
     setTimeRange: setTimeRange,
     select: select,
     clearSelection: clearSelection,
