@@ -235,3 +235,70 @@ def register(app: typer.Typer) -> None:
     app.command()(upload)
     app.add_typer(keys_app, name="keys")
 
+
+
+def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_json: bool,
+                    perception: str, models: Path | None) -> None:
+    """``hdmap process BUNDLE... --map URL [--dry-run]``: each bundle through the same
+    application layer as the workers (validate, perceive, map), in recording order, with
+    progress bars; a summary of what changed (or would change)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from hdmap.bundle.validate import read_session
+    from hdmap.errors import HdmapError
+    from hdmap.pipeline import map_perceived, perceive_session
+    from hdmap.service.context import AppContext
+
+    if map_url is None:
+        err.print("[red]error[/red] give the map with --map (a SQLite file or a postgresql:// "
+                  "URL), or pass one directory written by hdmap sim")
+        raise typer.Exit(2)
+    if perception != "onnx":
+        err.print("[red]error[/red] real bundles are processed with --perception onnx (the "
+                  "oracle needs a simulation's truth)")
+        raise typer.Exit(2)
+    s = settings_for(None, map_url=map_url, models_dir=str(models) if models else None)
+    ctx = AppContext(s)
+    rows: list[dict[str, Any]] = []
+    failed = 0
+    with Progress(TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(),
+                  console=err, disable=as_json) as bar:
+        total = bar.add_task("bundles", total=len(paths))
+        for path in paths:
+            task = bar.add_task(f"{path.name[:22]}", total=100)
+            try:
+                session = read_session(path, ctx.read_options)
+                bar.update(task, completed=5)
+                perceived = perceive_session(
+                    session, ctx.perception, ctx.pipeline_options,
+                    progress=lambda _s, f, t=task: bar.update(t, completed=5 + 85 * f))
+                r = map_perceived(perceived, ctx.map_store, ctx.pipeline_options,
+                                  dry_run=dry_run)
+                bar.update(task, completed=100)
+                rows.append({"bundle": str(path), "session_id": r.session_id,
+                             "applied": r.applied and not dry_run, "adds": r.adds,
+                             "deletes": r.deletes, "keeps": len(r.keeps), "counts": r.counts,
+                             "timings_s": r.timings_s})
+            except HdmapError as exc:
+                failed += 1
+                rows.append({"bundle": str(path), "error": {
+                    "code": exc.code, "message": str(exc)[:500],
+                    "problems": exc.problems_dict()[:20]}})
+            bar.advance(total)
+    if as_json:
+        typer.echo(json.dumps({"dry_run": dry_run, "sessions": rows}, indent=2))
+    else:
+        t = Table(title=("would change (dry run: nothing written)" if dry_run else
+                         f"applied to {map_url}"))
+        for c in ("bundle", "session", "adds", "deletes", "keeps", "note"):
+            t.add_column(c, overflow="fold")
+        for r in rows:
+            e = r.get("error")
+            t.add_row(Path(r["bundle"]).name[:24], str(r.get("session_id", "-"))[:12],
+                      str(len(r.get("adds", []))) if not e else "-",
+                      str(len(r.get("deletes", []))) if not e else "-",
+                      str(r.get("keeps", "-")) if not e else "-",
+                      f"[red]{e['code']}[/red] {e['message'][:80]}" if e else
+                      ("already applied" if not r["applied"] and not dry_run else ""))
+        console.print(t)
+    raise typer.Exit(1 if failed else 0)

@@ -26,6 +26,7 @@ from hdmap.geo.projection import locate, undistort_pixels
 from hdmap.geo.rotations import rot_z
 from hdmap.mapping.align import Alignment, AlignParams, align_session
 from hdmap.mapping.cluster import cluster_session
+from hdmap.mapping.gates import GateLimits, gate_located
 from hdmap.mapping.types import Observation, Params, SessionEvidence, ViewTrack
 from hdmap.ports import Detections, MapStore, Perception, Region
 
@@ -45,6 +46,9 @@ class PipelineOptions:
     region_margin_m: float = 100.0
     align: bool = True
     align_params: AlignParams = field(default_factory=AlignParams)
+    # plausibility gates (height above the road, size in metres, distance from the drive
+    # path, per class: hdmap.mapping.gates); None turns them off
+    gates: GateLimits | None = field(default_factory=GateLimits)
 
 
 @dataclass(slots=True)
@@ -164,6 +168,12 @@ def perceive_session(session: Session, perception: Perception,
         clock.laps.update(sub)
     det = _usable_detections(det, opts)
     llh = _locate(session, poses, det)
+    gate_counts: dict[str, int] = {}
+    if opts.gates is not None and len(det):
+        keep, dropped = gate_located(session, poses, keys, det, llh, opts.gates)
+        det, llh = det.select(keep), llh[keep]
+        gate_counts = {"gated": int((~keep).sum()),
+                       **{f"gate:{k}": int(v) for k, v in sorted(dropped.items())}}
     clock.lap("locate")
     dev = session.manifest.get("device")
     device = str(dev.get("id", "")) if isinstance(dev, dict) else ""
@@ -180,11 +190,12 @@ def perceive_session(session: Session, perception: Perception,
         key_det, obs, None if k is None else np.asarray(k.K, np.float64),
         0 if k is None else k.width, 0 if k is None else k.height,
         {"frames": len(poses.t_ns), "keyframes": len(keys), "detections": len(det),
-         "observations": len(obs)}, clock.laps)
+         "observations": len(obs), **gate_counts}, clock.laps)
 
 
 def map_perceived(p: PerceivedSession, store: MapStore,
-                  options: PipelineOptions | None = None) -> SessionResult:
+                  options: PipelineOptions | None = None,
+                  dry_run: bool = False) -> SessionResult:
     """Stage 2 (database-bound): fetch the surveyed map around the drive, map-aided
     correction, where the session looked, and the atomic, idempotent apply."""
     opts = options or PipelineOptions()
@@ -205,7 +216,7 @@ def map_perceived(p: PerceivedSession, store: MapStore,
     views = view_track(key_poses, keys, p.K, p.width, p.height, p.det, opts.max_range_m)
     evidence = SessionEvidence(p.session_id, t_ns, tuple(obs), views=views)
     clock.lap("align")
-    diff = store.apply(evidence, region, opts.params)
+    diff = store.apply(evidence, region, opts.params, dry_run=dry_run)
     clock.lap("apply")
     return SessionResult(
         p.session_id, diff.applied, [a.object_id for a in diff.adds], diff.deletes, diff.keeps,

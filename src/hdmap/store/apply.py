@@ -53,6 +53,14 @@ class Revision:
         return sum(1 for r in self.records if r.action == action)
 
 
+class DryRun(Exception):  # noqa: N818 -- control flow, not an error: carries the diff
+    """Raised inside a store's transaction to roll it back with the diff it would make."""
+
+    def __init__(self, diff: MapDiff) -> None:
+        self.diff = diff
+        super().__init__("dry run")
+
+
 def closure(tx: EvidenceTx, region: Region) -> tuple[Region, list[SessionEvidence]]:
     area = region
     for _ in range(MAX_CLOSURE_STEPS):

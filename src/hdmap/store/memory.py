@@ -4,6 +4,7 @@ the same history (:class:`hdmap.ports.MapHistory`)."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import threading
 import time
@@ -91,9 +92,17 @@ class MemoryMapStore:
         with self._lock:
             return sorted(self._evidence)
 
-    def apply(self, evidence: SessionEvidence, region: Region, params: Params) -> MapDiff:
+    def apply(self, evidence: SessionEvidence, region: Region, params: Params,
+              dry_run: bool = False) -> MapDiff:
         with self._lock:
-            return apply_evidence(self, evidence, region, params)
+            if not dry_run:
+                return apply_evidence(self, evidence, region, params)
+            saved = copy.copy(self.__dict__)
+            saved = {k: copy.copy(v) if k != "_lock" else v for k, v in saved.items()}
+            try:
+                return apply_evidence(self, evidence, region, params)
+            finally:
+                self.__dict__.update(saved)  # what would change, nothing changed
 
     # -- EvidenceTx (called under the lock)
     def has_session(self, session_id: str) -> bool:

@@ -51,7 +51,7 @@ from hdmap.mapping.types import (
     phone_made,
 )
 from hdmap.ports import Region
-from hdmap.store.apply import Revision, apply_evidence, closure, survey_state
+from hdmap.store.apply import DryRun, Revision, apply_evidence, closure, survey_state
 from hdmap.store.codec import (
     candidate_from,
     decode_views,
@@ -66,10 +66,12 @@ from hdmap.store.history_sql import (
     OBJECT_REVIEW,
     Dialect,
     change_from,
+    change_order,
     change_params,
     change_where,
     decision_from,
     diff_where,
+    object_order,
     object_where,
     proposal_from,
     proposal_rows,
@@ -197,8 +199,9 @@ class PostgisMapStore:
         with self._conn() as c:
             n = int(c.execute(text(f"SELECT count(*) FROM {CHANGE_FROM} WHERE {sql}"),
                               p).scalar_one())
-            rows = c.execute(text(f"{_CHANGE_SQL} WHERE {sql} ORDER BY c.change_id LIMIT :lim "
-                                  "OFFSET :off"), {**p, "lim": limit, "off": offset}).mappings()
+            rows = c.execute(text(f"{_CHANGE_SQL} WHERE {sql} ORDER BY {change_order(where)} "
+                                  "LIMIT :lim OFFSET :off"),
+                             {**p, "lim": limit, "off": offset}).mappings()
             return [change_from(r) for r in rows.all()], n
 
     def change(self, change_id: int) -> Change | None:
@@ -224,7 +227,7 @@ class PostgisMapStore:
                               p).scalar_one())
             rows = c.execute(text(f"SELECT {_COLS}, source, revision, {OBJECT_REVIEW} FROM "
                                   "map_objects WHERE "
-                                  f"{sql} ORDER BY object_id LIMIT :lim OFFSET :off"),
+                                  f"{sql} ORDER BY {object_order(where)} LIMIT :lim OFFSET :off"),
                              {**p, "lim": limit, "off": offset}).mappings()
             return [_stored(r) for r in rows.all()], n
 
@@ -306,7 +309,8 @@ class PostgisMapStore:
                     n += 1
         return n
 
-    def apply(self, evidence: SessionEvidence, region: Region, params: Params) -> MapDiff:
+    def apply(self, evidence: SessionEvidence, region: Region, params: Params,
+              dry_run: bool = False) -> MapDiff:
         for attempt in range(self.retries):
             try:
                 with self._conn() as c:
@@ -314,7 +318,12 @@ class PostgisMapStore:
                     tx.lock(region)
                     area, _ = closure(tx, region)
                     tx.lock(area)  # more tiles when earlier sessions reach further
-                    return apply_evidence(tx, evidence, region, params)
+                    diff = apply_evidence(tx, evidence, region, params)
+                    if dry_run:
+                        raise DryRun(diff)  # rolls the transaction back
+                    return diff
+            except DryRun as done:
+                return done.diff
             except TransientError as exc:  # deadlock or serialisation failure: try again
                 if attempt == self.retries - 1:
                     raise InfraError(f"could not apply session {evidence.session_id} after "

@@ -46,7 +46,7 @@ from hdmap.mapping.types import (
     phone_made,
 )
 from hdmap.ports import Region
-from hdmap.store.apply import Revision, apply_evidence, survey_state
+from hdmap.store.apply import DryRun, Revision, apply_evidence, survey_state
 from hdmap.store.codec import (
     candidate_from,
     decode_views,
@@ -61,10 +61,12 @@ from hdmap.store.history_sql import (
     OBJECT_REVIEW,
     Dialect,
     change_from,
+    change_order,
     change_params,
     change_where,
     decision_from,
     diff_where,
+    object_order,
     object_where,
     proposal_from,
     proposal_rows,
@@ -246,9 +248,10 @@ class SqliteMapStore:
         with self._conn() as c:
             n = int(c.execute(f"SELECT count(*) FROM {CHANGE_FROM} WHERE {sql}",
                               p).fetchone()[0])
-            rows = c.execute(f"{_CHANGE_SQL} WHERE {sql} ORDER BY c.change_id LIMIT :lim "
-                             "OFFSET :off", {**p, "lim": -1 if limit is None else limit,
-                                             "off": offset}).fetchall()
+            rows = c.execute(f"{_CHANGE_SQL} WHERE {sql} ORDER BY {change_order(where)} "
+                             "LIMIT :lim OFFSET :off",
+                             {**p, "lim": -1 if limit is None else limit,
+                              "off": offset}).fetchall()
         return [change_from(r) for r in rows], n
 
     def change(self, change_id: int) -> Change | None:
@@ -272,7 +275,7 @@ class SqliteMapStore:
             n = int(c.execute(f"SELECT count(*) FROM map_objects WHERE {sql}", p).fetchone()[0])
             rows = c.execute(f"SELECT {_COLS}, source, revision, {OBJECT_REVIEW} FROM "
                              f"map_objects WHERE {sql} "
-                             "ORDER BY object_id LIMIT :lim OFFSET :off",
+                             f"ORDER BY {object_order(where)} LIMIT :lim OFFSET :off",
                              {**p, "lim": -1 if limit is None else limit, "off": offset})
             return [_stored(r) for r in rows.fetchall()], n
 
@@ -340,11 +343,16 @@ class SqliteMapStore:
             return int(cur.rowcount)
 
     def apply(self, evidence: SessionEvidence, region: Region, params: Params,
-              retries: int = 3) -> MapDiff:
+              dry_run: bool = False, retries: int = 3) -> MapDiff:
         for attempt in range(retries):
             try:
                 with self._conn(write=True) as c:
-                    return apply_evidence(_Tx(c), evidence, region, params)
+                    diff = apply_evidence(_Tx(c), evidence, region, params)
+                    if dry_run:
+                        raise DryRun(diff)  # rolls the transaction back
+                    return diff
+            except DryRun as done:
+                return done.diff
             except TransientError:
                 if attempt == retries - 1:
                     raise
