@@ -55,14 +55,18 @@ def read_table(
     time: str = "t_ns",
     strict: bool = True,
     negative_is_missing: tuple[str, ...] = (),
+    text_checked: bool = False,
 ) -> Table:
     """Parse ``data`` (CSV with a header row) into a :class:`Table` of the valid rows.
+
+    ``text_checked``: ``data`` already passed :func:`checked_text` (``BundleFS.read_text``).
 
     Read in chunks of :data:`CHUNK_ROWS` rows and kept as numpy columns only, so memory is
     bounded by the file's numbers, not by its strings (a cell is never widened to the longest
     cell of its column).
     """
-    data = checked_text(data, file)
+    if not text_checked:
+        data = checked_text(data, file)
     reader = _Reader(file, required, optional, text_columns, time, strict, negative_is_missing)
     try:
         head = pd.read_csv(io.BytesIO(data), dtype=str, keep_default_na=False, na_filter=False,
@@ -171,11 +175,15 @@ class _Reader:
 
 def integer_cells(raw: pd.Series) -> NDArray[np.bool_]:
     """Which cells are a non-negative integer that fits int64, written in ASCII digits
-    (``str.isdigit`` would also take Arabic-Indic or superscript digits)."""
-    digits = raw.str.fullmatch(r"[0-9]{1,19}").eq(True).to_numpy(dtype=bool)
-    length = raw.str.len().to_numpy()
-    fits = (length < 19) | (raw <= INT64_MAX).to_numpy(dtype=bool)
-    return np.asarray(digits & fits, dtype=bool)
+    (``str.isdigit`` would also take Arabic-Indic or superscript digits). Vectorised: cells
+    longer than 19 characters are refused first, the rest compared as code points."""
+    length = raw.str.len().to_numpy(dtype=np.int64)
+    short = np.where(length <= 19, raw.to_numpy(dtype=object), "")
+    cells = short.astype("<U19")
+    codes = cells.view(np.uint32).reshape(len(cells), 19)
+    digits = (((codes >= 48) & (codes <= 57)) | (codes == 0)).all(axis=1) & (length >= 1)
+    fits = (length < 19) | (cells <= INT64_MAX)
+    return np.asarray(digits & fits & (length <= 19), dtype=bool)
 
 
 def header_error(file: str, message: str) -> BundleError:

@@ -45,7 +45,7 @@ def read_frames(fs: BundleFS, manifest: dict[str, Any], sensor_prefix: str | Non
         data = fs.read_text(FRAMES_FILE)
         header = data.split(b"\n", 1)[0].decode("utf-8", errors="replace")
         if "frame_index" in [c.strip() for c in header.split(",")]:
-            t = read_table(data, FRAMES_FILE, ("frame_index",))
+            t = read_table(data, FRAMES_FILE, ("frame_index",), text_checked=True)
             if not fs.exists(VIDEO_FILE):
                 raise BundleError(Problem(
                     "bundle.missing_file", f"{FRAMES_FILE} lists frame indices but there is no "
@@ -62,7 +62,7 @@ def read_frames(fs: BundleFS, manifest: dict[str, Any], sensor_prefix: str | Non
                             video=VIDEO_FILE,
                             frame_index=index[~bad].astype(np.int64), fs=fs)
         else:
-            t = read_table(data, FRAMES_FILE, (), (), ("file",))
+            t = read_table(data, FRAMES_FILE, (), (), ("file",), text_checked=True)
             frames = Frames(name="frames", file=FRAMES_FILE, t_ns=t.t_ns + offset, line=t.line,
                             skipped=t.skipped, files=[str(f) for f in t.text["file"]], fs=fs)
         if t.problems:

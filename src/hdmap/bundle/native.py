@@ -52,7 +52,7 @@ def gnss_from_table(table: Table, file: str, provider: np.ndarray | None = None)
 def _read(fs: BundleFS, file: str, *args: Any, **kw: Any) -> Table | None:
     if not fs.exists(file):
         return None
-    return read_table(fs.read_text(file), file, *args, **kw)
+    return read_table(fs.read_text(file), file, *args, text_checked=True, **kw)
 
 
 def read_native_streams(fs: BundleFS, manifest: dict[str, Any], session: Session) -> None:

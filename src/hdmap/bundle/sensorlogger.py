@@ -72,7 +72,7 @@ def parse(fs: BundleFS, prefix: str, session: Session) -> None:
             t = read_table(_renamed(raw, LOCATION_RENAME), prefix + LOCATION,
                            ("lat_deg", "lon_deg"),
                            ("height_m", "h_acc_m", "v_acc_m", "speed_mps", "bearing_deg"),
-                           time="time", strict=False,
+                           time="time", strict=False, text_checked=True,
                            negative_is_missing=("h_acc_m", "v_acc_m", "speed_mps",
                                                 "bearing_deg"))
             session.problems.extend(t.problems)
@@ -83,7 +83,8 @@ def parse(fs: BundleFS, prefix: str, session: Session) -> None:
     try:
         if fs.exists(prefix + ORIENTATION):
             t = read_table(fs.read_text(prefix + ORIENTATION), prefix + ORIENTATION,
-                           ("qw", "qx", "qy", "qz"), ANGLES_RAD, time="time", strict=False)
+                           ("qw", "qx", "qy", "qz"), ANGLES_RAD, time="time", strict=False,
+                           text_checked=True)
             session.problems.extend(t.problems)
             session.problems.extend(_angle_units(t, prefix + ORIENTATION))
             ios = platform(fs, prefix, session) == "ios"
@@ -101,7 +102,7 @@ def parse(fs: BundleFS, prefix: str, session: Session) -> None:
             continue
         try:
             t = read_table(fs.read_text(name), name, ("x", "y", "z"), time="time",
-                           strict=False)
+                           strict=False, text_checked=True)
         except BundleError as exc:
             session.problems.extend(exc.problems)
             continue
