@@ -84,7 +84,10 @@ def test_standalone_inlines_everything_and_images_as_data_uris() -> None:
 def test_served_page_loads_its_files_by_url() -> None:
     page = render_served(static_url="/viewer/static", proposals_url="/v1/review/proposals")
     scripts = parse(page)
-    assert scripts.src == ["/viewer/static/leaflet/leaflet.js", "/viewer/static/viewer.js"]
+    assert [re.sub(r"\?v=[0-9a-f]{12}$", "", u) for u in scripts.src] == [
+        "/viewer/static/leaflet/leaflet.js", "/viewer/static/viewer.js"]
+    version = hashlib.sha256(static_bytes("viewer.js")).hexdigest()[:12]
+    assert scripts.src[1].endswith(f"?v={version}")  # changes with the file: no stale cache
     config = config_of(page)
     assert config["mode"] == "api" and config["proposalsUrl"] == "/v1/review/proposals"
     assert config["whoamiUrl"] == "/viewer/whoami" and config["tileUrl"] is None

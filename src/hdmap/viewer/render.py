@@ -9,6 +9,7 @@ inside the one HTML string.
 from __future__ import annotations
 
 import base64
+import hashlib
 import html
 import json
 import re
@@ -126,9 +127,13 @@ def render_served(static_url: str = "/viewer/static", api_base: str = "/v1",
     config = _config("api", title, tile_url, tile_attribution, apiBase=api_base,
                      whoamiUrl=whoami_url, proposalsUrl=proposals_url)
     s = html.escape(static_url.rstrip("/"), quote=True)
-    head = (f'<link rel="stylesheet" href="{s}/leaflet/leaflet.css">\n'
-            f'<link rel="stylesheet" href="{s}/viewer.css">')
-    body_end = (f'<script src="{s}/leaflet/leaflet.js"></script>\n'
+
+    def url(name: str) -> str:  # ?v=<content hash>: a new release is never read from a cache
+        return f"{s}/{name}?v={hashlib.sha256(static_bytes(name)).hexdigest()[:12]}"
+
+    head = (f'<link rel="stylesheet" href="{url("leaflet/leaflet.css")}">\n'
+            f'<link rel="stylesheet" href="{url("viewer.css")}">')
+    body_end = (f'<script src="{url("leaflet/leaflet.js")}"></script>\n'
                 f"<script>window.HDMAP_VIEWER_CONFIG = {_json_for_script(config)};</script>\n"
-                f'<script src="{s}/viewer.js"></script>')
+                f'<script src="{url("viewer.js")}"></script>')
     return _page(title, head, body_end)
