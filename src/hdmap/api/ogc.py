@@ -16,10 +16,13 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from datetime import UTC, datetime, timedelta
+from functools import lru_cache
 from typing import Any
 from urllib.parse import urlencode
 
+import orjson
 from starlette.requests import Request
+from starlette.responses import JSONResponse
 
 from hdmap.api.problems import ApiError
 from hdmap.mapping.history import Box, TimeRange
@@ -35,6 +38,13 @@ CONFORMANCE = (
 LIMIT_DEFAULT, LIMIT_MAX = 10, 10_000
 ITEMS_PARAMS = frozenset({"bbox", "datetime", "limit", "offset", "f"})
 _EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
+
+
+class FastJSONResponse(JSONResponse):
+    """JSON rendered by orjson (a page of 10,000 features in a fraction of the time)."""
+
+    def render(self, content: Any) -> bytes:
+        return orjson.dumps(content)
 
 
 def parse_bbox(text: str | None) -> Box | None:
@@ -75,6 +85,11 @@ def rfc3339(t_ns: int | None) -> str | None:
     """An RFC 3339 UTC string (microseconds when there are any) of Unix ns."""
     if t_ns is None:
         return None
+    return _rfc3339(t_ns)
+
+
+@lru_cache(maxsize=1 << 16)  # a page repeats the same few times (a revision's, sightings)
+def _rfc3339(t_ns: int) -> str:
     t = _EPOCH + timedelta(microseconds=t_ns // 1000)
     return t.isoformat(timespec="microseconds" if t.microsecond else "seconds").replace(
         "+00:00", "Z")

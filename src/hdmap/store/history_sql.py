@@ -207,3 +207,15 @@ def proposal_rows(rev: int, records: list[ChangeRecord]) -> list[dict[str, Any]]
 def proposal_states_where(states: frozenset[str] | None) -> tuple[str, dict[str, Any]]:
     p: dict[str, Any] = {}
     return ("TRUE" if states is None else _in("st", states, "status", p)), p
+
+
+def change_order(f: ChangeFilter) -> str:
+    """ORDER BY for a page of changes. With a box the planner would walk the primary key in
+    order and filter (thousands of rows for a page of 10 on a big map); ``+ 0`` makes it
+    take the box's rows from the spatial index and sort those few instead."""
+    return "c.change_id + 0" if f.box is not None else "c.change_id"
+
+
+def object_order(f: ObjectFilter) -> str:
+    """ORDER BY for a page of objects (the same reason as :func:`change_order`)."""
+    return "object_id || ''" if f.box is not None else "object_id"

@@ -146,7 +146,7 @@ def diff(
                               "this diff as a GeoPackage")]}
     headers = ({"Content-Disposition": f'attachment; filename="{name}.geojson"'}
                if f == "geojson" else None)
-    return JSONResponse(doc, media_type=ogc.GEOJSON, headers=headers)
+    return ogc.FastJSONResponse(doc, media_type=ogc.GEOJSON, headers=headers)
 
 
 # -- history: the revisions, and one object's

@@ -240,7 +240,7 @@ def _collection_doc(request: Request, c: Collection) -> dict[str, Any]:
 
 
 def _json(content: dict[str, Any], media_type: str = "application/json") -> JSONResponse:
-    return JSONResponse(content, media_type=media_type)
+    return ogc.FastJSONResponse(content, media_type=media_type)
 
 
 _FEATURE_EXAMPLE = {
