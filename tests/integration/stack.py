@@ -108,15 +108,21 @@ class Stack:
         return p
 
     def key(self, role: str, device_id: str | None = None) -> str:
+        """A key of ``role``, written straight into the service database the server uses
+        (``hdmap keys create`` does the same; a subprocess per key is slow)."""
         name = f"{role}:{device_id}"
         if name not in self.keys:
-            args = [*HDMAP, "keys", "create", "--role", role, "--json"]
-            if device_id:
-                args += ["--device-id", device_id]
-            out = subprocess.run(args, env=self.env, cwd=REPO, capture_output=True, check=True)
-            import json
+            from hdmap.config import Settings
+            from hdmap.service.db import open_engine
+            from hdmap.service.keys import create_key
 
-            self.keys[name] = json.loads(out.stdout)["key"]
+            fields = {k[6:].lower(): v for k, v in self.env.items() if k.startswith("HDMAP_")
+                      and k[6:].lower() in ("data_dir", "map_url", "database_url")}
+            engine = open_engine(Settings(**fields).service_db_url())  # type: ignore[arg-type]
+            try:
+                self.keys[name] = create_key(engine, role, name, device_id)[1]
+            finally:
+                engine.dispose()
         return self.keys[name]
 
     def client(self, role: str = "admin", device_id: str | None = None) -> httpx.Client:

@@ -63,9 +63,10 @@ async def list_jobs(request: Request, ctx: CtxDep, who: AnyRole,
 @router.post("/jobs/{job_id}/cancel", summary="Cancel a queued or running job")
 async def cancel_job(job_id: str, request: Request, ctx: CtxDep,
                      who: AnyRole) -> dict[str, Any]:
-    job = _visible(await run_in_threadpool(ctx.jobs.get, job_id), who, job_id)
     if who.role == "analyst":
-        raise RequestError(403, "auth.forbidden", "an analyst key cannot cancel jobs")
+        raise RequestError(403, "auth.forbidden", "an analyst key cannot cancel jobs; it "
+                           "needs device (its own jobs) or admin")
+    job = _visible(await run_in_threadpool(ctx.jobs.get, job_id), who, job_id)
     return _out(await run_in_threadpool(ctx.jobs.cancel, job.job_id), request)
 
 
