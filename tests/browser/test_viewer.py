@@ -223,3 +223,17 @@ def test_a_basemap_is_optional_and_read_from_the_tile_url(
                           for u in served)
     assert "test tiles" in page.locator(".leaflet-control-attribution").inner_text()
     assert log.errors == []
+
+
+def test_a_delete_shows_the_sessions_that_missed_its_object(
+        standalone: tuple[Any, PageLog]) -> None:
+    page, log = standalone
+    page.evaluate("window.hdmapViewer.select('changes', '2')")  # the delete of obj-4
+    text = page.locator('#evidence[data-kind="change"][data-id="2"]').inner_text()
+    assert re.search(r"object missed by\t\ns1\ns2\n", text), text
+    strokes = dict(page.eval_on_selector_all(
+        '[data-layer="sessions"]', "els => els.map(e => [e.getAttribute('data-id'), "
+        "e.getAttribute('stroke')])"))
+    # a delete's evidence is the sessions that missed it: both red, none orange
+    assert strokes == {"s1": "#d73027", "s2": "#d73027"}
+    assert log.errors == []

@@ -523,7 +523,12 @@
     if (!f) { return; }
     var p = props(f), seen = [], missed = [];
     if (sel.layer === "objects") { seen = p.seen_by || []; missed = p.missed_by || []; }
-    if (sel.layer === "changes") { seen = (p.evidence && p.evidence.sessions) || []; }
+    if (sel.layer === "changes") {  // a delete's evidence is the sessions that missed it
+      var o = find("objects", p.object_id), op = o ? props(o) : {};
+      var evs = (p.evidence && p.evidence.sessions) || [];
+      seen = (p.action === "delete" ? [] : evs).concat(op.seen_by || []);
+      missed = (p.action === "delete" ? evs : []).concat(op.missed_by || []);
+    }
     if (sel.layer === "sessions") { seen = [f.id]; }
     missed.forEach(function (s) {
       var l = sessionLines[String(s)];
@@ -606,7 +611,12 @@
     if (before && after) { rows.push(["moved", haversineM(before, after).toFixed(2) + " m"]); }
     rows = rows.concat([["sessions", idList(ev.sessions)], ["support", ev.support],
       ["misses", ev.misses], ["first seen", ev.first_seen], ["last seen", ev.last_seen],
-      ["confidence", ev.confidence], ["revision", p.revision], ["made by session", p.session_id],
+      ["confidence", ev.confidence]]);
+    if (obj) {  // what the object's record says now (a delete's misses are there)
+      rows = rows.concat([["object seen by", idList(props(obj).seen_by)],
+        ["object missed by", idList(props(obj).missed_by)]]);
+    }
+    rows = rows.concat([["revision", p.revision], ["made by session", p.session_id],
       ["applied", p.time], ["review", el("span", { "class": "state", id: "review-state",
         text: fmtVal(p.review_state) })], ["proposal", p.proposal_id]]);
     if (n.detections || n.frames) { rows.push(["evidence drawn", n.detections + " detections, " +
