@@ -363,6 +363,19 @@ def _files(c: _Corpus) -> None:
         os.symlink(b / "no-such-file", b / "obd.csv")
     c.bundle("symlink_dangling", "bundle.unsafe_link", "files", link_dangling, upload=False)
 
+    def link_loop(b: Path) -> None:
+        os.symlink(b / "loop-b.csv", b / "loop-a.csv")
+        os.symlink(b / "loop-a.csv", b / "loop-b.csv")
+    c.bundle("symlink_loop", "bundle.unsafe_link", "files", link_loop, upload=False)
+
+    def many_unknown(b: Path) -> None:
+        (b / "junk").mkdir()
+        for i in range(2000):
+            (b / "junk" / f"{i}.txt").write_bytes(b"")
+    c.bundle("two_thousand_unknown_files", "bundle.unknown_file", "files", many_unknown)
+    c.bundle("non_utf8_file_name", "bundle.unknown_file", "escapes",
+             lambda b: (b / os.fsdecode(b"caf\xe9-\xff.txt")).write_text("x"))
+
     def sparse(b: Path) -> None:
         with (b / "frames" / "huge.bin").open("wb") as f:
             f.truncate(9 * 1024**3)

@@ -29,6 +29,7 @@ REAL_CLI = ("fifo_path", "one_line_csv_8mb", "png_decodes_to_24000x24000",
 #: cases whose human-readable output (``validate`` without --json, ``inspect``) is checked too
 ESCAPES = ("escape_codes_in_value", "escape_codes_in_file_name", "header_echo_capped",
            "zip_escape_codes_in_name")
+TEXT_MODE = (*ESCAPES, "non_utf8_file_name", "two_thousand_unknown_files")
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +42,7 @@ def _run_all(cases: list[Case], tmp: Path) -> list[Result]:
     spec = tmp / "cases.json"
     runs = [{"name": c.name, "path": str(c.path)} for c in cases]
     runs += [{"name": f"{c.name}:{cmd}", "path": str(c.path), "args": [cmd, str(c.path)]}
-             for c in cases if c.name in ESCAPES for cmd in ("validate", "inspect")]
+             for c in cases if c.name in TEXT_MODE for cmd in ("validate", "inspect")]
     spec.write_text(json.dumps(runs))
     r = subprocess.run([sys.executable, "-m", "tests.reliability.runner", str(spec)],
                        cwd=REPO, capture_output=True, text=True, timeout=600)
@@ -69,6 +70,8 @@ def _faults(case: Case, r: Result, must_fail: bool) -> list[str]:
         out.append("printed a raw escape code")
     if r.longest_message > 2000:
         out.append(f"a message of {r.longest_message} characters")
+    if len(r.codes) > 400:
+        out.append(f"{len(r.codes)} problems listed (capped at 50 per code)")
     if r.rc != (1 if must_fail else 0):
         out.append(f"exit {r.rc}; problems {r.codes}; {r.stderr_tail[-300:]}")
     if case.expected_code and case.expected_code not in r.codes:
@@ -115,9 +118,10 @@ def test_real_executable(name: str, corpus: tuple[list[Case], list[Case]]) -> No
 
 def test_escape_codes_never_reach_the_terminal(results: dict[str, Result]) -> None:
     """The human-readable report (rich) escapes them too, and `inspect` as well."""
-    for name in ESCAPES:
+    for name in TEXT_MODE:
         for cmd in ("validate", "inspect"):
             r = results[f"{name}:{cmd}"]
             assert r.rc in (0, 1) and not r.raw_escape and not r.traceback, asdict(r)
+    for name in ESCAPES:
         shown = results[f"{name}:validate"].stdout_tail + results[f"{name}:validate"].stderr_tail
         assert "\\x1b" in shown, shown

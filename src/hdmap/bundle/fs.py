@@ -136,12 +136,20 @@ class DirFS(BundleFS):
     def _entry(self, entry: os.DirEntry[str], path: Path, name: str,
                resolved_root: Path) -> Problem | None:
         """Record a regular file (links inside the bundle allowed); a problem otherwise."""
-        st = entry.stat(follow_symlinks=False)
+        try:
+            st = entry.stat(follow_symlinks=False)
+        except OSError as exc:
+            return Problem("bundle.unreadable", f"cannot read the entry ({quoted(exc.strerror)})",
+                           file=name, hint="check the bundle's permissions")
         if stat.S_ISDIR(st.st_mode):
             return None
         if stat.S_ISLNK(st.st_mode):
-            target = path.resolve()
-            if not target.is_relative_to(resolved_root) or not target.exists():
+            try:
+                target = path.resolve()
+                inside = target.is_relative_to(resolved_root) and target.exists()
+            except (OSError, RuntimeError):  # a loop of links
+                inside = False
+            if not inside:
                 return Problem("bundle.unsafe_link", "a symbolic link that leads out of the "
                                "bundle (or nowhere)", file=name,
                                hint="copy the file into the bundle instead of linking to it")

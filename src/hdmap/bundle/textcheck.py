@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from hdmap.errors import BundleError, Problem
+from hdmap.errors import BundleError, Problem, Severity
 
 ECHO_CHARS = 200  # characters of user input quoted in one message
 MESSAGE_CHARS = 1000  # a whole message (ours plus the quotes)
@@ -65,8 +65,27 @@ def clean_problem(p: Problem) -> Problem:
     return dataclasses.replace(p, message=msg, file=file, hint=hint)
 
 
+MAX_PER_CODE = 50  # problems listed per code; one more says how many were left out
+
+
 def clean_problems(problems: list[Problem]) -> list[Problem]:
-    return [clean_problem(p) for p in problems]
+    """Every problem cleaned (:func:`clean_problem`), at most :data:`MAX_PER_CODE` per code
+    and file, and one summary per code and file for the rest (a bundle with 50,000 unknown
+    files gives 51 problems, not 50,000)."""
+    out: list[Problem] = []
+    counts: dict[tuple[str, str | None, Severity], int] = {}
+    for p in problems:
+        key = (p.code, None if p.code.startswith("bundle.") else p.file, p.severity)
+        counts[key] = counts.get(key, 0) + 1
+        if counts[key] <= MAX_PER_CODE:
+            out.append(clean_problem(p))
+    for (code, file, severity), n in counts.items():
+        if n > MAX_PER_CODE:
+            out.append(clean_problem(Problem(
+                code, f"{n - MAX_PER_CODE} more problems with this code are not listed "
+                f"({n} in all)", file=file, severity=severity,
+                hint="fix the ones listed, then validate again")))
+    return out
 
 
 def _problem(code: str, message: str, file: str, hint: str, row: int | None = None) -> BundleError:
