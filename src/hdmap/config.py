@@ -36,6 +36,8 @@ class Settings(BaseSettings):
     s3_access_key: str | None = None  # None: boto3's usual chain (AWS_* variables, ...)
     s3_secret_key: str | None = None
     s3_multipart_mb: int = Field(8, ge=5)
+    s3_timeout_s: float = Field(30.0, gt=0)  # connect and read timeout of one S3 request
+    s3_retries: int = Field(5, ge=1)  # botocore attempts per S3 call (standard mode)
     blob_backend: Literal["auto", "local", "s3"] = "auto"  # auto: s3 when an endpoint is set
     blob_dir: str | None = None  # local bundle directory; None: data_dir/blobs
     models_dir: str | None = None  # None: the reference models shipped with hdmap
@@ -67,6 +69,8 @@ class Settings(BaseSettings):
     task_soft_time_limit_s: int = Field(1800, gt=0)
     task_time_limit_s: int = Field(2100, gt=0)
     visibility_timeout_s: int = Field(2400, gt=0)
+    task_infra_retries: int = Field(8, ge=0)  # an outage: Celery retries, then job fails
+    task_retry_max_delay_s: float = Field(60.0, gt=0)  # backoff 1, 2, 4, ... up to this
     worker_max_memory_per_child_kb: int = Field(3_000_000, gt=0)
     worker_max_tasks_per_child: int = Field(50, gt=0)
     embedded_workers: int = Field(1, ge=0)  # worker processes `hdmap serve` starts itself
@@ -74,6 +78,8 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
     rate_limit_per_minute: int = Field(600, ge=1)  # requests per key
+    viewer_tile_url: str | None = None  # a basemap for /viewer, e.g. https://.../{z}/{x}/{y}.png
+    viewer_tile_attribution: str | None = None
     log_level: str = "info"
 
     @model_validator(mode="after")

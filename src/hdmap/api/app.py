@@ -7,7 +7,7 @@ import logging
 
 from fastapi import FastAPI
 
-from hdmap.api import problems
+from hdmap.api import openapi, problems
 from hdmap.api.deps import RateLimiter
 from hdmap.config import load_settings
 from hdmap.service.context import AppContext
@@ -32,6 +32,7 @@ def create_app(ctx: AppContext | None = None) -> FastAPI:
 
     app.state.upload_counter = UploadCounter()
     problems.install(app)
+    openapi.install(app)
     from hdmap.api.routes import health
 
     app.include_router(health.router)
