@@ -269,9 +269,11 @@ def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_js
             try:
                 session = read_session(path, ctx.read_options)
                 bar.update(task, completed=5)
-                perceived = perceive_session(
-                    session, ctx.perception, ctx.pipeline_options,
-                    progress=lambda _s, f, t=task: bar.update(t, completed=5 + 85 * f))
+                def moved(_stage: str, fraction: float, t: Any = task) -> None:
+                    bar.update(t, completed=5 + 85 * fraction)
+
+                perceived = perceive_session(session, ctx.perception, ctx.pipeline_options,
+                                             progress=moved)
                 r = map_perceived(perceived, ctx.map_store, ctx.pipeline_options,
                                   dry_run=dry_run)
                 bar.update(task, completed=100)
@@ -292,13 +294,13 @@ def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_js
                          f"applied to {map_url}"))
         for c in ("bundle", "session", "adds", "deletes", "keeps", "note"):
             t.add_column(c, overflow="fold")
-        for r in rows:
-            e = r.get("error")
-            t.add_row(Path(r["bundle"]).name[:24], str(r.get("session_id", "-"))[:12],
-                      str(len(r.get("adds", []))) if not e else "-",
-                      str(len(r.get("deletes", []))) if not e else "-",
-                      str(r.get("keeps", "-")) if not e else "-",
+        for row in rows:
+            e = row.get("error")
+            t.add_row(Path(row["bundle"]).name[:24], str(row.get("session_id", "-"))[:12],
+                      str(len(row.get("adds", []))) if not e else "-",
+                      str(len(row.get("deletes", []))) if not e else "-",
+                      str(row.get("keeps", "-")) if not e else "-",
                       f"[red]{e['code']}[/red] {e['message'][:80]}" if e else
-                      ("already applied" if not r["applied"] and not dry_run else ""))
+                      ("already applied" if not row["applied"] and not dry_run else ""))
         console.print(t)
     raise typer.Exit(1 if failed else 0)

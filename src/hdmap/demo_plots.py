@@ -63,7 +63,7 @@ def write_plots(out: Path, world: Any, fcs: dict[str, dict[str, Any]],
 
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
     errs = report.get("position_errors_m") or []
-    ax.hist(errs, bins=np.linspace(0, 2.0, 21), color="#1a9850")
+    ax.hist(errs, bins=[0.1 * i for i in range(21)], color="#1a9850")
     ax.set_xlabel("added object: distance to the planted one (m)")
     ax.set_ylabel("objects")
     ax.set_title(f"position errors of added objects (n={len(errs)})")
