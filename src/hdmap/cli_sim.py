@@ -114,19 +114,32 @@ def bench_accuracy(
         as_json: Annotated[bool, typer.Option("--json", help="print {\"rows\": [...]}")] = False,
         k: Annotated[list[int] | None, typer.Option("--k", help="session counts (repeat)")] = None,
         duration: Annotated[float, typer.Option(help="seconds per drive")] = 180.0,
-        seed: Annotated[int, typer.Option(help="world and drives seed")] = 0,
+        seed: Annotated[int | None, typer.Option(
+            help="world and drives seed (default 0; with --perception onnx 97, a world the "
+                 "models never trained on: they trained on 11 and 23)")] = None,
         no_align: Annotated[bool, typer.Option("--no-align", help="skip the map-aided "
                                                                   "correction")] = False,
         rule: Annotated[list[str] | None, typer.Option(
-            "--rule", help="delete rules (repeat): visible, region, evidence")] = None) -> None:
+            "--rule", help="delete rules (repeat): visible, region, evidence")] = None,
+        perception: Annotated[str, typer.Option(
+            help="oracle (from the truth) or onnx (rendered frames through the models)")] =
+        "oracle",
+        models: Annotated[Path | None, typer.Option(help="model folders for onnx")] = None,
+        fps: Annotated[float | None, typer.Option(
+            help="frames per second (default 30; 10 with onnx: rendering is the cost)")] = None,
+        ) -> None:
     """Map-update accuracy on simulated drives with oracle perception: ADD / DELETE
     precision and recall, KEEP accuracy, position errors, for each delete rule; and how many
     sessions each change needed before it was found (k = 1 .. the largest K)."""
     from hdmap.bench.accuracy import AccuracyOptions, run
 
-    opts = AccuracyOptions(ks=tuple(sorted(set(k or [1, 3, 10]))), seed=seed,
+    onnx = perception == "onnx"
+    opts = AccuracyOptions(ks=tuple(sorted(set(k or [1, 3, 10]))),
+                           seed=seed if seed is not None else (97 if onnx else 0),
                            duration_s=duration, align=not no_align,
-                           rules=tuple(rule or ("visible", "region", "evidence")))
+                           rules=tuple(rule or ("visible", "region", "evidence")),
+                           perception=perception, models=models,
+                           fps=fps if fps is not None else (10.0 if onnx else 30.0))
     err = Console(stderr=True)
     out = run(opts, progress=lambda msg: err.print(f"[dim]{msg}[/dim]"))
     if as_json:
@@ -136,7 +149,8 @@ def bench_accuracy(
             "delete_precision": "del P", "delete_recall": "del R", "keep_accuracy": "keep",
             "add_pos_err_median_m": "add err p50 m", "add_pos_err_p95_m": "add err p95 m",
             "obs_pos_err_median_m": "obs err p50 m"}
-    table = Table(title="map-update accuracy (oracle perception, urban-canyon GNSS)")
+    table = Table(title=f"map-update accuracy ({perception} perception, urban-canyon GNSS, "
+                        f"seed {opts.seed})")
     for label in cols.values():
         table.add_column(label)
     for r in out["rows"]:
@@ -153,6 +167,16 @@ def bench_accuracy(
         curve.add_row(str(kk), *(f"{by[kk, n]['adds_found']} / {by[kk, n]['deletes_found']} "
                                  f"({by[kk, n]['false_deletes']})" for n in opts.rules))
     console.print(curve)
+    if "lost_counts" in out:
+        lost = Table(title=f"missed changes at K = {max(opts.ks)} by the stage that lost them")
+        lost.add_column("rule")
+        lost.add_column("adds lost: not enough sessions / not detected / badly ranged / "
+                        "not matched")
+        lost.add_column("deletes lost: not enough sessions / matched in error")
+        for name, c in out["lost_counts"].items():
+            lost.add_row(name, " / ".join(str(v) for v in c["add"].values()),
+                         " / ".join(str(v) for v in c["delete"].values()))
+        console.print(lost)
 
 
 def register(app: typer.Typer) -> None:

@@ -26,8 +26,10 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from hdmap.bench.stages import CachedPerception, count_stages, lost_changes
 from hdmap.geo.geodesy import enu_from_geodetic
 from hdmap.mapping.types import MapDiff, MapObject, Params, SessionEvidence
+from hdmap.perception.onnx import load_models
 from hdmap.pipeline import PipelineOptions, SessionResult, process_bundle
 from hdmap.ports import Region
 from hdmap.sim.oracle import OracleNoise, OraclePerception
@@ -50,6 +52,10 @@ class AccuracyOptions:
     align: bool = True
     noise: OracleNoise = dataclasses.field(default_factory=OracleNoise)
     match_m: float = 2.0  # scoring: an added object must lie this close to a true one
+    # "oracle" (from the truth, no pixels) or "onnx": rendered frames through the models in
+    # ``models`` (hdmap.perception.onnx.load_models; the repository's models/ by default)
+    perception: str = "oracle"
+    models: Path | None = None
 
 
 def run(opts: AccuracyOptions, workdir: Path | None = None,
@@ -60,13 +66,18 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
         with tempfile.TemporaryDirectory(prefix="hdmap-bench-") as tmp:
             return run(opts, Path(tmp), progress)
     k_max = max(opts.ks)
+    onnx = opts.perception == "onnx"
     sim = SimOptions(sessions=k_max, seed=opts.seed, fps=opts.fps, duration_s=opts.duration_s,
-                     render=False, train_every=0)
+                     render=onnx, train_every=0)
     if progress:
-        progress(f"simulating {k_max} sessions of {opts.duration_s:g} s")
+        progress(f"simulating {k_max} sessions of {opts.duration_s:g} s"
+                 + (" (rendering)" if onnx else ""))
     result = simulate(workdir, sim, WorldSpec(seed=opts.seed))
     world = load_world(workdir)
     oracle = OraclePerception(world, load_cameras(workdir), opts.noise, seed=opts.seed)
+    # each session is perceived once; the other rules reuse its detections
+    port = CachedPerception(load_models(opts.models) if onnx else oracle)
+    lost: dict[str, dict[str, dict[str, str]]] = {}
     bundles = [result.bundle(s) for s in sorted(result.sessions, key=lambda s: s.t0_ns)]
     light = {s.session_id: s.look.condition for s in result.sessions}
     rows: list[dict[str, Any]] = []
@@ -82,7 +93,7 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
         for i, b in enumerate(bundles, start=1):
             if progress:
                 progress(f"rule {rule}: session {i}/{k_max}")
-            done.append(process_bundle(b, oracle, store, pipe))
+            done.append(process_bundle(b, port, store, pipe))
             final = store.all_objects()
             found = changes_found(world, final, opts.match_m)
             for cid in found:
@@ -96,7 +107,18 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
                 rows.append({"k": i, "delete_rule": rule,
                              **score(world, final, done, opts.match_m)})
         first_found[rule] = first
-    return {"rows": rows, "curve": curve, "first_found": first_found, "setup": {
+        if onnx:
+            if progress:
+                progress(f"rule {rule}: where the missed changes were lost")
+            lost[rule] = lost_changes(world, oracle, port.seen,
+                                      [o for r in done for o in r.observations],
+                                      store.all_objects(), changes_found(
+                                          world, store.all_objects(), opts.match_m),
+                                      pipe.params)
+    extra: dict[str, Any] = {"lost": lost, "lost_counts": {
+        r: count_stages(v) for r, v in lost.items()}} if onnx else {}
+    return {"rows": rows, "curve": curve, "first_found": first_found, **extra, "setup": {
+        "perception": opts.perception,
         "seed": opts.seed, "duration_s": opts.duration_s, "fps": opts.fps,
         "align": opts.align, "noise": dataclasses.asdict(opts.noise),
         "world": dataclasses.asdict(world.spec), "objects_before": len(world.before),
@@ -112,12 +134,13 @@ class LitMemoryStore(MemoryMapStore):
         super().__init__(survey)
         self.light = dict(light)
 
-    def apply(self, evidence: SessionEvidence, region: Region, params: Params) -> MapDiff:
+    def apply(self, evidence: SessionEvidence, region: Region, params: Params,
+              dry_run: bool = False) -> MapDiff:
         lit = self.light.get(evidence.session_id)
         if lit is not None and evidence.views is not None:
             evidence = dataclasses.replace(
                 evidence, views=dataclasses.replace(evidence.views, light=lit))
-        return super().apply(evidence, region, params)
+        return super().apply(evidence, region, params, dry_run)
 
 
 def changes_found(world: World, final: Sequence[MapObject], match_m: float) -> set[str]:
