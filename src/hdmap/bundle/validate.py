@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from hdmap.bundle.browser import browser_problems
 from hdmap.bundle.fs import Limits
 from hdmap.bundle.images import decode_frame, video_frame_count, video_size
 from hdmap.bundle.model import (
@@ -88,6 +89,7 @@ def check_session(session: Session, options: ReadOptions) -> list[Problem]:
         out += _plausible_times(stream, name, session.source)
     out += _units(session)
     out += _mount(session.manifest)
+    out += browser_problems(session.manifest)
     for name, stream in session.streams().items():
         if isinstance(stream, GnssTrack):
             for prov in stream.providers():

@@ -1,0 +1,398 @@
+"""The phone collector (/collect) in headless Chromium against real ``hdmap serve`` and
+``hdmap worker`` processes (tests/integration/stack.py, embedded default).
+
+Chromium gets a fake camera (``--use-fake-device-for-media-stream``); location, absolute
+orientation and the accelerometer are overridden through the DevTools protocol
+(``Emulation.setGeolocationOverride``, ``Emulation.setSensorOverrideReadings``) every 250 ms
+along a simulated drive: a curve at 10 m/s through Calgary with the phone in a windscreen
+mount (landscape, top edge left) looking along the road. The page records 20 s; its upload
+is throttled (``Network.emulateNetworkConditions``), cut (offline) and resumed, the page is
+reloaded mid-upload and finishes from the bundle in IndexedDB; the stored blob then
+validates (``hdmap validate``), its GNSS track and headings are the injected ones, and its
+job ends ``succeeded``. Screenshots go to $HDMAP_ARTIFACTS (default tests/artifacts/).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import subprocess
+import sys
+import tempfile
+import time
+import zipfile
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from pyproj import Geod
+from scipy.spatial.transform import Rotation
+
+from tests.browser.conftest import CHROMIUM, PageLog, sync_api
+
+pytest.importorskip("hdmap.api.app", reason="the API is not built yet")
+
+from hdmap.geo.frames import NED_FROM_ENU, body_from_camera
+from hdmap.geo.rotations import matrix_from_quat
+from tests.integration.stack import Stack, stack
+
+pytestmark = pytest.mark.integration
+
+START_LLH = (51.0466, -114.0719, 1048.0)
+SPEED_MPS = 10.0
+TURN_DEG_PER_S = 2.0  # the road bends left: heading 90 -> 50 degrees over 20 s
+STEP_S = 0.25
+RECORD_S = 20.0
+ENU_FROM_NED = NED_FROM_ENU.T
+GEOD = Geod(ellps="WGS84")
+#: the rear camera in landscape_top_left (docs/conventions.md): camera x = body -y,
+#: camera y = body -x, camera z = body -z; columns are the camera's axes in the body frame
+BODY_FROM_CAMERA_LTL = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+def enu_from_body(heading_deg: float) -> np.ndarray:
+    """The phone upright and level in landscape_top_left, its camera along ``heading_deg``
+    (clockwise from north), written from the convention table, not from hdmap's code."""
+    h = math.radians(heading_deg)
+    ned_from_camera = np.array([[-math.sin(h), 0.0, math.cos(h)],
+                                [math.cos(h), 0.0, math.sin(h)],
+                                [0.0, 1.0, 0.0]])  # columns: image right, image down, forward
+    return ENU_FROM_NED @ ned_from_camera @ BODY_FROM_CAMERA_LTL.T
+
+
+@dataclass
+class Drive:
+    """The simulated drive: each override sent, with the wall time it was sent at."""
+
+    t0: float = 0.0
+    sent: list[dict[str, Any]] = field(default_factory=list)
+    lat: float = START_LLH[0]
+    lon: float = START_LLH[1]
+
+    def heading(self, t_s: float) -> float:
+        return 90.0 - TURN_DEG_PER_S * t_s
+
+    def step(self, cdp: Any) -> None:
+        now = time.time()
+        if not self.sent:
+            self.t0 = now
+        t_s = now - self.t0
+        if self.sent:
+            dt = now - self.sent[-1]["wall_s"]
+            self.lon, self.lat, _ = GEOD.fwd(self.lon, self.lat, self.heading(t_s),
+                                             SPEED_MPS * dt)
+        heading = self.heading(t_s)
+        x, y, z, w = Rotation.from_matrix(enu_from_body(heading)).as_quat()
+        cdp.send("Emulation.setGeolocationOverride", {
+            "latitude": self.lat, "longitude": self.lon, "altitude": START_LLH[2],
+            "accuracy": 3.0, "altitudeAccuracy": 5.0, "speed": SPEED_MPS,
+            "heading": heading % 360})
+        cdp.send("Emulation.setSensorOverrideReadings", {
+            "type": "absolute-orientation",
+            "reading": {"quaternion": {"x": x, "y": y, "z": z, "w": w}}})
+        # gravity only: the phone stands upright, body +x points up in landscape_top_left
+        cdp.send("Emulation.setSensorOverrideReadings", {
+            "type": "accelerometer", "reading": {"xyz": {"x": 9.80665, "y": 0.0, "z": 0.0}}})
+        self.sent.append({"wall_s": now, "lat": self.lat, "lon": self.lon,
+                          "heading": heading, "q_xyzw": (x, y, z, w)})
+
+    def run(self, page: Any, cdp: Any, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.step(cdp)
+            page.wait_for_timeout(STEP_S * 1000)
+
+
+@pytest.fixture(scope="module")
+def served() -> Iterator[Stack]:
+    with tempfile.TemporaryDirectory(prefix="hdmap-collect-") as tmp, \
+            stack(Path(tmp) / "data", workers=1) as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def chromium() -> Iterator[Any]:
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=[
+            "--no-sandbox", "--use-fake-device-for-media-stream",
+            "--use-fake-ui-for-media-stream"])
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+@dataclass
+class Phone:
+    page: Any
+    cdp: Any
+    context: Any
+    log: PageLog
+    patches: list[dict[str, str]] = field(default_factory=list)
+
+
+def open_phone(chromium: Any, base: str) -> Iterator[Phone]:
+    context = chromium.new_context(
+        viewport={"width": 420, "height": 900}, device_scale_factor=1, base_url=base,
+        permissions=["geolocation", "camera", "accelerometer", "gyroscope", "magnetometer"])
+    context.add_init_script("self.hdmapCollectChunkBytes = 64 * 1024;")  # many PATCHes
+    page = context.new_page()
+    cdp = context.new_cdp_session(page)
+    for sensor in ("absolute-orientation", "accelerometer"):
+        cdp.send("Emulation.setSensorOverrideEnabled", {"enabled": True, "type": sensor})
+    log = PageLog()
+    phone = Phone(page, cdp, context, log)
+    page.on("console", lambda m: log.errors.append(f"console: {m.text}")
+            if m.type == "error" else None)
+    page.on("pageerror", lambda e: log.errors.append(f"pageerror: {e}"))
+    page.on("request", lambda r: log.requests.append(f"{r.method} {r.url}"))
+    page.on("request", lambda r: phone.patches.append(r.headers)
+            if r.method == "PATCH" else None)
+    try:
+        yield phone
+    finally:
+        context.close()
+
+
+@pytest.fixture
+def phone(chromium: Any, served: Stack) -> Iterator[Phone]:
+    yield from open_phone(chromium, served.url)
+
+
+def throttle(cdp: Any, offline: bool = False, upload_bps: float = 100_000) -> None:
+    cdp.send("Network.enable")
+    cdp.send("Network.emulateNetworkConditions", {
+        "offline": offline, "latency": 20, "downloadThroughput": -1,
+        "uploadThroughput": upload_bps})
+
+
+def sessions(page: Any) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = page.evaluate(
+        "() => window.hdmapCollect.sessions().then(a => a.map(s => ({id: s.id, "
+        "state: s.state, job_state: s.job_state || null, job_id: s.job_id || null, "
+        "upload_url: s.upload_url || null, zip_bytes: s.zip_bytes || 0})))")
+    return out
+
+
+def sent_bytes(page: Any, sid: str) -> int:
+    v = page.evaluate(f"() => {{ const li = document.querySelector('li[data-session=\"{sid}\"]');"
+                      " return li && li.dataset.sent ? Number(li.dataset.sent) : 0; }")
+    return int(v)
+
+
+def mark(what: str) -> None:
+    print(f"{time.strftime('%H:%M:%S')} {what}", flush=True)
+
+
+def wait_for(what: str, fn: Any, timeout_s: float, page: Any) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        got = fn()
+        if got:
+            return got
+        page.wait_for_timeout(200)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def stored_bundle(served: Stack, sid: str) -> Path:
+    """The zip the service kept for the session (embedded default: DIR/blobs/bundles/SID/)."""
+    with served.client("device", "phone-1") as c:
+        r = c.get(f"/sessions/{sid}")
+        assert r.status_code == 200, r.text
+    found = sorted((served.data_dir / "blobs" / "bundles" / sid).glob("*.zip"))
+    assert len(found) == 1, found
+    return found[0]
+
+
+def read_csv(z: zipfile.ZipFile, name: str) -> list[dict[str, str]]:
+    return list(csv.DictReader(io.StringIO(z.read(name).decode())))
+
+
+def test_record_upload_cut_reload_and_the_job_succeeds(
+        served: Stack, phone: Phone, artifacts: Path) -> None:
+    page, cdp = phone.page, phone.cdp
+    key = served.key("device", "phone-1")
+    drive = Drive()
+    drive.step(cdp)  # a fix and an orientation before the page asks for them
+    page.goto("/collect")
+    page.evaluate("window.hdmapCollect.ready")
+    page.fill("#key", key)
+    page.click("#key-save")
+    assert "key saved" in page.locator("#key-state").inner_text()
+    page.select_option("#mount", "landscape_top_left")
+    mark("start")
+    page.click("#start")
+    page.wait_for_function("() => window.hdmapCollect.recording() !== null")
+    t_start = time.time()
+    drive.run(page, cdp, RECORD_S / 2)
+    live = page.evaluate("window.hdmapCollect.recording()")
+    assert live["orientation"] == "AbsoluteOrientationSensor"
+    assert live["frames"] >= 10 and live["fixes"] >= 10, live
+    assert page.locator("#speed").inner_text() == "36 km/h"
+    assert page.locator("#accuracy").inner_text() == "+-3.0 m"
+    page.screenshot(path=str(artifacts / "collect-recording.png"))
+    drive.run(page, cdp, RECORD_S / 2)
+    t_stop = time.time()
+    throttle(cdp, upload_bps=60_000)  # about 20 s for the bundle: time to cut it
+    page.click("#stop")
+    sid = wait_for("the upload to start", lambda: next(
+        (s["id"] for s in sessions(page) if s["state"] == "uploading"
+         and sent_bytes(page, s["id"]) > 0), None), 30, page)
+    size = sessions(page)[0]["zip_bytes"]
+    assert size > 300_000, size
+    mark(f"uploading {size} bytes")
+
+    # the link drops: nothing moves, the page says so; it comes back and the upload resumes
+    throttle(cdp, offline=True)
+    wait_for("the page to notice", lambda: sessions(page)[0]["state"] == "waiting", 30, page)
+    held = sent_bytes(page, sid)
+    mark(f"offline at {held} bytes")
+    page.wait_for_timeout(3000)
+    assert sessions(page)[0]["state"] == "waiting"
+    with served.client("device", "phone-1") as c:
+        url = sessions(page)[0]["upload_url"]
+        head = c.head(url, headers={"Tus-Resumable": "1.0.0"})
+        offset_offline = int(head.headers["Upload-Offset"])
+    assert 0 < offset_offline < size
+    throttle(cdp, offline=False, upload_bps=60_000)
+    wait_for("the upload to resume", lambda: sent_bytes(page, sid) > held + 64 * 1024, 30, page)
+
+    # the tab is reloaded mid-upload: the page finds the bundle and the upload URL again
+    mark("resumed")
+    before_reload = len(phone.patches)
+    page.reload()
+    page.evaluate("window.hdmapCollect.ready")
+    throttle(cdp, offline=False, upload_bps=-1)
+    done = wait_for("the job to end", lambda: next(
+        (s for s in sessions(page) if s["id"] == sid and s["job_state"] in (
+            "succeeded", "failed", "cancelled")), None), 180, page)
+    mark(f"job {done['job_state']}")
+    page.wait_for_selector(f'li[data-session="{sid}"][data-job-state="succeeded"]',
+                           timeout=10_000)
+    page.screenshot(path=str(artifacts / "collect-done.png"))
+    with served.client("device", "phone-1") as c:  # the API's own word on it
+        job = c.get(f"/jobs/{done['job_id']}").json()
+    assert job["state"] == "succeeded", (job, served.logs())
+
+    # one upload, created once, resumed from where it was (never from 0 after the reload)
+    posts = [r for r in phone.log.requests if r.startswith("POST ") and "/v1/uploads" in r]
+    assert len(posts) == 1, posts
+    offsets_after = [int(h["upload-offset"]) for h in phone.patches[before_reload:]]
+    assert offsets_after and min(offsets_after) >= offset_offline, offsets_after
+    assert any(r.startswith("HEAD ") for r in phone.log.requests)
+
+    # the stored bundle validates, with the browser's warnings and no error
+    path = stored_bundle(served, sid)
+    out = subprocess.run([sys.executable, "-m", "hdmap", "validate", str(path), "--json"],
+                         capture_output=True, text=True, timeout=120, env=served.env)
+    assert out.returncode == 0, out.stdout + out.stderr
+    report = json.loads(out.stdout)
+    mark("validated")
+    codes = {p["code"] for p in report["problems"]}
+    assert {"browser.estimated_intrinsics", "browser.orientation_reference"} <= codes, codes
+    assert "browser.frame_timing" not in codes  # Chromium gives captureTime
+    assert all(p["severity"] == "warning" for p in report["problems"]), report["problems"]
+
+    with zipfile.ZipFile(path) as z:
+        manifest = json.loads(z.read("manifest.json"))
+        intr = json.loads(z.read("intrinsics.json"))
+        gnss = read_csv(z, "gnss.csv")
+        orient = read_csv(z, "orientation.csv")
+        frames = read_csv(z, "frames.csv")
+        accel = read_csv(z, "accel.csv")
+        names = set(z.namelist())
+    assert manifest["session_id"] == sid and manifest["camera"]["mount"] == "landscape_top_left"
+    assert manifest["browser"]["orientation_source"] == "AbsoluteOrientationSensor"
+    width, height = intr["width"], intr["height"]
+    assert manifest["browser"]["track_settings"]["width"] == width  # the fake camera's
+    assert manifest["browser"]["track_settings"]["height"] == height
+    fx = max(width, height) / 2 / math.tan(math.radians(66 / 2))  # the page's default FOV
+    assert intr["fx"] == intr["fy"] == pytest.approx(fx, abs=1e-3)
+    assert (intr["cx"], intr["cy"]) == (width / 2, height / 2)
+    assert len(frames) >= 0.8 * RECORD_S * 2 and all(f["file"] in names for f in frames)
+    assert len(accel) >= 10 and float(accel[0]["x"]) == pytest.approx(9.80665, abs=0.1)  # rounded
+
+    # GNSS: every row is an injected fix (9 decimals), in order, stamped when it was sent
+    sent = drive.sent
+    by_pos = {(round(s["lat"], 9), round(s["lon"], 9)): s for s in sent}
+    during = [s for s in sent if t_start <= s["wall_s"] <= t_stop]
+    assert len(during) >= RECORD_S / STEP_S / 2  # the test kept up (the CPU is shared)
+    assert len(gnss) >= 0.9 * len(during), (len(gnss), len(during))
+    last_i = -1
+    for row in gnss:
+        pos = (round(float(row["lat_deg"]), 9), round(float(row["lon_deg"]), 9))
+        assert pos in by_pos, row
+        s = by_pos[pos]
+        i = sent.index(s)
+        assert i > last_i
+        last_i = i
+        assert abs(int(row["t_ns"]) / 1e9 - s["wall_s"]) < 0.5  # one clock: Unix ns
+        assert float(row["height_m"]) == START_LLH[2] and float(row["h_acc_m"]) == 3.0
+    assert int(gnss[-1]["t_ns"]) / 1e9 < t_stop + 1
+
+    # headings: each stored quaternion is an injected one (Chromium rounds its readings) and
+    # the camera heading hdmap's own conventions make of it is the injected road heading
+    inj = Rotation.from_quat([s["q_xyzw"] for s in sent])
+    got = np.array([[float(r[k]) for k in ("qw", "qx", "qy", "qz")] for r in orient])
+    assert len(got) >= 10
+    stored = Rotation.from_quat(got[:, [1, 2, 3, 0]])
+    b_c = body_from_camera("landscape_top_left")
+    for k in range(len(got)):
+        err_deg = np.degrees((inj * stored[k].inv()).magnitude())
+        j = int(np.argmin(err_deg))
+        assert err_deg[j] < 0.2, (k, err_deg[j])
+        ned_from_camera = NED_FROM_ENU @ matrix_from_quat(got[k]) @ b_c
+        fwd = ned_from_camera[:, 2]
+        heading = math.degrees(math.atan2(fwd[1], fwd[0]))
+        assert (heading - sent[j]["heading"] + 180) % 360 - 180 == pytest.approx(0, abs=0.2)
+    # the browser logs each request refused while offline; nothing else may be logged
+    assert all("ERR_INTERNET_DISCONNECTED" in e for e in phone.log.errors), phone.log.errors
+
+
+def test_the_page_opens_offline_once_loaded(served: Stack, phone: Phone) -> None:
+    page = phone.page
+    page.goto("/collect")
+    page.evaluate("window.hdmapCollect.ready")
+    page.wait_for_function("() => navigator.serviceWorker.controller !== null || "
+                           "navigator.serviceWorker.ready.then(() => true)")
+    page.evaluate("navigator.serviceWorker.ready")
+    page.reload()  # now controlled by the worker, which has cached the files
+    page.evaluate("window.hdmapCollect.ready")
+    assert page.evaluate("navigator.serviceWorker.controller !== null")
+    phone.context.set_offline(True)
+    try:
+        response = page.reload()
+        assert response is not None and response.from_service_worker
+        page.evaluate("window.hdmapCollect.ready")
+        assert page.locator("h1").inner_text() == "hdmap collector"
+        assert page.evaluate("typeof tus.Upload === 'function' && typeof fflate.zipSync === "
+                             "'function'")  # the vendored scripts came from the cache too
+        reached = page.evaluate("fetch('/healthz').then(() => true, () => false)")
+        assert reached is False  # and the network really was gone
+    finally:
+        phone.context.set_offline(False)
+
+
+def test_served_files_and_headers(served: Stack) -> None:
+    import hdmap.collect
+
+    r = httpx.get(served.url + "/collect", timeout=10)
+    assert r.status_code == 200 and "script-src 'self'" in r.headers["content-security-policy"]
+    assert "<script>" not in r.text  # nothing inline
+    for name in ("tus/tus.min.js", "fflate/fflate.min.js", "tus/LICENSE", "fflate/LICENSE"):
+        got = httpx.get(f"{served.url}/collect/static/{name}", timeout=10)
+        assert got.status_code == 200
+        assert got.content == (Path(hdmap.collect.__file__).parent / "static" / name
+                               ).read_bytes()
+    sw = httpx.get(served.url + "/collect/sw.js", timeout=10)
+    assert sw.headers["service-worker-allowed"] == "/collect" and "/collect/static/" in sw.text
+    man = httpx.get(served.url + "/collect/manifest.webmanifest", timeout=10).json()
+    assert man["start_url"] == "/collect" and man["display"] == "standalone"
+    missing = httpx.get(served.url + "/collect/static/../__init__.py", timeout=10)
+    assert missing.status_code == 404
