@@ -1,0 +1,119 @@
+"""``hdmap process BUNDLE... --map URL`` goes through the same application layer as the
+workers: on bundle directories and on their zips, against SQLite and PostGIS, it makes the
+same map as the service's jobs; ``--dry-run`` writes nothing. (The simulator's oracle is
+the perception plug-in here, for speed: what is compared is everything after it.)"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sqlite3
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from hdmap.sim.session import SimOptions
+from hdmap.sim.truth import map_objects
+from hdmap.sim.world import WorldSpec
+from hdmap.sim.write import simulate
+from hdmap.store.open import open_store
+from tests.integration.conftest import ADMIN_URL
+from tests.integration.stack import HDMAP, REPO, fresh_pg, stack
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    root = tmp_path_factory.mktemp("proc-sim")
+    res = simulate(root / "sim", SimOptions(sessions=4, seed=3, fps=5.0, duration_s=25.0,
+                                            render=False, train_every=0),
+                   WorldSpec(n_avenues=2, n_streets=2, n_added=4, n_removed=4, seed=3))
+    order = sorted(res.sessions, key=lambda s: s.t0_ns)
+    dirs = [res.bundle(s) for s in order]
+    zips = [Path(shutil.make_archive(str(root / s.session_id), "zip", d))
+            for s, d in zip(order, dirs, strict=True)]
+    return {"root": root, "sim": root / "sim", "dirs": dirs, "zips": zips,
+            "survey": root / "sim" / "truth" / "hdmap_before.geojson"}
+
+
+def _env(sim: dict[str, Any]) -> dict[str, str]:
+    import os
+
+    base = {k: v for k, v in os.environ.items() if not k.startswith("HDMAP_")}
+    return {**base, "HDMAP_PERCEPTION": "hdmap.demo:oracle_perception",
+            "HDMAP_SIM_DIR": str(sim["sim"]), "PYTHONPATH": str(REPO)}
+
+
+def _map(url: str) -> list[tuple[str, str, str, float, float]]:
+    return sorted((o.object_id, o.cls, o.status, round(o.llh[0], 9), round(o.llh[1], 9))
+                  for o in open_store(url).all_objects())
+
+
+def _cli(sim: dict[str, Any], paths: list[Path], url: str, *extra: str) -> dict[str, Any]:
+    out = subprocess.run([*HDMAP, "process", *map(str, paths), "--map", url, "--json",
+                          *extra], env=_env(sim), cwd=REPO, capture_output=True, timeout=600)
+    assert out.returncode == 0, out.stderr.decode()[-3000:]
+    doc: dict[str, Any] = json.loads(out.stdout)
+    return doc
+
+
+@pytest.fixture(scope="module")
+def worker_map(sim: dict[str, Any], tmp_path_factory: pytest.TempPathFactory) -> list[Any]:
+    """The map the service makes from the same bundles, uploaded in recording order."""
+    data = tmp_path_factory.mktemp("proc-svc")
+    env = {"HDMAP_PERCEPTION": "hdmap.demo:oracle_perception",
+           "HDMAP_SIM_DIR": str(sim["sim"])}
+    open_store(str(data / "map.sqlite")).import_objects(map_objects(sim["survey"]))
+    with stack(data, env) as s:
+        key = s.key("device", "proc-phone")
+        for z in sim["zips"]:
+            sid = z.stem
+            r = httpx.post(f"{s.url}/v1/bundles", params={"session_id": sid},
+                           content=z.read_bytes(), headers={"Authorization": f"Bearer {key}"},
+                           timeout=60)
+            assert r.status_code == 201, r.text
+            job = s.wait_job(r.json()["job_id"])
+            assert job["state"] == "succeeded", job
+    return _map(str(data / "map.sqlite"))
+
+
+def test_process_dirs_on_sqlite_and_zips_on_postgis_match_the_workers(
+        sim: dict[str, Any], worker_map: list[Any], tmp_path: Path) -> None:
+    db = tmp_path / "map.sqlite"
+    open_store(str(db)).import_objects(map_objects(sim["survey"]))
+    doc = _cli(sim, sim["dirs"], str(db))
+    assert [r["session_id"] for r in doc["sessions"]] == [d.name for d in sim["dirs"]]
+    assert all(r["applied"] for r in doc["sessions"])
+    assert _map(str(db)) == worker_map
+    assert any(r["adds"] or r["deletes"] for r in doc["sessions"])  # the map did change
+    with fresh_pg(ADMIN_URL) as pg:
+        open_store(pg).import_objects(map_objects(sim["survey"]))
+        _cli(sim, sim["zips"], pg)
+        assert _map(pg) == worker_map
+
+
+def test_dry_run_writes_nothing(sim: dict[str, Any], tmp_path: Path) -> None:
+    db = tmp_path / "map.sqlite"
+    open_store(str(db)).import_objects(map_objects(sim["survey"]))
+    before = _map(str(db))
+    doc = _cli(sim, sim["dirs"][:1], str(db), "--dry-run")
+    assert doc["dry_run"] is True and doc["sessions"][0]["applied"] is False
+    assert doc["sessions"][0]["keeps"] > 0
+    assert _map(str(db)) == before
+    with sqlite3.connect(db) as c:
+        assert c.execute("SELECT count(*) FROM map_revisions").fetchone()[0] == 0
+
+
+def test_a_log_that_cannot_be_processed_gets_its_code(sim: dict[str, Any], tmp_path: Path,
+                                                      real_data: Path) -> None:
+    out = subprocess.run([*HDMAP, "process", str(real_data / "gnsslogger" / "pixel6.txt"),
+                          "--map", str(tmp_path / "m.sqlite"), "--json"], env=_env(sim),
+                         cwd=REPO, capture_output=True, timeout=300)
+    assert out.returncode == 1
+    doc = json.loads(out.stdout)
+    assert doc["sessions"][0]["error"]["code"] == "bundle.not_processable"
+    assert b"Traceback" not in out.stderr
