@@ -62,15 +62,31 @@ def sim(out: Annotated[Path, typer.Option("--out", help="output directory (creat
                   f"{out / 'truth'}" + ("" if no_render else f", training set in {out / 'train'}"))
 
 
-def process(sim_dir: Annotated[Path, typer.Argument(help="a directory written by hdmap sim")],
+def process(paths: Annotated[list[Path], typer.Argument(
+                help="bundle directories or zips (with --map), or one directory written by "
+                     "hdmap sim")],
+            map_url: Annotated[str | None, typer.Option(
+                "--map", envvar="HDMAP_MAP_URL", help="the map: a SQLite file or a "
+                "postgresql:// URL (real bundles go here)")] = None,
+            dry_run: Annotated[bool, typer.Option(
+                "--dry-run", help="show what would change; write nothing")] = False,
             as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
-            perception: Annotated[str, typer.Option(
-                help="oracle (from the truth) or onnx (the models; needs rendered frames)")] =
-            "oracle",
+            perception: Annotated[str | None, typer.Option(
+                help="oracle (a simulation's truth) or onnx (the models); default: oracle for "
+                     "a simulation, onnx for bundles")] = None,
             models: Annotated[Path | None, typer.Option(help="model folders for onnx")] = None,
             ) -> None:
-    """Run the pipeline over a simulation's bundles, in recording order, against its HD map
-    (truth/hdmap_before.geojson) held in memory; print the diff and its score."""
+    """Process bundles against a map (``--map``: SQLite or PostGIS; the same application
+    layer as the workers; ``--dry-run`` writes nothing), or run the pipeline over a
+    simulation's bundles against its HD map held in memory and score the diff."""
+    from hdmap.cli_service import process_bundles
+
+    sim = len(paths) == 1 and (paths[0] / "truth").is_dir() and (paths[0] / "bundles").is_dir()
+    if map_url is not None or not sim:
+        process_bundles(paths, map_url, dry_run, as_json, perception or "onnx", models)
+        return
+    sim_dir = paths[0]
+    perception = perception or "oracle"
     from hdmap.bench.accuracy import score
     from hdmap.perception.onnx import load_models
     from hdmap.pipeline import process_bundle
