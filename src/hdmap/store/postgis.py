@@ -196,13 +196,21 @@ class PostgisMapStore:
     def changes(self, where: ChangeFilter, limit: int | None = None,
                 offset: int = 0) -> tuple[list[Change], int]:
         sql, p = change_where(where, DIALECT)
+        page = {**p, "lim": limit, "off": offset}
         with self._conn() as c:
+            if where.box is not None:  # one query: the page and (a window) the count
+                rows = c.execute(text(
+                    f"SELECT k.n_matched, {_CHANGE_SQL.removeprefix('SELECT ')} JOIN (SELECT "
+                    f"c.change_id, count(*) OVER () AS n_matched FROM {CHANGE_FROM} WHERE {sql} "
+                    f"ORDER BY {change_order(where)} LIMIT :lim OFFSET :off) k ON k.change_id = "
+                    "c.change_id ORDER BY c.change_id"), page).mappings().all()
+                if rows:
+                    return [change_from(r) for r in rows], int(rows[0]["n_matched"])
             n = int(c.execute(text(f"SELECT count(*) FROM {CHANGE_FROM} WHERE {sql}"),
                               p).scalar_one())
             rows = c.execute(text(f"{_CHANGE_SQL} WHERE {sql} ORDER BY {change_order(where)} "
-                                  "LIMIT :lim OFFSET :off"),
-                             {**p, "lim": limit, "off": offset}).mappings()
-            return [change_from(r) for r in rows.all()], n
+                                  "LIMIT :lim OFFSET :off"), page).mappings().all()
+            return [change_from(r) for r in rows], n
 
     def change(self, change_id: int) -> Change | None:
         with self._conn() as c:
@@ -222,14 +230,23 @@ class PostgisMapStore:
     def objects(self, where: ObjectFilter, limit: int | None = None,
                 offset: int = 0) -> tuple[list[StoredObject], int]:
         sql, p = object_where(where, DIALECT)
+        page = {**p, "lim": limit, "off": offset}
+        cols = f"{_COLS}, source, revision, {OBJECT_REVIEW}"
         with self._conn() as c:
+            if where.box is not None:  # one query: the page and (a window) the count
+                rows = c.execute(text(
+                    f"SELECT k.n_matched, {cols} FROM map_objects JOIN (SELECT object_id, "
+                    f"count(*) OVER () AS n_matched FROM map_objects WHERE {sql} ORDER BY "
+                    f"{object_order(where)} LIMIT :lim OFFSET :off) k USING (object_id) "
+                    "ORDER BY object_id"), page).mappings().all()
+                if rows:
+                    return [_stored(r) for r in rows], int(rows[0]["n_matched"])
             n = int(c.execute(text(f"SELECT count(*) FROM map_objects WHERE {sql}"),
                               p).scalar_one())
-            rows = c.execute(text(f"SELECT {_COLS}, source, revision, {OBJECT_REVIEW} FROM "
-                                  "map_objects WHERE "
-                                  f"{sql} ORDER BY {object_order(where)} LIMIT :lim OFFSET :off"),
-                             {**p, "lim": limit, "off": offset}).mappings()
-            return [_stored(r) for r in rows.all()], n
+            rows = c.execute(text(f"SELECT {cols} FROM map_objects WHERE {sql} ORDER BY "
+                                  f"{object_order(where)} LIMIT :lim OFFSET :off"),
+                             page).mappings().all()
+            return [_stored(r) for r in rows], n
 
     def object(self, object_id: str) -> StoredObject | None:
         with self._conn() as c:
