@@ -8,8 +8,8 @@ each with the warning code it should carry (or ``""`` for none).
 
 Everything is built from copies of ``tests/data/example_bundle`` and the real logs in
 ``../shared/data/real`` (never edited in place) plus small synthetic Sensor Logger exports.
-The default corpus takes a few seconds; ``big=True`` (or ``HDMAP_BIG_CORPUS=1``) makes the
-one-line CSV 200 MB instead of 8 MB.
+The default corpus takes a few seconds; ``big=True`` (or ``HDMAP_BIG_CORPUS=1``) adds one-line
+CSVs of 100 MB (refused by its line length) and 200 MB (refused by its size, over 128 MiB).
 
 ``Case.upload`` is False for cases that only exist on a file system (a FIFO, a device, a
 symbolic link out of a directory, a sparse 9 GiB file): they cannot be sent as an upload.
@@ -414,15 +414,20 @@ def _encoding(c: _Corpus) -> None:
     c.bundle("latin1_byte_in_csv", "bundle.bad_encoding", "encoding",
              lambda b: (b / "gnss.csv").write_bytes(
                  (b / "gnss.csv").read_bytes().replace(b",GPS", b",GPS\xe9", 1)))
-    size = 200 * 1024**2 if c.big else 8 * 1024**2
-
-    def one_line(b: Path) -> None:
-        with (b / "accel.csv").open("wb") as f:
-            f.write(b"t_ns,x,y,z,")
-            chunk = b"9.81," * (1024 * 1024 // 5)
-            for _ in range(size // len(chunk)):
-                f.write(chunk)
-    c.bundle(f"one_line_csv_{size // 1024**2}mb", "bundle.line_too_long", "encoding", one_line)
+    def one_line(size: int) -> Callable[[Path], object]:
+        def f(b: Path) -> None:
+            with (b / "accel.csv").open("wb") as out:
+                out.write(b"t_ns,x,y,z,")
+                chunk = b"9.81," * (1024 * 1024 // 5)
+                for _ in range(size // len(chunk)):
+                    out.write(chunk)
+        return f
+    c.bundle("one_line_csv_8mb", "bundle.line_too_long", "encoding", one_line(8 * 1024**2))
+    if c.big:  # 100 MB is read and refused by its line length, 200 MB by its size
+        c.bundle("one_line_csv_100mb", "bundle.line_too_long", "encoding",
+                 one_line(100 * 1024**2))
+        c.bundle("one_line_csv_200mb", "bundle.file_too_large", "encoding",
+                 one_line(200 * 1024**2))
     def long_cell(b: Path) -> None:  # 200,000 rows and one 60 KB cell: no fixed-width blow-up
         t0 = 1780000000000000000
         rows = [f"{t0 + k * 5_000_000},9.80665,0,0" for k in range(200_000)]
