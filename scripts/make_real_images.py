@@ -1,0 +1,141 @@
+"""Rebuild ``tests/data/real_images/`` (the real-image set of issue 19) from its sources.
+
+Usage: python scripts/make_real_images.py --skimage-git DIR --mapillary-tools-git DIR
+       [--out tests/data/real_images]
+Each ``DIR`` is a git directory (a clone, or a bare mirror) of
+https://github.com/scikit-image/scikit-image and https://github.com/mapillary/mapillary_tools.
+Every image is read with ``git show COMMIT:PATH`` at the pinned commit below, cropped (the
+crops are fractions of the width and height), downscaled to 640 px wide (INTER_AREA) and
+written as JPEG quality 85. ``index.csv`` lists each file with its split (``train``: used by
+hard-negative fine-tuning; ``eval``: never trained on), the classes present in it (boxes of
+those classes are not counted as false on a negative) and its source; ``LICENSES`` holds
+each source's licence. The three berlin photos in ``../shared/data/real/phone-photos`` and
+OpenSfM's ``data/lund`` are deliberately not in this set (tests and an independent check).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+SKIMAGE = "scikit-image/scikit-image"
+MAPILLARY = "mapillary/mapillary_tools"
+SK_HEAD = "cbab80efc199faf8658270ea6750c0fb41dd6dc3"
+SK_HDR = "abcdc4bef96403f6f11f105954339ad4940b9d8d"
+MT_HEAD = "7c3dbb195f36545ae79720361dbc4e4408e33d0f"
+LICENCE = {
+    SKIMAGE: "CC0-1.0 / public domain per image (skimage.data docstrings); "
+             "scikit-image itself BSD-3-Clause",
+    MAPILLARY: "BSD-3-Clause (mapillary_tools LICENSE, Copyright (c) 2018, mapillary); "
+               "photos taken by Mapillary for the tool's tests",
+}
+FULL = (0.0, 0.0, 1.0, 1.0)
+QUADRANTS = {"tl": (0.0, 0.0, 0.5, 0.5), "tr": (0.5, 0.0, 1.0, 0.5),
+             "bl": (0.0, 0.5, 0.5, 1.0), "br": (0.5, 0.5, 1.0, 1.0),
+             "c": (0.25, 0.25, 0.75, 0.75)}
+
+
+@dataclass(frozen=True)
+class Item:
+    name: str
+    repo: str
+    commit: str
+    path: str
+    split: str  # "train" | "eval"
+    present: str  # space-separated class names in the scene (not counted as false)
+    what: str
+    licence_note: str
+    crop: tuple[float, float, float, float] = FULL
+
+
+def items() -> list[Item]:
+    sk = "src/_skimage2/data/"
+    out = [
+        Item("mt_dsc00001", MAPILLARY, MT_HEAD, "tests/data/images/DSC00001.JPG", "eval",
+             "dynamic_obstacle post",
+             "residential street, parked SUV and far cars, a stop sign, utility pole, trees",
+             "BSD-3-Clause"),
+        Item("mt_dsc00497", MAPILLARY, MT_HEAD, "tests/data/images/DSC00497.JPG", "train", "",
+             "residential corner: trees, bushes, a house, a wooden utility pole, road, sky",
+             "BSD-3-Clause"),
+    ]
+    out += [Item(f"mt_dsc00497_{k}", MAPILLARY, MT_HEAD, "tests/data/images/DSC00497.JPG",
+                 "train", "", f"crop {k} of mt_dsc00497", "BSD-3-Clause", box)
+            for k, box in QUADRANTS.items()]
+    out += [
+        Item("sk_brick", SKIMAGE, SK_HEAD, sk + "brick.png", "train", "", "brick wall (facade)",
+             "CC0 (CC0Textures Bricks25)"),
+        Item("sk_grass", SKIMAGE, SK_HEAD, sk + "grass.png", "train", "", "grass (vegetation)",
+             "CC0 (CC0Textures)"),
+        Item("sk_gravel", SKIMAGE, SK_HEAD, sk + "gravel.png", "train", "", "gravel (ground)",
+             "CC0 (CC0Textures Gravel04)"),
+        Item("sk_coffee", SKIMAGE, SK_HEAD, sk + "coffee.png", "train", "",
+             "coffee cup on a wooden table (interior)", "CC0 (photographer Rachel Michetti)"),
+        Item("sk_camera", SKIMAGE, SK_HEAD, sk + "camera.png", "train", "",
+             "photographer with a tripod, grass, buildings far off (grey)",
+             "CC0 (photographer Lav Varshney)"),
+        Item("sk_clock_motion", SKIMAGE, SK_HEAD, sk + "clock_motion.png", "train", "",
+             "motion-blurred wall clock (interior)",
+             "public domain (photographer Stefan van der Walt)"),
+        Item("sk_chelsea", SKIMAGE, SK_HEAD, sk + "chelsea.png", "eval", "",
+             "a cat on a sofa (interior)", "CC0 (photographer Stefan van der Walt)"),
+        Item("sk_rocket", SKIMAGE, SK_HEAD, sk + "rocket.jpg", "eval", "",
+             "rocket on its launch pad, towers, sky", "public domain (SpaceX)"),
+    ]
+    out += [Item(f"sk_unis_ev{ev}", SKIMAGE, SK_HDR, f"skimage/data/UNIS_EV{ev}.jpg", "train",
+                 "", f"UNIS building on Svalbard, mountain and sky, exposure EV{ev}",
+                 "CC0 (photographer Pal Ellingsen, skimage.data.hdr_images)")
+            for ev in ("-2", "0", "2")]
+    return out
+
+
+def _read(git_dir: Path, commit: str, path: str) -> np.ndarray:
+    raw = subprocess.run(["git", "--git-dir", str(git_dir), "show", f"{commit}:{path}"],
+                         check=True, capture_output=True).stdout
+    img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise SystemExit(f"cannot decode {commit}:{path}")
+    return img
+
+
+def _crop(img: np.ndarray, box: tuple[float, float, float, float], width: int) -> np.ndarray:
+    h, w = img.shape[:2]
+    x0, y0, x1, y1 = (round(box[0] * w), round(box[1] * h), round(box[2] * w),
+                      round(box[3] * h))
+    part = img[y0:y1, x0:x1]
+    s = width / part.shape[1]
+    return cv2.resize(part, (width, round(part.shape[0] * s)), interpolation=cv2.INTER_AREA)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--skimage-git", type=Path, required=True)
+    ap.add_argument("--mapillary-tools-git", type=Path, required=True)
+    ap.add_argument("--out", type=Path, default=Path("tests/data/real_images"))
+    ap.add_argument("--width", type=int, default=640)
+    a = ap.parse_args()
+    gits = {SKIMAGE: a.skimage_git, MAPILLARY: a.mapillary_tools_git}
+    (a.out / "images").mkdir(parents=True, exist_ok=True)
+    rows = []
+    for it in items():
+        img = _crop(_read(gits[it.repo], it.commit, it.path), it.crop, a.width)
+        cv2.imwrite(str(a.out / "images" / f"{it.name}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 85])
+        rows.append({"file": f"images/{it.name}.jpg", "split": it.split, "present": it.present,
+                     "labelled": "no", "what": it.what, "repo": it.repo, "commit": it.commit,
+                     "path": it.path, "crop": " ".join(f"{v:g}" for v in it.crop),
+                     "licence": it.licence_note})
+        print(f"{it.name}: {img.shape[1]}x{img.shape[0]}")
+    with (a.out / "index.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+if __name__ == "__main__":
+    main()
