@@ -41,7 +41,12 @@ def serve(host: Annotated[str | None, typer.Option(help="address to listen on")]
           data_dir: DataDir = None,
           workers: Annotated[int | None, typer.Option(
               help="worker processes to start here (embedded default 1; 0 when workers run "
-                   "elsewhere)")] = None) -> None:
+                   "elsewhere)")] = None,
+          ssl_keyfile: Annotated[Path | None, typer.Option(
+              help="serve HTTPS with this private key (PEM); phones need HTTPS for the "
+                   "camera and sensors of /collect")] = None,
+          ssl_certfile: Annotated[Path | None, typer.Option(
+              help="the certificate (PEM) for --ssl-keyfile")] = None) -> None:
     """Run the API (uvicorn) -- and, on the embedded default, its own worker processes --
     until interrupted. With no configuration everything lives under --data-dir."""
     import uvicorn
@@ -50,18 +55,24 @@ def serve(host: Annotated[str | None, typer.Option(help="address to listen on")]
     from hdmap.service.context import AppContext
     from hdmap.service.reaper import start_reaper
 
+    if (ssl_keyfile is None) != (ssl_certfile is None):
+        err.print("[red]--ssl-keyfile and --ssl-certfile go together[/red]")
+        raise typer.Exit(2)
     s = settings_for(data_dir, host=host, port=port)
     n_workers = s.embedded_workers if workers is None else workers
     ctx = AppContext(s)
     _migrate(s)
     procs = [_start_worker(s) for _ in range(n_workers)]
     stop = start_reaper(ctx)
-    err.print(f"hdmap serving on http://{s.host}:{s.port}/v1 (data in {s.data_dir}, "
+    scheme = "https" if ssl_certfile else "http"
+    err.print(f"hdmap serving on {scheme}://{s.host}:{s.port}/v1 (data in {s.data_dir}, "
               f"{'embedded' if s.embedded() else 'external services'}, "
               f"{n_workers} worker process(es) here)")
     try:
         uvicorn.run(create_app(ctx), host=s.host, port=s.port, log_level=s.log_level,
-                    timeout_graceful_shutdown=5)
+                    timeout_graceful_shutdown=5,
+                    ssl_keyfile=str(ssl_keyfile) if ssl_keyfile else None,
+                    ssl_certfile=str(ssl_certfile) if ssl_certfile else None)
     finally:
         stop.set()
         for p in procs:

@@ -18,6 +18,7 @@ import csv
 import io
 import json
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -40,7 +41,7 @@ pytest.importorskip("hdmap.api.app", reason="the API is not built yet")
 
 from hdmap.geo.frames import NED_FROM_ENU, body_from_camera
 from hdmap.geo.rotations import matrix_from_quat
-from tests.integration.stack import Stack, stack
+from tests.integration.stack import Stack, free_port, stack
 
 pytestmark = pytest.mark.integration
 
@@ -48,6 +49,7 @@ START_LLH = (51.0466, -114.0719, 1048.0)
 SPEED_MPS = 10.0
 TURN_DEG_PER_S = 2.0  # the road bends left: heading 90 -> 50 degrees over 20 s
 STEP_S = 0.25
+LAN_NAME = "phone-lab.test"  # resolved to 127.0.0.1 by Chromium
 RECORD_S = 20.0
 ENU_FROM_NED = NED_FROM_ENU.T
 GEOD = Geod(ellps="WGS84")
@@ -121,7 +123,8 @@ def chromium() -> Iterator[Any]:
     with sync_api.sync_playwright() as p:
         b = p.chromium.launch(executable_path=CHROMIUM, args=[
             "--no-sandbox", "--use-fake-device-for-media-stream",
-            "--use-fake-ui-for-media-stream"])
+            "--use-fake-ui-for-media-stream",
+            f"--host-resolver-rules=MAP {LAN_NAME} 127.0.0.1"])  # a server "on the network"
         try:
             yield b
         finally:
@@ -146,6 +149,11 @@ def open_phone(chromium: Any, base: str) -> Iterator[Phone]:
     cdp = context.new_cdp_session(page)
     for sensor in ("absolute-orientation", "accelerometer"):
         cdp.send("Emulation.setSensorOverrideEnabled", {"enabled": True, "type": sensor})
+    # a headless browser refuses the screen wake lock unless the permission is granted
+    context_id = cdp.send("Target.getTargetInfo")["targetInfo"]["browserContextId"]
+    cdp.send("Browser.setPermission", {"permission": {"name": "screen-wake-lock"},
+                                       "setting": "granted", "origin": base,
+                                       "browserContextId": context_id})
     log = PageLog()
     phone = Phone(page, cdp, context, log)
     page.on("console", lambda m: log.errors.append(f"console: {m.text}")
@@ -236,6 +244,8 @@ def test_record_upload_cut_reload_and_the_job_succeeds(
     assert live["frames"] >= 10 and live["fixes"] >= 10, live
     assert page.locator("#speed").inner_text() == "36 km/h"
     assert page.locator("#accuracy").inner_text() == "+-3.0 m"
+    assert page.locator("#wake").inner_text() == "kept on"
+    assert "Recording." in page.locator("#status").inner_text()
     page.screenshot(path=str(artifacts / "collect-recording.png"))
     drive.run(page, cdp, RECORD_S / 2)
     t_stop = time.time()
@@ -275,7 +285,8 @@ def test_record_upload_cut_reload_and_the_job_succeeds(
     mark(f"job {done['job_state']}")
     page.wait_for_selector(f'li[data-session="{sid}"][data-job-state="succeeded"]',
                            timeout=10_000)
-    page.screenshot(path=str(artifacts / "collect-done.png"))
+    page.locator("#uploads").scroll_into_view_if_needed()
+    page.screenshot(path=str(artifacts / "collect-done.png"), full_page=True)
     with served.client("device", "phone-1") as c:  # the API's own word on it
         job = c.get(f"/jobs/{done['job_id']}").json()
     assert job["state"] == "succeeded", (job, served.logs())
@@ -396,3 +407,59 @@ def test_served_files_and_headers(served: Stack) -> None:
     assert man["start_url"] == "/collect" and man["display"] == "standalone"
     missing = httpx.get(served.url + "/collect/static/../__init__.py", timeout=10)
     assert missing.status_code == 404
+
+
+def test_https_from_another_host_and_the_warning_without_it(
+        chromium: Any, tmp_path: Path) -> None:
+    """A phone on the network reaches the server by name: over plain HTTP the page is not a
+    secure context (no camera, no sensors) and says so; ``hdmap serve --ssl-keyfile
+    --ssl-certfile`` makes it one. Chromium maps the name to 127.0.0.1."""
+    key, cert = tmp_path / "key.pem", tmp_path / "cert.pem"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1",
+                    "-subj", f"/CN={LAN_NAME}", "-keyout", str(key), "-out", str(cert)],
+                   check=True, capture_output=True, timeout=60)
+    port = free_port()
+    https = f"https://127.0.0.1:{port}"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("HDMAP_")}
+    env["HDMAP_LOG_LEVEL"] = "warning"
+    proc = subprocess.Popen([sys.executable, "-m", "hdmap", "serve", "--host", "127.0.0.1",
+                             "--port", str(port), "--workers", "0", "--data-dir",
+                             str(tmp_path / "data"), "--ssl-keyfile", str(key),
+                             "--ssl-certfile", str(cert)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    secure = chromium.new_context(ignore_https_errors=True)  # the self-signed certificate
+    insecure = chromium.new_context()
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                if httpx.get(https + "/healthz", verify=False, timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                assert time.monotonic() < deadline and proc.poll() is None, "no HTTPS server"
+                time.sleep(0.3)
+        page = secure.new_page()
+        page.goto(f"https://{LAN_NAME}:{port}/collect")
+        page.evaluate("window.hdmapCollect.ready")
+        assert page.evaluate("isSecureContext && !!navigator.mediaDevices")
+        assert page.locator("#start").is_enabled()
+
+        # the same page from http://LAN_NAME (the files relayed from the HTTPS server)
+        def relay(route: Any) -> None:
+            path = route.request.url.split(LAN_NAME, 1)[1]
+            got = httpx.get(https + path, verify=False, timeout=10)
+            route.fulfill(status=got.status_code, body=got.content,
+                          content_type=got.headers.get("content-type", "text/plain"))
+
+        plain = insecure.new_page()
+        plain.route(f"http://{LAN_NAME}/**", relay)
+        plain.goto(f"http://{LAN_NAME}/collect")
+        plain.evaluate("window.hdmapCollect.ready")
+        assert plain.evaluate("isSecureContext") is False
+        assert "needs HTTPS" in plain.locator("#status").inner_text()
+        assert plain.locator("#start").is_disabled()
+    finally:
+        secure.close()
+        insecure.close()
+        proc.terminate()
+        proc.wait(timeout=20)

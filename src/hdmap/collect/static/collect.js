@@ -355,8 +355,16 @@
     }
   }
 
+  function insecure() {
+    // camera, location and motion sensors exist only in a secure context (HTTPS, localhost)
+    if (self.isSecureContext && navigator.mediaDevices) return false;
+    setStatus("This page needs HTTPS for the camera and sensors: open it as https://" +
+              location.host + location.pathname + " (see the README).", true);
+    return true;
+  }
+
   async function start() {
-    if (rec) return;
+    if (rec || insecure()) return;
     $("start").disabled = true;
     const s = settings();
     localStorage.setItem(SETTINGS_STORAGE, JSON.stringify(s));
@@ -402,8 +410,10 @@
                              bytes: 0, frames: 0, seconds: 0, browser: rec.browser});
       document.body.classList.add("recording");
       $("stop").disabled = false;
+      // a refusal is shown at once; other errors (no fix yet, a timeout) only when no fix
+      // has come for 5 s (the ticker below): browsers report them between good fixes too
       const watch = navigator.geolocation.watchPosition(onPosition, (e) => {
-        if (rec) setStatus("location: " + (e.message || "error " + e.code), e.code === 1);
+        if (rec && e.code === 1) setStatus("Location refused: allow it for this site.", true);
       }, {enableHighAccuracy: true, maximumAge: 0, timeout: 30000});
       rec.stops.push(() => navigator.geolocation.clearWatch(watch));
       const orient = await startOrientation();
@@ -419,6 +429,9 @@
         $("seconds").textContent = ((nowMs() - t0) / 1000).toFixed(0) + " s";
         $("megabytes").textContent = (rec.bytes / 1e6).toFixed(1) + " MB";
         $("frames").textContent = String(rec.frameCount);
+        const quiet = nowMs() - (rec.lastFix ? rec.lastFix.t : t0);
+        $("accuracy").dataset.stale = String(quiet > 5000);
+        if (quiet > 5000) $("accuracy").textContent = "no fix for " + (quiet / 1000).toFixed(0) + " s";
       }, 250);
       rec.stops.push(() => { clearInterval(flusher); clearInterval(ticker); });
       setStatus(orient.source === "deviceorientation-relative"
@@ -666,13 +679,17 @@
           const r = s.job_result;
           job.textContent = "job " + s.job_state + (s.job_stage ? " (" + s.job_stage + ")" : "") +
             (s.job_error ? ": " + s.job_error : "") +
-            (r && typeof r === "object" ? " - adds " + (r.adds || 0) + ", deletes " +
-              (r.deletes || 0) + ", keeps " + (r.keeps || 0) : "");
+            (r && typeof r === "object" ? " - adds " + count(r.adds) + ", deletes " +
+              count(r.deletes) + ", keeps " + count(r.keeps) : "");
           li.append(job);
         }
         ul.append(li);
       }
     }, 50);
+  }
+
+  function count(v) {  // the job's result holds lists (adds, deletes) and numbers (keeps)
+    return Array.isArray(v) ? v.length : (typeof v === "number" ? v : 0);
   }
 
   function showNet() {
@@ -704,6 +721,7 @@
         console.warn("service worker not registered", e));
     }
     renderSessions();
+    if (insecure()) $("start").disabled = true;
     await resumeAll();
   }
 
