@@ -103,11 +103,19 @@ def _replace_json_text(path: Path, old: str, new: str) -> None:
 
 
 def zip_dir(src: Path, out: Path, top: str = "") -> Path:
-    """``src`` zipped (Deflate) with paths relative to it, optionally under folder ``top``."""
+    """``src`` zipped (Deflate) with paths relative to it, optionally under folder ``top``.
+
+    A file name that is not UTF-8 keeps its raw bytes (stored as code page 437, as old
+    zippers do), so the zip carries what the directory held."""
     with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
         for p in sorted(src.rglob("*")):
             if p.is_file():
-                z.write(p, top + p.relative_to(src).as_posix())
+                name = top + p.relative_to(src).as_posix()
+                try:
+                    name.encode("utf-8")
+                except UnicodeEncodeError:
+                    name = os.fsencode(name).decode("cp437")
+                z.write(p, name)
     return out
 
 
@@ -414,11 +422,14 @@ def _encoding(c: _Corpus) -> None:
     c.bundle("latin1_byte_in_csv", "bundle.bad_encoding", "encoding",
              lambda b: (b / "gnss.csv").write_bytes(
                  (b / "gnss.csv").read_bytes().replace(b",GPS", b",GPS\xe9", 1)))
+    digits = rng.integers(48, 58, 1024 * 1024, np.uint8)
+    digits[4::5] = ord(",")
+    chunk = digits.tobytes()  # random numbers: a zip of it is not a bomb (about 2x)
+
     def one_line(size: int) -> Callable[[Path], object]:
         def f(b: Path) -> None:
             with (b / "accel.csv").open("wb") as out:
                 out.write(b"t_ns,x,y,z,")
-                chunk = b"9.81," * (1024 * 1024 // 5)
                 for _ in range(size // len(chunk)):
                     out.write(chunk)
         return f
