@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.table import Table
 
 console = Console()
+DEFAULT_REAL = Path("tests/data/real_images")  # the repository's set, from its root
 eval_app = typer.Typer(help="Evaluate models.", no_args_is_help=True)
 
 
@@ -21,6 +22,9 @@ def eval_models(
         data: Annotated[Path | None, typer.Option(
             help="a held-out split written by hdmap sim (rendered); default: simulate one")] =
         None,
+        real: Annotated[list[Path] | None, typer.Option(
+            help="a real-image set (index.csv) or a folder of real negatives; repeatable; "
+                 "default: tests/data/real_images when present")] = None,
         threads: Annotated[int, typer.Option(help="onnxruntime threads")] = 2,
         as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
 ) -> None:
@@ -30,6 +34,7 @@ def eval_models(
     from hdmap.perception.onnx import models_dir
 
     mdir = models or models_dir()
+    real_sets = list(real) if real else [p for p in (DEFAULT_REAL,) if (p / "index.csv").exists()]
     if data is None:
         from hdmap.sim.session import SimOptions
         from hdmap.sim.world import WorldSpec
@@ -39,9 +44,9 @@ def eval_models(
             # a world and drives the reference models never saw (they train on seeds 11 and 23)
             simulate(Path(tmp), SimOptions(sessions=2, seed=97, fps=10.0, duration_s=30.0,
                                            train_every=3), WorldSpec(seed=97))
-            out = evaluate(mdir, Path(tmp), threads)
+            out = evaluate(mdir, Path(tmp), threads, real_sets)
     else:
-        out = evaluate(mdir, data, threads)
+        out = evaluate(mdir, data, threads, real_sets)
     if as_json:
         typer.echo(json.dumps(out))
         return
@@ -58,6 +63,20 @@ def eval_models(
     t.add_row("ranging AbsRel: learned", str(rng.get("learned_absrel_median")), "-")
     t.add_row("ranging AbsRel: ground plane", str(rng.get("ground_plane_absrel_median")), "-")
     console.print(t)
+    for r in out.get("real", []):
+        rt = Table(title=f"real photos in {r['set']}: false boxes of absent classes at "
+                         f"confidence {r['conf']}")
+        for c in ("split", "images", "negatives", "false / negative", "max", "by class",
+                  "AP@[.5:.95] positives"):
+            rt.add_column(c)
+        for split in ("train", "eval"):
+            if split in r:
+                s = r[split]
+                rt.add_row(split, str(s["images"]), str(s["negatives"]),
+                           str(s["false_per_negative"]), str(s["false_max_negative"]),
+                           ", ".join(f"{k} {v}" for k, v in s["false_by_class_negatives"].items()),
+                           str(s.get("ap", {}).get("ap_50_95", "-")))
+        console.print(rt)
 
 
 def register(app: typer.Typer) -> None:

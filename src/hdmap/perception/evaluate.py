@@ -6,12 +6,16 @@ predictions that match them, are ignored). Depth: AbsRel and RMSE over pixels wi
 in 0.2-80 m. Ranging at the ground-truth boxes of objects standing on the ground: learned
 depth (median window at the box centre) against ground-plane ranging from the true camera
 pose, both against the true depth there. Latency: median per frame of each model here.
+Real photos (``real``: real-image sets, :mod:`hdmap.perception.real_eval`): false boxes of
+absent classes per real negative image at the detector's serving confidence (0.3), and AP on
+labelled real positives.
 """
 
 from __future__ import annotations
 
 import json
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -144,7 +148,8 @@ def _ap(tp: NDArray[np.int64], fp: NDArray[np.int64], n_gt: int) -> float:
     return float(np.mean([precision[i] if i < len(precision) else 0.0 for i in idx]))
 
 
-def evaluate(models_dir: Path, sim_dir: Path, threads: int = 2) -> dict[str, Any]:
+def evaluate(models_dir: Path, sim_dir: Path, threads: int = 2,
+             real: Sequence[Path] = ()) -> dict[str, Any]:
     frames = load_split(sim_dir)
     out: dict[str, Any] = {"frames": len(frames), "paper": PAPER}
     det_m = models_dir / "hdmap-det-s" / "manifest.json"
@@ -161,6 +166,11 @@ def evaluate(models_dir: Path, sim_dir: Path, threads: int = 2) -> dict[str, Any
         out["detector"] = {**average_precision(preds, frames),
                            "latency_ms_median": round(1000 * float(np.median(times)), 2),
                            "input": f"{det.width}x{det.height}"}
+        if real:
+            from hdmap.perception.real_eval import evaluate_real
+
+            serving = Detector(load_manifest(det_m), threads=threads, batch=1)
+            out["real"] = [evaluate_real(serving, r, ap_det=det) for r in real]
     if depth_model is not None:
         absrel, sq, n, times = 0.0, 0.0, 0, []
         learned, ground = [], []
