@@ -194,12 +194,13 @@ def iter_frames(frames: Frames, which: list[int]) -> Iterator[NDArray[np.uint8]]
             if target < pos:
                 cap.set(cv2.CAP_PROP_POS_FRAMES, target)
                 pos = target
-            ok, img = False, None
-            while pos <= target:
+            ok, img = True, None
+            while pos < target and ok:  # frames before the target: demuxed and decoded,
+                ok = cap.grab()  # never converted to BGR (retrieve) -- the same pixels
+                pos += 1
+            if ok:
                 ok, img = cap.read()
                 pos += 1
-                if not ok:
-                    break
             if not ok or img is None:
                 raise BundleError(Problem(
                     "frames.video_frame_missing", f"video has no frame {target}",

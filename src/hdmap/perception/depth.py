@@ -16,13 +16,20 @@ F32 = NDArray[np.float32]
 
 
 def normalise(bgr: NDArray[np.uint8], manifest: Manifest) -> F32:
+    """``[3, H, W]`` float32, written in place into one array: channels as the manifest says,
+    0-1 if asked, minus mean, over std (a zero mean and a unit std are skipped: exact)."""
     n = manifest.normalization
     img = bgr[..., ::-1] if n.color == "rgb" else bgr
-    x = img.astype(np.float32)
+    x = np.empty((3, *bgr.shape[:2]), np.float32)
+    x[...] = img.transpose(2, 0, 1)
     if n.scale == "0-1":
-        x /= 255.0
-    x = ((x - np.array(n.mean, np.float32)) / np.array(n.std, np.float32)).astype(np.float32)
-    return np.ascontiguousarray(x.transpose(2, 0, 1))
+        x /= np.float32(255.0)
+    mean, std = np.array(n.mean, np.float32), np.array(n.std, np.float32)
+    if (mean != 0).any():
+        x -= mean[:, None, None]
+    if (std != 1).any():
+        x /= std[:, None, None]
+    return x
 
 
 def round_to(v: int, multiple: int) -> int:

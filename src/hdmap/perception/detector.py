@@ -52,6 +52,18 @@ def letterbox(bgr: NDArray[np.uint8], width: int, height: int) -> tuple[NDArray[
     return np.asarray(out, dtype=np.uint8), Letterbox(r, left, top)
 
 
+def to_blob(letterboxed: list[NDArray[np.uint8]]) -> F32:
+    """Letterboxed BGR images (same size) -> the ``[B, 3, H, W]`` RGB 0-1 float32 input,
+    written in place (one array, no intermediate copies); the same values as
+    ``np.stack(rgb).astype(float32) / 255`` transposed."""
+    h, w = letterboxed[0].shape[:2]
+    x = np.empty((len(letterboxed), 3, h, w), np.float32)
+    for k, img in enumerate(letterboxed):
+        x[k] = img.transpose(2, 0, 1)[::-1]  # HWC BGR -> CHW RGB, uint8 -> float32
+    x /= np.float32(255.0)
+    return x
+
+
 @dataclass(frozen=True, slots=True)
 class Boxes:
     """Detections in one image: ``xyxy`` (n, 4) original pixels, ``score`` (n,), ``cls`` (n,)
@@ -138,8 +150,7 @@ class Detector:
         for start in range(0, len(images), self.batch):
             chunk = images[start:start + self.batch]
             boxed = [letterbox(im, self.width, self.height) for im in chunk]
-            x = np.stack([b[0][..., ::-1] for b in boxed]).astype(np.float32) / 255.0
-            x = np.ascontiguousarray(x.transpose(0, 3, 1, 2))
+            x = to_blob([b[0] for b in boxed])
             (y,) = self.session.run(None, {self.input_name: x})[:1]
             y = np.asarray(y)
             layout = self.layout or recognise_layout(tuple(y.shape), len(self.names))

@@ -1,4 +1,9 @@
-"""onnxruntime sessions: CPU by default, threads pinned, clear errors for broken models."""
+"""onnxruntime sessions: CPU by default, threads pinned, clear errors for broken models.
+
+The thread pool does not spin (``allow_spinning`` 0): a spinning pool keeps its threads busy
+between and after runs, which doubles the CPU seconds an inference costs (hdmap-det-s at
+640x384, 2 threads: 42-54 ms of CPU a frame spinning, 20-30 ms not) and, on a worker that
+shares its cores with other processes, slows everything down. Outputs are the same."""
 
 from __future__ import annotations
 
@@ -10,10 +15,13 @@ from hdmap.perception.manifest import ModelError
 
 
 def open_session(path: Path, threads: int = 2,
-                 providers: tuple[str, ...] = ("CPUExecutionProvider",)) -> ort.InferenceSession:
+                 providers: tuple[str, ...] = ("CPUExecutionProvider",),
+                 spin: bool = False) -> ort.InferenceSession:
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
+    opts.add_session_config_entry("session.inter_op.allow_spinning", "1" if spin else "0")
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     try:
         return ort.InferenceSession(str(path), sess_options=opts, providers=list(providers))
