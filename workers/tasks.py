@@ -34,9 +34,15 @@ def _run(task: Any, job_id: str, phase: Phase) -> str:
     try:
         outcome = run_phase(ctx, job_id, phase, claimer)
     except InfraError as exc:
-        delay = min(2 ** task.request.retries, 60)
+        tries, limit = int(task.request.retries), ctx.settings.task_infra_retries
+        if tries >= limit:  # the outage outlasted every retry: fail with its code
+            log.error("job %s %s: %s; failed after %s retries", job_id, phase, exc, tries)
+            ctx.jobs.fail(job_id, None, exc.code, f"{phase} failed {tries + 1} times on an "
+                          f"outage of ours ({exc}); retry the job when it is over")
+            return f"failed ({exc.code})"
+        delay = min(2.0 ** tries, ctx.settings.task_retry_max_delay_s)
         log.warning("job %s %s: %s; retrying in %s s", job_id, phase, exc, delay)
-        raise task.retry(exc=exc, countdown=delay, max_retries=8) from exc
+        raise task.retry(exc=exc, countdown=delay, max_retries=limit) from exc
     except SoftTimeLimitExceeded:
         ctx.jobs.fail(job_id, claimer, "job.timeout", f"{phase} ran past "
                       f"{ctx.settings.task_soft_time_limit_s} s and was stopped")

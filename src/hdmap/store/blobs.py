@@ -183,24 +183,30 @@ class S3BlobStore:
     def ensure_bucket(self) -> None:
         from botocore.exceptions import ClientError
 
-        try:
-            self.client.head_bucket(Bucket=self.bucket)
-        except ClientError:
+        try:  # an outage (timeout, 5xx) is InfraError from _call, not "no bucket"
+            self._call(self.client.head_bucket, Bucket=self.bucket)
+        except (KeyError, ClientError):
             self._call(self.client.create_bucket, Bucket=self.bucket)
 
     def _call(self, fn: object, *args: object, **kw: object) -> object:
+        from boto3.exceptions import S3UploadFailedError
         from botocore.exceptions import BotoCoreError, ClientError, EndpointConnectionError
+        from s3transfer.exceptions import RetriesExceededError
 
         try:
             return fn(*args, **kw)  # type: ignore[operator]
-        except (EndpointConnectionError, BotoCoreError) as exc:
-            raise InfraError(f"object storage unavailable: {exc}") from exc
+        except (EndpointConnectionError, BotoCoreError, RetriesExceededError,
+                S3UploadFailedError) as exc:  # the transfer manager's own, after its retries
+            raise InfraError(f"object storage unavailable: {exc}", "infra.storage") from exc
         except ClientError as exc:
             code = exc.response.get("Error", {}).get("Code", "")
+            status = int(exc.response.get("ResponseMetadata", {}).get("HTTPStatusCode", 0))
             if code in ("404", "NoSuchKey", "NotFound"):
                 raise KeyError(kw.get("Key", "")) from exc
-            if code.startswith("5") or code in ("SlowDown", "RequestTimeout"):
-                raise InfraError(f"object storage error {code}") from exc
+            # S3 names its 5xx InternalError, ServiceUnavailable, ...: the status tells
+            if status >= 500 or code.startswith("5") or code in ("SlowDown", "RequestTimeout"):
+                raise InfraError(f"object storage error {code or status}",
+                                 "infra.storage") from exc
             raise
 
     def put_file(self, key: str, path: Path) -> str:

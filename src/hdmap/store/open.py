@@ -30,7 +30,7 @@ def open_blobs(settings: Settings) -> BlobStore:
         return LocalBlobStore(settings.blob_path())
     return S3BlobStore(settings.s3_bucket, settings.s3_endpoint_url, settings.s3_region,
                        settings.s3_access_key, settings.s3_secret_key,
-                       settings.s3_multipart_mb)
+                       settings.s3_multipart_mb, settings.s3_timeout_s, settings.s3_retries)
 
 
 def open_store(url: str) -> MapRepository:
