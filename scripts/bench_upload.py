@@ -9,7 +9,6 @@ workers, on the embedded broker (SQLite) and on Redis.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import shutil
@@ -92,8 +91,8 @@ def latency_run(s: Any, n: int, tmp: Path) -> dict[str, Any]:
     so this is latency, not queueing): the job's claim time minus its creation time."""
     key = s.key("device", "lat")
     waits = []
-    for i in range(n):
-        sid = f"00000000-0000-4000-8000-{i:012d}"
+    for i in range(-1, n):  # job -1 warms the worker up (its start-up is not latency)
+        sid = f"00000000-0000-4000-8000-{i + 1:012d}"
         d = tmp / f"lat-{i}"
         shutil.copytree(EXAMPLE, d)
         m = json.loads((d / "manifest.json").read_text())
@@ -106,13 +105,13 @@ def latency_run(s: Any, n: int, tmp: Path) -> dict[str, Any]:
         r.raise_for_status()
         job = s.wait_job(r.json()["job_id"], 300)
         started = job["timings"].get("validating", {}).get("started_at")
-        if started:
+        if started and i >= 0:
             created = datetime.fromisoformat(job["created_at"].replace("Z", "+00:00"))
             waits.append((datetime.fromisoformat(started) - created).total_seconds())
     waits.sort()
     return {"jobs": len(waits), "p50_s": round(statistics.median(waits), 3),
             "p95_s": round(waits[min(len(waits) - 1, int(0.95 * len(waits)))], 3),
-            "max_s": round(waits[-1], 3)}
+            "max_s": round(waits[-1], 3), "all_s": [round(w, 3) for w in waits]}
 
 
 def main() -> None:
@@ -121,33 +120,33 @@ def main() -> None:
     ap.add_argument("--s3-mb", type=int, default=1024, help="MiB to upload to S3 (moto)")
     ap.add_argument("--jobs", type=int, default=20, help="jobs for the latency runs")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--latency-only", action="store_true", help="skip the large uploads")
     a = ap.parse_args()
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="bench-upload-", dir="/var/tmp") as t:
         tmp = Path(t)
         os.environ["HDMAP_CLIENT_STATE"] = str(tmp / "client")
-        big = big_bundle(tmp, a.mb, "0b000000-0000-4000-8000-000000000001")
-        digest = hashlib.sha256(big.read_bytes()).hexdigest()[:12]
-        with stack(tmp / "local", workers=0) as s:
-            out["local"] = upload_run(s, big)
-        with moto_server() as s3, stack(tmp / "s3", {
-                "HDMAP_S3_ENDPOINT_URL": s3, "HDMAP_S3_BUCKET": "bench",
-                "AWS_ACCESS_KEY_ID": "x", "AWS_SECRET_ACCESS_KEY": "x"}, workers=0) as s:
-            small = big if a.s3_mb == a.mb else big_bundle(
-                tmp, a.s3_mb, "0b000000-0000-4000-8000-000000000002")
-            out["s3"] = upload_run(s, small)
-        big.unlink()
+        if not a.latency_only:
+            big = big_bundle(tmp, a.mb, "0b000000-0000-4000-8000-000000000001")
+            with stack(tmp / "local", workers=0) as s:
+                out["local"] = upload_run(s, big)
+            with moto_server() as s3, stack(tmp / "s3", {
+                    "HDMAP_S3_ENDPOINT_URL": s3, "HDMAP_S3_BUCKET": "bench",
+                    "AWS_ACCESS_KEY_ID": "x", "AWS_SECRET_ACCESS_KEY": "x"}, workers=0) as s:
+                small = big if a.s3_mb == a.mb else big_bundle(
+                    tmp, a.s3_mb, "0b000000-0000-4000-8000-000000000002")
+                out["s3"] = upload_run(s, small)
+            big.unlink()
         with stack(tmp / "lat-embedded", workers=1) as s:
             out["start_latency_embedded"] = latency_run(s, a.jobs, tmp / "e")
         (tmp / "r").mkdir()
         with stack(tmp / "lat-redis", {"HDMAP_REDIS_URL": "redis://127.0.0.1:6379/11"},
                    workers=1) as s:
             out["start_latency_redis"] = latency_run(s, a.jobs, tmp / "r")
-        out["sha256_prefix"] = digest
     if a.json:
         print(json.dumps(out, indent=2))
         return
-    for k in ("local", "s3"):
+    for k in [k for k in ("local", "s3") if k in out]:
         r = out[k]
         print(f"{k:6} {r['bytes'] / 2**20:8.0f} MiB in {r['seconds']:7.1f} s = "
               f"{r['mb_per_s']:6.1f} MiB/s; server RSS {r['rss_before_mb']:.0f} -> "
