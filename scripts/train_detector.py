@@ -4,6 +4,8 @@ Usage: python scripts/train_detector.py --data DIR [DIR ...] --out CKPT [--epoch
        [--steps N] [--batch B] [--size 640x384] [--warm-size 512x288] [--warm-fraction F]
        [--seed S] [--threads T] [--fp32] [--box-loss ciou|giou] [--level-margin M]
        [--level-by area|long] [--repeat-threshold T]
+       [--init-onnx ONNX] [--negatives DIR] [--negative-views K] [--negative-share F]
+       [--degrade P] [--save-every N]
 DIR is a directory written by ``hdmap sim`` (its ``train/``). Progressive resizing: the first
 ``--warm-fraction`` of the steps run at ``--warm-size`` (cheaper), the rest at ``--size``,
 the input the model is exported with (640x384 holds a 640x360 frame at scale 1). Images
@@ -11,22 +13,34 @@ holding rare classes are repeated (repeat factor sampling); ``--epochs`` still c
 number of images, so repeats change what a step sees, not how many steps run. The saved
 weights are the exponential moving average. CPU, seeded: the same data, seed and thread
 count give the same weights. ``--steps`` stops early (the tests' smoke run).
+
+Hard-negative fine-tuning (issue 19): ``--init-onnx`` starts from an exported detector (its
+weights rebuilt by ``training.from_onnx``; the batch norms, folded into the convolutions by
+the export, stay frozen in eval mode); ``--negatives`` adds the ``train`` split of a real-image
+set (``tests/data/real_images``: photos without our classes, no boxes, so every cell learns
+"nothing here"), each as ``--negative-views`` random crops, drawn as ``--negative-share`` of
+the images; ``--degrade`` blurs and JPEG-compresses that share of every image
+(training.augment); ``--save-every`` writes the checkpoint every N steps.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from hdmap.mapping.types import CLASSES
+from training.augment import degrade, negative_views
 from training.common import (
     Ema,
+    Run,
     as_input,
     autocast,
     batches,
@@ -38,6 +52,7 @@ from training.common import (
 )
 from training.data import letterboxed, read_detection
 from training.detloss import loss
+from training.from_onnx import rebuild
 from training.nets import YoloS
 
 
@@ -54,6 +69,24 @@ def _args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--repeat-threshold", type=float, default=0.3,
                     help="repeat factor sampling: images with classes seen in fewer than "
                          "this fraction of images are repeated (0: off)")
+    ap.add_argument("--init-onnx", type=Path,
+                    help="start from this exported detector (batch norms frozen)")
+    ap.add_argument("--negatives", type=Path,
+                    help="a real-image set (index.csv): its train split's negatives")
+    ap.add_argument("--negative-views", type=int, default=8,
+                    help="random crops of each negative")
+    ap.add_argument("--negative-share", type=float, default=0.25,
+                    help="share of the drawn images that are negatives")
+    ap.add_argument("--degrade", type=float, default=0.0,
+                    help="probability of motion blur, and of JPEG artefacts, per image")
+    ap.add_argument("--save-every", type=int, default=0, help="checkpoint every N steps")
+
+
+def _negatives(root: Path) -> list[Path]:
+    """The ``train`` split's pure negatives (no class present) of a real-image set."""
+    with (root / "index.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    return [root / r["file"] for r in rows if r["split"] == "train" and not r["present"]]
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -77,16 +110,44 @@ def main() -> None:
             labels[wh].append(lab)
     repeats = repeat_factors([lab[:, 0] for lab in labels[sizes[-1]]],
                              run.args.repeat_threshold)
+    if run.args.negatives is not None:
+        negs = _negatives(run.args.negatives)
+        for wh in sizes:
+            views = [v for p in negs for v in negative_views(
+                cv2.imread(str(p)), run.args.negative_views, *wh, run.rng)]
+            arrays[wh] = np.concatenate([arrays[wh], np.stack(views)])
+            labels[wh] += [np.zeros((0, 5), np.float32)] * len(views)
+        n_neg, n_sim = len(negs) * run.args.negative_views, len(repeats)
+        share = run.args.negative_share
+        # each view's factor so that the negatives make up ``share`` of an epoch's draws
+        k = share / (1 - share) * float(repeats.sum()) / max(n_neg, 1)
+        repeats = np.concatenate([repeats, np.full(n_neg, k)])
+        run.items.extend(run.items[:1] * n_neg)  # placeholders: batches() counts items
+        print(f"{len(negs)} real negatives x {run.args.negative_views} views, "
+              f"{share:.0%} of the draws (factor {k:.2f}); {n_sim} simulator images",
+              flush=True)
     print(f"repeat factors: mean {repeats.mean():.2f}, max {repeats.max():.2f}", flush=True)
-    model = YoloS(len(CLASSES)).to(memory_format=torch.channels_last)
+    if run.args.init_onnx is not None:
+        model = rebuild(run.args.init_onnx, len(CLASSES), (run.width, run.height))
+        print(f"starting from {run.args.init_onnx} (rebuilt)", flush=True)
+    else:
+        model = YoloS(len(CLASSES))
+    model = model.to(memory_format=torch.channels_last)
     initialise(model, run)
     ema = Ema(model)
     opt, sched = optimiser(model, run, weight_decay=5e-4)
     model.train()
+    if run.args.init_onnx is not None:  # folded batch norms: keep them the identity
+        for m in model.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.eval()
     t0 = time.time()
     for step, idx in batches(run, repeats):
         wh = sizes[0] if step <= warm_steps else sizes[-1]
-        x = as_input(arrays[wh][idx])
+        raw = arrays[wh][idx]
+        if run.args.degrade > 0:
+            raw = np.stack([degrade(im, run.rng, run.args.degrade) for im in raw])
+        x = as_input(raw)
         tg = [torch.from_numpy(labels[wh][i].copy()) for i in idx]
         for k in np.flatnonzero(run.rng.random(len(idx)) < 0.5):  # horizontal flips
             x[k] = x[k].flip(-1)
@@ -103,11 +164,21 @@ def main() -> None:
             print(f"step {step}/{run.total} {wh[0]}x{wh[1]} loss {float(lt.detach()):.3f} "
                   f"box {parts['box']:.3f} obj {parts['obj']:.4f} cls {parts['cls']:.4f} "
                   f"{time.time() - t0:.0f}s", flush=True)
-    run.args.out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"state_dict": ema.model.state_dict(), "size": (run.width, run.height),
-                "classes": list(CLASSES), "seed": run.args.seed, "steps": run.total},
-               run.args.out)
+        if run.args.save_every and step % run.args.save_every == 0 and step < run.total:
+            _save(run, ema, step)
+            print(f"checkpoint {run.args.out} at step {step}", flush=True)
+    _save(run, ema, run.total)
     print(f"saved {run.args.out} (EMA weights) after {time.time() - t0:.0f}s")
+
+
+def _save(run: Run, ema: Ema, steps: int) -> None:
+    run.args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = run.args.out.with_suffix(".tmp")
+    torch.save({"state_dict": ema.model.state_dict(), "size": (run.width, run.height),
+                "classes": list(CLASSES), "seed": run.args.seed, "steps": steps,
+                **({"init_onnx": str(run.args.init_onnx)} if run.args.init_onnx else {})},
+               tmp)
+    tmp.replace(run.args.out)
 
 
 if __name__ == "__main__":

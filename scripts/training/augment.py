@@ -1,0 +1,56 @@
+"""Photometric augmentations for the detector (a phone frame is never as clean as a rendered
+one), and the real negatives: (H, W, 3) RGB uint8 in, same shape out; boxes do not move.
+
+* :func:`motion_blur`: a line kernel of ``length`` px at ``angle`` degrees (a phone shaking
+  or the car moving during the exposure);
+* :func:`jpeg`: re-encoded at ``quality`` (the artefacts of a phone's video encoder);
+* :func:`degrade`: either or both at random, each with probability ``p``;
+* :func:`negative_views`: random zoomed crops of a real negative letterboxed to the model
+  input (more views of few photos; a negative has no boxes, so any crop is still one).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from hdmap.perception.detector import letterbox
+
+
+def motion_blur(img: np.ndarray, length: int, angle_deg: float) -> np.ndarray:
+    k = np.zeros((length, length), np.float32)
+    k[length // 2, :] = 1.0
+    rot = cv2.getRotationMatrix2D(((length - 1) / 2, (length - 1) / 2), angle_deg, 1.0)
+    k = cv2.warpAffine(k, rot, (length, length))
+    k /= max(float(k.sum()), 1e-6)
+    return np.asarray(cv2.filter2D(img, -1, k), dtype=np.uint8)
+
+
+def jpeg(img: np.ndarray, quality: int) -> np.ndarray:
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return np.asarray(cv2.imdecode(buf, cv2.IMREAD_COLOR), dtype=np.uint8)
+
+
+def degrade(img: np.ndarray, rng: np.random.Generator, p: float = 0.3) -> np.ndarray:
+    if rng.random() < p:
+        img = motion_blur(img, int(rng.integers(3, 12)), float(rng.uniform(-30, 30)))
+    if rng.random() < p:
+        img = jpeg(img, int(rng.integers(25, 80)))
+    return img
+
+
+def negative_views(bgr: np.ndarray, n: int, width: int, height: int,
+                   rng: np.random.Generator) -> list[np.ndarray]:
+    """``n`` RGB views of a negative at the model input: the whole image first, then random
+    crops of 40-100 % of each side (flips and brightness come later, in the loop)."""
+    h, w = bgr.shape[:2]
+    out = [np.ascontiguousarray(letterbox(bgr, width, height)[0][..., ::-1])]
+    for _ in range(n - 1):
+        s = float(rng.uniform(0.4, 1.0))
+        cw, ch = max(16, int(w * s)), max(16, int(h * float(rng.uniform(0.4, 1.0))))
+        x0, y0 = int(rng.integers(0, w - cw + 1)), int(rng.integers(0, h - ch + 1))
+        view, _ = letterbox(bgr[y0:y0 + ch, x0:x0 + cw], width, height)
+        out.append(np.ascontiguousarray(view[..., ::-1]))
+    return out
