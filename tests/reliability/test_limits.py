@@ -116,3 +116,11 @@ def test_struct_of_raw_zip_is_what_zipfile_reads(tmp_path: Path) -> None:
     with zipfile.ZipFile(out) as z:
         assert z.read("a.txt") == b"hello"
     assert struct.unpack("<I", out.read_bytes()[:4])[0] == 0x04034B50
+
+
+def test_gnsslogger_log_limit(tmp_path: Path) -> None:
+    from tests.reliability.corpus import PIXEL6
+
+    log = tmp_path / "log.txt"
+    shutil.copy(PIXEL6, log)
+    assert "bundle.file_too_large" in _codes(log, max_log_bytes=1000)

@@ -43,7 +43,8 @@ class Limits:
     max_uncompressed_bytes: int = 16 * 1024**3
     max_zip_ratio: float = 200.0
     max_entries: int = 50_000  # files in a bundle (a 10-minute drive at 30 fps is 18,000)
-    max_text_bytes: int = 128 * 1024**2  # one CSV or log file (a 128 MB CSV peaks ~300 MB)
+    max_text_bytes: int = 128 * 1024**2  # one CSV (a 128 MB CSV adds ~400 MB at its peak)
+    max_log_bytes: int = 64 * 1024**2  # one GnssLogger log (a 64 MB log adds ~370 MB)
     max_line_bytes: int = MAX_LINE_BYTES
     max_image_pixels: int = 50_000_000  # per frame, judged from the header before decoding
 
@@ -67,13 +68,15 @@ class BundleFS:
     def read_bytes(self, name: str) -> bytes:
         raise NotImplementedError
 
-    def read_text(self, name: str) -> bytes:
-        """``name``'s bytes once they pass :func:`checked_text` (size, encoding, lines)."""
+    def read_text(self, name: str, max_bytes: int | None = None) -> bytes:
+        """``name``'s bytes once they pass :func:`checked_text` (size, encoding, lines);
+        ``max_bytes`` defaults to ``limits.max_text_bytes``."""
         size = self.size(name)
-        if size > self.limits.max_text_bytes:
+        limit = self.limits.max_text_bytes if max_bytes is None else max_bytes
+        if size > limit:
             raise BundleError(Problem(
                 "bundle.file_too_large", f"file is {size} bytes, over the limit of "
-                f"{self.limits.max_text_bytes} for one text file", file=name,
+                f"{limit} for one text file", file=name,
                 hint="split the recording into shorter sessions"))
         return checked_text(self.read_bytes(name), name, self.limits.max_line_bytes)
 

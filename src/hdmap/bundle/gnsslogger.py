@@ -17,6 +17,8 @@ whose time lies outside 2000..2100 is skipped and warned about
 
 from __future__ import annotations
 
+import csv
+import io
 import re
 from dataclasses import dataclass, field
 
@@ -43,6 +45,7 @@ FIX_REQUIRED = ("lat_deg", "lon_deg", "time_ms")
 FIX_OPTIONAL = ("height_m", "speed_mps", "h_acc_m", "bearing_deg", "v_acc_m")
 #: plausible recording times, Unix epoch ms (2000-01-01 .. 2100-01-01 UTC)
 PLAUSIBLE_MS = (946_684_800_000.0, 4_102_444_800_000.0)
+CHUNK_ROWS = 200_000  # rows of one record type parsed at a time
 SENSOR_TYPES = {  # record type -> (session attribute, unit); calibrated forms win
     "Accel": ("accel", "m/s^2"), "UncalAccel": ("accel", "m/s^2"),
     "Gyro": ("gyro", "rad/s"), "UncalGyro": ("gyro", "rad/s"),
@@ -54,10 +57,29 @@ _AXIS = re.compile(r"^(?:Uncal)?(?:Accel|Gyro|Mag)([XYZ])")
 
 @dataclass(slots=True)
 class _Records:
+    """One record type's rows, kept as their lines until a column is needed: a list of split
+    fields costs ten times the log's size, a line costs one pointer (splitlines made it)."""
+
     header: list[str]
-    rows: list[list[str]] = field(default_factory=list)
+    rows: list[str] = field(default_factory=list)  # whole lines, ``Kind,`` included
     lines: list[int] = field(default_factory=list)
     damaged: list[int] = field(default_factory=list)
+
+    def strings(self, idx: int) -> NDArray[np.object_]:
+        """Field ``idx`` (of the header) of every row, parsed by pandas' C reader in chunks."""
+        parts = [self._chunk(self.rows[k:k + CHUNK_ROWS], idx + 1)
+                 for k in range(0, len(self.rows), CHUNK_ROWS)]
+        return np.concatenate(parts) if parts else np.empty(0, dtype=object)
+
+    def _chunk(self, rows: list[str], col: int) -> NDArray[np.object_]:
+        df = pd.read_csv(io.StringIO("\n".join(rows)), header=None,
+                         names=list(range(len(self.header) + 1)), usecols=[col], dtype=str,
+                         keep_default_na=False, na_filter=False, quoting=csv.QUOTE_NONE,
+                         skip_blank_lines=False)
+        out = df[col].fillna("").to_numpy(dtype=object)
+        if len(out) != len(rows):  # a row pandas reads differently: split it ourselves
+            out = np.array([r.split(",")[col] for r in rows], dtype=object)
+        return out
 
 
 def looks_like_gnsslogger(head: bytes) -> bool:
@@ -90,11 +112,10 @@ def parse(data: bytes, file: str, session: Session) -> None:
                 file=file, row=lineno, severity="warning",
                 hint="export the log with the app's header (GnssLogger writes it by default)"))
             records[kind] = rec = _Records(header=[])
-        fields = rest.split(",")
-        if len(fields) != len(rec.header):
+        if rest.count(",") + 1 != len(rec.header):
             rec.damaged.append(lineno)
             continue
-        rec.rows.append(fields)
+        rec.rows.append(line)
         rec.lines.append(lineno)
     records = {k: r for k, r in records.items() if r.rows or r.damaged}
     if "Fix" in records:
@@ -119,8 +140,8 @@ def _column(rec: _Records, names: tuple[str, ...]) -> int | None:
 def _numbers(rec: _Records, idx: int | None) -> NDArray[np.float64]:
     if idx is None:
         return np.full(len(rec.rows), np.nan)
-    col = pd.Series([r[idx] for r in rec.rows], dtype=str)
-    return pd.to_numeric(col, errors="coerce").to_numpy(dtype=np.float64)
+    return pd.to_numeric(pd.Series(rec.strings(idx), dtype=object),
+                         errors="coerce").to_numpy(dtype=np.float64)
 
 
 def _damage(rec: _Records, bad: NDArray[np.bool_], kind: str, file: str,
@@ -155,7 +176,7 @@ def _damaged_values(rec: _Records, idx: dict[str, int | None], v: dict[str, NDAr
         i = idx[name]
         if i is None:
             continue
-        raw = np.array([r[i] for r in rec.rows], dtype=str)
+        raw = rec.strings(i).astype(str)
         damaged = keep & ~np.isfinite(v[name]) & (np.char.strip(raw) != "") & (
             np.char.lower(raw) != "nan")
         for k in np.flatnonzero(damaged)[:20]:
@@ -185,8 +206,8 @@ def _fixes(rec: _Records, file: str, session: Session) -> GnssTrack:
     keep = ~bad & ~late
     damaged_values = _damaged_values(rec, idx, v, keep, file, session)
     pi = idx["provider"]
-    provider = np.array([escaped(r[pi]) if pi is not None else "GPS" for r in rec.rows],
-                        dtype="<U8")
+    provider = np.array([escaped(p) for p in rec.strings(pi)] if pi is not None
+                        else ["GPS"] * len(rec.rows), dtype="<U8")
     return GnssTrack(
         name="gnss", file=file, t_ns=ns_from_ms(v["time_ms"][keep]),
         line=np.array(rec.lines, dtype=np.int64)[keep], skipped=skipped,

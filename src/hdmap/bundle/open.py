@@ -87,10 +87,10 @@ def _bare_log(p: Path, limits: Limits) -> Session:
             "bundle.not_a_bundle", "not a bundle, a zip or a GnssLogger log", file=str(p),
             hint="pass a bundle directory or zip, a GnssLogger .txt or a Sensor Logger "
                  "export folder"))
-    if size > limits.max_text_bytes:
+    if size > limits.max_log_bytes:
         raise BundleError(Problem(
             "bundle.file_too_large", f"log is {size} bytes, over the limit of "
-            f"{limits.max_text_bytes}", file=str(p), hint="split the log into shorter ones"))
+            f"{limits.max_log_bytes}", file=str(p), hint="split the log into shorter ones"))
     session = Session(source="gnsslogger", path=str(p))
     try:
         gnsslogger.parse(p.read_bytes(), p.name, session)
@@ -139,7 +139,8 @@ def _native_bundle(fs: BundleFS, path: str) -> Session:
         log = sensors.get("path", "gnss_log.txt")
         known.add(log)
         if fs.exists(log):
-            _guard(session, lambda: gnsslogger.parse(fs.read_text(log), log, session))
+            _guard(session, lambda: gnsslogger.parse(
+                fs.read_text(log, fs.limits.max_log_bytes), log, session))
         else:
             session.problems.append(Problem("bundle.missing_file", f"no GnssLogger log "
                                             f"{quoted(log)}",
