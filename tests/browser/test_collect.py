@@ -25,6 +25,7 @@ import tempfile
 import time
 import zipfile
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -140,6 +141,7 @@ class Phone:
     patches: list[dict[str, str]] = field(default_factory=list)
 
 
+@contextmanager
 def open_phone(chromium: Any, base: str) -> Iterator[Phone]:
     context = chromium.new_context(
         viewport={"width": 420, "height": 900}, device_scale_factor=1, base_url=base,
@@ -170,7 +172,8 @@ def open_phone(chromium: Any, base: str) -> Iterator[Phone]:
 
 @pytest.fixture
 def phone(chromium: Any, served: Stack) -> Iterator[Phone]:
-    yield from open_phone(chromium, served.url)
+    with open_phone(chromium, served.url) as p:
+        yield p
 
 
 def throttle(cdp: Any, offline: bool = False, upload_bps: float = 100_000) -> None:
@@ -184,7 +187,8 @@ def sessions(page: Any) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = page.evaluate(
         "() => window.hdmapCollect.sessions().then(a => a.map(s => ({id: s.id, "
         "state: s.state, job_state: s.job_state || null, job_id: s.job_id || null, "
-        "upload_url: s.upload_url || null, zip_bytes: s.zip_bytes || 0})))")
+        "upload_url: s.upload_url || null, zip_bytes: s.zip_bytes || 0, "
+        "zip_ms: s.zip_ms || 0, frames: s.frames || 0})))")
     return out
 
 
@@ -216,6 +220,12 @@ def stored_bundle(served: Stack, sid: str) -> Path:
     found = sorted((served.data_dir / "blobs" / "bundles" / sid).glob("*.zip"))
     assert len(found) == 1, found
     return found[0]
+
+
+def manifest_of(path: Path) -> dict[str, Any]:
+    with zipfile.ZipFile(path) as z:
+        doc: dict[str, Any] = json.loads(z.read("manifest.json"))
+    return doc
 
 
 def read_csv(z: zipfile.ZipFile, name: str) -> list[dict[str, str]]:
@@ -254,9 +264,10 @@ def test_record_upload_cut_reload_and_the_job_succeeds(
     sid = wait_for("the upload to start", lambda: next(
         (s["id"] for s in sessions(page) if s["state"] == "uploading"
          and sent_bytes(page, s["id"]) > 0), None), 30, page)
-    size = sessions(page)[0]["zip_bytes"]
+    first = sessions(page)[0]
+    size = first["zip_bytes"]
     assert size > 300_000, size
-    mark(f"uploading {size} bytes")
+    mark(f"uploading {size} bytes, {first['frames']} frames, zipped in {first['zip_ms']} ms")
 
     # the link drops: nothing moves, the page says so; it comes back and the upload resumes
     throttle(cdp, offline=True)
@@ -307,7 +318,9 @@ def test_record_upload_cut_reload_and_the_job_succeeds(
     mark("validated")
     codes = {p["code"] for p in report["problems"]}
     assert {"browser.estimated_intrinsics", "browser.orientation_reference"} <= codes, codes
-    assert "browser.frame_timing" not in codes  # Chromium gives captureTime
+    # Chromium gives captureTime; a loaded machine may deliver a few frames without one
+    without = manifest_of(path)["browser"]["frames_without_capture_time"]
+    assert ("browser.frame_timing" in codes) == (without > 0) and without <= 8, without
     assert all(p["severity"] == "warning" for p in report["problems"]), report["problems"]
 
     with zipfile.ZipFile(path) as z:
@@ -463,3 +476,43 @@ def test_https_from_another_host_and_the_warning_without_it(
         insecure.close()
         proc.terminate()
         proc.wait(timeout=20)
+
+
+def test_without_the_generic_sensor_api_deviceorientationabsolute_is_used(
+        served: Stack, chromium: Any, tmp_path: Path) -> None:
+    """A browser without AbsoluteOrientationSensor and Accelerometer (hidden before the page
+    runs): the page falls back to the deviceorientationabsolute event, driven by the same
+    absolute-orientation override; with no key the bundle waits on the phone, packed."""
+    with open_phone(chromium, served.url) as phone:
+        page, cdp = phone.page, phone.cdp
+        page.add_init_script("delete self.AbsoluteOrientationSensor; delete self.Accelerometer;")
+        drive = Drive()
+        drive.step(cdp)
+        page.goto("/collect")
+        page.evaluate("window.hdmapCollect.ready")
+        page.click("#start")
+        page.wait_for_function("() => window.hdmapCollect.recording() !== null")
+        drive.run(page, cdp, 4.0)
+        assert page.locator("#orientation-source").inner_text() == "deviceorientationabsolute"
+        page.click("#stop")
+        page.wait_for_selector('li[data-state="zipped"] button.save-zip')
+        sid = sessions(page)[0]["id"]
+        b64 = page.evaluate("id => window.hdmapCollect.zipBase64(id)", sid)
+    import base64
+
+    path = tmp_path / "bundle.zip"
+    path.write_bytes(base64.b64decode(b64))
+    from hdmap.bundle.validate import validate
+
+    report, _ = validate(path)
+    assert report.ok, [str(p) for p in report.problems]
+    with zipfile.ZipFile(path) as z:
+        manifest = json.loads(z.read("manifest.json"))
+        orient = read_csv(z, "orientation.csv")
+    assert manifest["browser"]["orientation_source"] == "deviceorientationabsolute"
+    inj = Rotation.from_quat([s["q_xyzw"] for s in drive.sent])
+    got = np.array([[float(r[k]) for k in ("qx", "qy", "qz", "qw")] for r in orient])
+    assert len(got) >= 5
+    for q in Rotation.from_quat(got):
+        # the event's angles come rounded to 0.1 degree
+        assert np.degrees((inj * q.inv()).magnitude()).min() < 0.3

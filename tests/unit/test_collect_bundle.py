@@ -49,7 +49,8 @@ def test_a_browser_bundle_validates_with_its_warnings(tmp_path: Path) -> None:
 
 
 def test_each_shortcoming_has_its_code(tmp_path: Path) -> None:
-    report, _ = validate(browser_bundle(tmp_path, frame_timing="performance.now",
+    report, _ = validate(browser_bundle(tmp_path, frame_timing="requestVideoFrameCallback.now",
+                                        frames_without_capture_time=3,
                                         orientation_source="webkitCompassHeading",
                                         altitude_missing_rows=7, intrinsics="calibrated"))
     found = codes(report)
@@ -59,6 +60,7 @@ def test_each_shortcoming_has_its_code(tmp_path: Path) -> None:
     by_code = {p.code: p for p in report.problems}
     assert "iOS Safari" in by_code["browser.orientation_reference"].message
     assert "7 GNSS fixes" in by_code["browser.no_altitude"].message
+    assert by_code["browser.frame_timing"].message.startswith("3 frame times")
 
 
 def test_relative_orientation_is_refused(tmp_path: Path) -> None:

@@ -61,10 +61,12 @@ def browser_problems(manifest: Mapping[str, object]) -> list[Problem]:
                  "with motion access allowed"))
     timing = str(info.get("frame_timing", "none"))
     if timing != FRAME_TIMING_OK:
+        without = info.get("frames_without_capture_time")
+        some = f"{without} " if isinstance(without, int) and without > 0 else ""
         out.append(Problem(
-            "browser.frame_timing", f"frame times are {timing!r}: when the page drew the "
-            "frame, not when the camera captured it (tens of milliseconds late, so a few "
-            "metres at speed)", file="frames.csv", severity="warning",
+            "browser.frame_timing", f"{some or 'the '}frame times are {timing!r}: when the "
+            "page saw the frame, not when the camera captured it (tens of milliseconds late, "
+            "so up to a metre at speed)", file="frames.csv", severity="warning",
             hint="use a browser with requestVideoFrameCallback (Chrome, Safari 15.4+)"))
     missing = info.get("altitude_missing_rows")
     if isinstance(missing, int) and missing > 0:

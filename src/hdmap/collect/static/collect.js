@@ -320,7 +320,13 @@
         const file = "frames/" + String(index).padStart(6, "0") + ".jpg";
         if (!line("frames", t, O.nsFromMs(t) + "," + file + "\n")) { r.frameCount--; return; }
         r.bytes += blob.size;
-        r.browser.frame_timing = timing;
+        // frame_timing names the capture time only if every frame had one; the others count
+        if (timing === "requestVideoFrameCallback.captureTime") {
+          if (r.browser.frame_timing === "none") r.browser.frame_timing = timing;
+        } else {
+          r.browser.frame_timing = timing;
+          r.browser.frames_without_capture_time += 1;
+        }
         put("frames", {session: r.id, index: index, blob: blob}).catch((e) =>
           setStatus("could not store a frame: " + e, true));
       }, "image/jpeg", 0.85);
@@ -395,7 +401,7 @@
                        intrinsics: "estimated_from_fov", fov_deg: s.fov_deg,
                        track_settings: trackSettings,
                        screen_orientation: screen.orientation ? screen.orientation.type : "unknown",
-                       altitude_missing_rows: 0}};
+                       altitude_missing_rows: 0, frames_without_capture_time: 0}};
       const manifest = {
         format: "hdmap-bundle", format_version: 1, session_id: id,
         device: {id: deviceId(), model: (navigator.userAgentData && navigator.userAgentData.platform) || navigator.platform || "browser",
@@ -506,10 +512,12 @@
     if (finishing[id]) return;
     finishing[id] = true;
     try {
+      const t = performance.now();
       const z = await buildZip(id);
+      const zipMs = performance.now() - t;
       await put("zips", {session: id, blob: z.blob});
       await patchSession(id, {state: "zipped", sha256: z.sha256, zip_bytes: z.blob.size,
-                              frames: z.frames});
+                              frames: z.frames, zip_ms: Math.round(zipMs)});
       // the zip holds everything now: the rows and frames go
       await del("chunks", sessionRange(id));
       await del("frames", sessionRange(id));
@@ -673,6 +681,15 @@
           if (!prog) prog = document.createElement("progress");
           li.append(prog);
         }
+        if (["zipped", "uploading", "waiting", "refused"].includes(s.state)) {
+          // the bundle stays on the phone until uploaded: it can be saved as a file too
+          const save = document.createElement("button");
+          save.type = "button";
+          save.className = "save-zip";
+          save.textContent = "save zip";
+          save.addEventListener("click", () => saveZip(s.id));
+          li.append(save);
+        }
         if (s.job_state) {
           const job = document.createElement("div");
           job.className = "job";
@@ -686,6 +703,16 @@
         ul.append(li);
       }
     }, 50);
+  }
+
+  async function saveZip(id) {
+    const z = await get("zips", id);
+    if (!z) return;
+    const a = document.createElement("a");
+    a.href = URL.createObjectURL(z.blob);
+    a.download = id + ".zip";
+    a.click();
+    setTimeout(() => URL.revokeObjectURL(a.href), 10000);
   }
 
   function count(v) {  // the job's result holds lists (adds, deletes) and numbers (keeps)
@@ -737,6 +764,17 @@
     recording: () => (rec ? {id: rec.id, frames: rec.frameCount, fixes: rec.gnssCount,
                              bytes: rec.bytes, orientation: rec.browser.orientation_source} : null),
     sessions: () => getAll("sessions"),
+    // the packed bundle of a recording not yet uploaded, base64 (what "save zip" saves)
+    zipBase64: async (id) => {
+      const z = await get("zips", id);
+      if (!z) return null;
+      const bytes = new Uint8Array(await z.blob.arrayBuffer());
+      let text = "";
+      for (let i = 0; i < bytes.length; i += 0x8000) {
+        text += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
+      }
+      return btoa(text);
+    },
     uploading: () => Object.keys(active),
   };
 })();
