@@ -478,11 +478,12 @@ def test_https_from_another_host_and_the_warning_without_it(
         proc.wait(timeout=20)
 
 
-def test_without_the_generic_sensor_api_deviceorientationabsolute_is_used(
+def test_deviceorientationabsolute_and_a_tab_closed_while_recording(
         served: Stack, chromium: Any, tmp_path: Path) -> None:
     """A browser without AbsoluteOrientationSensor and Accelerometer (hidden before the page
     runs): the page falls back to the deviceorientationabsolute event, driven by the same
-    absolute-orientation override; with no key the bundle waits on the phone, packed."""
+    absolute-orientation override. The tab is reloaded while recording: the page packs what
+    IndexedDB holds (with no key the bundle waits on the phone)."""
     with open_phone(chromium, served.url) as phone:
         page, cdp = phone.page, phone.cdp
         page.add_init_script("delete self.AbsoluteOrientationSensor; delete self.Accelerometer;")
@@ -494,9 +495,14 @@ def test_without_the_generic_sensor_api_deviceorientationabsolute_is_used(
         page.wait_for_function("() => window.hdmapCollect.recording() !== null")
         drive.run(page, cdp, 4.0)
         assert page.locator("#orientation-source").inner_text() == "deviceorientationabsolute"
-        page.click("#stop")
-        page.wait_for_selector('li[data-state="zipped"] button.save-zip')
+        live = page.evaluate("window.hdmapCollect.recording()")
+        t_cut = time.time()
+        page.reload()  # the tab goes away mid-recording, no Stop
+        page.evaluate("window.hdmapCollect.ready")
+        page.wait_for_selector('li[data-state="zipped"] button.save-zip', timeout=30_000)
+        assert page.evaluate("window.hdmapCollect.recording()") is None
         sid = sessions(page)[0]["id"]
+        assert sid == live["id"]
         b64 = page.evaluate("id => window.hdmapCollect.zipBase64(id)", sid)
     import base64
 
@@ -509,7 +515,12 @@ def test_without_the_generic_sensor_api_deviceorientationabsolute_is_used(
     with zipfile.ZipFile(path) as z:
         manifest = json.loads(z.read("manifest.json"))
         orient = read_csv(z, "orientation.csv")
+        gnss = read_csv(z, "gnss.csv")
+        frames = read_csv(z, "frames.csv")
     assert manifest["browser"]["orientation_source"] == "deviceorientationabsolute"
+    # at most the last second (one flush) is lost with the tab
+    assert len(frames) >= live["frames"] - 2 and len(gnss) >= live["fixes"] - 4 > 0
+    assert int(gnss[-1]["t_ns"]) / 1e9 > t_cut - 1.5
     inj = Rotation.from_quat([s["q_xyzw"] for s in drive.sent])
     got = np.array([[float(r[k]) for k in ("qx", "qy", "qz", "qw")] for r in orient])
     assert len(got) >= 5

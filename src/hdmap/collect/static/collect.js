@@ -128,7 +128,7 @@
     }
     writes.push(patchSession(rec.id, {bytes: rec.bytes, frames: rec.frameCount,
                                       seconds: (nowMs() - rec.t0) / 1000,
-                                      browser: rec.browser}));
+                                      browser: rec.browser, alive_at: Date.now()}));
     await Promise.all(writes);
   }
 
@@ -636,7 +636,10 @@
     const all = await getAll("sessions");
     for (const s of all) {
       if (rec && s.id === rec.id) continue;
-      if (s.state === "recording" || s.state === "stopped") {
+      if (s.state === "recording" && Date.now() - (s.alive_at || 0) < 3 * FLUSH_MS) {
+        // written to a moment ago: another tab may still be recording it; look again soon
+        scheduleRetry(3 * FLUSH_MS);
+      } else if (s.state === "recording" || s.state === "stopped") {
         // a tab closed while recording (or before packing): what was stored is the bundle
         await finishSession(s.id);
       } else if (["zipped", "uploading", "waiting"].includes(s.state)) {
