@@ -82,15 +82,27 @@ def test_other_bundles_get_no_browser_problems() -> None:
 
 
 def run_js(expr: str) -> Any:
-    """Evaluate ``expr`` under node with orientation.js loaded (its helpers as ``O``)."""
+    """Evaluate ``expr`` with orientation.js loaded (its helpers as ``O``): under node, or in
+    Debian's Chromium where node is missing (CI installs Chromium for tests/browser)."""
     node = shutil.which("node")
-    if node is None:
-        pytest.skip("node is not installed")
-    script = (f"const O = require({json.dumps(str(ORIENTATION_JS))}).hdmapOrientation;\n"
-              f"process.stdout.write(JSON.stringify({expr}));")
-    out = subprocess.run([node, "-e", script], capture_output=True, text=True, timeout=30,
-                         check=True)
-    return json.loads(out.stdout)
+    if node is not None:
+        script = (f"const O = require({json.dumps(str(ORIENTATION_JS))}).hdmapOrientation;\n"
+                  f"process.stdout.write(JSON.stringify({expr}));")
+        out = subprocess.run([node, "-e", script], capture_output=True, text=True, timeout=30,
+                             check=True)
+        return json.loads(out.stdout)
+    chromium = Path("/usr/bin/chromium")
+    sync_api = pytest.importorskip("playwright.sync_api")
+    if not chromium.exists():
+        pytest.skip("neither node nor Chromium is installed")
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(chromium), args=["--no-sandbox"])
+        try:
+            page = browser.new_page()
+            page.add_script_tag(path=str(ORIENTATION_JS))
+            return page.evaluate(f"() => {{ const O = self.hdmapOrientation; return {expr}; }}")
+        finally:
+            browser.close()
 
 
 def test_euler_angles_become_enu_from_body_as_scipy_makes_it() -> None:
