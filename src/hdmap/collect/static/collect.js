@@ -347,12 +347,13 @@
   }
 
   async function askPermissions() {
-    // iOS 13+: motion and orientation only after a gesture, through requestPermission
-    for (const E of [self.DeviceOrientationEvent, self.DeviceMotionEvent]) {
-      if (E && typeof E.requestPermission === "function") {
-        const answer = await E.requestPermission();
-        if (answer !== "granted") throw new Error("motion and orientation permission " + answer);
-      }
+    // iOS 13+: motion and orientation only through requestPermission inside the tap's
+    // handler: both asked at once, before anything is awaited (an await ends the gesture)
+    const asks = [self.DeviceOrientationEvent, self.DeviceMotionEvent]
+      .filter((E) => E && typeof E.requestPermission === "function")
+      .map((E) => E.requestPermission());
+    for (const answer of await Promise.all(asks)) {
+      if (answer !== "granted") throw new Error("motion and orientation permission " + answer);
     }
     if (navigator.permissions) {
       for (const name of ["accelerometer", "gyroscope", "magnetometer"]) {
@@ -371,11 +372,12 @@
 
   async function start() {
     if (rec || insecure()) return;
+    const permissions = askPermissions();  // first, while the tap still counts (iOS)
     $("start").disabled = true;
     const s = settings();
     localStorage.setItem(SETTINGS_STORAGE, JSON.stringify(s));
     try {
-      await askPermissions();
+      await permissions;
       if (navigator.storage && navigator.storage.persist) navigator.storage.persist();
       const stream = await navigator.mediaDevices.getUserMedia({audio: false, video: {
         facingMode: {ideal: "environment"}, width: {ideal: 1280}, height: {ideal: 720}}});
