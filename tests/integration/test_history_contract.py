@@ -22,7 +22,7 @@ from hdmap.mapping.history import (
 from hdmap.mapping.types import MapDiff, Observation, Params, SessionEvidence
 from hdmap.ports import MapHistory
 from hdmap.store.open import MapRepository
-from tests.integration import scene
+from tests.integration import history_scene, scene
 from tests.integration.history_scene import MOVED, PARAMS
 from tests.integration.history_scene import sessions as _sessions
 
@@ -212,3 +212,16 @@ def test_a_version_1_sqlite_file_is_migrated(tmp_path: Path) -> None:
     assert n == 1 and ch.record.cls == "post" and ch.record.position == (51.0, -114.0, 1.0)
     assert ch.applied_ns == 1_797_069_600 * 10**9  # 2026-12-12T10:00:00Z
     assert SqliteMapStore(path).schema_version() == 3  # opening again changes nothing
+
+
+def test_objects_keep_their_imported_attributes(store: MapRepository) -> None:
+    assert isinstance(store, MapHistory)
+    survey = scene.survey()
+    store.import_objects(survey, [{"asset": f"A{i}", "height_m": 1.2} for i in range(len(survey))])
+    for ev in history_scene.sessions()[:4]:
+        store.apply(ev, scene.region(), PARAMS)
+    got = {s.obj.object_id: s.attributes for s in store.objects(ObjectFilter())[0]}
+    assert got["post-07"] == {"asset": "A7", "height_m": 1.2}
+    assert all(v == {} for k, v in got.items() if k.startswith("add:"))
+    one = store.object("post-39")
+    assert one is not None and one.attributes == {"asset": "A39", "height_m": 1.2}

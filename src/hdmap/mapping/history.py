@@ -20,8 +20,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
-from typing import Literal
+from dataclasses import dataclass, field
+from typing import Any, Literal
 
 from hdmap.mapping.types import MapObject
 
@@ -96,6 +96,7 @@ class StoredObject:
     source: Literal["survey", "phone"]
     revision: int
     review_state: str | None = None  # "pending" while a change of it waits for a reviewer
+    attributes: dict[str, Any] = field(default_factory=dict)  # as imported (surveyed objects)
 
 
 @dataclass(frozen=True, slots=True)

@@ -219,3 +219,14 @@ def change_order(f: ChangeFilter) -> str:
 def object_order(f: ObjectFilter) -> str:
     """ORDER BY for a page of objects (the same reason as :func:`change_order`)."""
     return "object_id || ''" if f.box is not None else "object_id"
+
+
+def count_from(f: ChangeFilter) -> str:
+    """The FROM of a count of changes: the joins only where the filter needs them (a count
+    of the whole history then reads one table)."""
+    sql = "map_changes c"
+    if f.time is not None or f.session_id is not None:
+        sql += " JOIN map_revisions r ON r.revision = c.revision"
+    if f.review_states is not None:
+        sql += " LEFT JOIN change_proposals p ON p.change_id = c.change_id"
+    return sql

@@ -47,6 +47,7 @@ class MemoryMapStore:
         self._revisions: list[RevisionInfo] = []
         self._changes: list[Change] = []
         self._object_rev: dict[str, int] = {}
+        self._attributes: dict[str, dict[str, Any]] = {}
         self._proposals: dict[int, Proposal] = {}  # by proposal id
         self._proposal_of: dict[int, int] = {}  # change id -> proposal id
         self._decisions: list[Decision] = []
@@ -55,13 +56,15 @@ class MemoryMapStore:
     def import_objects(self, objects: Iterable[MapObject],
                        attributes: Iterable[dict[str, Any]] | None = None) -> int:
         new = [survey_state(o) for o in objects]
+        attrs = list(attributes) if attributes is not None else [{} for _ in new]
         with self._lock:
             ids = [o.object_id for o in new]
             dup = (set(ids) & set(self._objects)) or (len(set(ids)) < len(ids))
             if dup:
                 raise ValueError("duplicate object id: an object is already in the map")
-            for o in new:
+            for o, a in zip(new, attrs, strict=True):
                 self._survey[o.object_id] = self._objects[o.object_id] = o
+                self._attributes[o.object_id] = dict(a)
             return len(new)
 
     def count(self) -> int:
@@ -237,7 +240,8 @@ class MemoryMapStore:
     def _stored(self, o: MapObject, pending: set[str]) -> StoredObject:
         return StoredObject(o, "survey" if o.object_id in self._survey else "phone",
                             self._object_rev.get(o.object_id, 0),
-                            "pending" if o.object_id in pending else None)
+                            "pending" if o.object_id in pending else None,
+                            dict(self._attributes.get(o.object_id, {})))
 
     def _pending(self) -> set[str]:
         return {p.object_id for p in self._proposals.values() if p.status == "pending"}

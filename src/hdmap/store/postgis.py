@@ -69,6 +69,7 @@ from hdmap.store.history_sql import (
     change_order,
     change_params,
     change_where,
+    count_from,
     decision_from,
     diff_where,
     object_order,
@@ -201,12 +202,12 @@ class PostgisMapStore:
             if where.box is not None:  # one query: the page and (a window) the count
                 rows = c.execute(text(
                     f"SELECT k.n_matched, {_CHANGE_SQL.removeprefix('SELECT ')} JOIN (SELECT "
-                    f"c.change_id, count(*) OVER () AS n_matched FROM {CHANGE_FROM} WHERE {sql} "
-                    f"ORDER BY {change_order(where)} LIMIT :lim OFFSET :off) k ON k.change_id = "
-                    "c.change_id ORDER BY c.change_id"), page).mappings().all()
+                    f"c.change_id, count(*) OVER () AS n_matched FROM {count_from(where)} "
+                    f"WHERE {sql} ORDER BY {change_order(where)} LIMIT :lim OFFSET :off) k ON "
+                    "k.change_id = c.change_id ORDER BY c.change_id"), page).mappings().all()
                 if rows:
                     return [change_from(r) for r in rows], int(rows[0]["n_matched"])
-            n = int(c.execute(text(f"SELECT count(*) FROM {CHANGE_FROM} WHERE {sql}"),
+            n = int(c.execute(text(f"SELECT count(*) FROM {count_from(where)} WHERE {sql}"),
                               p).scalar_one())
             rows = c.execute(text(f"{_CHANGE_SQL} WHERE {sql} ORDER BY {change_order(where)} "
                                   "LIMIT :lim OFFSET :off"), page).mappings().all()
@@ -231,7 +232,7 @@ class PostgisMapStore:
                 offset: int = 0) -> tuple[list[StoredObject], int]:
         sql, p = object_where(where, DIALECT)
         page = {**p, "lim": limit, "off": offset}
-        cols = f"{_COLS}, source, revision, {OBJECT_REVIEW}"
+        cols = f"{_COLS}, source, revision, attributes, {OBJECT_REVIEW}"
         with self._conn() as c:
             if where.box is not None:  # one query: the page and (a window) the count
                 rows = c.execute(text(
@@ -250,8 +251,8 @@ class PostgisMapStore:
 
     def object(self, object_id: str) -> StoredObject | None:
         with self._conn() as c:
-            r = c.execute(text(f"SELECT {_COLS}, source, revision, {OBJECT_REVIEW} FROM "
-                               "map_objects WHERE object_id = :i"),
+            r = c.execute(text(f"SELECT {_COLS}, source, revision, attributes, {OBJECT_REVIEW} "
+                               "FROM map_objects WHERE object_id = :i"),
                           {"i": object_id}).mappings().first()
         return None if r is None else _stored(r)
 
@@ -355,7 +356,7 @@ def _obj(r: Any) -> MapObject:
 
 def _stored(r: Any) -> StoredObject:
     return StoredObject(_obj(r), "phone" if r["source"] == "phone" else "survey",
-                        int(r["revision"]), r["review_state"])
+                        int(r["revision"]), r["review_state"], dict(r["attributes"] or {}))
 
 
 class _Tx:

@@ -64,6 +64,7 @@ from hdmap.store.history_sql import (
     change_order,
     change_params,
     change_where,
+    count_from,
     decision_from,
     diff_where,
     object_order,
@@ -246,7 +247,7 @@ class SqliteMapStore:
                 offset: int = 0) -> tuple[list[Change], int]:
         sql, p = change_where(where, DIALECT)
         with self._conn() as c:
-            n = int(c.execute(f"SELECT count(*) FROM {CHANGE_FROM} WHERE {sql}",
+            n = int(c.execute(f"SELECT count(*) FROM {count_from(where)} WHERE {sql}",
                               p).fetchone()[0])
             rows = c.execute(f"{_CHANGE_SQL} WHERE {sql} ORDER BY {change_order(where)} "
                              "LIMIT :lim OFFSET :off",
@@ -273,7 +274,7 @@ class SqliteMapStore:
         sql, p = object_where(where, DIALECT)
         with self._conn() as c:
             n = int(c.execute(f"SELECT count(*) FROM map_objects WHERE {sql}", p).fetchone()[0])
-            rows = c.execute(f"SELECT {_COLS}, source, revision, {OBJECT_REVIEW} FROM "
+            rows = c.execute(f"SELECT {_COLS}, source, revision, attributes, {OBJECT_REVIEW} FROM "
                              f"map_objects WHERE {sql} "
                              f"ORDER BY {object_order(where)} LIMIT :lim OFFSET :off",
                              {**p, "lim": -1 if limit is None else limit, "off": offset})
@@ -281,7 +282,7 @@ class SqliteMapStore:
 
     def object(self, object_id: str) -> StoredObject | None:
         with self._conn() as c:
-            r = c.execute(f"SELECT {_COLS}, source, revision, {OBJECT_REVIEW} FROM "
+            r = c.execute(f"SELECT {_COLS}, source, revision, attributes, {OBJECT_REVIEW} FROM "
                           "map_objects WHERE object_id = ?", (object_id,)).fetchone()
         return None if r is None else _stored(r)
 
@@ -367,7 +368,8 @@ def _obj(r: sqlite3.Row) -> MapObject:
 
 def _stored(r: sqlite3.Row) -> StoredObject:
     return StoredObject(_obj(r), "phone" if r["source"] == "phone" else "survey",
-                        int(r["revision"]), r["review_state"])
+                        int(r["revision"]), r["review_state"],
+                        json.loads(r["attributes"] or "{}"))
 
 
 class _Tx:

@@ -52,6 +52,7 @@ def object_feature(s: StoredObject) -> dict[str, Any]:
     return {"type": "Feature", "id": o.object_id, "geometry": ogc.point(o.llh),
             "properties": {
                 "class": o.cls, "status": o.status, "source": s.source,
+                "attributes": s.attributes,
                 "first_seen": ogc.rfc3339(o.first_seen_ns),
                 "last_seen": ogc.rfc3339(o.last_seen_ns), "support": o.support,
                 "misses": o.misses, "revision": s.revision, "seen_by": sorted(o.seen_by),
