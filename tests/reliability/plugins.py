@@ -49,3 +49,18 @@ def faulty_oracle(settings: Settings) -> Perception:
     return FaultyOracle(oracle_perception(settings),
                         float(os.environ.get("HDMAP_TEST_PERCEPTION_DELAY_S", "0")),
                         names("HDMAP_TEST_SLOW_SESSIONS"), names("HDMAP_TEST_POISON_SESSIONS"))
+
+
+class NoPerception:
+    """Detects nothing, at once: the service's own cost per job (``scripts/bench_load.py``:
+    ``HDMAP_PERCEPTION=tests.reliability.plugins:no_perception``)."""
+
+    name = "none"
+
+    def detect(self, session: Session, frames: NDArray[np.int64], *, poses: Any = None,
+               progress: Callable[[int, int], None] | None = None) -> Detections:
+        return Detections.empty()
+
+
+def no_perception(settings: Settings) -> Perception:
+    return NoPerception()

@@ -317,9 +317,13 @@ class JobStore:
         t = now()
         stale = t - timedelta(seconds=self.s.job_stale_s)
         grace = t - timedelta(seconds=self.s.job_publish_grace_s)
+        # a job not yet marked published may be being published right now (after the commit
+        # that queued it): leave it a moment, or every reaper round sends a duplicate
+        unpublished = t - timedelta(seconds=min(10.0, self.s.job_publish_grace_s))
 
         def run(c: Connection) -> tuple[dict[str, int], list[tuple[str, Phase]]]:
             done = {"requeued": 0, "stopped": 0, "resent": 0}
+            todo: list[tuple[str, Phase]] = []
             rows = c.execute(select(_T).where(
                 _T.c.state.in_(RUNNING), _T.c.claimed_by.is_not(None),
                 _T.c.heartbeat_at < stale).with_for_update()).all()
@@ -337,13 +341,14 @@ class JobStore:
                     state=WAITING[job.phase], claimed_by=None, heartbeat_at=None,
                     published_at=None, updated_at=t))
                 done["requeued"] += 1
+                todo.append((job.job_id, job.phase))  # sent in this round
             waiting = c.execute(select(_T.c.job_id, _T.c.state).where(
                 ((_T.c.state == "queued") | ((_T.c.state == "mapping")
                                              & _T.c.claimed_by.is_(None))),
-                (_T.c.published_at.is_(None) | (_T.c.published_at < grace)))).all()
-            todo: list[tuple[str, Phase]] = [
-                (w.job_id, "mapping" if w.state == "mapping" else "perception")
-                for w in waiting]
+                ((_T.c.published_at.is_(None) & (_T.c.updated_at < unpublished))
+                 | (_T.c.published_at < grace)))).all()
+            todo += [(w.job_id, "mapping" if w.state == "mapping" else "perception")
+                     for w in waiting if w.job_id not in {j for j, _ in todo}]
             return done, todo
 
         done, todo = transaction(self.engine, run)
