@@ -112,3 +112,16 @@ def test_two_reviewers_with_the_same_version_one_wins(reviewed: MapRepository) -
         assert len(reviewed.decisions(p.proposal_id)) == 1
         final = reviewed.proposal(p.proposal_id)
         assert final is not None and final.version == 2
+
+
+def test_a_dry_run_leaves_no_history_and_no_proposals(store: MapRepository) -> None:
+    assert isinstance(store, MapReview) and isinstance(store, MapHistory)
+    store.import_objects(scene.survey())
+    evs = history_scene.sessions()
+    for ev in evs[:3]:
+        store.apply(ev, scene.region(), history_scene.PARAMS)
+    before = (store.revisions(), store.changes(ChangeFilter())[1], store.proposals())
+    diff = store.apply(evs[3], scene.region(), history_scene.PARAMS,
+                       dry_run=True)
+    assert diff.deletes  # the fourth session would delete the two removed posts
+    assert (store.revisions(), store.changes(ChangeFilter())[1], store.proposals()) == before
