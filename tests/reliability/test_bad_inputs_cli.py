@@ -20,6 +20,8 @@ import pytest
 from tests.reliability.corpus import Case, make_accepted, make_corpus
 from tests.reliability.runner import Result, run_real_cli
 
+pytestmark = pytest.mark.timeout(900)  # the whole corpus runs in the first test's fixture
+
 REPO = Path(__file__).resolve().parents[2]
 MAX_S = 60.0
 MAX_RSS_MB = 1024.0
