@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from hdmap.bundle.fs import Limits
 from hdmap.bundle.open import ReadOptions
 from hdmap.config import Settings
-from hdmap.mapping.types import Params
-from hdmap.pipeline import PipelineOptions
+
+if TYPE_CHECKING:
+    from hdmap.pipeline import PipelineOptions
 
 
 def read_options(s: Settings) -> ReadOptions:
@@ -17,6 +20,9 @@ def read_options(s: Settings) -> ReadOptions:
 
 
 def pipeline_options(s: Settings) -> PipelineOptions:
+    from hdmap.mapping.types import Params
+    from hdmap.pipeline import PipelineOptions  # heavy: only the faces that map import it
+
     return PipelineOptions(read=read_options(s), params=Params(delete_rule=s.delete_rule),
                            keyframe_every_s=s.keyframe_every_s,
                            keyframe_every_m=s.keyframe_every_m,
