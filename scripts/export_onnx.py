@@ -2,7 +2,7 @@
 
 Usage: python scripts/export_onnx.py --detector CKPT --depth CKPT [--out models]
        [--detector-recipe CMD ...] [--depth-recipe CMD ...] [--detector-version V]
-       [--depth-version V]
+       [--depth-version V] [--detector-size WxH]
 The detector's ONNX output is YOLOv5's classic layout [B, N, 5 + nc]; metadata carries
 ``names``, ``stride`` and ``imgsz`` as Ultralytics does. The depth model outputs [B, 1, H, W]
 metres. Each manifest records the sha256 of its model file and, when given, the commands
@@ -26,9 +26,10 @@ from training.nets import CrfDepth, YoloS
 LICENCE = "MIT (hdmap); trained on hdmap's simulator only"
 
 
-def export_detector(ckpt: Path, out_dir: Path, recipe: list[str], version: str) -> Path:
+def export_detector(ckpt: Path, out_dir: Path, recipe: list[str], version: str,
+                    size: tuple[int, int] | None = None) -> Path:
     c = torch.load(ckpt, map_location="cpu")
-    w, h = c["size"]
+    w, h = size or c["size"]  # the network is fully convolutional: any multiple of 32
     m = YoloS(len(CLASSES))
     m.load_state_dict(c["state_dict"])
     m.eval()
@@ -84,13 +85,17 @@ def main() -> None:
                     help="a command that made the depth model (repeat, in order)")
     ap.add_argument("--detector-version", default="1", help="the manifest's version")
     ap.add_argument("--depth-version", default="1", help="the manifest's version")
+    ap.add_argument("--detector-size", help="export the detector at this WxH input instead "
+                    "of the size it trained at last (e.g. 640x384 after a 512x288 fine-tune)")
     a = ap.parse_args()
+    det_size = tuple(int(v) for v in a.detector_size.split("x")) if a.detector_size else None
     for kind, ckpt, fn, recipe, version in (
             ("detector", a.detector, export_detector, a.detector_recipe, a.detector_version),
             ("depth", a.depth, export_depth, a.depth_recipe, a.depth_version)):
         if ckpt is not None:
-            p = fn(ckpt, a.out / ("hdmap-det-s" if kind == "detector" else "hdmap-depth-s"),
-                   recipe, version)
+            out_dir = a.out / ("hdmap-det-s" if kind == "detector" else "hdmap-depth-s")
+            p = (export_detector(ckpt, out_dir, recipe, version, det_size)  # type: ignore[arg-type]
+                 if kind == "detector" else fn(ckpt, out_dir, recipe, version))
             print(f"{kind}: {p} ({p.stat().st_size / 1e6:.1f} MB)")
 
 
