@@ -118,9 +118,17 @@ class Cut(Exception):  # noqa: N818 -- raised inside a request body to abort the
 
 
 async def head_offset(c: httpx.AsyncClient, url: str) -> int:
-    head = await c.head(url, headers={"Tus-Resumable": "1.0.0"})
-    assert head.status_code == 200, head.status_code
-    return int(head.headers["Upload-Offset"])
+    for attempt in range(5):
+        try:
+            head = await c.head(url, headers={"Tus-Resumable": "1.0.0"})
+        except httpx.TransportError:
+            if attempt == 4:
+                raise
+            await asyncio.sleep(0.5)
+            continue
+        assert head.status_code == 200, head.status_code
+        return int(head.headers["Upload-Offset"])
+    raise AssertionError("unreachable")
 
 
 async def tus_one(c: httpx.AsyncClient, path: Path, sid: str, sha: str, cut: bool
@@ -134,7 +142,7 @@ async def tus_one(c: httpx.AsyncClient, path: Path, sid: str, sha: str, cut: boo
     assert r.status_code == 201, r.text
     url = r.headers["Location"]
     patches: list[float] = []
-    offset, cuts, resyncs, last = 0, 0, 0, r
+    offset, cuts, resyncs, dropped, last = 0, 0, 0, 0, r
     with path.open("rb") as f:
         while offset < size:
             f.seek(offset)
@@ -155,7 +163,17 @@ async def tus_one(c: httpx.AsyncClient, path: Path, sid: str, sha: str, cut: boo
                 offset = await head_offset(c, url)
                 continue
             tp = time.perf_counter()
-            last = await c.patch(url, content=chunk, headers=h)
+            try:
+                last = await c.patch(url, content=chunk, headers=h)
+            except httpx.TransportError:
+                # a dropped connection (a kept-alive one the server had closed, or a timeout
+                # under load): resume from HEAD's offset, as a resumable client does
+                if dropped >= 20:
+                    raise
+                dropped += 1
+                await asyncio.sleep(0.5)
+                offset = await head_offset(c, url)
+                continue
             if last.status_code == 409 and resyncs < 50:
                 # the server was still taking in the cut PATCH when HEAD answered (upload.busy
                 # or offset_mismatch): ask again, as a tus client does
@@ -167,7 +185,7 @@ async def tus_one(c: httpx.AsyncClient, path: Path, sid: str, sha: str, cut: boo
             assert last.status_code == 204, (last.status_code, last.text)
             offset = int(last.headers["Upload-Offset"])
     return {"sid": sid, "sha": sha, "url": url, "seconds": time.perf_counter() - t0,
-            "patches": patches, "cut": cuts, "resyncs": resyncs,
+            "patches": patches, "cut": cuts, "resyncs": resyncs, "dropped": dropped,
             "job_id": last.headers.get("Hdmap-Job-Id")}
 
 
@@ -181,7 +199,7 @@ def bench_uploads(n: int, mb: int, root: Path) -> dict[str, Any]:
         z = bundle_zip(src / f"{i:03d}.zip", sid, padding)
         files.append((z, sid, sha256_file(z)))
     del padding
-    with stack(root / "svc", {"HDMAP_UPLOAD_IDLE_TIMEOUT_S": "20"}, workers=0) as s:
+    with stack(root / "svc", workers=0) as s:
         assert s.api is not None
         key = s.key("device", "bench-phone")
 
@@ -208,14 +226,19 @@ def bench_uploads(n: int, mb: int, root: Path) -> dict[str, Any]:
                 if (up.get("state") != "completed" or not up.get("job_id")
                         or len(stored) != 1 or sha256_file(stored[0]) != res["sha"]):
                     lost.append(res["sid"])
+        log = (s.data_dir / "api.log").read_text(errors="replace")
+        if os.environ.get("BENCH_LOAD_LOGS"):
+            shutil.copy(s.data_dir / "api.log", os.environ["BENCH_LOAD_LOGS"])
     secs = [r["seconds"] for r in results]
     patches = [p for r in results for p in r["patches"]]
     return {"uploads": n, "bundle_mb": round(files[0][0].stat().st_size / 2**20, 1),
             "cut_and_resumed": sum(r["cut"] for r in results), "lost": len(lost),
             "resyncs_after_409": sum(r["resyncs"] for r in results),
+            "connections_dropped_and_resumed": sum(r["dropped"] for r in results),
             "wall_s": round(wall, 2), "mb_per_s": round(n * mb / wall, 1),
             "upload_s_p50": pct(secs, 0.5), "upload_s_p95": pct(secs, 0.95),
             "patch_s_p50": pct(patches, 0.5), "patch_s_p95": pct(patches, 0.95),
+            "api_tracebacks": log.count("Traceback"),
             "api_rss_mb_before": round(base_kb / 1024, 1),
             "api_rss_mb_peak_sampled": round(max(rss.samples) / 1024, 1),
             "api_rss_mb_hwm": round(hwm / 1024, 1)}
