@@ -20,8 +20,10 @@ def demo(out: Annotated[Path, typer.Option(help="where everything goes (created)
          perception: Annotated[str, typer.Option(
              help="models (the bundled ONNX models on rendered frames) or oracle (the "
                   "simulator's truth: seconds, no rendering)")] = "models",
-         duration: Annotated[float, typer.Option(help="seconds per drive")] = 30.0,
-         fps: Annotated[float, typer.Option(help="camera frames per second")] = 5.0,
+         duration: Annotated[float, typer.Option(help="seconds per drive")] = 45.0,
+         fps: Annotated[float, typer.Option(help="camera frames per second")] = 3.0,
+         delete_rule: Annotated[str, typer.Option(
+             help="visible (the default), region (the paper's) or evidence")] = "visible",
          as_json: Annotated[bool, typer.Option("--json", help="print the report")] = False,
          ) -> None:
     """Start the service (API and workers, embedded), import a simulated HD map, simulate
@@ -35,7 +37,7 @@ def demo(out: Annotated[Path, typer.Option(help="where everything goes (created)
         console.print("[red]error[/red] --perception is models or oracle")
         raise typer.Exit(2)
     opts = DemoOptions(out=out, sessions=sessions, seed=seed, perception=perception,
-                       duration_s=duration, fps=fps)
+                       duration_s=duration, fps=fps, delete_rule=delete_rule)
     err = Console(stderr=True)
     with Progress(TextColumn("{task.description:<28}"), BarColumn(), TextColumn(
             "{task.completed:>3.0f}/{task.total:.0f}"), TimeElapsedColumn(), console=err,

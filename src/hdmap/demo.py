@@ -45,9 +45,11 @@ class DemoOptions:
     sessions: int = 6
     seed: int = 1
     perception: str = "models"  # or "oracle"
-    duration_s: float = 30.0
-    fps: float = 5.0
-    delete_rule: str = "evidence"
+    duration_s: float = 45.0
+    fps: float = 3.0
+    delete_rule: str = "visible"  # the engine's default (docs/algorithm.md: "evidence" is
+    #                               calibrated on the oracle and deletes too eagerly with the
+    #                               learned detector)
 
 
 def oracle_perception(settings: Settings) -> Perception:
