@@ -47,11 +47,21 @@ def history_of(ctx: AppContext) -> MapHistory:
 
 # -- GeoJSON of our records
 
+def published_status(s: StoredObject) -> str:
+    """The map as reviewed: the engine's delete of an object waits for a reviewer (the
+    review policy auto-applies adds only), so while its proposal is pending -- or after a
+    reviewer rejected it -- the object is still on the published map."""
+    if s.obj.status == "deleted" and s.review_state in ("pending", "rejected"):
+        return "active"
+    return s.obj.status
+
+
 def object_feature(s: StoredObject) -> dict[str, Any]:
     o = s.obj
     return {"type": "Feature", "id": o.object_id, "geometry": ogc.point(o.llh),
             "properties": {
-                "class": o.cls, "status": o.status, "source": s.source,
+                "class": o.cls, "status": published_status(s), "engine_status": o.status,
+                "source": s.source,
                 "attributes": s.attributes,
                 "first_seen": ogc.rfc3339(o.first_seen_ns),
                 "last_seen": ogc.rfc3339(o.last_seen_ns), "support": o.support,
