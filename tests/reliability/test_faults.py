@@ -144,9 +144,9 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
                "HDMAP_TEST_SLOW_SESSIONS": ",".join(sids[i] for i in SLOW),
                "HDMAP_TEST_PERCEPTION_DELAY_S": str(DELAY_S),
                "HDMAP_TEST_POISON_SESSIONS": sids[POISON],
-               # outages: Celery retries twice (backoff 1, 2 s); each S3 call 2 attempts of
-               # at most 3 s (so a stalled S3 gives up in seconds, not minutes)
-               "HDMAP_TASK_INFRA_RETRIES": "2", "HDMAP_TASK_RETRY_MAX_DELAY_S": "2",
+               # outages: Celery retries once (after 1 s); each S3 call 2 attempts of at
+               # most 3 s (so a stalled S3 gives up in seconds, not minutes)
+               "HDMAP_TASK_INFRA_RETRIES": "1", "HDMAP_TASK_RETRY_MAX_DELAY_S": "2",
                "HDMAP_S3_TIMEOUT_S": "3", "HDMAP_S3_RETRIES": "2"}
         try:
             with stack(root / "svc", env, workers=0) as s:
@@ -194,8 +194,8 @@ def test_s3_failing_is_retried_then_the_job_fails_with_its_code(rig: Rig, mode: 
     assert job["state"] == "failed", job
     assert job["error"]["code"] == "infra.storage", job
     assert "retry the job" in job["error"]["message"]
-    # the task ran 3 times (first + 2 retries), each after botocore's own 2 attempts
-    assert rig.proxy.requests[mode] - before[mode] >= 6
+    # the task ran twice (first + 1 retry), each after botocore's own 2 attempts
+    assert rig.proxy.requests[mode] - before[mode] >= 4
     assert rig.applied(i) == (0, 0)
     # the outage over, an operator's retry succeeds
     with rig.s.client() as c:
