@@ -145,6 +145,10 @@ def parse_limit(text: str | None) -> int:
     return min(n, LIMIT_MAX)
 
 
+OFFSET_MAX = 1_000_000_000
+DB_INT_MAX = 2**62  # numbers (ids, revisions) in requests: past it SQLite overflows
+
+
 def parse_offset(text: str | None) -> int:
     if text is None or text == "":
         return 0
@@ -152,8 +156,9 @@ def parse_offset(text: str | None) -> int:
         n = int(text)
     except ValueError:
         n = -1
-    if n < 0:
-        raise ApiError(400, "request.offset", f"offset {text!r}: an integer >= 0 expected")
+    if not 0 <= n <= OFFSET_MAX:  # past it the database's integers overflow
+        raise ApiError(400, "request.offset", f"offset {text[:30]!r}: an integer 0.."
+                       f"{OFFSET_MAX} expected")
     return n
 
 

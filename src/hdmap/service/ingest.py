@@ -18,6 +18,7 @@ from sqlalchemy.exc import IntegrityError
 
 from hdmap.bundle.fs import Limits
 from hdmap.bundle.jsonparts import parse_json
+from hdmap.bundle.textcheck import checked_text
 from hdmap.errors import BundleError, Problem, RequestError
 from hdmap.service.db import transaction
 from hdmap.service.jobs import Job, JobStore
@@ -63,9 +64,9 @@ def quick_check(reader: BinaryIO, limits: Limits, session_id: str) -> dict[str, 
                                   hint="zip the bundle directory and upload it again")) from exc
     with zf:
         infos = zf.infolist()
-        if len(infos) > MAX_MEMBERS:
-            raise BundleError(Problem("zip.too_many_members", f"{len(infos)} members, over "
-                                      f"the limit of {MAX_MEMBERS}",
+        if len(infos) > min(MAX_MEMBERS, limits.max_entries):
+            raise BundleError(Problem("zip.too_many_entries", f"{len(infos)} entries, over "
+                                      f"the limit of {min(MAX_MEMBERS, limits.max_entries)}",
                                       hint="split the recording into shorter sessions"))
         problems: list[Problem] = []
         total = 0
@@ -109,7 +110,8 @@ def quick_check(reader: BinaryIO, limits: Limits, session_id: str) -> dict[str, 
             raise BundleError(Problem("zip.bad_member", f"manifest.json cannot be read: {exc}",
                                       file="manifest.json",
                                       hint="zip the bundle again")) from exc
-    doc = parse_json(data, "manifest.json", "manifest")
+    # the same checks as the worker's validation: text first (empty, UTF-16, ...), then JSON
+    doc = parse_json(checked_text(data, "manifest.json"), "manifest.json", "manifest")
     declared = str(doc.get("session_id", ""))
     if declared and declared != session_id:
         raise BundleError(Problem("upload.session_mismatch", f"the manifest names session "

@@ -9,7 +9,7 @@ from datetime import datetime, timedelta
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select, text
+from sqlalchemy import inspect, select, text
 from workers.app import QUEUES
 
 from hdmap.service.context import AppContext
@@ -51,6 +51,9 @@ def queue_depths(ctx: AppContext) -> dict[str, int | None]:
 
             eng = create_engine(url.removeprefix("sqla+"))
             with eng.connect() as c:
+                if not inspect(c).has_table("kombu_message"):  # no message sent yet
+                    eng.dispose()
+                    return {q: 0 for q in QUEUES}
                 for q in QUEUES:
                     row = c.execute(text(
                         "SELECT count(*) FROM kombu_message m JOIN kombu_queue q ON "

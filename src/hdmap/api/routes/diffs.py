@@ -48,7 +48,10 @@ def _revision(h: MapHistory, text: str | None, default: int, name: str) -> int:
     """A revision number, or an RFC 3339 time (the last revision applied by then)."""
     if text is None or text == "":
         return default
-    if text.isdigit():
+    if text.isascii() and text.isdigit():  # '²'.isdigit() is True, int('²') fails
+        if int(text) > ogc.DB_INT_MAX:
+            raise ApiError(400, "request.diff_range", f"{name}={text[:40]!r}: revision "
+                           f"numbers go up to {ogc.DB_INT_MAX}")
         return int(text)
     span = ogc.parse_datetime(text)
     if span is None or span.start_ns is None or span.start_ns != span.end_ns:
@@ -158,7 +161,7 @@ def diff(
                                "moves": 0, "keeps": 38}], "numberMatched": 1}}}}})
 def revisions(ctx: CtxDep,
               limit: Annotated[int, Query(ge=1, le=10_000)] = 1000,
-              offset: Annotated[int, Query(ge=0)] = 0) -> JSONResponse:
+              offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0) -> JSONResponse:
     revs = history_of(ctx).revisions()
     page = revs[offset:offset + limit]
     return JSONResponse({"revisions": [

@@ -109,7 +109,7 @@ class Collection:
     item: Callable[[AppContext, str], dict[str, Any] | None]
 
 
-def _revisions(text: str | None) -> tuple[int | None, int | None]:
+def _revisions_unchecked(text: str | None) -> tuple[int | None, int | None]:
     """``revision=N`` or a range ``A..B`` (an end may be left out)."""
     if not text:
         return None, None
@@ -119,9 +119,20 @@ def _revisions(text: str | None) -> tuple[int | None, int | None]:
             return (int(a) if a else None), (int(b) if b else None)
         n = int(text)
     except ValueError:
-        raise ApiError(400, "request.revision", f"revision {text!r}: N or A..B expected") \
+        raise ApiError(400, "request.revision", f"revision {text[:40]!r}: N or A..B expected") \
             from None
     return n, n
+
+
+def _revisions(text: str | None) -> tuple[int | None, int | None]:
+    """``revision=N`` or a range ``A..B`` (an end may be left out), each within the
+    database's integers."""
+    lo, hi = _revisions_unchecked(text)
+    for n in (lo, hi):
+        if n is not None and abs(n) > ogc.DB_INT_MAX:
+            raise ApiError(400, "request.revision", f"revision {(text or '')[:40]!r}: "
+                           f"numbers up to {ogc.DB_INT_MAX}")
+    return lo, hi
 
 
 def _objects(ctx: AppContext, request: Request, box: Box | None, time: TimeRange | None,
@@ -161,8 +172,8 @@ def _changes(ctx: AppContext, request: Request, box: Box | None, time: TimeRange
 
 
 def _change(ctx: AppContext, fid: str) -> dict[str, Any] | None:
-    if not fid.isdigit():
-        return None
+    if not (fid.isascii() and fid.isdigit()) or int(fid) > ogc.DB_INT_MAX:
+        return None  # '²'.isdigit() is True; a number past SQLite's integers is no change
     c = history_of(ctx).change(int(fid))
     return None if c is None else change_feature(c)
 

@@ -15,6 +15,7 @@ from hdmap.service.jobs import STATES, Job
 from hdmap.service.keys import Principal
 
 router = APIRouter(tags=["jobs"])
+OFFSET_MAX = 1_000_000_000  # beyond any table; a larger integer overflows the database's
 
 JOB_EXAMPLE = {"job_id": "job_4f1c2a9b0d7e6c5b4a39", "session_id": "5b0c8f9e-6f0e-4a53",
                "device_id": "device-1a2b3c", "state": "perceiving", "stage": "perceiving",
@@ -53,7 +54,7 @@ async def get_job(job_id: str, request: Request, ctx: CtxDep, who: AnyRole) -> d
 async def list_jobs(request: Request, ctx: CtxDep, who: AnyRole,
                     state: Annotated[Literal[STATES] | None, Query()] = None,  # type: ignore[valid-type]
                     limit: Annotated[int, Query(ge=1, le=1000)] = 50,
-                    offset: Annotated[int, Query(ge=0)] = 0) -> dict[str, Any]:
+                    offset: Annotated[int, Query(ge=0, le=OFFSET_MAX)] = 0) -> dict[str, Any]:
     device = device_of(who) if who.role == "device" else None
     jobs, total = await run_in_threadpool(ctx.jobs.page, device, state, limit, offset)
     return {"jobs": [_out(j, request) for j in jobs], "numberMatched": total,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Header, Query, Request
+from fastapi import APIRouter, Body, Header, Path, Query, Request
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
@@ -21,6 +21,8 @@ from hdmap.ports import MapReview
 from hdmap.service.context import AppContext
 
 router = APIRouter(tags=["review"])
+# a proposal id within the database's integers (a larger one overflows SQLite: a 500)
+ProposalId = Annotated[int, Path(ge=0, le=ogc.DB_INT_MAX)]
 
 
 class DecisionIn(BaseModel):
@@ -45,7 +47,8 @@ def _version_of(if_match: str | None, proposal_id: int) -> int:
                        "(GET it first), so two reviewers cannot both win")
     tag = if_match.strip().removeprefix("W/").strip('"')
     pid, _, version = tag.partition(".")
-    if pid != str(proposal_id) or not version.isdigit():
+    if pid != str(proposal_id) or not (version.isascii() and version.isdigit()) or len(
+            version) > 18:
         raise ApiError(412, "review.stale", f"If-Match {if_match!r} is not an ETag of "
                        f"proposal {proposal_id}; fetch it again")
     return int(version)
@@ -85,7 +88,7 @@ def proposals(
                                        "auto_applied (comma-separated)",
                                        examples=["pending"])] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0,
 ) -> JSONResponse:
     states = ogc.split_list(state)
     if states is not None and not states <= set(REVIEW_STATES):
@@ -104,7 +107,7 @@ def proposals(
                     "description": "the proposal's id and version", "schema": {
                         "type": "string"}}}},
                        404: {"description": "no such proposal (problem+json)"}})
-def proposal(ctx: CtxDep, _: Analyst, proposal_id: int) -> JSONResponse:
+def proposal(ctx: CtxDep, _: Analyst, proposal_id: ProposalId) -> JSONResponse:
     p = review_of(ctx).proposal(proposal_id)
     if p is None:
         raise ApiError(404, "review.not_found", f"no proposal {proposal_id}")
@@ -123,7 +126,7 @@ def proposal(ctx: CtxDep, _: Analyst, proposal_id: int) -> JSONResponse:
                         412: {"description": "If-Match names a stale version"},
                         428: {"description": "If-Match missing"}})
 def decide(
-    ctx: CtxDep, who: Admin, proposal_id: int, action: str,
+    ctx: CtxDep, who: Admin, proposal_id: ProposalId, action: str,
     body: Annotated[DecisionIn | None, Body()] = None,
     if_match: Annotated[str | None, Header(description="the proposal's ETag",
                                            examples=['"2.1"'])] = None,
