@@ -229,7 +229,8 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--work", type=Path, default=REPO / "bench-out" / "e2e")
+    ap.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "hdmap-bench-e2e",
+                    help="where the simulated drives are kept (rendered once, 5-10 min)")
     ap.add_argument("--sessions5", type=int, default=6, help="demo drives (5 FPS) to run")
     ap.add_argument("--sessions30", type=int, default=1, help="30 FPS drives to run")
     ap.add_argument("--repeats", type=int, default=1)
