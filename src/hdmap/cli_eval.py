@@ -74,7 +74,8 @@ def eval_models(
                 s = r[split]
                 rt.add_row(split, str(s["images"]), str(s["negatives"]),
                            str(s["false_per_negative"]), str(s["false_max_negative"]),
-                           ", ".join(f"{k} {v}" for k, v in s["false_by_class_negatives"].items()),
+                           ", ".join(f"{k} {v}" for k, v in  # the three commonest (--json: all)
+                                     list(s["false_by_class_negatives"].items())[:3]),
                            str(s.get("ap", {}).get("ap_50_95", "-")))
         console.print(rt)
 
