@@ -21,7 +21,9 @@ from typing import Literal
 
 from tests.integration.stack import free_port
 
-PG_BIN = next(iter(sorted(Path("/usr/lib/postgresql").glob("*/bin"))), Path("/usr/bin"))
+# the newest server installed (Debian keeps each major under /usr/lib/postgresql/N)
+PG_BIN = max(Path("/usr/lib/postgresql").glob("*/bin"), key=lambda p: int(p.parent.name)
+             if p.parent.name.isdigit() else 0, default=Path("/usr/bin"))
 
 
 def children(pid: int) -> list[int]:
