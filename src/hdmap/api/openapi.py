@@ -33,6 +33,10 @@ ERRORS: dict[str, tuple[str, str, str]] = {
             "try again shortly"),
 }
 PUBLIC = {"/healthz", "/readyz"}
+#: an example code for the other error statuses a route documents (tus, review)
+OTHER_CODES = {"409": "upload.offset_mismatch", "410": "upload.expired", "412": "tus.version",
+               "413": "upload.too_large", "415": "tus.content_type", "422": "zip.bad_zip",
+               "428": "review.if_match_required", "460": "upload.checksum_mismatch"}
 
 
 def _problem(status: str, code: str, title: str, detail: str) -> dict[str, Any]:
@@ -97,7 +101,11 @@ def complete(doc: dict[str, Any]) -> dict[str, Any]:
                         media.setdefault("example", {"type": "about:blank", "title": title,
                                                      "status": int(status), "code": code,
                                                      "detail": detail})
-            for resp in responses.values():
+            for status, resp in responses.items():
+                if status[:1] in ("4", "5") and "content" not in resp:  # a route's own error
+                    code = OTHER_CODES.get(status, f"http.{status}")
+                    resp["content"] = _problem(status, code, resp.get("description", code),
+                                               resp.get("description", code))["content"]
                 for media in resp.get("content", {}).values():
                     if "example" not in media and "examples" not in media:
                         media["example"] = example_of(media.get("schema", {}), components)

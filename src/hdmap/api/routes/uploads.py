@@ -33,6 +33,10 @@ from hdmap.service.uploads import (
 
 router = APIRouter(tags=["uploads"])
 OCTETS = "application/offset+octet-stream"
+#: the tus errors every tus route may answer (problem+json; docs/service.md)
+TUS_ERRORS: dict[int | str, dict[str, Any]] = {
+    412: {"description": "No or another Tus-Resumable (tus.version)"},
+    410: {"description": "The upload expired (upload.expired)"}}
 
 
 def _tus_headers(ctx: AppContext) -> dict[str, str]:
@@ -95,7 +99,12 @@ async def tus_options(ctx: CtxDep) -> Response:
 @router.post("/uploads", status_code=201, summary="Create a tus upload",
              responses={201: {"description": "Created; Location names the upload",
                               "headers": {"Location": {"schema": {"type": "string"}}}},
-                        413: {"description": "Upload-Length over Tus-Max-Size"}})
+                        409: {"description": "The session id was uploaded with other bytes "
+                                             "(session.conflict), or the upload is busy"},
+                        413: {"description": "Upload-Length over Tus-Max-Size"},
+                        415: {"description": "A body without its Content-Type"},
+                        460: {"description": "Upload-Checksum mismatch: chunk dropped"},
+                        **TUS_ERRORS})
 async def create_upload(
         request: Request, ctx: CtxDep, who: Device,
         upload_length: Annotated[int | None, Header(description="bytes of the bundle")] = None,
@@ -123,7 +132,8 @@ async def create_upload(
     return Response(status_code=201, headers=headers)
 
 
-@router.head("/uploads/{upload_id}", name="head_upload", summary="tus: the offset to resume")
+@router.head("/uploads/{upload_id}", name="head_upload", summary="tus: the offset to resume",
+             responses={**TUS_ERRORS})
 async def head_upload(upload_id: str, request: Request, ctx: CtxDep, who: Device,
                       tus_resumable: Annotated[str | None, Header()] = None) -> Response:
     _check_version(tus_resumable)
@@ -133,8 +143,12 @@ async def head_upload(upload_id: str, request: Request, ctx: CtxDep, who: Device
 
 @router.patch("/uploads/{upload_id}", status_code=204, summary="tus: append bytes",
               responses={204: {"description": "Accepted; Upload-Offset is the new offset"},
-                         409: {"description": "Upload-Offset does not match"},
-                         460: {"description": "Upload-Checksum mismatch: chunk dropped"}})
+                         409: {"description": "Upload-Offset does not match, or the upload "
+                                              "is busy"},
+                         413: {"description": "More bytes than Upload-Length"},
+                         415: {"description": "Content-Type is not " + OCTETS},
+                         460: {"description": "Upload-Checksum mismatch: chunk dropped"},
+                         **TUS_ERRORS})
 async def patch_upload(
         upload_id: str, request: Request, ctx: CtxDep, who: Device,
         upload_offset: Annotated[int | None, Header()] = None,
@@ -157,7 +171,8 @@ async def patch_upload(
     return Response(status_code=204, headers=_upload_headers(up, request))
 
 
-@router.delete("/uploads/{upload_id}", status_code=204, summary="tus termination")
+@router.delete("/uploads/{upload_id}", status_code=204, summary="tus termination",
+               responses={**TUS_ERRORS})
 async def delete_upload(upload_id: str, ctx: CtxDep, who: Device,
                         tus_resumable: Annotated[str | None, Header()] = None) -> Response:
     _check_version(tus_resumable)
@@ -173,13 +188,20 @@ async def get_upload(upload_id: str, request: Request, ctx: CtxDep,
 
 
 @router.post("/bundles", status_code=201, summary="One-shot upload of a small zipped bundle",
+             responses={409: {"description": "The session id was uploaded with other bytes "
+                                             "(session.conflict)"},
+                        413: {"description": "Over HDMAP_ONESHOT_MAX_BYTES (upload.too_large)"}},
              openapi_extra={"requestBody": {"required": True, "content": {
-                 "application/zip": {"schema": {"type": "string", "format": "binary"}}}}})
+                 "application/zip": {"schema": {"type": "string", "format": "binary"}},
+                 # the body is read as bytes whatever its type
+                 "application/octet-stream": {"schema": {"type": "string",
+                                                         "format": "binary"}}}}})
 async def oneshot_upload(
         request: Request, ctx: CtxDep, who: Device,
         session_id: Annotated[str, Query(description="the manifest's session_id")],
         sha256: Annotated[str | None, Query(description="SHA-256 of the zip (checked)")] = None,
-        content_length: Annotated[int | None, Header()] = None) -> JSONResponse:
+        content_length: Annotated[int | None, Header(include_in_schema=False)] = None
+) -> JSONResponse:
     """The whole zip in one request body (at most ``HDMAP_ONESHOT_MAX_BYTES``, 64 MiB by
     default; use tus above that). Answers with the session and its job."""
     limit = ctx.settings.oneshot_max_bytes
