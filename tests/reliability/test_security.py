@@ -42,7 +42,7 @@ TUS_MAX = 600_000
 EVIL = ("' OR '1'='1", "1; DROP TABLE map_objects;--", "cone' UNION SELECT * FROM api_keys--",
         '"', "\\", "\x00", "a\x00b", "x" * 5000, "ℌ𝔡𝔪𝔞𝔭\u202eevil\u200b", "🚧", "NaN", "-1",
         "1e309", "99999999999999999999999", "../../etc/passwd", "%00", "%27", "{{7*7}}",
-        "$(id)", "*", "%", "_", ",,,", "1..", "..")
+        "$(id)", "*", "%", "_", ",,,", "1..", "..", "²", "1²")  # '²'.isdigit() is True
 #: values that are well-formed filters meaning "everything" (an empty list, open ranges)
 WELL_FORMED = (",,,", "1..", "..")
 #: (path, query parameter) pairs: every filter of the analysts' API and of the jobs list
