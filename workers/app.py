@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 from celery import Celery
-from kombu import Queue
+from kombu import Exchange, Queue
 
 from hdmap.config import Settings, load_settings
 
@@ -31,7 +31,9 @@ def make_app(settings: Settings | None = None) -> Celery:
     app = Celery("hdmap", broker=broker, include=["workers.tasks"])
     app.conf.update(
         task_acks_late=True, task_reject_on_worker_lost=True, worker_prefetch_multiplier=1,
-        task_default_queue="perception", task_queues=[Queue(q) for q in QUEUES],
+        task_default_queue="perception", task_default_exchange="perception",
+        task_default_routing_key="perception",
+        task_queues=[Queue(q, Exchange(q, type="direct"), routing_key=q) for q in QUEUES],
         task_routes={"hdmap.perceive": {"queue": "perception"},
                      "hdmap.map": {"queue": "mapping"}},
         task_ignore_result=True, result_backend=None,
