@@ -142,3 +142,15 @@ def test_a_device_cannot_see_another_devices_job(server: Stack, tmp_path: Path) 
     assert listed["numberMatched"] == 0
     assert httpx.get(server.url + f"/v1/jobs/{job}", headers={
         "Authorization": f"Bearer {server.key('analyst')}"}).status_code == 200
+
+
+def test_a_revoked_key_opens_nothing(server: Stack) -> None:
+    admin = {"Authorization": f"Bearer {server.key('admin')}"}
+    made = httpx.post(f"{server.url}/v1/keys", json={"role": "analyst", "name": "temp"},
+                      headers=admin).json()
+    h = {"Authorization": f"Bearer {made['key']}"}
+    assert httpx.get(f"{server.url}/v1/collections", headers=h).status_code == 200
+    assert httpx.delete(f"{server.url}/v1/keys/{made['key_id']}",
+                        headers=admin).status_code == 204
+    r = httpx.get(f"{server.url}/v1/collections", headers=h)
+    assert r.status_code == 401 and r.json()["code"] == "auth.invalid_key"

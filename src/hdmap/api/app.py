@@ -28,6 +28,7 @@ def create_app(ctx: AppContext | None = None) -> FastAPI:
                               "application/problem+json with a stable `code`.")
     app.state.ctx = ctx
     app.state.limiter = RateLimiter(ctx.settings.rate_limit_per_minute)
+    app.state.auth_cache = {}
     from hdmap.service.ops import UploadCounter
 
     app.state.upload_counter = UploadCounter()

@@ -15,6 +15,9 @@ from hdmap.errors import RequestError
 from hdmap.service.context import AppContext
 from hdmap.service.keys import Principal, authenticate
 
+AUTH_CACHE_S = 10.0  # a known key is looked up again after this long (so a revoked key
+#                      stops working within it); unknown keys are always looked up
+
 
 def get_ctx(request: Request) -> AppContext:
     ctx: AppContext = request.app.state.ctx
@@ -59,7 +62,16 @@ async def principal(request: Request, ctx: CtxDep) -> Principal:
         raise RequestError(401, "auth.missing_key", "this route needs an API key: send "
                            "'Authorization: Bearer <key>' (hdmap keys create)",
                            headers={"WWW-Authenticate": "Bearer"})
-    who = await run_in_threadpool(authenticate, ctx.engine, key)
+    cache: dict[str, tuple[float, Principal]] = request.app.state.auth_cache
+    hit = cache.get(key)
+    if hit is not None and time.monotonic() - hit[0] < AUTH_CACHE_S:
+        who: Principal | None = hit[1]
+    else:
+        who = await run_in_threadpool(authenticate, ctx.engine, key)
+        if who is not None:
+            if len(cache) > 10_000:
+                cache.clear()
+            cache[key] = (time.monotonic(), who)
     if who is None:
         raise RequestError(401, "auth.invalid_key", "the API key is unknown or revoked",
                            headers={"WWW-Authenticate": "Bearer"})

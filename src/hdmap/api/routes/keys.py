@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Body
+from fastapi import APIRouter, Body, Request
 from starlette.concurrency import run_in_threadpool
 
 from hdmap.api.deps import Admin, CtxDep
@@ -33,6 +33,9 @@ async def index(ctx: CtxDep, who: Admin) -> dict[str, Any]:
 
 
 @router.delete("/keys/{key_id}", status_code=204, summary="Revoke an API key")
-async def revoke(key_id: str, ctx: CtxDep, who: Admin) -> None:
+async def revoke(key_id: str, request: Request, ctx: CtxDep, who: Admin) -> None:
+    """Revoke a key: at once in this API process; other processes stop accepting it within
+    the 10 s they remember a checked key."""
     if not await run_in_threadpool(revoke_key, ctx.engine, key_id):
         raise RequestError(404, "key.not_found", f"no active key {key_id[:32]}")
+    request.app.state.auth_cache.clear()
