@@ -4,14 +4,12 @@ per test session, and map stores of every backend."""
 from __future__ import annotations
 
 import os
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 from sqlalchemy import text
 
-from hdmap.store.migrate import upgrade
 from hdmap.store.open import MapRepository, open_store
 from hdmap.store.postgis import make_engine
 
@@ -22,18 +20,10 @@ TABLES = ("map_changes", "map_revisions", "observations", "session_evidence", "c
 
 @pytest.fixture(scope="session")
 def pg_url() -> Iterator[str]:
-    name = f"hdmap_test_{uuid.uuid4().hex[:10]}"
-    admin = make_engine(ADMIN_URL).execution_options(isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.execute(text(f'CREATE DATABASE "{name}"'))
-    url = ADMIN_URL.rsplit("/", 1)[0] + "/" + name
-    try:
-        upgrade(url)
+    from tests.integration.stack import fresh_pg
+
+    with fresh_pg(ADMIN_URL) as url:
         yield url
-    finally:
-        with admin.connect() as c:
-            c.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
-        admin.dispose()
 
 
 def empty_pg(url: str) -> None:
