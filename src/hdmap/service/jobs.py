@@ -193,8 +193,8 @@ class JobStore:
         """Move a claimed job to ``state`` (a stage of its phase); False if the claim is gone
         or the job was cancelled."""
         def run(c: Connection) -> bool:
-            job = self._get(c, job_id, lock=True)
-            if job is None or job.claimed_by != claimer or job.state in TERMINAL:
+            job = self._held(c, job_id, claimer)
+            if job is None:
                 return False
             t = now()
             timings = _close_stage(dict(job.timings), job.stage, t)
@@ -210,8 +210,8 @@ class JobStore:
                    pipeline_s: dict[str, float]) -> bool:
         """Perception done: the job waits for a mapping task (its own attempts count)."""
         def run(c: Connection) -> bool:
-            job = self._get(c, job_id, lock=True)
-            if job is None or job.claimed_by != claimer or job.state in TERMINAL:
+            job = self._held(c, job_id, claimer)
+            if job is None:
                 return False
             t = now()
             timings = _close_stage(dict(job.timings), job.stage, t)
@@ -227,8 +227,8 @@ class JobStore:
     def succeed(self, job_id: str, claimer: str, result: dict[str, Any],
                 counts: dict[str, Any], pipeline_s: dict[str, float]) -> bool:
         def run(c: Connection) -> bool:
-            job = self._get(c, job_id, lock=True)
-            if job is None or job.claimed_by != claimer or job.state in TERMINAL:
+            job = self._held(c, job_id, claimer)
+            if job is None:
                 return False
             t = now()
             timings = _close_stage(dict(job.timings), job.stage, t)
@@ -263,8 +263,8 @@ class JobStore:
         """Our own outage interrupted the phase: give it back (the attempt does not count);
         Celery retries the task with backoff."""
         def run(c: Connection) -> None:
-            job = self._get(c, job_id, lock=True)
-            if job is None or job.claimed_by != claimer or job.state in TERMINAL:
+            job = self._held(c, job_id, claimer)
+            if job is None:
                 return
             c.execute(update(_T).where(_T.c.job_id == job_id).values(
                 state=WAITING[job.phase], claimed_by=None, heartbeat_at=None,
@@ -368,6 +368,14 @@ class JobStore:
         q = select(_T).where(_T.c.job_id == job_id)
         row = c.execute(q.with_for_update() if lock else q).first()
         return None if row is None else Job.from_row(row)
+
+    @classmethod
+    def _held(cls, c: Connection, job_id: str, claimer: str) -> Job | None:
+        """The job, locked, if ``claimer`` still holds it and it has not ended."""
+        job = cls._get(c, job_id, lock=True)
+        if job is None or job.claimed_by != claimer or job.state in TERMINAL:
+            return None
+        return job
 
     def _require(self, c: Connection, job_id: str) -> Job:
         job = self._get(c, job_id)
