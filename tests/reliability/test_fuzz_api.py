@@ -47,7 +47,8 @@ def _schemathesis(s: Stack, key: str, select: list[str],
            "--report", "json", "--report-json-path", str(out), *select]
     env = {**os.environ, "SCHEMATHESIS_HOOKS": "tests.reliability.st_hooks",
            "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=420, env=env)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=420, env=env,
+                          cwd=out.parent)  # its .schemathesis/ cache goes there
 
 
 def _assert_clean(r: subprocess.CompletedProcess[str], what: str) -> None:
