@@ -186,7 +186,10 @@ def test_filters_and_single_items(server: Server) -> None:
     assert ids(review_state="auto_applied") == ids(action="add")
     assert server.get("/v1/collections/changes/items", action="explode").status_code == 400
     obj = server.json("/v1/collections/objects/items/post-03")
-    assert obj["properties"]["status"] == "deleted" and obj["properties"]["source"] == "survey"
+    # the engine deleted it; its delete proposal is pending, so the map as reviewed keeps it
+    assert obj["properties"]["engine_status"] == "deleted"
+    assert obj["properties"]["review_state"] == "pending"
+    assert obj["properties"]["status"] == "active" and obj["properties"]["source"] == "survey"
     assert obj["geometry"]["type"] == "Point"
     for path in ("/v1/collections/objects/items/nope", "/v1/collections/changes/items/0",
                  "/v1/collections/changes/items/abc", "/v1/collections/sessions/items/x"):
