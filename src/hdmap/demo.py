@@ -263,8 +263,9 @@ def _objects_from(fc: dict[str, Any]) -> list[MapObject]:
     for f in fc["features"]:
         lon, lat, *h = f["geometry"]["coordinates"]
         p = f["properties"]
+        # the engine's status: a delete it found waits for a reviewer on the published map
         out.append(MapObject(str(f["id"]), p["class"], (lat, lon, h[0] if h else 0.0),
-                             p.get("status", "active")))
+                             p.get("engine_status", p.get("status", "active"))))
     return out
 
 

@@ -25,9 +25,11 @@ def _children_of_demo(out: Path) -> list[str]:
 def test_demo_finds_planted_changes_and_leaves_nothing_running(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     env = {k: v for k, v in os.environ.items() if not k.startswith("HDMAP_")}
+    # the oracle at 5 fps: more keyframes per pass, so the visible rule counts more misses
+    # (2 of the 4 removals found; at the default 3 fps 1 of 4: a thin margin for a test)
     r = subprocess.run([sys.executable, "-m", "hdmap", "demo", "--out", str(out),
-                        "--perception", "oracle"], env=env, cwd=REPO, capture_output=True,
-                       text=True, timeout=600)
+                        "--perception", "oracle", "--fps", "5"], env=env, cwd=REPO,
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     report = json.loads((out / "report.json").read_text())
     assert report["jobs"]["succeeded"] == report["jobs"]["total"] == 6
