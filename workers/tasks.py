@@ -6,6 +6,7 @@ with exponential backoff; everything else is recorded on the job by ``run_phase`
 from __future__ import annotations
 
 import logging
+import os
 from typing import Any
 
 from celery import shared_task
@@ -19,12 +20,16 @@ from hdmap.service.process import run_phase
 
 log = logging.getLogger("hdmap.tasks")
 _ctx: AppContext | None = None
+_ctx_pid: int | None = None
 
 
 def context() -> AppContext:
-    global _ctx
-    if _ctx is None:
+    """This process's context, built on its first task. A pool child forked from a parent
+    that built one builds its own (it must not share the parent's connections)."""
+    global _ctx, _ctx_pid
+    if _ctx is None or _ctx_pid != os.getpid():
         _ctx = AppContext(load_settings())
+        _ctx_pid = os.getpid()
     return _ctx
 
 
@@ -67,7 +72,7 @@ def _start_reaper(**_: Any) -> None:
     """The worker's main process runs the reaper too (one per worker node is plenty)."""
     from hdmap.service.reaper import start_reaper
 
-    start_reaper(context())
+    start_reaper(AppContext(load_settings()))  # its own: pool children never inherit it
 
 
 from celery.signals import worker_ready  # noqa: E402

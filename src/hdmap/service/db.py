@@ -49,11 +49,12 @@ def open_engine(url: str) -> Engine:
         def _begin(conn: Connection) -> None:
             conn.exec_driver_sql("BEGIN IMMEDIATE")  # writers queue instead of deadlocking
 
+        from hdmap.store.postgis import detach_after_fork
         from hdmap.store.schema import SERVICE_TABLES, metadata
 
         with _typed():
             metadata.create_all(engine, tables=[metadata.tables[t] for t in SERVICE_TABLES])
-        return engine
+        return detach_after_fork(engine)
     from hdmap.store.postgis import make_engine
 
     return make_engine(url)

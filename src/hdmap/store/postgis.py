@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
+import weakref
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from datetime import UTC, datetime
@@ -107,7 +109,24 @@ def make_engine(url: str) -> Engine:
     """An engine for ``postgresql://...`` (psycopg 3 driver)."""
     if url.startswith("postgresql://"):
         url = "postgresql+psycopg://" + url[len("postgresql://"):]
-    return create_engine(url, pool_pre_ping=True, future=True)
+    return detach_after_fork(create_engine(url, pool_pre_ping=True, future=True))
+
+
+def detach_after_fork(engine: Engine) -> Engine:
+    """A process forked from this one (Celery's prefork pool recycles its children from a
+    parent that already talks to the database) must not use the parent's pooled
+    connections: two processes on one connection corrupt it (seen as "prepared statement
+    already exists"). The child gets an empty pool; the parent's connections stay open for
+    the parent."""
+    ref = weakref.ref(engine)
+
+    def after_in_child() -> None:
+        e = ref()
+        if e is not None:
+            e.dispose(close=False)
+
+    os.register_at_fork(after_in_child=after_in_child)
+    return engine
 
 
 def _region_params(r: Region) -> dict[str, float]:
