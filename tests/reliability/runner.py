@@ -142,31 +142,52 @@ def run_forked(cases: list[dict[str, Any]], parallel: int = PARALLEL,
     return [results[i] for i in range(len(cases))]
 
 
-def run_real_cli(name: str, args: list[str], timeout_s: float = TIMEOUT_S) -> Result:
-    """The installed ``hdmap`` executable (beside this Python) as a plain child process."""
-    exe = Path(sys.executable).parent / "hdmap"
-    tmp = tempfile.mkdtemp(prefix="hdmap-cli-")
-    out, err = f"{tmp}/out", f"{tmp}/err"
+def _spawn_and_wait(exe: str, args: list[str], out: str, err: str,
+                    timeout_s: float) -> tuple[int, int, bool]:
+    """posix_spawn ``exe`` with stdout/stderr to files; (wait status, ru_maxrss KiB, timed out)."""
     t0 = time.monotonic()
     with open(out, "wb") as fo, open(err, "wb") as fe:
-        pid = os.posix_spawn(str(exe), [str(exe), *args], os.environ,
+        pid = os.posix_spawn(exe, [exe, *args], os.environ,
                              file_actions=[(os.POSIX_SPAWN_DUP2, fo.fileno(), 1),
                                            (os.POSIX_SPAWN_DUP2, fe.fileno(), 2)])
-    timed_out = False
     while True:
         done, status, usage = os.wait4(pid, os.WNOHANG)
         if done:
-            break
+            return status, usage.ru_maxrss, False
         if time.monotonic() - t0 > timeout_s:
             os.kill(pid, signal.SIGKILL)
             _, status, usage = os.wait4(pid, 0)
-            timed_out = True
-            break
+            return status, usage.ru_maxrss, True
         time.sleep(0.01)
-    return _judge(name, status, time.monotonic() - t0, usage.ru_maxrss, out, err, timed_out)
+
+
+def run_real_cli(name: str, args: list[str], timeout_s: float = TIMEOUT_S) -> Result:
+    """The installed ``hdmap`` executable (beside this Python) as a plain child process.
+
+    The executable is spawned by a small helper process (``runner.py --spawn``), not by the
+    test process: Linux spawns with ``vfork`` semantics and a child's ``ru_maxrss`` starts
+    from the high-water mark of the memory it was spawned from, so a child of a test process
+    that had grown to 1 GB reported 1 GB whatever it used itself. The helper's own memory is
+    a fresh interpreter's (~10 MB), so the figure is the command's.
+    """
+    import subprocess
+
+    exe = str(Path(sys.executable).parent / "hdmap")
+    tmp = tempfile.mkdtemp(prefix="hdmap-cli-")
+    out, err = f"{tmp}/out", f"{tmp}/err"
+    t0 = time.monotonic()
+    helper = subprocess.run(
+        [sys.executable, str(Path(__file__)), "--spawn", out, err, str(timeout_s), exe, *args],
+        capture_output=True, text=True, timeout=timeout_s + 30, check=True)
+    status, rss_kb, timed_out = json.loads(helper.stdout)
+    return _judge(name, status, time.monotonic() - t0, rss_kb, out, err, timed_out)
 
 
 def main(argv: list[str]) -> int:
+    if argv and argv[0] == "--spawn":
+        out, err, timeout_s, exe, *args = argv[1:]
+        sys.stdout.write(json.dumps(_spawn_and_wait(exe, args, out, err, float(timeout_s))))
+        return 0
     cases = json.loads(Path(argv[0]).read_text())
     results = run_forked(cases)
     sys.stdout.write(json.dumps([asdict(r) for r in results]))
