@@ -5,7 +5,7 @@ Usage: python scripts/train_detector.py --data DIR [DIR ...] --out CKPT [--epoch
        [--seed S] [--threads T] [--fp32] [--box-loss ciou|giou] [--level-margin M]
        [--level-by area|long] [--repeat-threshold T]
        [--init-onnx ONNX] [--negatives DIR] [--negative-views K] [--negative-share F]
-       [--degrade P] [--save-every N]
+       [--degrade P] [--save-every N] [--distill W]
 DIR is a directory written by ``hdmap sim`` (its ``train/``). Progressive resizing: the first
 ``--warm-fraction`` of the steps run at ``--warm-size`` (cheaper), the rest at ``--size``,
 the input the model is exported with (640x384 holds a 640x360 frame at scale 1). Images
@@ -21,6 +21,11 @@ set (``tests/data/real_images``: photos without our classes, no boxes, so every 
 "nothing here"), each as ``--negative-views`` random crops, drawn as ``--negative-share`` of
 the images; ``--degrade`` blurs and JPEG-compresses that share of every image
 (training.augment); ``--save-every`` writes the checkpoint every N steps.
+``--distill W`` keeps what the starting model knows (learning without forgetting): on the
+simulator images of each batch the starting model, frozen, is the teacher, and ``W`` times
+:func:`training.detloss.distillation` (its objectness and classes as soft targets, its
+boxes where it sees an object) is added to the loss, so the negatives move the objectness
+of real photos and little else.
 """
 
 from __future__ import annotations
@@ -51,7 +56,7 @@ from training.common import (
     take_step,
 )
 from training.data import letterboxed, read_detection
-from training.detloss import loss
+from training.detloss import distillation, loss
 from training.from_onnx import rebuild
 from training.nets import YoloS
 
@@ -80,6 +85,9 @@ def _args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--degrade", type=float, default=0.0,
                     help="probability of motion blur, and of JPEG artefacts, per image")
     ap.add_argument("--save-every", type=int, default=0, help="checkpoint every N steps")
+    ap.add_argument("--distill", type=float, default=0.0,
+                    help="weight of the distillation loss on simulator images: the outputs "
+                         "are pulled towards the starting model's (needs --init-onnx; 0: off)")
 
 
 def _negatives(root: Path) -> list[Path]:
@@ -110,6 +118,7 @@ def main() -> None:
             labels[wh].append(lab)
     repeats = repeat_factors([lab[:, 0] for lab in labels[sizes[-1]]],
                              run.args.repeat_threshold)
+    n_sim_items = len(repeats)  # the simulator images come first; negatives after them
     if run.args.negatives is not None:
         negs = _negatives(run.args.negatives)
         for wh in sizes:
@@ -133,6 +142,14 @@ def main() -> None:
     else:
         model = YoloS(len(CLASSES))
     model = model.to(memory_format=torch.channels_last)
+    teacher = None
+    if run.args.distill > 0:
+        if run.args.init_onnx is None:
+            raise SystemExit("--distill needs --init-onnx (the teacher is the starting model)")
+        teacher = rebuild(run.args.init_onnx, len(CLASSES), (run.width, run.height)).eval()
+        teacher = teacher.to(memory_format=torch.channels_last)
+        for p_ in teacher.parameters():
+            p_.requires_grad_(False)
     initialise(model, run)
     ema = Ema(model)
     opt, sched = optimiser(model, run, weight_decay=5e-4)
@@ -154,16 +171,25 @@ def main() -> None:
             if len(tg[k]):
                 tg[k][:, 1] = wh[0] - tg[k][:, 1]
         x = x * float(run.rng.uniform(0.7, 1.3))  # brightness
+        x = x.clamp(0, 1)
         with autocast(run):
-            outs = model(x.clamp(0, 1))
+            outs = model(x)
         lt, parts = loss([o.float() for o in outs], tg, len(CLASSES),  # type: ignore[union-attr]
                          box=run.args.box_loss, level_margin=run.args.level_margin,
                          level_by=run.args.level_by)
+        sim = torch.from_numpy(idx < n_sim_items)
+        if teacher is not None and bool(sim.any()):
+            with torch.no_grad(), autocast(run):
+                t_outs = teacher(x[sim])
+            ld = distillation([o.float()[sim] for o in outs],  # type: ignore[union-attr]
+                              [o.float() for o in t_outs])  # type: ignore[union-attr]
+            lt = lt + run.args.distill * ld * len(idx)
+            parts["distill"] = float(ld.detach())
         take_step(model, lt, opt, sched, ema, clip=10.0)
         if step == 1 or step % 20 == 0 or step == run.total:
             print(f"step {step}/{run.total} {wh[0]}x{wh[1]} loss {float(lt.detach()):.3f} "
                   f"box {parts['box']:.3f} obj {parts['obj']:.4f} cls {parts['cls']:.4f} "
-                  f"{time.time() - t0:.0f}s", flush=True)
+                  f"distill {parts.get('distill', 0.0):.4f} {time.time() - t0:.0f}s", flush=True)
         if run.args.save_every and step % run.args.save_every == 0 and step < run.total:
             _save(run, ema, step)
             print(f"checkpoint {run.args.out} at step {step}", flush=True)

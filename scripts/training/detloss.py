@@ -100,3 +100,24 @@ def loss(outs: list[Tensor], targets: list[Tensor], nc: int,
     total = (0.05 * lbox + 1.0 * lobj + 0.5 * lcls) * bsz
     return total, {"box": float(lbox.detach()), "obj": float(lobj.detach()),
                    "cls": float(lcls.detach())}
+
+
+def _soft_bce(logits: Tensor, target: Tensor) -> Tensor:
+    """BCE against soft targets less the targets' own entropy: 0 where the two agree."""
+    return (F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+            - F.binary_cross_entropy(target, target, reduction="none"))
+
+
+def distillation(student: list[Tensor], teacher: list[Tensor]) -> Tensor:
+    """Learning without forgetting for the detector: per level, the teacher's objectness as
+    a soft target at every cell (weighted like :func:`loss`), its classes and boxes where it
+    sees an object (weighted by its objectness). Raw head maps (B, 5 + nc, H, W) in."""
+    total = torch.zeros((), device=student[0].device)
+    for lvl, (s, t) in enumerate(zip(student, teacher, strict=True)):
+        p_obj = t[:, 4].sigmoid()
+        w = p_obj.unsqueeze(1)
+        norm = p_obj.sum().clamp_min(1.0)
+        total = total + BALANCE[lvl] * _soft_bce(s[:, 4], p_obj).mean()
+        total = total + 0.5 * (w * _soft_bce(s[:, 5:], t[:, 5:].sigmoid())).sum() / norm
+        total = total + 0.05 * (w * (s[:, :4] - t[:, :4]) ** 2).sum() / norm
+    return total

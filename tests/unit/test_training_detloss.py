@@ -49,3 +49,18 @@ def test_the_default_trains_a_mid_sized_box_at_two_levels() -> None:
     outs = [torch.zeros(1, 7, 384 // s, 640 // s, requires_grad=True) for s in (8, 16, 32)]
     loss(outs, [torch.tensor([[0.0, 320.0, 192.0, 10.0, 40.0]])], nc=2)[0].backward()
     assert [bool(o.grad[0, :4].abs().sum() > 0) for o in outs] == [True, True, False]
+
+
+def test_distillation_is_zero_at_the_teacher_and_pulls_towards_it() -> None:
+    from training.detloss import distillation
+
+    torch.manual_seed(0)
+    teacher = [torch.randn(2, 17, h, w) for h, w in ((8, 10), (4, 5), (2, 3))]
+    assert float(distillation([t.clone() for t in teacher], teacher)) == pytest.approx(0, abs=1e-5)
+    student = [(t + 0.5 * torch.randn_like(t)).requires_grad_(True) for t in teacher]
+    before = distillation(student, teacher)
+    assert float(before) > 0.01
+    before.backward()
+    with torch.no_grad():  # one gradient step moves the student towards the teacher
+        moved = [s - 0.5 * s.grad for s in student]  # type: ignore[operator]
+    assert float(distillation(moved, teacher)) < float(before)
