@@ -181,8 +181,8 @@ def main() -> None:
         if teacher is not None and bool(sim.any()):
             with torch.no_grad(), autocast(run):
                 t_outs = teacher(x[sim])
-            ld = distillation([o.float()[sim] for o in outs],  # type: ignore[union-attr]
-                              [o.float() for o in t_outs])  # type: ignore[union-attr]
+            ld = distillation([o.float()[sim] for o in outs],
+                              [o.float() for o in t_outs])
             lt = lt + run.args.distill * ld * len(idx)
             parts["distill"] = float(ld.detach())
         take_step(model, lt, opt, sched, ema, clip=10.0)
