@@ -5,7 +5,7 @@ Usage: python scripts/train_detector.py --data DIR [DIR ...] --out CKPT [--epoch
        [--seed S] [--threads T] [--fp32] [--box-loss ciou|giou] [--level-margin M]
        [--level-by area|long] [--repeat-threshold T]
        [--init-onnx ONNX] [--negatives DIR] [--negative-views K] [--negative-share F]
-       [--degrade P] [--save-every N] [--distill W]
+       [--degrade P] [--hsv P] [--save-every N] [--distill W]
 DIR is a directory written by ``hdmap sim`` (its ``train/``). Progressive resizing: the first
 ``--warm-fraction`` of the steps run at ``--warm-size`` (cheaper), the rest at ``--size``,
 the input the model is exported with (640x384 holds a 640x360 frame at scale 1). Images
@@ -20,7 +20,8 @@ the export, stay frozen in eval mode); ``--negatives`` adds the ``train`` split 
 set (``tests/data/real_images``: photos without our classes, no boxes, so every cell learns
 "nothing here"), each as ``--negative-views`` random crops, drawn as ``--negative-share`` of
 the images; ``--degrade`` blurs and JPEG-compresses that share of every image
-(training.augment); ``--save-every`` writes the checkpoint every N steps.
+(training.augment); ``--hsv P`` jitters hue, saturation and value of that share;
+``--save-every`` writes the checkpoint every N steps.
 ``--distill W`` keeps what the starting model knows (learning without forgetting): on the
 simulator images of each batch the starting model, frozen, is the teacher, and ``W`` times
 :func:`training.detloss.distillation` (its objectness and classes as soft targets, its
@@ -42,7 +43,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from hdmap.mapping.types import CLASSES
-from training.augment import degrade, negative_views
+from training.augment import degrade, hsv_jitter, negative_views
 from training.common import (
     Ema,
     Run,
@@ -85,6 +86,8 @@ def _args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--degrade", type=float, default=0.0,
                     help="probability of motion blur, and of JPEG artefacts, per image")
     ap.add_argument("--save-every", type=int, default=0, help="checkpoint every N steps")
+    ap.add_argument("--hsv", type=float, default=0.0,
+                    help="probability of hue / saturation / value jitter per image")
     ap.add_argument("--distill", type=float, default=0.0,
                     help="weight of the distillation loss on simulator images: the outputs "
                          "are pulled towards the starting model's (needs --init-onnx; 0: off)")
@@ -164,6 +167,9 @@ def main() -> None:
         raw = arrays[wh][idx]
         if run.args.degrade > 0:
             raw = np.stack([degrade(im, run.rng, run.args.degrade) for im in raw])
+        if run.args.hsv > 0:
+            raw = np.stack([hsv_jitter(im, run.rng) if run.rng.random() < run.args.hsv else im
+                            for im in raw])
         x = as_input(raw)
         tg = [torch.from_numpy(labels[wh][i].copy()) for i in idx]
         for k in np.flatnonzero(run.rng.random(len(idx)) < 0.5):  # horizontal flips

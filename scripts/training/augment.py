@@ -5,6 +5,8 @@ one), and the real negatives: (H, W, 3) RGB uint8 in, same shape out; boxes do n
   or the car moving during the exposure);
 * :func:`jpeg`: re-encoded at ``quality`` (the artefacts of a phone's video encoder);
 * :func:`degrade`: either or both at random, each with probability ``p``;
+* :func:`hsv_jitter`: hue, saturation and value moved at random (YOLO's HSV augmentation:
+  a grey or white sky in the negatives becomes a blue, orange or dark one);
 * :func:`negative_views`: random zoomed crops of a real negative letterboxed to the model
   input (more views of few photos; a negative has no boxes, so any crop is still one).
 """
@@ -39,6 +41,20 @@ def degrade(img: np.ndarray, rng: np.random.Generator, p: float = 0.3) -> np.nda
     if rng.random() < p:
         img = jpeg(img, int(rng.integers(25, 80)))
     return img
+
+
+def hsv_jitter(img: np.ndarray, rng: np.random.Generator, hue: float = 0.05,
+               sat: float = 0.7, val: float = 0.4) -> np.ndarray:
+    """RGB uint8: hue turned by up to ``hue`` of the circle, saturation and value scaled by
+    1 +- ``sat`` / ``val`` (YOLOv5's hsv_h / hsv_s / hsv_v gains)."""
+    gh, gs, gv = rng.uniform(-1, 1, 3) * (hue, sat, val) + (0.0, 1.0, 1.0)
+    h, s, v = cv2.split(cv2.cvtColor(img, cv2.COLOR_RGB2HSV))
+    x = np.arange(256, dtype=np.float32)
+    lut_h = ((x + gh * 180) % 180).astype(np.uint8)
+    lut_s = np.clip(x * gs, 0, 255).astype(np.uint8)
+    lut_v = np.clip(x * gv, 0, 255).astype(np.uint8)
+    hsv = cv2.merge((cv2.LUT(h, lut_h), cv2.LUT(s, lut_s), cv2.LUT(v, lut_v)))
+    return np.asarray(cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB), dtype=np.uint8)
 
 
 def negative_views(bgr: np.ndarray, n: int, width: int, height: int,

@@ -1,0 +1,42 @@
+"""The detector's photometric augmentations (scripts/training/augment.py)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
+from training.augment import hsv_jitter, negative_views
+
+
+class _Fixed:
+    """An rng whose ``uniform`` returns the given gains' multipliers."""
+
+    def __init__(self, u: tuple[float, float, float]) -> None:
+        self.u = np.array(u)
+
+    def uniform(self, lo: float, hi: float, n: int) -> np.ndarray:
+        return self.u
+
+
+def test_hsv_jitter_turns_hue_and_scales_value_as_asked() -> None:
+    grey_sky = np.full((4, 4, 3), (200, 60, 60), np.uint8)  # RGB: a red patch, hue 0
+    same = hsv_jitter(grey_sky, _Fixed((0.0, 0.0, 0.0)))  # type: ignore[arg-type]
+    assert np.abs(same.astype(int) - grey_sky).max() <= 2
+    # a third of the circle (hue 60 of OpenCV's 180): red becomes green
+    green = hsv_jitter(grey_sky, _Fixed((1.0, 0.0, 0.0)), hue=1 / 3)  # type: ignore[arg-type]
+    hsv = cv2.cvtColor(green, cv2.COLOR_RGB2HSV)
+    assert abs(int(hsv[0, 0, 0]) - 60) <= 1 and green[0, 0, 1] > green[0, 0, 0]
+    dark = hsv_jitter(grey_sky, _Fixed((0.0, 0.0, -1.0)), val=0.5)  # type: ignore[arg-type]
+    assert abs(int(dark.max()) - 100) <= 2  # value halved
+
+
+def test_negative_views_are_model_sized_and_start_with_the_whole_image() -> None:
+    rng = np.random.default_rng(0)
+    bgr = rng.integers(0, 255, (300, 500, 3), dtype=np.uint8)
+    views = negative_views(bgr, 4, 256, 160, rng)
+    assert len(views) == 4 and all(v.shape == (160, 256, 3) for v in views)
+    assert len({v.tobytes() for v in views}) == 4
