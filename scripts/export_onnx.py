@@ -2,7 +2,7 @@
 
 Usage: python scripts/export_onnx.py --detector CKPT --depth CKPT [--out models]
        [--detector-recipe CMD ...] [--depth-recipe CMD ...] [--detector-version V]
-       [--depth-version V] [--detector-size WxH]
+       [--depth-version V] [--detector-size WxH] [--detector-licence TEXT]
 The detector's ONNX output is YOLOv5's classic layout [B, N, 5 + nc]; metadata carries
 ``names``, ``stride`` and ``imgsz`` as Ultralytics does. The depth model outputs [B, 1, H, W]
 metres. Each manifest records the sha256 of its model file and, when given, the commands
@@ -27,7 +27,7 @@ LICENCE = "MIT (hdmap); trained on hdmap's simulator only"
 
 
 def export_detector(ckpt: Path, out_dir: Path, recipe: list[str], version: str,
-                    size: tuple[int, int] | None = None) -> Path:
+                    size: tuple[int, int] | None = None, licence: str = LICENCE) -> Path:
     c = torch.load(ckpt, map_location="cpu")
     w, h = size or c["size"]  # the network is fully convolutional: any multiple of 32
     m = YoloS(len(CLASSES))
@@ -46,7 +46,7 @@ def export_detector(ckpt: Path, out_dir: Path, recipe: list[str], version: str,
     onnx.save(model, str(path))
     write_manifest(out_dir / "manifest.json", path, name="hdmap-det-s", version=version,
                    task="detect", input={"width": w, "height": h},
-                   class_names=list(CLASSES), layout="v5", licence=LICENCE,
+                   class_names=list(CLASSES), layout="v5", licence=licence,
                    training={"seed": c["seed"], "steps": c["steps"],
                              "script": "scripts/train_detector.py",
                              **({"recipe": recipe} if recipe else {})})
@@ -87,6 +87,8 @@ def main() -> None:
     ap.add_argument("--depth-version", default="1", help="the manifest's version")
     ap.add_argument("--detector-size", help="export the detector at this WxH input instead "
                     "of the size it trained at last (e.g. 640x384 after a 512x288 fine-tune)")
+    ap.add_argument("--detector-licence", default=LICENCE,
+                    help="the detector manifest's licence line (name the data it saw)")
     a = ap.parse_args()
     det_size = tuple(int(v) for v in a.detector_size.split("x")) if a.detector_size else None
     for kind, ckpt, fn, recipe, version in (
@@ -94,7 +96,8 @@ def main() -> None:
             ("depth", a.depth, export_depth, a.depth_recipe, a.depth_version)):
         if ckpt is not None:
             out_dir = a.out / ("hdmap-det-s" if kind == "detector" else "hdmap-depth-s")
-            p = (export_detector(ckpt, out_dir, recipe, version, det_size)  # type: ignore[arg-type]
+            p = (export_detector(ckpt, out_dir, recipe, version, det_size,  # type: ignore[arg-type]
+                                 a.detector_licence)
                  if kind == "detector" else fn(ckpt, out_dir, recipe, version))
             print(f"{kind}: {p} ({p.stat().st_size / 1e6:.1f} MB)")
 

@@ -52,6 +52,22 @@ class Item:
     what: str
     licence_note: str
     crop: tuple[float, float, float, float] = FULL
+    # hand-drawn boxes (class, x0, y0, x1, y1 in px of the written 640-wide image): when
+    # given, every object of ours in the image is boxed and labels/<name>.txt is written
+    boxes: tuple[tuple[str, int, int, int, int], ...] = ()
+
+
+# mt_dsc00001 (640 x 360), boxed by eye on a 4x zoom with a 10 px grid (stop 13): the
+# parked SUV (cut by the right edge), the silver car and the white van down the street;
+# the stop sign with the street-name sign on its post, and the round sign on its post at
+# the left. Cars further off are under 4 x 8 px (ignored by the AP) and not boxed.
+MT_DSC00001_BOXES = (
+    ("dynamic_obstacle", 451, 228, 640, 359),
+    ("dynamic_obstacle", 321, 239, 336, 251),
+    ("dynamic_obstacle", 368, 224, 385, 246),
+    ("post", 496, 176, 518, 231),
+    ("post", 300, 226, 309, 252),
+)
 
 
 def items() -> list[Item]:
@@ -60,7 +76,7 @@ def items() -> list[Item]:
         Item("mt_dsc00001", MAPILLARY, MT_HEAD, "tests/data/images/DSC00001.JPG", "eval",
              "dynamic_obstacle post",
              "residential street, parked SUV and far cars, a stop sign, utility pole, trees",
-             "BSD-3-Clause"),
+             "BSD-3-Clause", boxes=MT_DSC00001_BOXES),
         Item("mt_dsc00497", MAPILLARY, MT_HEAD, "tests/data/images/DSC00497.JPG", "train", "",
              "residential corner: trees, bushes, a house, a wooden utility pole, road, sky",
              "BSD-3-Clause"),
@@ -132,6 +148,17 @@ def _crop(img: np.ndarray, box: tuple[float, float, float, float], width: int) -
     return cv2.resize(part, (width, round(part.shape[0] * s)), interpolation=cv2.INTER_AREA)
 
 
+def _write_labels(path: Path, boxes: tuple[tuple[str, int, int, int, int], ...], w: int,
+                  h: int) -> None:
+    """YOLO rows: class index, centre and size as fractions of the image."""
+    from hdmap.mapping.types import CLASSES
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rows = [f"{CLASSES.index(c)} {(x0 + x1) / 2 / w:.6f} {(y0 + y1) / 2 / h:.6f} "
+            f"{(x1 - x0) / w:.6f} {(y1 - y0) / h:.6f}" for c, x0, y0, x1, y1 in boxes]
+    path.write_text("\n".join(rows) + "\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--skimage-git", type=Path, required=True)
@@ -145,8 +172,12 @@ def main() -> None:
     for it in items():
         img = _crop(_read(gits[it.repo], it.commit, it.path), it.crop, a.width)
         cv2.imwrite(str(a.out / "images" / f"{it.name}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 85])
+        if it.boxes:
+            _write_labels(a.out / "labels" / f"{it.name}.txt", it.boxes, img.shape[1],
+                          img.shape[0])
         rows.append({"file": f"images/{it.name}.jpg", "split": it.split, "present": it.present,
-                     "labelled": "no", "what": it.what, "repo": it.repo, "commit": it.commit,
+                     "labelled": "yes" if it.boxes else "no", "what": it.what,
+                     "repo": it.repo, "commit": it.commit,
                      "path": it.path, "crop": " ".join(f"{v:g}" for v in it.crop),
                      "licence": it.licence_note})
         print(f"{it.name}: {img.shape[1]}x{img.shape[0]}")
