@@ -70,8 +70,13 @@ MT_DSC00001_BOXES = (
 )
 
 
+def _sk(name: str, file: str, split: str, what: str, licence_note: str) -> Item:
+    """An image of scikit-image's data at ``SK_HEAD``, none of our classes in it."""
+    return Item(name, SKIMAGE, SK_HEAD, "src/_skimage2/data/" + file, split, "", what,
+                licence_note)
+
+
 def items() -> list[Item]:
-    sk = "src/_skimage2/data/"
     out = [
         Item("mt_dsc00001", MAPILLARY, MT_HEAD, "tests/data/images/DSC00001.JPG", "eval",
              "dynamic_obstacle post",
@@ -85,41 +90,41 @@ def items() -> list[Item]:
                  "train", "", f"crop {k} of mt_dsc00497", "BSD-3-Clause", box)
             for k, box in QUADRANTS.items()]
     out += [
-        Item("sk_brick", SKIMAGE, SK_HEAD, sk + "brick.png", "train", "", "brick wall (facade)",
+        _sk("sk_brick", "brick.png", "train", "brick wall (facade)",
              "CC0 (CC0Textures Bricks25)"),
-        Item("sk_grass", SKIMAGE, SK_HEAD, sk + "grass.png", "train", "", "grass (vegetation)",
+        _sk("sk_grass", "grass.png", "train", "grass (vegetation)",
              "CC0 (CC0Textures)"),
-        Item("sk_gravel", SKIMAGE, SK_HEAD, sk + "gravel.png", "train", "", "gravel (ground)",
+        _sk("sk_gravel", "gravel.png", "train", "gravel (ground)",
              "CC0 (CC0Textures Gravel04)"),
-        Item("sk_coffee", SKIMAGE, SK_HEAD, sk + "coffee.png", "train", "",
+        _sk("sk_coffee", "coffee.png", "train",
              "coffee cup on a wooden table (interior)", "CC0 (photographer Rachel Michetti)"),
-        Item("sk_camera", SKIMAGE, SK_HEAD, sk + "camera.png", "train", "",
+        _sk("sk_camera", "camera.png", "train",
              "photographer with a tripod, grass, buildings far off (grey)",
              "CC0 (photographer Lav Varshney)"),
-        Item("sk_clock_motion", SKIMAGE, SK_HEAD, sk + "clock_motion.png", "train", "",
+        _sk("sk_clock_motion", "clock_motion.png", "train",
              "motion-blurred wall clock (interior)",
              "public domain (photographer Stefan van der Walt)"),
-        Item("sk_chelsea", SKIMAGE, SK_HEAD, sk + "chelsea.png", "eval", "",
+        _sk("sk_chelsea", "chelsea.png", "eval",
              "a cat on a sofa (interior)", "CC0 (photographer Stefan van der Walt)"),
-        Item("sk_rocket", SKIMAGE, SK_HEAD, sk + "rocket.jpg", "eval", "",
+        _sk("sk_rocket", "rocket.jpg", "eval",
              "rocket on its launch pad, towers, sky", "public domain (SpaceX)"),
         # added in stop 13: more varied textures and a night sky (train only)
-        Item("sk_hubble", SKIMAGE, SK_HEAD, sk + "hubble_deep_field.jpg", "train", "",
+        _sk("sk_hubble", "hubble_deep_field.jpg", "train",
              "Hubble eXtreme Deep Field: black sky, galaxies and stars",
              "public domain (NASA, skimage.data.hubble_deep_field)"),
-        Item("sk_coins", SKIMAGE, SK_HEAD, sk + "coins.png", "train", "",
+        _sk("sk_coins", "coins.png", "train",
              "Greek coins on a grey background (grey)",
              "no known copyright restrictions (Brooklyn Museum, skimage.data.coins)"),
-        Item("sk_text", SKIMAGE, SK_HEAD, sk + "text.png", "train", "",
+        _sk("sk_text", "text.png", "train",
              "hand-drawn text and corners on a grey background (grey)",
              "public domain (Wikipedia File:Corner.png, skimage.data.text)"),
-        Item("sk_horse", SKIMAGE, SK_HEAD, sk + "horse.png", "train", "",
+        _sk("sk_horse", "horse.png", "train",
              "black silhouette of a horse on white",
              "CC0 (openclipart, Andreas Preuss, skimage.data.horse)"),
-        Item("sk_retina", SKIMAGE, SK_HEAD, sk + "retina.jpg", "train", "",
+        _sk("sk_retina", "retina.jpg", "train",
              "fundus photograph of a retina: red disc on black",
              "CC0 (Mikael Haggstrom, Wikimedia Commons, skimage.data.retina)"),
-        Item("sk_cell", SKIMAGE, SK_HEAD, sk + "cell.png", "train", "",
+        _sk("sk_cell", "cell.png", "train",
              "quantitative phase image of a cell, banding background (grey)",
              "CC0 (skimage.data.cell)"),
     ]
