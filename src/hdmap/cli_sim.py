@@ -143,19 +143,26 @@ def bench_accuracy(
         models: Annotated[Path | None, typer.Option(help="model folders for onnx")] = None,
         fps: Annotated[float | None, typer.Option(
             help="frames per second (default 30; 10 with onnx: rendering is the cost)")] = None,
+        scenario: Annotated[str, typer.Option(
+            help="default, night-rain, canyon (15-25 m GNSS multipath jumps), crooked-mount "
+                 "(every 4th phone turned 6-12 deg), clock-offset (every 4th camera clock "
+                 "off by 200-400 ms)")] = "default",
         ) -> None:
     """Map-update accuracy on simulated drives with oracle perception: ADD / DELETE
     precision and recall, KEEP accuracy, position errors, for each delete rule; and how many
     sessions each change needed before it was found (k = 1 .. the largest K)."""
-    from hdmap.bench.accuracy import AccuracyOptions, run
+    from hdmap.bench.accuracy import SCENARIOS, AccuracyOptions, run
 
+    if scenario not in SCENARIOS:
+        raise typer.BadParameter(f"one of {', '.join(SCENARIOS)}", param_hint="--scenario")
     onnx = perception == "onnx"
     opts = AccuracyOptions(ks=tuple(sorted(set(k or [1, 3, 10]))),
                            seed=seed if seed is not None else (97 if onnx else 0),
                            duration_s=duration, align=not no_align,
                            rules=tuple(rule or ("visible", "region", "evidence")),
                            perception=perception, models=models,
-                           fps=fps if fps is not None else (10.0 if onnx else 30.0))
+                           fps=fps if fps is not None else (10.0 if onnx else 30.0),
+                           scenario=scenario)
     err = Console(stderr=True)
     out = run(opts, progress=lambda msg: err.print(f"[dim]{msg}[/dim]"))
     if as_json:
@@ -166,7 +173,7 @@ def bench_accuracy(
             "add_pos_err_median_m": "add err p50 m", "add_pos_err_p95_m": "add err p95 m",
             "obs_pos_err_median_m": "obs err p50 m"}
     table = Table(title=f"map-update accuracy ({perception} perception, urban-canyon GNSS, "
-                        f"seed {opts.seed})")
+                        f"seed {opts.seed}, scenario {scenario})")
     for label in cols.values():
         table.add_column(label)
     for r in out["rows"]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import filecmp
 import json
 from pathlib import Path
@@ -128,3 +129,41 @@ def test_no_render_writes_placeholder_video_and_truth_boxes(tmp_path: Path) -> N
     assert boxes.startswith("frame,object_id,class,u0,v0,u1,v1,visible,depth_m")
     report, _ = validate(res.bundle(s))
     assert report.ok
+
+
+def _frame_times(bundle: Path) -> np.ndarray:
+    rows = (bundle / "frames.csv").read_text().splitlines()
+    col = rows[0].split(",").index("t_ns")
+    return np.array([int(r.split(",")[col]) for r in rows[1:]], np.int64)
+
+
+def test_harder_scenarios_change_only_what_they_say(tmp_path: Path) -> None:
+    """A camera clock offset shifts every 4th session's frame stamps (the truth camera keeps
+    the true times); a crooked mount turns every 4th phone; a forced look applies to all;
+    the other sessions are byte-identical to the default run."""
+    base = SimOptions(sessions=4, seed=5, fps=5.0, duration_s=3.0, render=False, train_every=0)
+    default = simulate(tmp_path / "d", base, WorldSpec(seed=5))
+    odd = simulate(tmp_path / "o", dataclasses.replace(
+        base, clock_offset_every=4, crooked_every=4, look=("night", "rain")), WorldSpec(seed=5))
+    for a, b in zip(default.sessions, odd.sessions, strict=True):
+        assert a.session_id == b.session_id and b.look == Look("night", "rain")
+        t_default, t_odd = _frame_times(default.bundle(a)), _frame_times(odd.bundle(b))
+        if b.index == 3:  # the 4th session
+            assert 200e6 <= abs(b.clock_offset_ns) <= 400e6
+            assert np.all(t_odd - t_default == b.clock_offset_ns)
+            np.testing.assert_array_equal(b.frames_t_ns, a.frames_t_ns)  # rendered on time
+            assert 6 <= abs(b.phone.yaw_deg - a.phone.yaw_deg) <= 12
+            assert 6 <= abs(b.phone.roll_deg - a.phone.roll_deg) <= 12
+        else:
+            assert b.clock_offset_ns == 0 and b.phone == a.phone
+            np.testing.assert_array_equal(t_odd, t_default)
+            for name in ("gnss.csv", "frames.csv"):
+                assert filecmp.cmp(default.bundle(a) / name, odd.bundle(b) / name,
+                                   shallow=False)
+
+
+def test_accuracy_benchmark_refuses_an_unknown_scenario() -> None:
+    from hdmap.bench.accuracy import AccuracyOptions, run
+
+    with pytest.raises(ValueError, match="unknown scenario 'fog'"):
+        run(AccuracyOptions(ks=(1,), duration_s=5.0, scenario="fog"))

@@ -13,6 +13,13 @@ found (an added object paired with a true one; a removed object deleted) and how
 deletes stand; ``first_found`` gives, per true change, the first k at which it was found.
 Each session's light (day, dusk, night) comes from the simulator's truth and is stamped on
 its evidence, as the pipeline does from a bundle manifest that states it.
+
+Harder scenarios (``AccuracyOptions.scenario``, :data:`SCENARIOS`), each run on its own:
+``night-rain`` (every session at night in the rain), ``canyon`` (deep urban canyon: a GNSS
+multipath jump of 15-25 m every 20 s on average, 2-6 s long), ``crooked-mount`` (every
+fourth session's phone turned 6-12 degrees in yaw and in roll beyond the usual few, which
+its bundle does not say) and ``clock-offset`` (every fourth session's camera clock off by
+200-400 ms, either way, with the manifest saying 0).
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ from hdmap.mapping.types import MapDiff, MapObject, Params, SessionEvidence
 from hdmap.perception.onnx import load_models
 from hdmap.pipeline import PipelineOptions, SessionResult, process_bundle
 from hdmap.ports import Region
+from hdmap.sim.drive import GnssModel
 from hdmap.sim.oracle import OracleNoise, OraclePerception
 from hdmap.sim.session import SimOptions
 from hdmap.sim.truth import load_cameras, load_world, map_objects
@@ -40,6 +48,15 @@ from hdmap.sim.write import simulate
 from hdmap.store.memory import MemoryMapStore
 
 Progress = Callable[[str], None]
+
+# scenario name -> the SimOptions fields it sets (hdmap bench accuracy --scenario)
+SCENARIOS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "night-rain": {"look": ("night", "rain")},
+    "canyon": {"gnss": GnssModel(jump_rate_per_s=1 / 20, jump_m=(15.0, 25.0))},
+    "crooked-mount": {"crooked_every": 4},
+    "clock-offset": {"clock_offset_every": 4},
+}
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -56,6 +73,7 @@ class AccuracyOptions:
     # ``models`` (hdmap.perception.onnx.load_models; the repository's models/ by default)
     perception: str = "oracle"
     models: Path | None = None
+    scenario: str = "default"  # a key of SCENARIOS
 
 
 def run(opts: AccuracyOptions, workdir: Path | None = None,
@@ -67,8 +85,10 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
             return run(opts, Path(tmp), progress)
     k_max = max(opts.ks)
     onnx = opts.perception == "onnx"
+    if opts.scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {opts.scenario!r}: one of {', '.join(SCENARIOS)}")
     sim = SimOptions(sessions=k_max, seed=opts.seed, fps=opts.fps, duration_s=opts.duration_s,
-                     render=onnx, train_every=0)
+                     render=onnx, train_every=0, **SCENARIOS[opts.scenario])
     if progress:
         progress(f"simulating {k_max} sessions of {opts.duration_s:g} s"
                  + (" (rendering)" if onnx else ""))
@@ -104,7 +124,7 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
                           "deletes_found": len(found & set(world.removed)),
                           "false_deletes": _false_deletes(world, final)})
             if i in opts.ks:
-                rows.append({"k": i, "delete_rule": rule,
+                rows.append({"k": i, "delete_rule": rule, "scenario": opts.scenario,
                              **score(world, final, done, opts.match_m)})
         first_found[rule] = first
         if onnx:
@@ -118,7 +138,12 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
     extra: dict[str, Any] = {"lost": lost, "lost_counts": {
         r: count_stages(v) for r, v in lost.items()}} if onnx else {}
     return {"rows": rows, "curve": curve, "first_found": first_found, **extra, "setup": {
-        "perception": opts.perception,
+        "perception": opts.perception, "scenario": opts.scenario,
+        "sessions": [{"session_id": x.session_id, "light": x.look.condition,
+                      "weather": x.look.weather, "mount_yaw_deg": x.phone.yaw_deg,
+                      "mount_roll_deg": x.phone.roll_deg,
+                      "clock_offset_ms": x.clock_offset_ns / 1e6}
+                     for x in sorted(result.sessions, key=lambda x: x.t0_ns)],
         "seed": opts.seed, "duration_s": opts.duration_s, "fps": opts.fps,
         "align": opts.align, "noise": dataclasses.asdict(opts.noise),
         "world": dataclasses.asdict(world.spec), "objects_before": len(world.before),

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,6 +42,12 @@ class SimOptions:
     train_every: int = 15  # export every N-th rendered frame to the training set (0: none)
     gnss: GnssModel = field(default_factory=GnssModel)
     attitude: AttitudeModel = field(default_factory=AttitudeModel)
+    # harder scenarios (hdmap bench accuracy --scenario); the defaults change nothing
+    look: tuple[str, str] | None = None  # (condition, weather) for every session
+    crooked_every: int = 0  # every N-th session (index % N == N - 1): a crooked mount
+    crooked_deg: tuple[float, float] = (6.0, 12.0)  # its extra yaw and roll, either sign
+    clock_offset_every: int = 0  # every N-th session: the camera clock runs off
+    clock_offset_ms: tuple[float, float] = (200.0, 400.0)  # by this much, either sign
 
 
 @dataclass(slots=True)
@@ -61,6 +67,30 @@ class SimSession:
     obd_t_ns: NDArray[np.int64] | None
     obd_speed: F64 | None
     declination_deg: float
+    # the camera clock's error: frames are rendered at ``frames_t_ns`` (the truth) and
+    # stamped ``frames_t_ns + clock_offset_ns`` in the bundle, whose manifest says 0
+    clock_offset_ns: int = 0
+
+
+def _every(n: int, k: int) -> bool:
+    return n > 0 and k % n == n - 1
+
+
+def _scenario(opts: SimOptions, k: int, phone: Phone, look: Look) -> tuple[Phone, Look, int]:
+    """The session's phone, look and camera clock offset under ``opts``' harder scenarios,
+    drawn from their own stream so the default sessions are unchanged."""
+    rng = np.random.default_rng([opts.seed, 3, k])
+    if opts.look is not None:
+        look = Look(*opts.look)
+    if _every(opts.crooked_every, k):
+        yaw, roll = rng.uniform(*opts.crooked_deg, 2) * rng.choice([-1.0, 1.0], 2)
+        phone = replace(phone, yaw_deg=round(phone.yaw_deg + float(yaw), 3),
+                        roll_deg=round(phone.roll_deg + float(roll), 3))
+    offset_ns = 0
+    if _every(opts.clock_offset_every, k):
+        ms = float(rng.uniform(*opts.clock_offset_ms)) * float(rng.choice([-1.0, 1.0]))
+        offset_ns = round(ms * 1e6)
+    return phone, look, offset_ns
 
 
 def make_sessions(world: World, opts: SimOptions) -> list[SimSession]:
@@ -75,6 +105,7 @@ def make_sessions(world: World, opts: SimOptions) -> list[SimSession]:
         phone = make_phone(srng, k, opts.width, opts.height)
         look = Look(str(srng.choice(CONDITIONS, p=[0.6, 0.25, 0.15])),
                     str(srng.choice(WEATHER, p=[0.7, 0.15, 0.15])))
+        phone, look, clock_offset_ns = _scenario(opts, k, phone, look)
         t0 = T0_NS + k * SESSION_GAP_NS
         speed_guess = 11.0
         route = plan_route(world, srng, opts.duration_s * speed_guess + 30, visits)
@@ -95,5 +126,6 @@ def make_sessions(world: World, opts: SimOptions) -> list[SimSession]:
         out.append(SimSession(
             sid, k, t0, phone, look, route, t_f,
             CameraTruth(t_f, tr_f.enu, tr_f.enu_from_camera, phone.K(), opts.width, opts.height),
-            gnss_rows(world, tr_g, opts.gnss, srng), t_a, reported, imu, obd_t, obd_v, decl))
+            gnss_rows(world, tr_g, opts.gnss, srng), t_a, reported, imu, obd_t, obd_v, decl,
+            clock_offset_ns))
     return out

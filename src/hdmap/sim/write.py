@@ -117,7 +117,7 @@ def write_frames(root: Path, world: World, s: SimSession, opts: SimOptions,
                                           frame.bgr, frame.depth_m, fb, cam.width, cam.height)
             if progress and (f % 30 == 0 or f == n - 1):
                 progress(s.session_id, f + 1, n)
-    write_frame_index(root, s.frames_t_ns)
+    write_frame_index(root, s.frames_t_ns + s.clock_offset_ns)  # the phone's clock
     truth_dir = out / "truth" / "sessions"
     write_csv(truth_dir / f"{s.session_id}_boxes.csv", {
         "frame": [b[0] for b in boxes], "object_id": [b[1] for b in boxes],
