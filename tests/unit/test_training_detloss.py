@@ -59,7 +59,7 @@ def test_distillation_is_zero_at_the_teacher_and_pulls_towards_it() -> None:
     assert float(distillation([t.clone() for t in teacher], teacher)) == pytest.approx(0, abs=1e-5)
     student = [(t + 0.5 * torch.randn_like(t)).requires_grad_(True) for t in teacher]
     before = distillation(student, teacher)
-    assert float(before) > 0.01
+    assert float(before.detach()) > 0.01
     before.backward()
     with torch.no_grad():  # one gradient step moves the student towards the teacher
         moved = [s - 0.5 * s.grad for s in student]  # type: ignore[operator]
