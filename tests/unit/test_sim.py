@@ -154,6 +154,14 @@ def test_harder_scenarios_change_only_what_they_say(tmp_path: Path) -> None:
             np.testing.assert_array_equal(b.frames_t_ns, a.frames_t_ns)  # rendered on time
             assert 6 <= abs(b.phone.yaw_deg - a.phone.yaw_deg) <= 12
             assert 6 <= abs(b.phone.roll_deg - a.phone.roll_deg) <= 12
+            # the oracle finds the true frame behind each wrongly stamped one
+            from hdmap.bundle.open import load_session
+
+            frames = np.arange(len(t_odd))
+            oracle = OraclePerception(load_world(tmp_path / "o"), load_cameras(tmp_path / "o"),
+                                      OracleNoise(), seed=1)
+            got = oracle.detect(load_session(odd.bundle(b)), frames)
+            assert len(got.cls) > 0
         else:
             assert b.clock_offset_ns == 0 and b.phone == a.phone
             np.testing.assert_array_equal(t_odd, t_default)

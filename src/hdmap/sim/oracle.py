@@ -46,8 +46,9 @@ class OracleNoise:
 
 @dataclass(frozen=True, slots=True)
 class CameraTruth:
-    """A session's true camera: per frame ``t_ns``, world-ENU position and
-    ``enu_from_camera``; intrinsics ``K`` and image size."""
+    """A session's true camera: per frame ``t_ns`` (true time), world-ENU position and
+    ``enu_from_camera``; intrinsics ``K`` and image size; ``clock_offset_ns``, the error of
+    the phone's camera clock (a frame taken at ``t_ns`` is stamped ``t_ns + offset``)."""
 
     t_ns: NDArray[np.int64]
     enu: F64
@@ -55,6 +56,7 @@ class CameraTruth:
     K: F64
     width: int
     height: int
+    clock_offset_ns: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,7 +146,7 @@ class OraclePerception:
         frames = np.asarray(frames, dtype=np.int64)
         if session.frames is None:
             raise ValueError("the session has no frames")
-        t = session.frames.t_ns[frames]
+        t = session.frames.t_ns[frames] - cam.clock_offset_ns  # the true times
         cf = np.clip(np.searchsorted(cam.t_ns, t), 0, max(len(cam.t_ns) - 1, 0))
         if len(t) and not np.array_equal(cam.t_ns[cf], t):
             raise ValueError("frame times differ from the simulator's truth for "

@@ -125,7 +125,8 @@ def make_sessions(world: World, opts: SimOptions) -> list[SimSession]:
             obd_v = np.round(route.speed_mps + srng.normal(0, 0.1, len(obd_t)), 2)
         out.append(SimSession(
             sid, k, t0, phone, look, route, t_f,
-            CameraTruth(t_f, tr_f.enu, tr_f.enu_from_camera, phone.K(), opts.width, opts.height),
+            CameraTruth(t_f, tr_f.enu, tr_f.enu_from_camera, phone.K(), opts.width, opts.height,
+                        clock_offset_ns),
             gnss_rows(world, tr_g, opts.gnss, srng), t_a, reported, imu, obd_t, obd_v, decl,
             clock_offset_ns))
     return out

@@ -52,5 +52,5 @@ def load_cameras(out: Path) -> dict[str, CameraTruth]:
         R = np.stack([t.columns[f"r{i}{j}"] for i in range(3) for j in range(3)],
                      axis=1).reshape(-1, 3, 3)
         cams[sid] = CameraTruth(t.t_ns, enu, R, np.array(doc["K"]), int(doc["width"]),
-                                int(doc["height"]))
+                                int(doc["height"]), int(doc.get("clock_offset_ns", 0)))
     return cams

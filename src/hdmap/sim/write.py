@@ -204,7 +204,8 @@ def write_truth(root: Path, world: World, sessions: list[SimSession], opts: SimO
             "session_id": s.session_id, "index": s.index, "phone": dataclasses.asdict(s.phone),
             "look": dataclasses.asdict(s.look), "speed_mps": s.route.speed_mps,
             "declination_deg": s.declination_deg,
-            "K": s.camera.K.tolist(), "width": c.width, "height": c.height})
+            "K": s.camera.K.tolist(), "width": c.width, "height": c.height,
+            "clock_offset_ns": s.clock_offset_ns})
 
 
 def geojson(world: World, items: list[Landmark]) -> dict[str, Any]:
