@@ -24,6 +24,9 @@ def demo(out: Annotated[Path, typer.Option(help="where everything goes (created)
          fps: Annotated[float, typer.Option(help="camera frames per second")] = 3.0,
          delete_rule: Annotated[str, typer.Option(
              help="visible (the default), region (the paper's) or evidence")] = "visible",
+         models: Annotated[Path | None, typer.Option(
+             help="a folder of model folders (hdmap-det-s, hdmap-depth-s) to use instead of "
+                  "the bundled ones (the service's HDMAP_MODELS_DIR)")] = None,
          as_json: Annotated[bool, typer.Option("--json", help="print the report")] = False,
          ) -> None:
     """Start the service (API and workers, embedded), import a simulated HD map, simulate
@@ -36,8 +39,12 @@ def demo(out: Annotated[Path, typer.Option(help="where everything goes (created)
     if perception not in ("models", "oracle"):
         console.print("[red]error[/red] --perception is models or oracle")
         raise typer.Exit(2)
+    if models is not None and not models.is_dir():
+        console.print(f"[red]error[/red] --models {models}: not a folder")
+        raise typer.Exit(2)
     opts = DemoOptions(out=out, sessions=sessions, seed=seed, perception=perception,
-                       duration_s=duration, fps=fps, delete_rule=delete_rule)
+                       duration_s=duration, fps=fps, delete_rule=delete_rule,
+                       models=models.resolve() if models is not None else None)
     err = Console(stderr=True)
     with Progress(TextColumn("{task.description:<28}"), BarColumn(), TextColumn(
             "{task.completed:>3.0f}/{task.total:.0f}"), TimeElapsedColumn(), console=err,

@@ -21,6 +21,7 @@ import sys
 import threading
 import time
 import urllib.request
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -50,6 +51,7 @@ class DemoOptions:
     delete_rule: str = "visible"  # the engine's default (docs/algorithm.md: "evidence" is
     #                               calibrated on the oracle and deletes too eagerly with the
     #                               learned detector)
+    models: Path | None = None  # model folders instead of the bundled ones
 
 
 def oracle_perception(settings: Settings) -> Perception:
@@ -60,6 +62,22 @@ def oracle_perception(settings: Settings) -> Perception:
 
     sim = Path(os.environ["HDMAP_SIM_DIR"])
     return OraclePerception(load_world(sim), load_cameras(sim))
+
+
+def service_env(opts: DemoOptions, data: Path, sim_dir: Path,
+                base: Mapping[str, str]) -> dict[str, str]:
+    """The demo service's environment: the caller's without any ``HDMAP_*`` (the demo runs
+    on the embedded default whatever the shell has set), plus the demo's own settings; the
+    model folder only through ``opts.models``."""
+    env = {k: v for k, v in base.items() if not k.startswith("HDMAP_")}
+    env |= {"HDMAP_DATA_DIR": str(data), "HDMAP_SIM_DIR": str(sim_dir),
+            "HDMAP_LOG_LEVEL": "warning", "HDMAP_DELETE_RULE": opts.delete_rule,
+            "HDMAP_EMBEDDED_WORKERS": "1", "HDMAP_REAPER_INTERVAL_S": "5"}
+    if opts.perception == "oracle":
+        env["HDMAP_PERCEPTION"] = "hdmap.demo:oracle_perception"
+    elif opts.models is not None:
+        env["HDMAP_MODELS_DIR"] = str(opts.models)
+    return env
 
 
 def _free_port() -> int:
@@ -130,12 +148,7 @@ def run_demo(opts: DemoOptions, say: Any, bar: Any) -> dict[str, Any]:
     sim = SimOptions(sessions=opts.sessions, seed=opts.seed, fps=opts.fps,
                      duration_s=opts.duration_s, render=opts.perception != "oracle",
                      train_every=0)
-    env = {k: v for k, v in os.environ.items() if not k.startswith("HDMAP_")}
-    env |= {"HDMAP_DATA_DIR": str(data), "HDMAP_SIM_DIR": str(sim_dir),
-            "HDMAP_LOG_LEVEL": "warning", "HDMAP_DELETE_RULE": opts.delete_rule,
-            "HDMAP_EMBEDDED_WORKERS": "1", "HDMAP_REAPER_INTERVAL_S": "5"}
-    if opts.perception == "oracle":
-        env["HDMAP_PERCEPTION"] = "hdmap.demo:oracle_perception"
+    env = service_env(opts, data, sim_dir, os.environ)
     os.environ["HDMAP_CLIENT_STATE"] = str(out / "client-state")
 
     # simulate in a thread (the renderer releases the GIL); each drive is uploaded as soon
