@@ -42,6 +42,8 @@ from typing import Any
 
 import httpx
 
+from hdmap.hashing import sha256_of
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
@@ -99,14 +101,6 @@ def bundle_zip(out: Path, session_id: str, padding: bytes | None = None) -> Path
         if padding is not None:
             z.writestr("padding.bin", padding)
     return out
-
-
-def sha256_file(p: Path) -> str:
-    h = hashlib.sha256()
-    with p.open("rb") as f:
-        while chunk := f.read(1 << 20):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def b64(s: str) -> str:
@@ -197,7 +191,7 @@ def bench_uploads(n: int, mb: int, root: Path) -> dict[str, Any]:
     for i in range(n):
         sid = str(uuid.uuid4())
         z = bundle_zip(src / f"{i:03d}.zip", sid, padding)
-        files.append((z, sid, sha256_file(z)))
+        files.append((z, sid, sha256_of(z)))
     del padding
     with stack(root / "svc", workers=0) as s:
         assert s.api is not None
@@ -224,7 +218,7 @@ def bench_uploads(n: int, mb: int, root: Path) -> dict[str, Any]:
                 up = c.get("/v1/uploads/" + res["url"].rsplit("/", 1)[1]).json()
                 stored = list((s.data_dir / "blobs" / "bundles" / res["sid"]).glob("*.zip"))
                 if (up.get("state") != "completed" or not up.get("job_id")
-                        or len(stored) != 1 or sha256_file(stored[0]) != res["sha"]):
+                        or len(stored) != 1 or sha256_of(stored[0]) != res["sha"]):
                     lost.append(res["sid"])
         log = (s.data_dir / "api.log").read_text(errors="replace")
         if os.environ.get("BENCH_LOAD_LOGS"):

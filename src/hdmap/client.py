@@ -17,6 +17,8 @@ from typing import Any
 
 import httpx
 
+from hdmap.hashing import sha256_of
+
 TUS = {"Tus-Resumable": "1.0.0"}
 TERMINAL = ("succeeded", "failed", "cancelled")
 FIXED_TIME = (2020, 1, 1, 0, 0, 0)
@@ -63,14 +65,6 @@ def zip_bundle(path: Path, out_dir: Path) -> Path:
                     dst.write(chunk)
     tmp.replace(out)
     return out
-
-
-def sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        while chunk := f.read(1 << 20):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def session_id_of(zip_path: Path) -> str:

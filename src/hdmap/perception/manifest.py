@@ -3,13 +3,13 @@ it and how to read it, with the sha256 of the model file (checked on load)."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 from hdmap.errors import ConfigError, Problem
+from hdmap.hashing import sha256_of
 from hdmap.mapping.types import CLASSES
 
 
@@ -53,14 +53,6 @@ class Manifest:
     def our_class(self, model_name: str) -> str | None:
         name = self.class_map.get(model_name, model_name)
         return name if name in CLASSES else None
-
-
-def sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        while chunk := f.read(1 << 20):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def load_manifest(path: Path, check: bool = True) -> Manifest:
