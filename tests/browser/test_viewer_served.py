@@ -272,7 +272,10 @@ def test_accept_and_reject_go_through_the_review_api(
     assert doc["state"] == "accepted"
     assert doc["decisions"][-1]["comment"] == "gone: checked on site"
     assert doc["decisions"][-1]["action"] == "accept"
-    # the page reloaded the layers: the change now reads accepted, no buttons left
+    # the page reloads the layers after showing the result (asynchronously: wait for it,
+    # up to 10 s): the change then reads accepted, no buttons left
+    page.wait_for_function("document.querySelector('#review-state')?.innerText === 'accepted'",
+                           timeout=10_000)
     assert page.locator("#review-state").inner_text() == "accepted"
     assert page.locator("#review-accept").count() == 0
     page.screenshot(path=str(artifacts / "viewer-review.png"))
