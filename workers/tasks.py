@@ -37,7 +37,9 @@ def _run(task: Any, job_id: str, phase: Phase) -> str:
     ctx = context()
     claimer = str(task.request.id or job_id)
     try:
-        outcome = run_phase(ctx, job_id, phase, claimer)
+        # SoftTimeLimitExceeded is an Exception: run_phase must know it, or its catch-all
+        # would record the timeout as a bug of ours (internal.error)
+        outcome = run_phase(ctx, job_id, phase, claimer, timeouts=(SoftTimeLimitExceeded,))
     except InfraError as exc:
         tries, limit = int(task.request.retries), ctx.settings.task_infra_retries
         if tries >= limit:  # the outage outlasted every retry: fail with its code
@@ -48,10 +50,6 @@ def _run(task: Any, job_id: str, phase: Phase) -> str:
         delay = min(2.0 ** tries, ctx.settings.task_retry_max_delay_s)
         log.warning("job %s %s: %s; retrying in %s s", job_id, phase, exc, delay)
         raise task.retry(exc=exc, countdown=delay, max_retries=limit) from exc
-    except SoftTimeLimitExceeded:
-        ctx.jobs.fail(job_id, claimer, "job.timeout", f"{phase} ran past "
-                      f"{ctx.settings.task_soft_time_limit_s} s and was stopped")
-        return "failed (job.timeout)"
     log.info("job %s %s: %s", job_id, phase, outcome)
     return outcome
 

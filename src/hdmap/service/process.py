@@ -78,8 +78,11 @@ class Heartbeat:
         self.check()
 
 
-def run_phase(ctx: AppContext, job_id: str, phase: Phase, claimer: str) -> str:
-    """Claim and run one phase of a job; returns what happened (for the task's log)."""
+def run_phase(ctx: AppContext, job_id: str, phase: Phase, claimer: str,
+              timeouts: tuple[type[BaseException], ...] = ()) -> str:
+    """Claim and run one phase of a job; returns what happened (for the task's log).
+    ``timeouts``: the exceptions the task runner raises when the phase runs past its soft
+    time limit (Celery's ``SoftTimeLimitExceeded``); the job fails with ``job.timeout``."""
     job = ctx.jobs.claim(job_id, phase, claimer)
     if job is None:
         return "skipped"
@@ -97,6 +100,12 @@ def run_phase(ctx: AppContext, job_id: str, phase: Phase, claimer: str) -> str:
     except HdmapError as exc:
         ctx.jobs.fail(job_id, claimer, exc.code, str(exc)[:2000], exc.problems_dict())
         return f"failed ({exc.code})"
+    except timeouts:
+        ctx.jobs.fail(job_id, claimer, "job.timeout", f"{phase} ran past "
+                      f"{ctx.settings.task_soft_time_limit_s} s and was stopped; a bundle "
+                      "this long needs a larger HDMAP_TASK_SOFT_TIME_LIMIT_S, or split it")
+        log.warning("job %s: %s ran past its soft time limit", job_id, phase)
+        return "failed (job.timeout)"
     except Exception as exc:  # a bug of ours: fail the job with a code, log the traceback
         log.exception("job %s: %s failed unexpectedly", job_id, phase)
         ctx.jobs.fail(job_id, claimer, "internal.error", f"{phase} failed unexpectedly "
