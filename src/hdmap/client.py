@@ -111,9 +111,15 @@ class Uploader:
             if r is None and attempt == self.retries:
                 raise ClientError("network.unreachable", f"{method} {url}: the server did not "
                                   f"answer after {self.retries} retries")
-            after = r.headers.get("Retry-After", "") if r is not None else ""
-            time.sleep(int(after) if after.isdigit() else min(2 ** attempt, 16))
+            self._pause(attempt, r)
         raise AssertionError("unreachable")
+
+    @staticmethod
+    def _pause(attempt: int, r: httpx.Response | None) -> None:
+        """Back off before retry ``attempt`` (0-based): the server's ``Retry-After`` when it
+        gives one, else 1, 2, 4 ... 16 s."""
+        after = r.headers.get("Retry-After", "") if r is not None else ""
+        time.sleep(int(after) if after.isdigit() else min(2 ** attempt, 16))
 
     @staticmethod
     def _fail(r: httpx.Response) -> ClientError:
@@ -149,6 +155,7 @@ class Uploader:
             offset = int(r.headers.get("Upload-Offset", "0"))
         assert url is not None
         headers: dict[str, str] = {}
+        failures = 0  # PATCHes in a row that moved nothing: back off, and give up at retries
         with z.open("rb") as f:
             while True:
                 if progress:
@@ -181,6 +188,7 @@ class Uploader:
                 if res is not None and res.status_code == 204:
                     offset = int(res.headers["Upload-Offset"])
                     headers = dict(res.headers)
+                    failures = 0
                     if offset >= size:
                         break
                     continue
@@ -190,7 +198,16 @@ class Uploader:
                 h = self._call("HEAD", url, headers=TUS)  # resume from what arrived
                 if h.status_code != 200:
                     raise self._fail(h)
-                offset = int(h.headers["Upload-Offset"])
+                arrived = int(h.headers["Upload-Offset"])
+                failures = 0 if arrived > offset else failures + 1
+                offset = arrived
+                if failures > self.retries:
+                    what = "no answer" if res is None else f"HTTP {res.status_code}"
+                    raise ClientError("upload.stalled", f"{failures} PATCHes in a row at byte "
+                                      f"{offset} of {size} failed ({what} to the last); run "
+                                      "the same command again later: it resumes from there")
+                if failures:
+                    self._pause(failures - 1, res)
         if progress:
             progress(size, size)
         low = {k.lower(): v for k, v in headers.items()}

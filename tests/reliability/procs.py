@@ -158,12 +158,14 @@ class FaultProxy:
     """An HTTP/1.1 proxy in front of ``target_port`` (moto's S3 server). ``mode``:
     ``pass`` forwards; ``error`` answers every request ``500 InternalError`` (S3's own body);
     ``stall`` reads the request and never answers. A mode holds for connections opened after
-    it is set (and for a passing connection's next request: it is checked per request)."""
+    it is set (and for a passing connection's next request: it is checked per request);
+    ``methods`` limits it to requests of those methods (``{b"PATCH"}``)."""
 
     def __init__(self, target_port: int) -> None:
         self.target = target_port
         self.port = free_port()
         self.mode: Literal["pass", "error", "stall"] = "pass"
+        self.methods: set[bytes] | None = None  # the mode's methods (None: all); others pass
         self.requests: dict[str, int] = {"pass": 0, "error": 0, "stall": 0}
         self._sock = socket.create_server(("127.0.0.1", self.port))
         self._stop = threading.Event()
@@ -213,7 +215,8 @@ class FaultProxy:
                         return
                     rest += data
                 body, buf = rest[:length], rest[length:]
-                mode = self.mode
+                mode = self.mode if self.methods is None or head.split(b" ", 1)[0] in \
+                    self.methods else "pass"
                 self.requests[mode] += 1
                 if mode == "stall":
                     while not self._stop.is_set() and client.recv(65536):
