@@ -1,7 +1,8 @@
 """A job that runs past the soft time limit fails with ``job.timeout`` (a real Celery
 worker on the embedded default: the prefork pool raises ``SoftTimeLimitExceeded`` inside the
 job; the service's catch-all for our own bugs must not take it as ``internal.error``), and
-the worker goes on to the next job."""
+the worker goes on to the next job. The settings reach the worker: the time limits from
+``HDMAP_TASK_*`` and the keyframe spacing from ``HDMAP_KEYFRAME_EVERY_S``."""
 
 from __future__ import annotations
 
@@ -31,7 +32,9 @@ def test_a_job_past_the_soft_time_limit_fails_with_job_timeout(tmp_path: Path) -
            "HDMAP_TEST_SLOW_SESSIONS": slow.session_id,
            "HDMAP_TEST_PERCEPTION_DELAY_S": "30",
            "HDMAP_TASK_SOFT_TIME_LIMIT_S": "3", "HDMAP_TASK_TIME_LIMIT_S": "20",
-           "HDMAP_VISIBILITY_TIMEOUT_S": "40"}
+           "HDMAP_VISIBILITY_TIMEOUT_S": "40",
+           # a pipeline setting reaches the worker too: a keyframe a second, not ten
+           "HDMAP_KEYFRAME_EVERY_S": "1.0"}
     data = tmp_path / "data"
     with stack(data, env) as s:
         open_store(str(data / "map.sqlite")).import_objects(
@@ -54,4 +57,5 @@ def test_a_job_past_the_soft_time_limit_fails_with_job_timeout(tmp_path: Path) -
         assert timed_out["attempts"] == 1  # the user's problem: never retried
         done = s.wait_job(jobs[quick.session_id], timeout_s=120)
         assert done["state"] == "succeeded", done
+        assert 4 <= done["counts"]["keyframes"] <= 7, done["counts"]  # 6 s at 5 fps: 30 frames
         assert "internal.error" not in s.logs()
