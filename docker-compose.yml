@@ -3,7 +3,8 @@
 #   docker compose exec api hdmap keys create --role admin
 # and open http://localhost:8000/v1/docs (Flower: http://localhost:5555, user hdmap).
 # Scale workers with `docker compose up --scale perception=4`; on other machines run the same
-# image with the same HDMAP_* variables (docs/deployment.md). The tests do not use this file.
+# image with the same HDMAP_* variables (docs/deployment.md). Docker does not run in the tests:
+# tests/unit/test_compose.py validates this file against the Compose schema and the code.
 x-hdmap-env: &hdmap-env
   HDMAP_MAP_URL: postgresql://postgres@db:5432/hdmap
   HDMAP_REDIS_URL: redis://redis:6379/0
