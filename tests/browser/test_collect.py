@@ -257,6 +257,16 @@ def test_record_upload_cut_reload_and_the_job_succeeds(
     assert page.locator("#wake").inner_text() == "kept on"
     assert "Recording." in page.locator("#status").inner_text()
     page.screenshot(path=str(artifacts / "collect-recording.png"))
+    # the browser lets go of the screen wake lock when the page is hidden (headless Chromium
+    # never hides it: the lock is released from the page); seen again, the page takes a new one
+    assert page.evaluate("window.hdmapCollect.wakeLock() !== null")
+    page.evaluate("window.hdmapCollect.wakeLock().release()")
+    page.wait_for_function("() => window.hdmapCollect.wakeLock() === null")
+    assert page.locator("#wake").inner_text() == "released"
+    page.evaluate("document.visibilityState === 'visible' && "
+                  "document.dispatchEvent(new Event('visibilitychange'))")
+    page.wait_for_function("() => window.hdmapCollect.wakeLock() !== null")
+    assert page.locator("#wake").inner_text() == "kept on"
     drive.run(page, cdp, RECORD_S / 2)
     t_stop = time.time()
     throttle(cdp, upload_bps=60_000)  # about 20 s for the bundle: time to cut it
@@ -403,13 +413,45 @@ def test_the_page_opens_offline_once_loaded(served: Stack, phone: Phone) -> None
         phone.context.set_offline(False)
 
 
+def test_scan_key_where_the_browser_has_barcode_detector(served: Stack, phone: Phone) -> None:
+    """Android Chrome's BarcodeDetector reads the key's QR code with the rear camera. Desktop
+    Chromium has none, so a stand-in (an init script) "sees" a QR code holding the
+    /collect#key= URL in the fake camera's picture; without it there is no Scan key button."""
+    page = phone.page
+    key = served.key("device", "phone-1")
+    page.goto("/collect")
+    page.evaluate("window.hdmapCollect.ready")
+    assert page.evaluate("'BarcodeDetector' in self") is False
+    assert page.locator("#key-scan").is_hidden()
+    qr = f"{served.url}/collect#key={key}"
+    page.add_init_script("self.BarcodeDetector = class { static async getSupportedFormats() "
+                         "{ return ['qr_code', 'ean_13']; } async detect(video) { "
+                         "self.scanFrames = (self.scanFrames || 0) + 1; "
+                         "return video.videoWidth && self.scanFrames > 3 ? [{format: 'qr_code', "
+                         f"rawValue: {json.dumps(qr)}}}] : []; }} }};")
+    page.reload()
+    page.evaluate("window.hdmapCollect.ready")
+    page.locator("#key-scan").wait_for(state="visible")
+    assert "no key yet" in page.locator("#key-state").inner_text()
+    page.click("#key-scan")
+    page.wait_for_function("() => localStorage.getItem('hdmap.collect.key') !== null")
+    assert page.evaluate("localStorage.getItem('hdmap.collect.key')") == key
+    assert "key saved" in page.locator("#key-state").inner_text()
+    assert page.locator("#status").inner_text() == "Device key scanned."
+    assert page.locator("#scan-video").is_hidden()  # the camera is let go
+    assert page.evaluate("document.getElementById('scan-video').srcObject") is None
+    assert page.locator("#key-scan").inner_text() == "Scan key"
+    assert not phone.log.errors, phone.log.errors
+
+
 def test_served_files_and_headers(served: Stack) -> None:
     import hdmap.collect
 
     r = httpx.get(served.url + "/collect", timeout=10)
     assert r.status_code == 200 and "script-src 'self'" in r.headers["content-security-policy"]
     assert "<script>" not in r.text  # nothing inline
-    for name in ("tus/tus.min.js", "fflate/fflate.min.js", "tus/LICENSE", "fflate/LICENSE"):
+    for name in ("tus/tus.min.js", "fflate/fflate.min.js", "tus/LICENSE", "fflate/LICENSE",
+                 "tus/THIRD-PARTY-NOTICES"):
         got = httpx.get(f"{served.url}/collect/static/{name}", timeout=10)
         assert got.status_code == 200
         assert got.content == (Path(hdmap.collect.__file__).parent / "static" / name
@@ -504,6 +546,22 @@ def test_deviceorientationabsolute_and_a_tab_closed_while_recording(
         sid = sessions(page)[0]["id"]
         assert sid == live["id"]
         b64 = page.evaluate("id => window.hdmapCollect.zipBase64(id)", sid)
+
+        # the key from a link (a QR code of /collect#key=KEY opened by the camera app): kept
+        # as a pasted one, gone from the address at once, and the waiting bundle uploads
+        key = served.key("device", "phone-1")
+        page.goto("about:blank")
+        page.goto(f"/collect#key={key}")
+        page.evaluate("window.hdmapCollect.ready")
+        assert page.evaluate("location.hash") == "" and "key" not in page.url, page.url
+        assert page.url.endswith("/collect")
+        assert page.evaluate("localStorage.getItem('hdmap.collect.key')") == key
+        assert "key saved" in page.locator("#key-state").inner_text()
+        # uploaded with that key: the API made a job
+        wait_for("the upload", lambda: sessions(page)[0]["job_id"], 60, page)
+        assert not any(key in r for r in phone.log.requests)  # the fragment stays on the phone
+        wait_for("the job to end", lambda: sessions(page)[0]["job_state"] in (
+            "succeeded", "failed", "cancelled"), 180, page)
     import base64
 
     path = tmp_path / "bundle.zip"

@@ -3,7 +3,8 @@ in the phone's browser and uploads it with tus.
 
 Everything runs in the browser; this package only ships the files: the page, its JavaScript
 and CSS, the PWA manifest and service worker, and two vendored npm releases (tus-js-client
-4.3.1 and fflate 0.8.4, each with its LICENSE). ``hdmap.api.routes.collect`` serves them.
+4.3.1 and fflate 0.8.4, each with its LICENSE; tus/THIRD-PARTY-NOTICES lists the
+packages tus.min.js bundles, with their licences). ``hdmap.api.routes.collect`` serves them.
 See docs/collect.md.
 """
 
@@ -21,6 +22,7 @@ STATIC_FILES: dict[str, str] = {
     "collect.css": "text/css; charset=utf-8",
     "tus/tus.min.js": "text/javascript; charset=utf-8",
     "tus/LICENSE": "text/plain; charset=utf-8",
+    "tus/THIRD-PARTY-NOTICES": "text/plain; charset=utf-8",  # what tus.min.js bundles
     "fflate/fflate.min.js": "text/javascript; charset=utf-8",
     "fflate/LICENSE": "text/plain; charset=utf-8",
     "icon-192.png": "image/png",

@@ -52,7 +52,8 @@ def collect_page() -> HTMLResponse:
 def collect_service_worker() -> Response:
     """The service worker, scoped to ``/collect`` (hence ``Service-Worker-Allowed``)."""
     files = ["/collect", "/collect/manifest.webmanifest",
-             *(f"{STATIC_URL}/{name}" for name in STATIC_FILES if not name.endswith("LICENSE"))]
+             *(f"{STATIC_URL}/{name}" for name in STATIC_FILES
+               if not name.endswith(("LICENSE", "NOTICES")))]
     body = static_text("sw.js").replace("{{cache}}", f"hdmap-collect-{cache_version()}").replace(
         "{{files}}", ", ".join(f'"{f}"' for f in files))
     return Response(body, media_type="text/javascript; charset=utf-8",

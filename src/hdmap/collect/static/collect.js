@@ -96,8 +96,109 @@
   }
   function showKey() {
     $("key-state").textContent = key() ? "key saved on this phone (" + key().slice(0, 8) +
-      "...)" : "no key yet: recordings wait on this phone until you paste one";
+      "...)" : "no key yet: recordings wait on this phone until you paste or scan one";
   }
+  // The key as a person gives it: pasted, scanned from a QR code or in the address. Either
+  // the bare key or a URL whose fragment holds it (https://HOST/collect#key=KEY); "" if none.
+  function keyFromText(text) {
+    text = (text || "").trim();
+    if (/^https?:\/\//i.test(text) || text.startsWith("#")) {
+      const hash = text.indexOf("#");
+      if (hash < 0) return "";
+      return (new URLSearchParams(text.slice(hash + 1)).get("key") || "").trim();
+    }
+    return /\s/.test(text) ? "" : text;
+  }
+  function saveKey(k) {
+    if (!k) return false;
+    localStorage.setItem(KEY_STORAGE, k);
+    showKey();
+    return true;
+  }
+  // /collect#key=KEY (a QR code of that URL, scanned with the camera app) sets the key: the
+  // fragment never leaves the phone (browsers do not send it to the server), and it is taken
+  // out of the address at once, so the key is not left in the history or a bookmark
+  function keyFromFragment() {
+    if (!location.hash) return false;
+    const params = new URLSearchParams(location.hash.slice(1));
+    if (!params.has("key")) return false;
+    const k = (params.get("key") || "").trim();
+    params.delete("key");
+    const rest = params.toString();
+    history.replaceState(history.state, "", location.pathname + location.search +
+                         (rest ? "#" + rest : ""));
+    if (!k) return false;
+    saveKey(k);
+    setStatus("Device key set from the link.");
+    return true;  // init's resumeAll (or the hashchange handler's) then uploads with it
+  }
+
+  // "Scan key": a QR code read with the rear camera, where the browser has BarcodeDetector
+  // (Android Chrome); elsewhere the phone's camera app opens the QR code's /collect#key= URL
+  let scanning = null;
+  async function setUpScan() {
+    if (!("BarcodeDetector" in self) || !self.isSecureContext || !navigator.mediaDevices) return;
+    try {
+      const formats = await BarcodeDetector.getSupportedFormats();
+      if (!formats.includes("qr_code")) return;
+    } catch (e) {
+      return;
+    }
+    $("key-scan").hidden = false;
+    $("key-scan").addEventListener("click", () => (scanning ? stopScan("") : scanKey()));
+  }
+  function stopScan(text) {
+    if (!scanning) return;
+    clearTimeout(scanning.timer);
+    if (scanning.stream) scanning.stream.getTracks().forEach((t) => t.stop());
+    $("scan-video").srcObject = null;
+    $("scan-video").hidden = true;
+    $("key-scan").textContent = "Scan key";
+    scanning = null;
+    if (text) setStatus(text, true);
+  }
+  async function scanKey() {
+    if (scanning || rec) return;
+    const mine = scanning = {stream: null, timer: null};
+    $("key-scan").textContent = "Cancel scan";
+    let stream;
+    try {
+      stream = await navigator.mediaDevices.getUserMedia({audio: false, video: {
+        facingMode: {ideal: "environment"}}});
+    } catch (e) {
+      if (scanning === mine) stopScan("No camera for the scan: " + (e.name || e));
+      return;
+    }
+    if (scanning !== mine) { stream.getTracks().forEach((t) => t.stop()); return; }  // cancelled
+    mine.stream = stream;
+    const video = $("scan-video");
+    const detector = new BarcodeDetector({formats: ["qr_code"]});
+    video.srcObject = stream;
+    video.hidden = false;
+    setStatus("Point the camera at the key's QR code.");
+    await video.play().catch(() => {});
+    const deadline = Date.now() + 60000;
+    const look = async () => {
+      if (scanning !== mine) return;
+      if (Date.now() > deadline) { stopScan("No QR code with a key seen: paste the key instead."); return; }
+      let codes = [];
+      try { codes = await detector.detect(video); } catch (e) { console.warn("scan", e); }
+      if (scanning !== mine) return;
+      for (const c of codes) {
+        const k = keyFromText(c.rawValue);
+        if (k.startsWith("hdm_")) {  // a key (they all read hdm_...), not any QR code about
+          stopScan("");
+          saveKey(k);
+          setStatus("Device key scanned.");
+          resumeAll();
+          return;
+        }
+      }
+      mine.timer = setTimeout(look, 250);
+    };
+    look();
+  }
+
   function setStatus(text, isError) {
     $("status").textContent = text;
     $("status").className = isError ? "error" : "";
@@ -295,7 +396,12 @@
     try {
       const lock = await navigator.wakeLock.request("screen");
       $("wake").textContent = "kept on";
-      lock.addEventListener("release", () => { if (rec) $("wake").textContent = "released"; });
+      lock.addEventListener("release", () => {
+        // the browser lets go of it when the page is hidden (and may for low battery): the
+        // recording forgets it, so that the visibilitychange handler asks again
+        if (rec && rec.lock === lock) rec.lock = null;
+        if (rec) $("wake").textContent = "released";
+      });
       return lock;
     } catch (e) {
       $("wake").textContent = "wake lock refused (" + e.name + ")";
@@ -372,6 +478,7 @@
 
   async function start() {
     if (rec || insecure()) return;
+    stopScan("");  // the camera is the recording's now
     const permissions = askPermissions();  // first, while the tap still counts (iOS)
     $("start").disabled = true;
     const s = settings();
@@ -431,7 +538,8 @@
       const acc = startAccel();
       rec.stops.push(acc.stop);
       rec.stops.push(startFrames(video, canvas).stop);
-      rec.lock = await wakeLock();
+      const lock = await wakeLock();
+      if (!rec.lock && lock && !lock.released) rec.lock = lock;
       const flusher = setInterval(() => flush().catch((e) => setStatus("storage: " + e, true)), FLUSH_MS);
       const ticker = setInterval(() => {
         $("seconds").textContent = ((nowMs() - t0) / 1000).toFixed(0) + " s";
@@ -538,7 +646,7 @@
 
   async function upload(id) {
     if (active[id]) return;
-    if (!key()) { setStatus("Paste your device key to upload the recordings."); return; }
+    if (!key()) { setStatus("Paste or scan your device key to upload the recordings."); return; }
     const s = await get("sessions", id);
     const z = await get("zips", id);
     if (!s || !z) return;
@@ -732,21 +840,35 @@
   // ---------------------------------------------------------------- start-up
   async function init() {
     loadSettings();
+    keyFromFragment();
     showKey();
     showNet();
     $("key-save").addEventListener("click", () => {
-      const k = $("key").value.trim();
-      if (k) localStorage.setItem(KEY_STORAGE, k);
+      const k = keyFromText($("key").value);  // the key, or the QR code's URL pasted
       $("key").value = "";
-      showKey();
-      resumeAll();
+      if (saveKey(k)) resumeAll();
+      else showKey();
     });
+    // the link opened again in a tab already showing the page
+    addEventListener("hashchange", () => { if (keyFromFragment()) resumeAll(); });
+    setUpScan();
     $("start").addEventListener("click", start);
     $("stop").addEventListener("click", () => stopRecording(true));
     addEventListener("online", () => { showNet(); resumeAll(); });
     addEventListener("offline", showNet);
     document.addEventListener("visibilitychange", async () => {
-      if (rec && document.visibilityState === "visible" && !rec.lock) rec.lock = await wakeLock();
+      // a wake lock ends when the page is hidden: take it again when it is seen again
+      const r = rec;
+      if (!r || document.visibilityState !== "visible" || r.locking) return;
+      if (r.lock && !r.lock.released) return;
+      r.locking = true;
+      try {
+        const lock = await wakeLock();
+        if (rec === r) r.lock = lock;
+        else if (lock) lock.release().catch(() => {});  // stopped meanwhile
+      } finally {
+        r.locking = false;
+      }
     });
     if ("serviceWorker" in navigator) {
       navigator.serviceWorker.register("/collect/sw.js", {scope: "/collect"}).catch((e) =>
@@ -781,5 +903,7 @@
       return btoa(text);
     },
     uploading: () => Object.keys(active),
+    // the recording's screen wake lock (a WakeLockSentinel) while it holds one, else null
+    wakeLock: () => (rec && rec.lock && !rec.lock.released ? rec.lock : null),
   };
 })();
