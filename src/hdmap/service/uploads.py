@@ -20,10 +20,12 @@ import base64
 import contextlib
 import fcntl
 import hashlib
+import logging
 import os
 import re
 import secrets
 import threading
+import time
 from collections.abc import AsyncIterator, Iterator
 from dataclasses import dataclass
 from datetime import datetime, timedelta
@@ -38,6 +40,8 @@ from hdmap.service.db import as_utc, now, transaction
 from hdmap.service.ingest import Ingested, check_ids, device_of, existing_session, quick_check
 from hdmap.service.keys import Principal
 from hdmap.store.schema import metadata
+
+log = logging.getLogger("hdmap.uploads")
 
 if TYPE_CHECKING:
     from hdmap.service.context import AppContext
@@ -228,13 +232,12 @@ class UploadService:
     async def append(self, upload_id: str, principal: Principal, offset: int,
                      body: AsyncIterator[bytes], checksum: tuple[str, bytes] | None) -> Upload:
         up = await to_thread.run_sync(self.get, upload_id, principal)
+        if up.state != "uploading":  # no lock (its file went with the upload's end)
+            return _finished(up, offset)
         with self._locked(up):
             up = await to_thread.run_sync(self.get, upload_id, principal)
             if up.state != "uploading":
-                if offset == up.length:
-                    return up  # finished already: nothing to append
-                raise RequestError(409, "upload.finished", f"upload {upload_id} is {up.state}",
-                                   headers={"Upload-Offset": str(up.offset)})
+                return _finished(up, offset)
             if offset != up.offset:
                 raise RequestError(409, "upload.offset_mismatch", f"Upload-Offset {offset} "
                                    f"does not match the {up.offset} bytes received; send HEAD "
@@ -350,6 +353,7 @@ class UploadService:
             _T.c.upload_id == up.upload_id).values(state="completed", job_id=done.job.job_id,
                                                    updated_at=now())))
         up.state, up.job_id = "completed", done.job.job_id
+        self._drop_lock_file(up)
         return up
 
     def _rehash(self, key: str) -> str:
@@ -363,6 +367,7 @@ class UploadService:
         self.ctx.blobs.delete(up.blob_key)
         transaction(self.ctx.engine, lambda c: c.execute(update(_T).where(
             _T.c.upload_id == up.upload_id).values(state="rejected", updated_at=now())))
+        self._drop_lock_file(up)
 
     # -- DELETE
     def terminate(self, upload_id: str, principal: Principal) -> None:
@@ -371,6 +376,10 @@ class UploadService:
             raise RequestError(409, "upload.finished", "a finished upload is a session now; "
                                "it cannot be terminated")
         with self._locked(up):
+            up = self.get(upload_id, principal)  # a PATCH may have finished it meanwhile
+            if up.state == "completed":
+                raise RequestError(409, "upload.finished", "a finished upload is a session "
+                                   "now; it cannot be terminated")
             self._discard(up, "terminated")
 
     def _discard(self, up: Upload, state: str) -> None:
@@ -380,15 +389,65 @@ class UploadService:
         self.hashes.put(up.upload_id, 0, None)
         transaction(self.ctx.engine, lambda c: c.execute(update(_T).where(
             _T.c.upload_id == up.upload_id).values(state=state, updated_at=now())))
+        self._drop_lock_file(up)
 
     def expire(self) -> int:
         """Abort uploads past their ``Upload-Expires`` (abandoned multipart uploads cost
-        money until aborted)."""
+        money until aborted), then sweep this host's spool of what ended uploads left.
+
+        An upload a request is writing right now is left to the next round; one is expired
+        only by the conditional update that finds it still ``uploading``, so a PATCH that
+        finished it meanwhile wins."""
         rows = transaction(self.ctx.engine, lambda c: c.execute(select(_T).where(
             _T.c.state == "uploading", _T.c.expires_at < now())).all())
+        n = 0
         for r in rows:
-            self._discard(Upload.from_row(r), "expired")
-        return len(rows)
+            up = Upload.from_row(r)
+            try:
+                with self._locked(up):
+                    n += self._expire_one(up)
+            except RequestError:  # upload.busy: a PATCH holds it; the next round sees it
+                log.info("upload %s expired but busy: left to the next reaper round",
+                         up.upload_id)
+        self.sweep_spool()
+        return n
+
+    def _expire_one(self, up: Upload) -> int:
+        claimed = transaction(self.ctx.engine, lambda c: c.execute(update(_T).where(
+            _T.c.upload_id == up.upload_id, _T.c.state == "uploading",
+            _T.c.expires_at < now()).values(state="expired", updated_at=now())).rowcount)
+        if not claimed:
+            return 0
+        if up.multipart_id:
+            self.ctx.blobs.abort_multipart(up.blob_key, up.multipart_id)
+        self._spool_path(up).unlink(missing_ok=True)
+        self.hashes.put(up.upload_id, 0, None)
+        self._drop_lock_file(up)
+        return 1
+
+    def sweep_spool(self, min_age_s: float = 600.0) -> int:
+        """Delete spool files (parts being filled, lock files) of uploads that ended or that
+        no row names, once they are ``min_age_s`` old. Every API host runs this through its
+        reaper: a reaper on another machine (a worker's) cannot reach this host's spool, so
+        the upload it expired leaves its file here until this sweep."""
+        cutoff = time.time() - min_age_s
+        files = [f for f in self.spool.iterdir() if f.is_file() and f.stat().st_mtime < cutoff]
+        ids = sorted({f.name.split(".", 1)[0] for f in files})
+        if not ids:
+            return 0
+        live = {r[0] for r in transaction(self.ctx.engine, lambda c: c.execute(
+            select(_T.c.upload_id).where(_T.c.upload_id.in_(ids),
+                                         _T.c.state == "uploading")).all())}
+        gone = [f for f in files if f.name.split(".", 1)[0] not in live]
+        for f in gone:
+            f.unlink(missing_ok=True)
+        return len(gone)
+
+    def _drop_lock_file(self, up: Upload) -> None:
+        """An upload that ended (completed, rejected, terminated, expired) is never written
+        again -- every writer re-reads its state under the lock and stops -- so its lock file
+        goes too (else the spool keeps one empty file per upload ever made)."""
+        (self.spool / f"{up.upload_id}.lock").unlink(missing_ok=True)
 
     @contextlib.contextmanager
     def _locked(self, up: Upload) -> Iterator[None]:
@@ -402,6 +461,15 @@ class UploadService:
             yield
         finally:
             lock.close()
+
+
+def _finished(up: Upload, offset: int) -> Upload:
+    """A PATCH to an upload that is no longer uploading: the last PATCH again (its answer was
+    lost) gets the finished upload; anything else is refused."""
+    if offset == up.length:
+        return up  # finished already: nothing to append
+    raise RequestError(409, "upload.finished", f"upload {up.upload_id} is {up.state}",
+                       headers={"Upload-Offset": str(up.offset)})
 
 
 def _truncate(path: Path, size: int) -> None:

@@ -6,14 +6,17 @@ to poll (``Hdmap-Job-Id`` / ``Hdmap-Job-Url`` headers; ``GET /v1/uploads/{id}`` 
 from __future__ import annotations
 
 import asyncio
+import base64
 import hashlib
 import tempfile
+from collections.abc import Callable, Coroutine
 from email.utils import format_datetime
 from pathlib import Path
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, Query, Request, Response
 from fastapi.responses import JSONResponse
+from fastapi.routing import APIRoute
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import ClientDisconnect
 
@@ -31,7 +34,27 @@ from hdmap.service.uploads import (
     parse_metadata,
 )
 
-router = APIRouter(tags=["uploads"])
+
+class _TusRoute(APIRoute):
+    """tus 1.0.0: ``Tus-Resumable`` in every response (but OPTIONS', which has it anyway),
+    so the refusals of the tus routes (404, 409, 410, 460, ...) carry it too."""
+
+    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        handler = super().get_route_handler()
+        if "/uploads" not in self.path:  # the tus routes (not /bundles)
+            return handler
+
+        async def route(request: Request) -> Response:
+            try:
+                return await handler(request)
+            except RequestError as exc:
+                exc.headers = {"Tus-Resumable": TUS_VERSION, **exc.headers}
+                raise
+
+        return route
+
+
+router = APIRouter(tags=["uploads"], route_class=_TusRoute)
 OCTETS = "application/offset+octet-stream"
 #: the tus errors every tus route may answer (problem+json; docs/service.md)
 TUS_ERRORS: dict[int | str, dict[str, Any]] = {
@@ -138,7 +161,17 @@ async def head_upload(upload_id: str, request: Request, ctx: CtxDep, who: Device
                       tus_resumable: Annotated[str | None, Header()] = None) -> Response:
     _check_version(tus_resumable)
     up = await run_in_threadpool(ctx.uploads.get, upload_id, who)
-    return Response(status_code=200, headers=_upload_headers(up, request))
+    headers = _upload_headers(up, request)
+    if up.meta:  # tus 1.0.0: a HEAD MUST answer the metadata the client created it with
+        headers["Upload-Metadata"] = _encode_metadata(up.meta)
+    return Response(status_code=200, headers=headers)
+
+
+def _encode_metadata(meta: dict[str, Any]) -> str:
+    """``Upload-Metadata`` again from the stored pairs: ``key base64value`` (a key alone
+    for an empty value), comma separated."""
+    return ",".join(f"{k} {base64.b64encode(str(v).encode()).decode()}" if v else str(k)
+                    for k, v in meta.items())
 
 
 @router.patch("/uploads/{upload_id}", status_code=204, summary="tus: append bytes",
