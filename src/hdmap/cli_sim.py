@@ -135,6 +135,9 @@ def bench_accuracy(
                  "models never trained on: they trained on 11 and 23)")] = None,
         no_align: Annotated[bool, typer.Option("--no-align", help="skip the map-aided "
                                                                   "correction")] = False,
+        no_level: Annotated[bool, typer.Option("--no-level", help="take the phone's attitude "
+                                               "as reported (no accelerometer levelling, no "
+                                               "gyro-aided smoothing)")] = False,
         rule: Annotated[list[str] | None, typer.Option(
             "--rule", help="delete rules (repeat): visible, region, evidence")] = None,
         perception: Annotated[str, typer.Option(
@@ -158,7 +161,7 @@ def bench_accuracy(
     onnx = perception == "onnx"
     opts = AccuracyOptions(ks=tuple(sorted(set(k or [1, 3, 10]))),
                            seed=seed if seed is not None else (97 if onnx else 0),
-                           duration_s=duration, align=not no_align,
+                           duration_s=duration, align=not no_align, level=not no_level,
                            rules=tuple(rule or ("visible", "region", "evidence")),
                            perception=perception, models=models,
                            fps=fps if fps is not None else (10.0 if onnx else 30.0),

@@ -21,6 +21,7 @@ from hdmap.bundle.open import ReadOptions
 from hdmap.bundle.validate import read_session
 from hdmap.errors import BundleError, Problem
 from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
+from hdmap.geo.level import LevelOptions
 from hdmap.geo.poses import FramePoses, frame_poses
 from hdmap.geo.projection import locate, undistort_pixels
 from hdmap.geo.rotations import rot_z
@@ -46,6 +47,8 @@ class PipelineOptions:
     region_margin_m: float = 100.0
     align: bool = True
     align_params: AlignParams = field(default_factory=AlignParams)
+    # level the attitude with the accelerometer and GNSS velocity (hdmap.geo.level); None: off
+    level: LevelOptions | None = field(default_factory=LevelOptions)
     # plausibility gates (height above the road, size in metres, distance from the drive
     # path, per class: hdmap.mapping.gates); None turns them off
     gates: GateLimits | None = field(default_factory=GateLimits)
@@ -145,7 +148,8 @@ def perceive_session(session: Session, perception: Perception,
     opts = options or PipelineOptions()
     clock = _Clock()
     sid = session.session_id
-    poses = frame_poses(session, opts.read.gnss_provider_preference, opts.read.max_gnss_gap_s)
+    poses = frame_poses(session, opts.read.gnss_provider_preference, opts.read.max_gnss_gap_s,
+                        level=opts.level)
     if not poses.usable.any():
         raise BundleError(Problem("frames.none_usable", "no frame could be placed: every frame "
                                   "lies outside the GNSS or orientation tracks",

@@ -35,6 +35,7 @@ from scipy.spatial import cKDTree
 
 from hdmap.bench.stages import CachedPerception, count_stages, lost_changes
 from hdmap.geo.geodesy import enu_from_geodetic
+from hdmap.geo.level import LevelOptions
 from hdmap.mapping.types import MapDiff, MapObject, Params, SessionEvidence
 from hdmap.perception.onnx import load_models
 from hdmap.pipeline import PipelineOptions, SessionResult, process_bundle
@@ -67,6 +68,7 @@ class AccuracyOptions:
     fps: float = 30.0
     rules: tuple[str, ...] = ("visible", "region")  # hdmap bench accuracy: also "evidence"
     align: bool = True
+    level: bool = True  # PipelineOptions.level: accelerometer levelling of the attitude
     noise: OracleNoise = dataclasses.field(default_factory=OracleNoise)
     match_m: float = 2.0  # scoring: an added object must lie this close to a true one
     # "oracle" (from the truth, no pixels) or "onnx": rendered frames through the models in
@@ -105,7 +107,7 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
     first_found: dict[str, dict[str, int | None]] = {}
     for rule in opts.rules:
         pipe = PipelineOptions(params=Params(delete_rule=rule),  # type: ignore[arg-type]
-                               align=opts.align)
+                               align=opts.align, level=LevelOptions() if opts.level else None)
         store = LitMemoryStore(map_objects(workdir / "truth" / "hdmap_before.geojson"), light)
         done: list[SessionResult] = []
         first: dict[str, int | None] = dict.fromkeys(
@@ -145,7 +147,7 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
                       "clock_offset_ms": x.clock_offset_ns / 1e6}
                      for x in sorted(result.sessions, key=lambda x: x.t0_ns)],
         "seed": opts.seed, "duration_s": opts.duration_s, "fps": opts.fps,
-        "align": opts.align, "noise": dataclasses.asdict(opts.noise),
+        "align": opts.align, "level": opts.level, "noise": dataclasses.asdict(opts.noise),
         "world": dataclasses.asdict(world.spec), "objects_before": len(world.before),
         "added": len(world.added), "removed": len(world.removed),
         "light": dict(sorted(light.items()))}}

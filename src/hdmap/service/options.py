@@ -20,6 +20,7 @@ def read_options(s: Settings) -> ReadOptions:
 
 
 def pipeline_options(s: Settings) -> PipelineOptions:
+    from hdmap.geo.level import LevelOptions
     from hdmap.mapping.types import Params
     from hdmap.pipeline import PipelineOptions  # heavy: only the faces that map import it
 
@@ -27,4 +28,5 @@ def pipeline_options(s: Settings) -> PipelineOptions:
                            keyframe_every_s=s.keyframe_every_s,
                            keyframe_every_m=s.keyframe_every_m,
                            min_confidence=s.min_confidence, max_range_m=s.max_range_m,
-                           max_h_acc_m=s.max_h_acc_m, align=s.align)
+                           max_h_acc_m=s.max_h_acc_m, align=s.align,
+                           level=LevelOptions() if s.level_attitude else None)
