@@ -150,6 +150,9 @@ def bench_accuracy(
             help="default, night-rain, canyon (15-25 m GNSS multipath jumps), crooked-mount "
                  "(every 4th phone turned 6-12 deg), clock-offset (every 4th camera clock "
                  "off by 200-400 ms)")] = "default",
+        work: Annotated[Path | None, typer.Option(
+            help="keep the simulated drives here and reuse them when the options match "
+                 "(default: a temporary directory)")] = None,
         ) -> None:
     """Map-update accuracy on simulated drives with oracle perception: ADD / DELETE
     precision and recall, KEEP accuracy, position errors, for each delete rule; and how many
@@ -167,7 +170,9 @@ def bench_accuracy(
                            fps=fps if fps is not None else (10.0 if onnx else 30.0),
                            scenario=scenario)
     err = Console(stderr=True)
-    out = run(opts, progress=lambda msg: err.print(f"[dim]{msg}[/dim]"))
+    if work is not None:
+        work.mkdir(parents=True, exist_ok=True)
+    out = run(opts, work, progress=lambda msg: err.print(f"[dim]{msg}[/dim]"))
     if as_json:
         typer.echo(json.dumps(out))
         return

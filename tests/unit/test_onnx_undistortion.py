@@ -67,3 +67,28 @@ def test_ground_ranging_through_strong_distortion_matches_opencv() -> None:
     assert np.max(np.abs(pinhole_z / feet[:, 2] - 1)) > 0.1
     # the box handed back is the detector's own, untouched
     np.testing.assert_array_equal(det.box_xyxy, xyxy.astype(np.float64))
+
+
+def test_height_ranging_of_hanging_classes_through_strong_distortion_matches_opencv() -> None:
+    """Traffic light heads 5.0 m above the road (``RangingOptions.height_classes``) seen
+    through the same lens: the ray through each box's centre meets that height at the true
+    depth; a head too near the horizon falls back to the learned depth (none here: NaN)."""
+    above = 5.0 - HEIGHT_M
+    heads = np.array([[-4.0, -above, 12.0], [3.0, -above, 20.0], [6.0, -above, 30.0],
+                      [0.5, -above, 9.0], [1.0, -0.1, 60.0]])  # the last: nearly level
+    px, _ = cv2.projectPoints(heads, np.zeros(3), np.zeros(3), K, np.array(DIST))
+    c = px.reshape(-1, 2)
+    assert (c[:, 1] > 0).all()
+    xyxy = np.column_stack([c[:, 0] - 8, c[:, 1] - 20, c[:, 0] + 8, c[:, 1] + 20]).astype(
+        np.float32)
+    boxes = Boxes(xyxy, np.full(len(c), 0.9, np.float32), np.zeros(len(c), np.int64),
+                  np.array(["traffic_light"] * len(c)))
+    perception = OnnxPerception(detector=None, depth=None)  # type: ignore[arg-type]
+    det = perception._range(_session(), 0, np.zeros((360, 640, 3), np.uint8), boxes, _poses(),
+                            HEIGHT_M)
+    assert det is not None
+    ray = cv2.undistortPoints(c.reshape(-1, 1, 2).astype(np.float64), K,
+                              np.array(DIST)).reshape(-1, 2)
+    np.testing.assert_allclose(det.depth_m[:4], above / -ray[:4, 1], rtol=1e-6)
+    np.testing.assert_allclose(det.depth_m[:4], heads[:4, 2], rtol=3e-3)
+    assert np.isnan(det.depth_m[4])  # rises 0.1 m in 60 m: not ranged by height

@@ -25,6 +25,8 @@ its bundle does not say) and ``clock-offset`` (every fourth session's camera clo
 from __future__ import annotations
 
 import dataclasses
+import json
+import shutil
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -42,10 +44,10 @@ from hdmap.pipeline import PipelineOptions, SessionResult, process_bundle
 from hdmap.ports import Region
 from hdmap.sim.drive import GnssModel
 from hdmap.sim.oracle import OracleNoise, OraclePerception
-from hdmap.sim.session import SimOptions
+from hdmap.sim.session import SimOptions, make_sessions
 from hdmap.sim.truth import load_cameras, load_world, map_objects
-from hdmap.sim.world import World, WorldSpec
-from hdmap.sim.write import simulate
+from hdmap.sim.world import World, WorldSpec, build_world
+from hdmap.sim.write import SimResult, simulate
 from hdmap.store.memory import MemoryMapStore
 
 Progress = Callable[[str], None]
@@ -94,7 +96,7 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
     if progress:
         progress(f"simulating {k_max} sessions of {opts.duration_s:g} s"
                  + (" (rendering)" if onnx else ""))
-    result = simulate(workdir, sim, WorldSpec(seed=opts.seed))
+    result = _simulated(workdir, sim, WorldSpec(seed=opts.seed))
     world = load_world(workdir)
     oracle = OraclePerception(world, load_cameras(workdir), opts.noise, seed=opts.seed)
     # each session is perceived once; the other rules reuse its detections
@@ -151,6 +153,26 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
         "world": dataclasses.asdict(world.spec), "objects_before": len(world.before),
         "added": len(world.added), "removed": len(world.removed),
         "light": dict(sorted(light.items()))}}
+
+
+def _simulated(workdir: Path, sim: SimOptions, spec: WorldSpec) -> SimResult:
+    """The simulation in ``workdir``: made once, and reused by a later run with the same
+    options (rendering 10 drives takes minutes; the simulator gives the same bytes for the
+    same options, so a stamp of them is enough)."""
+    stamp = workdir / "sim-options.json"
+    key = json.dumps({"sim": dataclasses.asdict(sim), "world": dataclasses.asdict(spec),
+                      "version": SIM_STAMP_VERSION}, sort_keys=True, default=str)
+    if stamp.exists() and stamp.read_text() == key and (workdir / "truth").exists():
+        world = build_world(spec)
+        return SimResult(workdir, world, make_sessions(world, sim))
+    for sub in ("bundles", "truth"):
+        shutil.rmtree(workdir / sub, ignore_errors=True)
+    result = simulate(workdir, sim, spec)
+    stamp.write_text(key)
+    return result
+
+
+SIM_STAMP_VERSION = 1  # bump when the simulator's output changes for the same options
 
 
 class LitMemoryStore(MemoryMapStore):

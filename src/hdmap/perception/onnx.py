@@ -20,7 +20,7 @@ from hdmap.geo.poses import FramePoses, frame_poses
 from hdmap.geo.projection import undistort_pixels
 from hdmap.perception.depth import DepthModel, depth_at_boxes
 from hdmap.perception.detector import Boxes, Detector
-from hdmap.perception.ground import ground_depth
+from hdmap.perception.ground import ground_depth, height_depth
 from hdmap.perception.manifest import load_manifest
 from hdmap.ports import Detections
 
@@ -37,6 +37,12 @@ class RangingOptions:
     # against 40 % for the small depth model at thin objects); the rest by learned depth
     ground_classes: frozenset[str] = GROUND_CLASSES
     default_height_m: float = 1.4  # camera height when the manifest gives none
+    # classes that hang at a known height above the road (m; their box centre): ranged where
+    # the ray through the box centre reaches that height (hdmap.perception.ground.
+    # height_depth), the learned depth where the ray is too flat. Overhead signal heads are
+    # mounted 4.6-5.5 m up in most countries (the simulator's at 5.1 m); set per region.
+    height_classes: tuple[tuple[str, float], ...] = (("traffic_light", 5.0),
+                                                     ("pedestrian_bridge", 6.5))
 
 
 class OnnxPerception:
@@ -100,27 +106,50 @@ class OnnxPerception:
         if not len(name):
             return None
         depth = np.full(len(name), np.nan)
-        on_ground = np.isin(name, list(self.r.ground_classes))
-        geometric = on_ground if poses is not None else np.zeros(len(name), bool)
-        # the depth network runs only for frames with a box that ground-plane ranging does
-        # not cover (overhead classes): most frames need no depth map at all
+        geometric = np.zeros(len(name), bool)  # ranged from the pose, no depth network
+        if poses is not None:
+            geometric = self._plane_ranges(session, f, xyxy, name, poses, height, depth)
+        # the depth network runs only for frames with a box that plane ranging does not
+        # cover: most frames need no depth map at all
         if self.depth is not None and (~geometric).any():
             t0 = time.perf_counter()
-            depth = depth_at_boxes(self.depth(img), xyxy, self.r.window, self.r.mode).astype(
-                np.float64)
+            learned = depth_at_boxes(self.depth(img), xyxy, self.r.window, self.r.mode)
+            depth[~geometric] = learned.astype(np.float64)[~geometric]
             clock["depth"] += time.perf_counter() - t0
-        if on_ground.any() and poses is not None:
-            k = session.intrinsics
-            assert k is not None
-            # ground_depth ranges the bottom-centre pixel: undistort that point itself, from
-            # the detector's (distorted) box, and hand it on as a zero-width box
-            raw = np.asarray(xyxy, dtype=np.float64)
-            foot = undistort_pixels(np.column_stack([(raw[:, 0] + raw[:, 2]) / 2, raw[:, 3]]),
-                                    k.K, k.distortion_model, k.distortion)
-            und = np.column_stack([foot[:, 0], raw[:, 1], foot[:, 0], foot[:, 1]])
-            depth[on_ground] = ground_depth(und[on_ground], k.K, poses.ned_from_camera[f], height)
         return Detections(np.full(len(name), f, np.int64), name, score.astype(np.float64),
                           xyxy.astype(np.float64), depth)
+
+    def _plane_ranges(self, session: Session, f: int, xyxy: NDArray[np.floating],
+                      name: NDArray[np.str_], poses: FramePoses, height: float,
+                      depth: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Fill ``depth`` for the boxes plane ranging covers (standing classes from their
+        box's foot, hanging classes from their box's centre); returns which it covered."""
+        k = session.intrinsics
+        assert k is not None
+        R = poses.ned_from_camera[f]
+        raw = np.asarray(xyxy, dtype=np.float64)
+        u = (raw[:, 0] + raw[:, 2]) / 2
+        on_ground = np.isin(name, list(self.r.ground_classes))
+        if on_ground.any():
+            # ground_depth ranges the bottom-centre pixel: undistort that point itself, from
+            # the detector's (distorted) box, and hand it on as a zero-width box
+            foot = undistort_pixels(np.column_stack([u, raw[:, 3]]), k.K, k.distortion_model,
+                                    k.distortion)
+            und = np.column_stack([foot[:, 0], raw[:, 1], foot[:, 0], foot[:, 1]])
+            depth[on_ground] = ground_depth(und[on_ground], k.K, R, height)
+        covered = on_ground.copy()
+        heights = dict(self.r.height_classes)
+        hanging = np.isin(name, list(heights))
+        if hanging.any():
+            centre = undistort_pixels(np.column_stack([u, (raw[:, 1] + raw[:, 3]) / 2]), k.K,
+                                      k.distortion_model, k.distortion)
+            for cls in sorted(set(name[hanging].tolist())):
+                m = np.flatnonzero(name == cls)
+                z = height_depth(centre[m], k.K, R, heights[cls] - height)
+                ok = np.isfinite(z)  # a ray too flat: the learned depth ranges it
+                depth[m[ok]] = z[ok]
+                covered[m[ok]] = True
+        return covered
 
 
 def models_dir() -> Path:
