@@ -138,6 +138,9 @@ def bench_accuracy(
         no_level: Annotated[bool, typer.Option("--no-level", help="take the phone's attitude "
                                                "as reported (no accelerometer levelling, no "
                                                "gyro-aided smoothing)")] = False,
+        no_upright: Annotated[bool, typer.Option("--no-upright", help="onnx: detect rolled "
+                                                 "frames as they are (not turned level)")
+                              ] = False,
         rule: Annotated[list[str] | None, typer.Option(
             "--rule", help="delete rules (repeat): visible, region, evidence")] = None,
         perception: Annotated[str, typer.Option(
@@ -165,6 +168,7 @@ def bench_accuracy(
     opts = AccuracyOptions(ks=tuple(sorted(set(k or [1, 3, 10]))),
                            seed=seed if seed is not None else (97 if onnx else 0),
                            duration_s=duration, align=not no_align, level=not no_level,
+                           upright=not no_upright,
                            rules=tuple(rule or ("visible", "region", "evidence")),
                            perception=perception, models=models,
                            fps=fps if fps is not None else (10.0 if onnx else 30.0),

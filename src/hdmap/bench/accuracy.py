@@ -39,7 +39,7 @@ from hdmap.bench.stages import CachedPerception, count_stages, lost_changes
 from hdmap.geo.geodesy import enu_from_geodetic
 from hdmap.geo.level import LevelOptions
 from hdmap.mapping.types import MapDiff, MapObject, Params, SessionEvidence
-from hdmap.perception.onnx import load_models
+from hdmap.perception.onnx import RangingOptions, load_models
 from hdmap.pipeline import PipelineOptions, SessionResult, process_bundle
 from hdmap.ports import Region
 from hdmap.sim.drive import GnssModel
@@ -71,6 +71,7 @@ class AccuracyOptions:
     rules: tuple[str, ...] = ("visible", "region")  # hdmap bench accuracy: also "evidence"
     align: bool = True
     level: bool = True  # PipelineOptions.level: accelerometer levelling of the attitude
+    upright: bool = True  # onnx: turn rolled frames level before detection
     noise: OracleNoise = dataclasses.field(default_factory=OracleNoise)
     match_m: float = 2.0  # scoring: an added object must lie this close to a true one
     # "oracle" (from the truth, no pixels) or "onnx": rendered frames through the models in
@@ -100,7 +101,9 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
     world = load_world(workdir)
     oracle = OraclePerception(world, load_cameras(workdir), opts.noise, seed=opts.seed)
     # each session is perceived once; the other rules reuse its detections
-    port = CachedPerception(load_models(opts.models) if onnx else oracle)
+    port = CachedPerception(load_models(opts.models, ranging=RangingOptions(
+        upright_min_roll_deg=RangingOptions().upright_min_roll_deg if opts.upright else None))
+        if onnx else oracle)
     lost: dict[str, dict[str, dict[str, str]]] = {}
     bundles = [result.bundle(s) for s in sorted(result.sessions, key=lambda s: s.t0_ns)]
     light = {s.session_id: s.look.condition for s in result.sessions}
@@ -149,7 +152,8 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
                       "clock_offset_ms": x.clock_offset_ns / 1e6}
                      for x in sorted(result.sessions, key=lambda x: x.t0_ns)],
         "seed": opts.seed, "duration_s": opts.duration_s, "fps": opts.fps,
-        "align": opts.align, "level": opts.level, "noise": dataclasses.asdict(opts.noise),
+        "align": opts.align, "level": opts.level, "upright": opts.upright,
+        "noise": dataclasses.asdict(opts.noise),
         "world": dataclasses.asdict(world.spec), "objects_before": len(world.before),
         "added": len(world.added), "removed": len(world.removed),
         "light": dict(sorted(light.items()))}}

@@ -22,6 +22,13 @@ from hdmap.perception.depth import DepthModel, depth_at_boxes
 from hdmap.perception.detector import Boxes, Detector
 from hdmap.perception.ground import ground_depth, height_depth
 from hdmap.perception.manifest import load_manifest
+from hdmap.perception.upright import (
+    boxes_to_real,
+    level_affine,
+    level_camera,
+    level_roll,
+    warp_level,
+)
 from hdmap.ports import Detections
 
 GROUND_CLASSES = frozenset({"traffic_light_pole", "hydrant", "cone", "post", "bus_stop_sign",
@@ -43,6 +50,9 @@ class RangingOptions:
     # mounted 4.6-5.5 m up in most countries (the simulator's at 5.1 m); set per region.
     height_classes: tuple[tuple[str, float], ...] = (("traffic_light", 5.0),
                                                      ("pedestrian_bridge", 6.5))
+    # a frame whose camera is rolled more than this (degrees) is turned level before
+    # detection (hdmap.perception.upright; pinhole cameras only); None: never
+    upright_min_roll_deg: float | None = 3.0
 
 
 class OnnxPerception:
@@ -70,22 +80,31 @@ class OnnxPerception:
             cam, dict) else self.r.default_height_m
         parts: list[Detections] = []
         clock = {"decode": 0.0, "detect": 0.0, "depth": 0.0}
+        upright = 0
         it = iter_frames(session.frames, idx)
         for start in range(0, len(idx), self.chunk):
             chunk = idx[start:start + self.chunk]
             t0 = time.perf_counter()
             images = [next(it) for _ in chunk]
+            turns = [self._turn(session, poses, f) for f in chunk]
+            images = [img if a is None else warp_level(img, a[0])
+                      for img, a in zip(images, turns, strict=True)]
             t1 = time.perf_counter()
             found = self.detector(images)
             clock["decode"] += t1 - t0
             clock["detect"] += time.perf_counter() - t1
-            for f, img, boxes in zip(chunk, images, found, strict=True):
-                part = self._range(session, f, img, boxes, poses, height, clock)
+            for f, img, boxes, turn in zip(chunk, images, found, turns, strict=True):
+                part = self._range(session, f, img, boxes, poses, height, clock,
+                                   None if turn is None else turn[1])
+                if part is not None and turn is not None:
+                    upright += 1
+                    part = Detections(part.frame, part.cls, part.confidence,
+                                      boxes_to_real(part.box_xyxy, turn[0]), part.depth_m)
                 if part is not None:
                     parts.append(part)
             if progress is not None:
                 progress(start + len(chunk), len(idx))
-        meta: dict[str, object] = {"perception": self.name,
+        meta: dict[str, object] = {"perception": self.name, "upright_frames": upright,
                                    "timings_s": {k: round(v, 4) for k, v in clock.items()}}
         if not parts:
             empty = Detections.empty()
@@ -97,9 +116,26 @@ class OnnxPerception:
                           np.concatenate([p.box_xyxy for p in parts]),
                           np.concatenate([p.depth_m for p in parts]), meta)
 
+    def _turn(self, session: Session, poses: FramePoses | None,
+              f: int) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """For a frame to be detected level: the real -> level pixel map and the level
+        camera's ``ned_from_camera``; None to detect it as it is."""
+        k = session.intrinsics
+        limit = self.r.upright_min_roll_deg
+        if limit is None or poses is None or k is None or any(k.distortion):
+            return None
+        R = poses.ned_from_camera[f]
+        if not np.isfinite(R).all():
+            return None
+        theta = level_roll(R)
+        if abs(np.degrees(theta)) <= limit:
+            return None
+        return level_affine(k.K, theta), level_camera(R, theta)
+
     def _range(self, session: Session, f: int, img: NDArray[np.uint8], boxes: Boxes,
                poses: FramePoses | None, height: float,
-               clock: dict[str, float] | None = None) -> Detections | None:
+               clock: dict[str, float] | None = None,
+               ned_from_camera: NDArray[np.float64] | None = None) -> Detections | None:
         clock = clock if clock is not None else {"depth": 0.0}
         keep = boxes.name != ""
         xyxy, score, name = boxes.xyxy[keep], boxes.score[keep], boxes.name[keep]
@@ -108,7 +144,8 @@ class OnnxPerception:
         depth = np.full(len(name), np.nan)
         geometric = np.zeros(len(name), bool)  # ranged from the pose, no depth network
         if poses is not None:
-            geometric = self._plane_ranges(session, f, xyxy, name, poses, height, depth)
+            R = poses.ned_from_camera[f] if ned_from_camera is None else ned_from_camera
+            geometric = self._plane_ranges(session, xyxy, name, R, height, depth)
         # the depth network runs only for frames with a box that plane ranging does not
         # cover: most frames need no depth map at all
         if self.depth is not None and (~geometric).any():
@@ -119,14 +156,13 @@ class OnnxPerception:
         return Detections(np.full(len(name), f, np.int64), name, score.astype(np.float64),
                           xyxy.astype(np.float64), depth)
 
-    def _plane_ranges(self, session: Session, f: int, xyxy: NDArray[np.floating],
-                      name: NDArray[np.str_], poses: FramePoses, height: float,
+    def _plane_ranges(self, session: Session, xyxy: NDArray[np.floating],
+                      name: NDArray[np.str_], R: NDArray[np.float64], height: float,
                       depth: NDArray[np.float64]) -> NDArray[np.bool_]:
         """Fill ``depth`` for the boxes plane ranging covers (standing classes from their
         box's foot, hanging classes from their box's centre); returns which it covered."""
         k = session.intrinsics
         assert k is not None
-        R = poses.ned_from_camera[f]
         raw = np.asarray(xyxy, dtype=np.float64)
         u = (raw[:, 0] + raw[:, 2]) / 2
         on_ground = np.isin(name, list(self.r.ground_classes))
@@ -158,10 +194,12 @@ def models_dir() -> Path:
     return Path(env) if env else Path(__file__).resolve().parents[3] / "models"
 
 
-def load_models(mdir: Path | None = None, threads: int = 2) -> OnnxPerception:
+def load_models(mdir: Path | None = None, threads: int = 2,
+                ranging: RangingOptions | None = None) -> OnnxPerception:
     """``OnnxPerception`` from ``mdir/hdmap-det-s`` and (when present) ``hdmap-depth-s``."""
     d = mdir or models_dir()
     depth = d / "hdmap-depth-s" / "manifest.json"
     return OnnxPerception(Detector(load_manifest(d / "hdmap-det-s" / "manifest.json"),
                                    threads=threads),
-                          DepthModel(load_manifest(depth), threads) if depth.exists() else None)
+                          DepthModel(load_manifest(depth), threads) if depth.exists() else None,
+                          ranging)
