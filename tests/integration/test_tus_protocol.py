@@ -302,6 +302,12 @@ def test_creation_with_upload_with_a_wrong_checksum_keeps_nothing(tus: Stack,
     r = _create(tus, h, sid, _sha256(z), len(z), body=z[:1000],
                 **{"Upload-Checksum": _digest("sha256", b"other bytes")})
     assert r.status_code == 460 and r.json()["code"] == "upload.checksum_mismatch", r.text
+    # a body without its Content-Type is refused, not silently dropped
+    r = httpx.post(f"{tus.url}/v1/uploads", content=z[:1000], timeout=60, headers={
+        **h, "Upload-Length": str(len(z)), "Upload-Metadata": _meta(sid, _sha256(z)),
+        "Content-Type": "application/zip"})
+    assert r.status_code == 415 and r.json()["code"] == "tus.content_type", r.text
+    assert r.headers["Tus-Resumable"] == "1.0.0"
     r = _create(tus, h, sid, _sha256(z), len(z))  # the client starts over: resumes at 0
     assert r.status_code == 201 and r.headers["Upload-Offset"] == "0"
     r = _patch(r.headers["Location"], h, 0, z, **{"Upload-Checksum": _digest("sha256", z)})

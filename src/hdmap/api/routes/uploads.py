@@ -142,6 +142,9 @@ async def create_upload(
     id and sha256 again answers with the finished upload (offset = length): nothing is sent
     twice."""
     _check_version(tus_resumable)
+    if content_type != OCTETS and int(request.headers.get("content-length") or 0) > 0:
+        raise RequestError(415, "tus.content_type", "a creation request with a body "
+                           f"(creation-with-upload) needs Content-Type: {OCTETS}")
     meta = parse_metadata(upload_metadata)
     up = await run_in_threadpool(ctx.uploads.create, who, upload_length, meta)
     if content_type == OCTETS and up.state == "uploading" and up.offset == 0:
