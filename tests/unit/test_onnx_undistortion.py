@@ -11,6 +11,7 @@ from hdmap.bundle.model import Intrinsics, Session
 from hdmap.geo.poses import FramePoses
 from hdmap.perception.detector import Boxes
 from hdmap.perception.onnx import OnnxPerception
+from hdmap.ports import Detections
 
 K = np.array([[420.0, 0.0, 330.0], [0.0, 420.0, 175.0], [0.0, 0.0, 1.0]])
 DIST = (-0.38, 0.16, 0.001, -0.0015, -0.03)  # radtan k1 k2 p1 p2 k3: strong barrel
@@ -30,6 +31,18 @@ def _poses() -> FramePoses:
                       np.ones(1, bool), np.array([""]), 0.0)
 
 
+def _ranged(xyxy: np.ndarray, cls: str) -> Detections:
+    """``OnnxPerception``'s ranging of these (distorted-image) boxes of one class, with no
+    depth model, in the level camera of :func:`_poses`."""
+    boxes = Boxes(xyxy, np.full(len(xyxy), 0.9, np.float32), np.zeros(len(xyxy), np.int64),
+                  np.array([cls] * len(xyxy)))
+    perception = OnnxPerception(detector=None, depth=None)  # type: ignore[arg-type]
+    det = perception._range(_session(), 0, np.zeros((360, 640, 3), np.uint8), boxes, _poses(),
+                            HEIGHT_M)
+    assert det is not None
+    return det
+
+
 def _feet_camera() -> np.ndarray:
     """Ground points (camera frame, metres) from the image centre to its far corners."""
     x = np.array([-4.8, -3.0, 0.0, 2.5, 6.0, -4.5, 5.5])
@@ -47,12 +60,7 @@ def test_ground_ranging_through_strong_distortion_matches_opencv() -> None:
     half_w = np.linspace(6.0, 30.0, len(feet))
     xyxy = np.column_stack([foot_px[:, 0] - half_w, foot_px[:, 1] - 60.0,
                             foot_px[:, 0] + half_w, foot_px[:, 1]]).astype(np.float32)
-    boxes = Boxes(xyxy, np.full(len(feet), 0.9, np.float32), np.zeros(len(feet), np.int64),
-                  np.array(["hydrant"] * len(feet)))
-    perception = OnnxPerception(detector=None, depth=None)  # type: ignore[arg-type]
-    det = perception._range(_session(), 0, np.zeros((360, 640, 3), np.uint8), boxes, _poses(),
-                            HEIGHT_M)
-    assert det is not None
+    det = _ranged(xyxy, "hydrant")
     # independent: OpenCV undistorts the foot pixel to a normalised ray; the ray meets the
     # ground HEIGHT_M below the camera (camera y is down for this level camera)
     ray = cv2.undistortPoints(foot_px.reshape(-1, 1, 2).astype(np.float64), K,
@@ -81,12 +89,7 @@ def test_height_ranging_of_hanging_classes_through_strong_distortion_matches_ope
     assert (c[:, 1] > 0).all()
     xyxy = np.column_stack([c[:, 0] - 8, c[:, 1] - 20, c[:, 0] + 8, c[:, 1] + 20]).astype(
         np.float32)
-    boxes = Boxes(xyxy, np.full(len(c), 0.9, np.float32), np.zeros(len(c), np.int64),
-                  np.array(["traffic_light"] * len(c)))
-    perception = OnnxPerception(detector=None, depth=None)  # type: ignore[arg-type]
-    det = perception._range(_session(), 0, np.zeros((360, 640, 3), np.uint8), boxes, _poses(),
-                            HEIGHT_M)
-    assert det is not None
+    det = _ranged(xyxy, "traffic_light")
     ray = cv2.undistortPoints(c.reshape(-1, 1, 2).astype(np.float64), K,
                               np.array(DIST)).reshape(-1, 2)
     np.testing.assert_allclose(det.depth_m[:4], above / -ray[:4, 1], rtol=1e-6)
