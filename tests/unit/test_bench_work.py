@@ -25,3 +25,43 @@ def test_the_work_directory_is_reused_when_the_options_match(tmp_path: Path) -> 
                                 rules=("visible",)), tmp_path)
     assert other["setup"]["seed"] == 4
     assert _mtimes(tmp_path / "bundles") != before  # another world: made again
+
+
+def test_false_adds_are_explained_for_every_rule(tmp_path: Path) -> None:
+    out = run(AccuracyOptions(ks=(3,), seed=3, duration_s=12.0, fps=5.0,
+                              rules=("visible", "evidence")), tmp_path)
+    assert set(out["false_adds"]) == {"visible", "evidence"}
+    for rows in out["false_adds"].values():
+        for r in rows:
+            assert {"cls", "support", "nearest_same_class_m", "nearest_any_m"} <= set(r)
+
+
+def test_detections_kept_on_disk_are_reused(tmp_path: Path) -> None:
+    import numpy as np
+
+    from hdmap.bench.stages import CachedPerception
+    from hdmap.bundle.open import load_session
+    from hdmap.sim.oracle import OraclePerception
+    from hdmap.sim.session import SimOptions
+    from hdmap.sim.truth import load_cameras, load_world
+    from hdmap.sim.world import WorldSpec
+    from hdmap.sim.write import simulate
+
+    res = simulate(tmp_path / "sim", SimOptions(sessions=1, seed=3, fps=5.0, duration_s=8.0,
+                                                render=False, train_every=0), WorldSpec(seed=3))
+    oracle = OraclePerception(load_world(tmp_path / "sim"), load_cameras(tmp_path / "sim"))
+    session = load_session(res.bundle(res.sessions[0]))
+    frames = np.arange(0, 40, 2, dtype=np.int64)
+    first = CachedPerception(oracle, disk=tmp_path / "perceived", key="k1").detect(
+        session, frames)
+    again = CachedPerception(oracle, disk=tmp_path / "perceived", key="k1").detect(
+        session, frames)
+    assert again.meta.get("cached") is True and "cached" not in first.meta
+    np.testing.assert_array_equal(again.box_xyxy, first.box_xyxy)
+    np.testing.assert_array_equal(again.cls, first.cls)
+    other = CachedPerception(oracle, disk=tmp_path / "perceived", key="k2").detect(
+        session, frames)
+    assert "cached" not in other.meta  # another key: computed again
+    fewer = CachedPerception(oracle, disk=tmp_path / "perceived", key="k1").detect(
+        session, frames[:5])
+    assert "cached" not in fewer.meta  # other keyframes: computed again

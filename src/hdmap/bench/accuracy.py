@@ -25,6 +25,7 @@ its bundle does not say) and ``clock-offset`` (every fourth session's camera clo
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import shutil
 import tempfile
@@ -38,8 +39,9 @@ from scipy.spatial import cKDTree
 from hdmap.bench.stages import CachedPerception, count_stages, lost_changes
 from hdmap.geo.geodesy import enu_from_geodetic
 from hdmap.geo.level import LevelOptions
+from hdmap.hashing import sha256_of
 from hdmap.mapping.types import MapDiff, MapObject, Params, SessionEvidence
-from hdmap.perception.onnx import RangingOptions, load_models
+from hdmap.perception.onnx import RangingOptions, load_models, models_dir
 from hdmap.pipeline import PipelineOptions, SessionResult, process_bundle
 from hdmap.ports import Region
 from hdmap.sim.drive import GnssModel
@@ -101,15 +103,18 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
     world = load_world(workdir)
     oracle = OraclePerception(world, load_cameras(workdir), opts.noise, seed=opts.seed)
     # each session is perceived once; the other rules reuse its detections
-    port = CachedPerception(load_models(opts.models, ranging=RangingOptions(
-        upright_min_roll_deg=RangingOptions().upright_min_roll_deg if opts.upright else None))
-        if onnx else oracle)
+    ranging = RangingOptions(upright_min_roll_deg=RangingOptions().upright_min_roll_deg
+                             if opts.upright else None)
+    port = CachedPerception(load_models(opts.models, ranging=ranging) if onnx else oracle,
+                            disk=workdir / "perceived" if onnx else None,
+                            key=_perception_key(opts, ranging) if onnx else "")
     lost: dict[str, dict[str, dict[str, str]]] = {}
     bundles = [result.bundle(s) for s in sorted(result.sessions, key=lambda s: s.t0_ns)]
     light = {s.session_id: s.look.condition for s in result.sessions}
     rows: list[dict[str, Any]] = []
     curve: list[dict[str, Any]] = []
     first_found: dict[str, dict[str, int | None]] = {}
+    false_adds: dict[str, list[dict[str, Any]]] = {}
     for rule in opts.rules:
         pipe = PipelineOptions(params=Params(delete_rule=rule),  # type: ignore[arg-type]
                                align=opts.align, level=LevelOptions() if opts.level else None)
@@ -134,6 +139,7 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
                 rows.append({"k": i, "delete_rule": rule, "scenario": opts.scenario,
                              **score(world, final, done, opts.match_m)})
         first_found[rule] = first
+        false_adds[rule] = explain_false_adds(world, store.all_objects(), opts.match_m)
         if onnx:
             if progress:
                 progress(f"rule {rule}: where the missed changes were lost")
@@ -144,7 +150,8 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
                                       pipe.params)
     extra: dict[str, Any] = {"lost": lost, "lost_counts": {
         r: count_stages(v) for r, v in lost.items()}} if onnx else {}
-    return {"rows": rows, "curve": curve, "first_found": first_found, **extra, "setup": {
+    return {"rows": rows, "curve": curve, "first_found": first_found,
+            "false_adds": false_adds, **extra, "setup": {
         "perception": opts.perception, "scenario": opts.scenario,
         "sessions": [{"session_id": x.session_id, "light": x.look.condition,
                       "weather": x.look.weather, "mount_yaw_deg": x.phone.yaw_deg,
@@ -174,6 +181,17 @@ def _simulated(workdir: Path, sim: SimOptions, spec: WorldSpec) -> SimResult:
     result = simulate(workdir, sim, spec)
     stamp.write_text(key)
     return result
+
+
+def _perception_key(opts: AccuracyOptions, ranging: RangingOptions) -> str:
+    """What the learned detections depend on: the model files, the ranging options and
+    whether the poses were levelled (plane ranging uses the attitude)."""
+    mdir = opts.models or models_dir()
+    digests = [sha256_of(p) for p in sorted(mdir.glob("*/model.onnx"))]
+    doc = json.dumps({"models": digests, "ranging": dataclasses.asdict(ranging),
+                      "level": opts.level, "version": SIM_STAMP_VERSION}, sort_keys=True,
+                     default=lambda x: sorted(x) if isinstance(x, (set, frozenset)) else str(x))
+    return hashlib.sha256(doc.encode()).hexdigest()[:16]
 
 
 SIM_STAMP_VERSION = 1  # bump when the simulator's output changes for the same options
@@ -207,6 +225,36 @@ def changes_found(world: World, final: Sequence[MapObject], match_m: float) -> s
     pairs = _pairs(new, truth_added, origin, match_m)
     deleted = {o.object_id for o in final if o.object_id in base and o.status == "deleted"}
     return {truth_added[j].object_id for _, j, _ in pairs} | (deleted & set(world.removed))
+
+
+def explain_false_adds(world: World, final: Sequence[MapObject],
+                       match_m: float) -> list[dict[str, Any]]:
+    """Each added object that no added truth object explains within ``match_m``: its class,
+    support, and how far (horizontally, m) the nearest true object of its class is (any,
+    surveyed or added: a duplicate of a real object placed off) and the nearest object of
+    any class (a real object taken for another class), so a false add can be told apart
+    from a duplicate or a misclassification."""
+    origin = np.array(world.origin_llh)
+    base = {lm.object_id for lm in world.before}
+    added = {a for a in world.added}
+    truth_added = [lm for lm in world.after if lm.object_id in added]
+    new = [o for o in final if o.object_id not in base and o.status == "active"]
+    explained = {i for i, _, _ in _pairs(new, truth_added, origin, match_m)}
+    out: list[dict[str, Any]] = []
+    pts = np.array([lm.box.centre[:2] for lm in world.after]) if world.after else np.empty(
+        (0, 2))
+    cls = np.array([lm.cls for lm in world.after])
+    for i, o in enumerate(new):
+        if i in explained:
+            continue
+        p = enu_from_geodetic(np.array([o.llh]), origin)[0, :2]
+        d = np.linalg.norm(pts - p, axis=1) if len(pts) else np.empty(0)
+        same = d[cls == o.cls] if len(d) else d
+        out.append({"object_id": o.object_id, "cls": o.cls, "support": o.support,
+                    "nearest_same_class_m": round(float(same.min()), 2) if len(same) else None,
+                    "nearest_any_m": round(float(d.min()), 2) if len(d) else None,
+                    "nearest_any_cls": str(cls[int(np.argmin(d))]) if len(d) else None})
+    return out
 
 
 def _false_deletes(world: World, final: Sequence[MapObject]) -> int:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -54,6 +55,10 @@ class CachedPerception:
     inner: Perception
     seen: dict[str, Seen] = field(default_factory=dict)
     name: str = ""
+    # detections kept on disk too, under a key naming everything they depend on (models,
+    # ranging and pose options): a later run in the same work directory reuses them
+    disk: Path | None = None
+    key: str = ""
 
     def __post_init__(self) -> None:
         self.name = self.inner.name
@@ -63,11 +68,36 @@ class CachedPerception:
                progress: Callable[[int, int], None] | None = None) -> Detections:
         sid = session.session_id
         if sid not in self.seen:
-            det = self.inner.detect(session, frames, poses=poses, progress=progress)
+            det = self._load(sid, frames)
+            if det is None:
+                det = self.inner.detect(session, frames, poses=poses, progress=progress)
+                self._save(sid, frames, det)
             t = np.zeros(len(frames), np.int64) if session.frames is None else \
                 session.frames.t_ns[np.asarray(frames, dtype=np.int64)]
             self.seen[sid] = Seen(np.asarray(t, np.int64), np.asarray(frames, np.int64), det)
         return self.seen[sid].detections
+
+
+    def _file(self, sid: str) -> Path | None:
+        return None if self.disk is None else self.disk / f"{self.key}-{sid}.npz"
+
+    def _load(self, sid: str, frames: NDArray[np.int64]) -> Detections | None:
+        f = self._file(sid)
+        if f is None or not f.exists():
+            return None
+        with np.load(f, allow_pickle=False) as z:
+            if not np.array_equal(z["keys"], frames):
+                return None
+            return Detections(z["frame"], z["cls"], z["conf"], z["box"], z["depth"],
+                              {"perception": self.name, "cached": True})
+
+    def _save(self, sid: str, frames: NDArray[np.int64], d: Detections) -> None:
+        f = self._file(sid)
+        if f is None:
+            return
+        f.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(f, keys=np.asarray(frames, np.int64), frame=d.frame, cls=d.cls,
+                 conf=d.confidence, box=d.box_xyxy, depth=d.depth_m)
 
 
 def _iou(a: tuple[float, float, float, float], b: NDArray[np.float64]) -> NDArray[np.float64]:
