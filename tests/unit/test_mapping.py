@@ -172,3 +172,45 @@ def test_cluster_session_per_class_with_outliers() -> None:
     e, n, _ = enu_from_geodetic(np.array(cone.llh), ORIGIN)
     assert abs(e - 10) < 0.2 and abs(n - 5) < 0.2 and cone.n_frames == 12
     assert cone.cov_enu_m2[0][0] == pytest.approx(0.04, abs=0.03)
+
+
+def _approach(pole_e: float, far_bias_m: float, frames: range, cam_n0: float) -> tuple[
+        list[list[float]], list[list[float]], list[int]]:
+    """A camera driving north along e = 0 past a pole at (pole_e, 30): detections from far
+    (before frame 10) land ``far_bias_m`` short, from near on the pole."""
+    pts, cams, fr = [], [], []
+    for f in frames:
+        cam_n = cam_n0 + 2.0 * f
+        short = far_bias_m if f < 10 else 0.0
+        pts.append([pole_e, 30.0 - short, 2.0])
+        cams.append([0.0, cam_n, 1.4])
+        fr.append(f)
+    return pts, cams, fr
+
+
+def test_one_object_split_into_near_and_far_clusters_is_one_observation() -> None:
+    """Ground ranging from far errs more: a session approaching a pole leaves its far frames'
+    detections 4 m short of its near frames'. Those clusters never share a keyframe: one
+    object, the near cluster kept. Two poles 4 m apart seen in the same frames stay two."""
+    pts, cams, fr = _approach(3.0, 4.0, range(0, 14), -20.0)
+    llh = geodetic_from_enu(np.array(pts), ORIGIN)
+    cam = geodetic_from_enu(np.array(cams), ORIGIN)
+    args = (np.full(len(fr), 0.8), fr, np.arange(len(fr)) * 10, "s0", "dev")
+    obs = cluster_session(["traffic_light_pole"] * len(fr), llh, *args, Params(),
+                          camera_llh=cam)
+    assert len(obs) == 1
+    e, n, _ = enu_from_geodetic(np.array(obs[0].llh), ORIGIN)
+    assert abs(e - 3.0) < 0.1 and abs(n - 30.0) < 0.1 and obs[0].n_frames == 4  # near: 10-13
+    off = Params(split_merge_m={c: 0.0 for c in Params().split_merge_m})
+    assert len(cluster_session(["traffic_light_pole"] * len(fr), llh, *args, off,
+                               camera_llh=cam)) == 2  # without the rule: a duplicate
+    # two poles 4 m apart, both in every frame: two objects
+    a, ca, fa = _approach(3.0, 0.0, range(0, 8), -20.0)
+    b, cb, fb = _approach(7.0, 0.0, range(0, 8), -20.0)
+    llh2 = geodetic_from_enu(np.array(a + b), ORIGIN)
+    cam2 = geodetic_from_enu(np.array(ca + cb), ORIGIN)
+    fr2 = fa + fb
+    obs2 = cluster_session(["traffic_light_pole"] * len(fr2), llh2, np.full(len(fr2), 0.8),
+                           fr2, np.arange(len(fr2)) * 10, "s0", "dev", Params(),
+                           camera_llh=cam2)
+    assert len(obs2) == 2

@@ -4,7 +4,7 @@ detections into one :class:`Observation` per object. Classes never merge; outlie
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 from sklearn.cluster import DBSCAN
 
 from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
@@ -40,10 +40,13 @@ def cluster_session(cls: ArrayLike, llh: ArrayLike, confidence: ArrayLike, frame
         min_samples = params.min_samples.get(name, 3)
         labels = DBSCAN(eps=params.eps_m.get(name, 1.5), min_samples=min_samples).fit_predict(
             enu[idx])
-        for k in sorted(set(labels.tolist()) - {-1}):
-            m = idx[labels == k]
-            if len(np.unique(fr[m])) < min_samples:
-                continue
+        found = {k: idx[labels == k] for k in sorted(set(labels.tolist()) - {-1})}
+        found = {k: m for k, m in found.items() if len(np.unique(fr[m])) >= min_samples}
+        if cam is not None:
+            keep = one_per_object(list(found.values()), enu, cam, fr,
+                                  params.split_merge_m.get(name, 0.0))
+            found = {k: m for j, (k, m) in enumerate(found.items()) if j in keep}
+        for k, m in found.items():
             mean = enu[m].mean(axis=0)
             cov = np.cov(enu[m].T) if len(m) > 1 else np.eye(3)
             lat, lon, h = geodetic_from_enu(mean, origin)
@@ -56,3 +59,38 @@ def cluster_session(cls: ArrayLike, llh: ArrayLike, confidence: ArrayLike, frame
                     float((enu[m, 0] - cam[m, 0]).mean()),
                     float((enu[m, 1] - cam[m, 1]).mean()))))
     return out
+
+
+def one_per_object(groups: list[NDArray[np.int64]], enu: NDArray[np.float64],
+                   cam: NDArray[np.float64], frame: NDArray[np.int64],
+                   within_m: float, overlap: float = 0.2) -> set[int]:
+    """One session's clusters of one class, with the splits of one object removed.
+
+    Ground-plane ranging errs more the farther the object, so a session that approaches an
+    object can leave two clusters of it: the far frames' detections metres from the near
+    ones'. Two clusters within ``within_m`` of each other whose keyframes (nearly) never
+    coincide are one object seen twice -- two objects side by side are seen in the same
+    frames -- and only the one seen from closer (median camera range) is kept. Returns the
+    indices of the groups kept."""
+    if within_m <= 0 or len(groups) < 2:
+        return set(range(len(groups)))
+    rng = [float(np.median(np.linalg.norm(enu[m] - cam[m], axis=1))) for m in groups]
+    order = np.argsort(rng, kind="stable")
+    kept: list[NDArray[np.int64]] = []
+    kept_idx: set[int] = set()
+    for i in order:
+        m = groups[int(i)]
+        centre = enu[m].mean(axis=0)
+        frames = set(frame[m].tolist())
+        twin = False
+        for k in kept:
+            near = float(np.linalg.norm((enu[k].mean(axis=0) - centre)[:2])) <= within_m
+            shared = len(frames & set(frame[k].tolist())) / max(min(len(frames),
+                                                                     len(set(frame[k]))), 1)
+            if near and shared <= overlap:
+                twin = True
+                break
+        if not twin:
+            kept.append(m)
+            kept_idx.add(int(i))
+    return kept_idx

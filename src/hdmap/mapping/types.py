@@ -66,6 +66,11 @@ class Params:
     # how far the perception reliably sees each class (m): only objects this close can miss
     visible_range_m: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_RANGE_M))
     visible_min_frames: int = 5  # keyframes an object must be in view to count a miss
+    # one session's two clusters of a class this close (m) whose keyframes never coincide are
+    # one object seen from near and from far: only the near one is kept (mapping.cluster.
+    # one_per_object); 0 turns it off for the class
+    split_merge_m: dict[str, float] = field(
+        default_factory=lambda: {c: 2.0 * DEFAULT_MATCH_M[c] for c in CLASSES})
 
     def match_radius(self, cls: str) -> float:
         return self.match_m.get(cls, 3.0)
