@@ -23,7 +23,8 @@ def demo(out: Annotated[Path, typer.Option(help="where everything goes (created)
          duration: Annotated[float, typer.Option(help="seconds per drive")] = 45.0,
          fps: Annotated[float, typer.Option(help="camera frames per second")] = 3.0,
          delete_rule: Annotated[str, typer.Option(
-             help="visible (the default), region (the paper's) or evidence")] = "visible",
+             help="evidence (the demo's: six drives are few), visible (the service's "
+                  "default) or region (the paper's)")] = "evidence",
          models: Annotated[Path | None, typer.Option(
              help="a folder of model folders (hdmap-det-s, hdmap-depth-s) to use instead of "
                   "the bundled ones (the service's HDMAP_MODELS_DIR)")] = None,

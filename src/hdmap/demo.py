@@ -48,9 +48,10 @@ class DemoOptions:
     perception: str = "models"  # or "oracle"
     duration_s: float = 45.0
     fps: float = 3.0
-    delete_rule: str = "visible"  # the engine's default (docs/algorithm.md: "evidence" is
-    #                               calibrated on the oracle and deletes too eagerly with the
-    #                               learned detector)
+    # the existence estimate: six drives are too few for the service's default "visible"
+    # rule, which deletes after four misses (docs/benchmarks.md: with the learned models it
+    # deletes none of the demo's planted removals, "evidence" 3 of 4 and nothing else)
+    delete_rule: str = "evidence"
     models: Path | None = None  # model folders instead of the bundled ones
 
 
