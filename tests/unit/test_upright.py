@@ -66,7 +66,7 @@ def test_the_warped_image_shows_the_pole_upright() -> None:
     R = _rolled(12.0)
     foot, top = _project(np.array([[15.0, 0.0, H_M], [15.0, 0.0, H_M - 4.0]]), R)
     img = np.zeros((360, 640, 3), np.uint8)
-    cv2.line(img, tuple(int(round(x)) for x in foot), tuple(int(round(x)) for x in top),
+    cv2.line(img, tuple(round(float(x)) for x in foot), tuple(round(float(x)) for x in top),
              (255, 255, 255), 3)
     cols_real = np.flatnonzero(img[:, :, 0].max(axis=0) > 128)
     out = warp_level(img, level_affine(K, level_roll(R)))
