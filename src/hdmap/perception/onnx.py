@@ -89,6 +89,7 @@ class OnnxPerception:
             turns = [self._turn(session, poses, f) for f in chunk]
             images = [img if a is None else warp_level(img, a[0])
                       for img, a in zip(images, turns, strict=True)]
+            upright += sum(a is not None for a in turns)
             t1 = time.perf_counter()
             found = self.detector(images)
             clock["decode"] += t1 - t0
@@ -97,7 +98,6 @@ class OnnxPerception:
                 part = self._range(session, f, img, boxes, poses, height, clock,
                                    None if turn is None else turn[1])
                 if part is not None and turn is not None:
-                    upright += 1
                     part = Detections(part.frame, part.cls, part.confidence,
                                       boxes_to_real(part.box_xyxy, turn[0]), part.depth_m)
                 if part is not None:
