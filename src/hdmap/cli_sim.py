@@ -38,17 +38,26 @@ def sim(out: Annotated[Path, typer.Option("--out", help="output directory (creat
             "--no-render", help="skip the rasteriser: placeholder frames, for oracle "
                                 "perception")] = False,
         train_every: Annotated[int, typer.Option(
-            help="export every N-th rendered frame to DIR/train (0: none)")] = 15) -> None:
+            help="export every N-th rendered frame to DIR/train (0: none)")] = 15,
+        style: Annotated[str, typer.Option(
+            help="plain (flat-shaded boxes, smooth sky) or varied (clouds, windows, paving, "
+                 "vegetation, pedestrians, exposure: training data that looks less clean)")]
+        = "plain") -> None:
     """Simulate drives through downtown Calgary: bundles, ground truth and a training set."""
+    from hdmap.sim.render import STYLES
     from hdmap.sim.session import SimOptions
     from hdmap.sim.world import WorldSpec
     from hdmap.sim.write import simulate
 
+    if style not in STYLES:
+        console.print(f"[red]error[/red] --style {style!r}: one of {', '.join(STYLES)}")
+        raise typer.Exit(2)
     if out.exists() and any(out.iterdir()):
         console.print(f"[red]error[/red] {out} is not empty; choose a new directory")
         raise typer.Exit(1)
     opts = SimOptions(sessions=sessions, seed=seed, fps=fps, duration_s=duration, width=width,
-                      height=height, render=not no_render, train_every=train_every)
+                      height=height, render=not no_render, train_every=train_every,
+                      style=style)
     with _progress() as bar:
         tasks: dict[str, TaskID] = {}
 

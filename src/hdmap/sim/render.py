@@ -14,11 +14,13 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from hdmap.sim import texture
 from hdmap.sim.world import World
 
 F64 = NDArray[np.float64]
 CONDITIONS = ("day", "dusk", "night")
 WEATHER = ("clear", "fog", "rain")
+STYLES = ("plain", "varied")  # varied: hdmap.sim.texture
 SUN_ENU = np.array([0.35, -0.5, 0.79]) / np.linalg.norm([0.35, -0.5, 0.79])
 
 
@@ -36,10 +38,13 @@ class Mesh:
 
 @dataclass(frozen=True, slots=True)
 class Look:
-    """How a session looks: light and weather."""
+    """How a session looks: light, weather, and ``style``: ``plain`` (flat-shaded boxes under
+    a smooth sky) or ``varied`` (textures, windows, clouds, pedestrians, exposure:
+    ``hdmap.sim.texture``)."""
 
     condition: str = "day"
     weather: str = "clear"
+    style: str = "plain"
 
 
 def build_mesh(world: World) -> Mesh:
@@ -104,6 +109,12 @@ class Renderer:
         self.n_obj = len(world.after)
         self.K, self.width, self.height, self.look = np.asarray(K, float), width, height, look
         self.rng = np.random.default_rng(seed)
+        if look.style not in STYLES:
+            raise ValueError(f"style {look.style!r}: one of {', '.join(STYLES)}")
+        self.streets = (np.asarray(world.street_x, float), np.asarray(world.avenue_y, float))
+        self.variety = texture.draw_variety(
+            np.random.default_rng([seed, 19]), look.condition, self.n_obj,
+            *self.streets) if look.style == "varied" else None
 
     def render(self, cam_enu: F64, enu_from_camera: F64, near_m: float = 0.1,
                far_m: float = 400.0) -> Frame:
@@ -116,6 +127,11 @@ class Renderer:
         k = self.K
         _raster(np.ascontiguousarray(v_cam), self.mesh.triangles, self.colours, self.mesh.obj,
                 k[0, 0], k[1, 1], k[0, 2], k[1, 2], near_m, far_m, rgb, depth, ids, area)
+        if self.variety is not None:
+            args = (k, np.asarray(cam_enu, float), np.asarray(enu_from_camera, float),
+                    self.look.condition)
+            texture.paint_surfaces(self.variety, rgb, depth, ids, *args, *self.streets)
+            texture.paint_pedestrians(self.variety, rgb, depth, ids, *args)
         return Frame(self._finish(rgb, depth, enu_from_camera), depth, ids, area)
 
     def _finish(self, rgb: NDArray[np.float32], depth: NDArray[np.float32],
@@ -132,6 +148,11 @@ class Renderer:
         sky_rgb = (1 - a) * np.array(hor[self.look.condition]) + a * np.array(
             top[self.look.condition])
         rgb = np.where(sky[..., None], np.broadcast_to(sky_rgb, (h, w, 3)), rgb).astype(np.float32)
+        if self.variety is not None:
+            vv, uu = np.nonzero(sky)
+            rays = np.column_stack([(uu - self.K[0, 2]) / self.K[0, 0],
+                                    (vv - self.K[1, 2]) / self.K[1, 1], np.ones(len(uu))])
+            rgb[vv, uu] = texture.sky_rgb(self.variety, rays @ np.asarray(enu_from_camera).T)
         z = np.where(sky, 1e4, depth)[..., None]
         if self.look.condition == "night":  # headlights: the road ahead, falling with distance
             lit = 1.0 / (1.0 + (z / 14.0) ** 2)
@@ -144,6 +165,9 @@ class Renderer:
         if self.look.weather == "rain":
             streak = self.rng.random((h, w)) < 0.004
             rgb[streak] = rgb[streak] * 0.5 + 0.45
+        if self.variety is not None:
+            rgb = texture.develop(rgb, self.variety, self.rng)
+            rgb = rgb + self.rng.normal(0, 0.012, (h, w, 3)).astype(np.float32)
         rgb = rgb + self.rng.normal(0, 0.01, (h, w, 1)).astype(np.float32)
         out = np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
         return np.ascontiguousarray(out[..., ::-1])

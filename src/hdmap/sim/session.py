@@ -44,6 +44,7 @@ class SimOptions:
     attitude: AttitudeModel = field(default_factory=AttitudeModel)
     # harder scenarios (hdmap bench accuracy --scenario); the defaults change nothing
     look: tuple[str, str] | None = None  # (condition, weather) for every session
+    style: str = "plain"  # rendering: plain, or varied (hdmap.sim.texture; for training data)
     crooked_every: int = 0  # every N-th session (index % N == N - 1): a crooked mount
     crooked_deg: tuple[float, float] = (6.0, 12.0)  # its extra yaw and roll, either sign
     clock_offset_every: int = 0  # every N-th session: the camera clock runs off
@@ -81,7 +82,7 @@ def _scenario(opts: SimOptions, k: int, phone: Phone, look: Look) -> tuple[Phone
     drawn from their own stream so the default sessions are unchanged."""
     rng = np.random.default_rng([opts.seed, 3, k])
     if opts.look is not None:
-        look = Look(*opts.look)
+        look = replace(look, condition=opts.look[0], weather=opts.look[1])
     if _every(opts.crooked_every, k):
         yaw, roll = rng.uniform(*opts.crooked_deg, 2) * rng.choice([-1.0, 1.0], 2)
         phone = replace(phone, yaw_deg=round(phone.yaw_deg + float(yaw), 3),
@@ -104,7 +105,7 @@ def make_sessions(world: World, opts: SimOptions) -> list[SimSession]:
                             version=4))
         phone = make_phone(srng, k, opts.width, opts.height)
         look = Look(str(srng.choice(CONDITIONS, p=[0.6, 0.25, 0.15])),
-                    str(srng.choice(WEATHER, p=[0.7, 0.15, 0.15])))
+                    str(srng.choice(WEATHER, p=[0.7, 0.15, 0.15])), opts.style)
         phone, look, clock_offset_ns = _scenario(opts, k, phone, look)
         t0 = T0_NS + k * SESSION_GAP_NS
         speed_guess = 11.0
