@@ -5,6 +5,7 @@ Usage: python scripts/train_detector.py --data DIR [DIR ...] --out CKPT [--epoch
        [--seed S] [--threads T] [--fp32] [--box-loss ciou|giou] [--level-margin M]
        [--level-by area|long] [--repeat-threshold T]
        [--init-onnx ONNX] [--negatives DIR] [--negative-views K] [--negative-share F]
+       [--positive-views K] [--positive-share F]
        [--degrade P] [--hsv P] [--save-every N] [--distill W]
 DIR is a directory written by ``hdmap sim`` (its ``train/``). Progressive resizing: the first
 ``--warm-fraction`` of the steps run at ``--warm-size`` (cheaper), the rest at ``--size``,
@@ -21,7 +22,10 @@ set (``tests/data/real_images``: photos without our classes, no boxes, so every 
 "nothing here"), each as ``--negative-views`` random crops, drawn as ``--negative-share`` of
 the images; ``--degrade`` blurs and JPEG-compresses that share of every image
 (training.augment); ``--hsv P`` jitters hue, saturation and value of that share;
-``--save-every`` writes the checkpoint every N steps.
+``--save-every`` writes the checkpoint every N steps. The same set's ``train`` photos boxed by
+hand (``labelled`` yes, some class present) are real positives: ``--positive-views`` crops
+each with their boxes (training.augment.positive_views), drawn as ``--positive-share`` of the
+images (0: not used).
 ``--distill W`` keeps what the starting model knows (learning without forgetting): on the
 simulator images of each batch the starting model, frozen, is the teacher, and ``W`` times
 :func:`training.detloss.distillation` (its objectness and classes as soft targets, its
@@ -43,7 +47,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from hdmap.mapping.types import CLASSES
-from training.augment import degrade, hsv_jitter, negative_views
+from training.augment import degrade, hsv_jitter, negative_views, positive_views
 from training.common import (
     Ema,
     Run,
@@ -83,6 +87,10 @@ def _args(ap: argparse.ArgumentParser) -> None:
                     help="random crops of each negative")
     ap.add_argument("--negative-share", type=float, default=0.25,
                     help="share of the drawn images that are negatives")
+    ap.add_argument("--positive-views", type=int, default=8,
+                    help="random crops of each real photo boxed by hand (train split)")
+    ap.add_argument("--positive-share", type=float, default=0.0,
+                    help="share of the drawn images that are real positives (0: none)")
     ap.add_argument("--degrade", type=float, default=0.0,
                     help="probability of motion blur, and of JPEG artefacts, per image")
     ap.add_argument("--save-every", type=int, default=0, help="checkpoint every N steps")
@@ -99,6 +107,28 @@ def _negatives(root: Path) -> list[Path]:
         rows = list(csv.DictReader(f))
     return [root / r["file"] for r in rows if r["split"] == "train" and not r["present"]]
 
+
+def _positives(root: Path) -> list[tuple[Path, Path]]:
+    """The ``train`` split's photos boxed by hand that hold some class: (image, YOLO labels)."""
+    with (root / "index.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    return [(root / r["file"], root / "labels" / f"{Path(r['file']).stem}.txt") for r in rows
+            if r["split"] == "train" and r["present"] and r["labelled"] == "yes"]
+
+
+def _add(run: Run, arrays: dict[tuple[int, int], np.ndarray],
+         labels: dict[tuple[int, int], list[np.ndarray]], repeats: np.ndarray,
+         views: dict[tuple[int, int], list[tuple[np.ndarray, np.ndarray]]], share: float,
+         n_base: float) -> np.ndarray:
+    """Appends ``views`` (per input size, the same number) drawn as ``share`` of an epoch's
+    draws against ``n_base`` draws of the simulator images; returns the new repeat factors."""
+    n = len(next(iter(views.values())))
+    for wh, vs in views.items():
+        arrays[wh] = np.concatenate([arrays[wh], np.stack([v for v, _ in vs])])
+        labels[wh] += [lab for _, lab in vs]
+    k = share / (1 - share) * n_base / max(n, 1)
+    run.items.extend(run.items[:1] * n)  # placeholders: batches() counts items
+    return np.concatenate([repeats, np.full(n, k)])
 
 def _size(text: str) -> tuple[int, int]:
     w, h = (int(v) for v in text.split("x"))
@@ -122,22 +152,27 @@ def main() -> None:
     repeats = repeat_factors([lab[:, 0] for lab in labels[sizes[-1]]],
                              run.args.repeat_threshold)
     n_sim_items = len(repeats)  # the simulator images come first; negatives after them
+    n_base = float(repeats.sum())
     if run.args.negatives is not None:
         negs = _negatives(run.args.negatives)
-        for wh in sizes:
-            views = [v for p in negs for v in negative_views(
-                cv2.imread(str(p)), run.args.negative_views, *wh, run.rng)]
-            arrays[wh] = np.concatenate([arrays[wh], np.stack(views)])
-            labels[wh] += [np.zeros((0, 5), np.float32)] * len(views)
-        n_neg, n_sim = len(negs) * run.args.negative_views, len(repeats)
-        share = run.args.negative_share
-        # each view's factor so that the negatives make up ``share`` of an epoch's draws
-        k = share / (1 - share) * float(repeats.sum()) / max(n_neg, 1)
-        repeats = np.concatenate([repeats, np.full(n_neg, k)])
-        run.items.extend(run.items[:1] * n_neg)  # placeholders: batches() counts items
+        n_sim = len(repeats)
+        views = {wh: [(v, np.zeros((0, 5), np.float32)) for p in negs for v in negative_views(
+            cv2.imread(str(p)), run.args.negative_views, *wh, run.rng)] for wh in sizes}
+        repeats = _add(run, arrays, labels, repeats, views, run.args.negative_share, n_base)
         print(f"{len(negs)} real negatives x {run.args.negative_views} views, "
-              f"{share:.0%} of the draws (factor {k:.2f}); {n_sim} simulator images",
-              flush=True)
+              f"{run.args.negative_share:.0%} of the draws (factor {repeats[-1]:.2f}); "
+              f"{n_sim} simulator images", flush=True)
+        if run.args.positive_share > 0:
+            pos = _positives(run.args.negatives)
+            pviews = {wh: [v for img, lab in pos for v in positive_views(
+                cv2.imread(str(img)), np.loadtxt(lab, ndmin=2).astype(np.float32),
+                run.args.positive_views, *wh, run.rng)] for wh in sizes}
+            if len({len(v) for v in pviews.values()}) != 1:
+                raise SystemExit("real positives: a different number of views per size")
+            repeats = _add(run, arrays, labels, repeats, pviews, run.args.positive_share, n_base)
+            n_boxes = sum(len(lab) for _, lab in pviews[sizes[-1]])
+            print(f"{len(pos)} real positives as {len(pviews[sizes[-1]])} views "
+                  f"({n_boxes} boxes), {run.args.positive_share:.0%} of the draws", flush=True)
     print(f"repeat factors: mean {repeats.mean():.2f}, max {repeats.max():.2f}", flush=True)
     if run.args.init_onnx is not None:
         model = rebuild(run.args.init_onnx, len(CLASSES), (run.width, run.height))

@@ -8,7 +8,10 @@ one), and the real negatives: (H, W, 3) RGB uint8 in, same shape out; boxes do n
 * :func:`hsv_jitter`: hue, saturation and value moved at random (YOLO's HSV augmentation:
   a grey or white sky in the negatives becomes a blue, orange or dark one);
 * :func:`negative_views`: random zoomed crops of a real negative letterboxed to the model
-  input (more views of few photos; a negative has no boxes, so any crop is still one).
+  input (more views of few photos; a negative has no boxes, so any crop is still one);
+* :func:`positive_views`: the same for a real photo boxed by hand, its boxes carried into
+  each crop (a box cut by more than 40 % is dropped, and the crop is kept only if it cuts
+  no box in half: a half-seen car is neither a car nor "nothing here").
 """
 
 from __future__ import annotations
@@ -69,4 +72,37 @@ def negative_views(bgr: np.ndarray, n: int, width: int, height: int,
         x0, y0 = int(rng.integers(0, w - cw + 1)), int(rng.integers(0, h - ch + 1))
         view, _ = letterbox(bgr[y0:y0 + ch, x0:x0 + cw], width, height)
         out.append(np.ascontiguousarray(view[..., ::-1]))
+    return out
+
+
+def positive_views(bgr: np.ndarray, rows: np.ndarray, n: int, width: int, height: int,
+                   rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``n`` RGB views of a labelled photo at the model input with their boxes, (k, 5)
+    [class, cx, cy, w, h] in input px: the whole image first, then random crops of 50-100 %
+    of each side."""
+    h, w = bgr.shape[:2]
+    xyxy = np.column_stack([(rows[:, 1] - rows[:, 3] / 2) * w, (rows[:, 2] - rows[:, 4] / 2) * h,
+                            (rows[:, 1] + rows[:, 3] / 2) * w, (rows[:, 2] + rows[:, 4] / 2) * h])
+    out: list[tuple[np.ndarray, np.ndarray]] = []
+    tries = 0
+    while len(out) < n and tries < 20 * n:
+        tries += 1
+        if not out:
+            x0, y0, cw, ch = 0, 0, w, h
+        else:
+            cw, ch = int(w * float(rng.uniform(0.5, 1.0))), int(h * float(rng.uniform(0.5, 1.0)))
+            x0, y0 = int(rng.integers(0, w - cw + 1)), int(rng.integers(0, h - ch + 1))
+        cut = np.column_stack([np.clip(xyxy[:, 0], x0, x0 + cw), np.clip(xyxy[:, 1], y0, y0 + ch),
+                               np.clip(xyxy[:, 2], x0, x0 + cw), np.clip(xyxy[:, 3], y0, y0 + ch)])
+        area = np.prod(np.maximum(xyxy[:, 2:] - xyxy[:, :2], 1e-6), axis=1)
+        kept = np.prod(np.maximum(cut[:, 2:] - cut[:, :2], 0.0), axis=1) / area
+        if ((kept > 0.05) & (kept < 0.5)).any():
+            continue  # a box cut in half: neither an object nor nothing
+        view, lb = letterbox(bgr[y0:y0 + ch, x0:x0 + cw], width, height)
+        keep = kept >= 0.6
+        c = cut[keep] - (x0, y0, x0, y0)
+        lab = np.column_stack([rows[keep, 0], (c[:, 0] + c[:, 2]) / 2 * lb.ratio + lb.left,
+                               (c[:, 1] + c[:, 3]) / 2 * lb.ratio + lb.top,
+                               (c[:, 2] - c[:, 0]) * lb.ratio, (c[:, 3] - c[:, 1]) * lb.ratio])
+        out.append((np.ascontiguousarray(view[..., ::-1]), lab.astype(np.float32)))
     return out

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
-from training.augment import hsv_jitter, negative_views
+from training.augment import hsv_jitter, negative_views, positive_views
 
 
 class _Fixed:
@@ -40,3 +40,30 @@ def test_negative_views_are_model_sized_and_start_with_the_whole_image() -> None
     views = negative_views(bgr, 4, 256, 160, rng)
     assert len(views) == 4 and all(v.shape == (160, 256, 3) for v in views)
     assert len({v.tobytes() for v in views}) == 4
+
+
+def test_positive_views_carry_the_boxes_into_each_crop() -> None:
+    """Saturated rectangles on a grey photo, boxed: in every view each label must frame a
+    rectangle of its colour, found again in the view's pixels by thresholding."""
+    bgr = np.full((300, 500, 3), 100, np.uint8)
+    rects = [(40, 50, 90, 130), (300, 200, 360, 240), (420, 20, 470, 60)]  # x0 y0 x1 y1
+    colours = [(0, 0, 255), (0, 255, 0), (255, 0, 0)]
+    for (x0, y0, x1, y1), c in zip(rects, colours, strict=True):
+        bgr[y0:y1, x0:x1] = c
+    rows = np.array([[k, (x0 + x1) / 2 / 500, (y0 + y1) / 2 / 300, (x1 - x0) / 500,
+                      (y1 - y0) / 300] for k, (x0, y0, x1, y1) in enumerate(rects)], np.float32)
+    views = positive_views(bgr, rows, 6, 256, 160, np.random.default_rng(3))
+    assert len(views) == 6 and all(v.shape == (160, 256, 3) for v, _ in views)
+    assert len(views[0][1]) == 3  # the whole image first, every box in it
+    seen = 0
+    for rgb, lab in views:
+        for k, cx, cy, w, h in lab:
+            want = np.array(colours[int(k)][::-1])  # the view is RGB
+            mask = (np.abs(rgb.astype(int) - want).sum(axis=2) < 60)
+            ys, xs = np.nonzero(mask)
+            assert len(xs), (k, cx, cy)
+            got = (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
+            np.testing.assert_allclose(got, (cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2),
+                                       atol=1.5)
+            seen += 1
+    assert seen > 6
