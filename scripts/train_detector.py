@@ -27,7 +27,8 @@ hand (``labelled`` yes, some class present) are real positives: ``--positive-vie
 each with their boxes (training.augment.positive_views), drawn as ``--positive-share`` of the
 images (0: not used).
 ``--distill W`` keeps what the starting model knows (learning without forgetting): on the
-simulator images of each batch the starting model, frozen, is the teacher, and ``W`` times
+simulator images of each batch (but those of ``--no-distill`` directories) the starting
+model, frozen, is the teacher, and ``W`` times
 :func:`training.detloss.distillation` (its objectness and classes as soft targets, its
 boxes where it sees an object) is added to the loss, so the negatives move the objectness
 of real photos and little else.
@@ -96,6 +97,10 @@ def _args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--save-every", type=int, default=0, help="checkpoint every N steps")
     ap.add_argument("--hsv", type=float, default=0.0,
                     help="probability of hue / saturation / value jitter per image")
+    ap.add_argument("--no-distill", type=Path, nargs="+", default=[],
+                    help="--data directories trained on their labels alone, without the "
+                         "teacher (frames unlike those the starting model learnt, such as "
+                         "hdmap sim --style varied: its guesses there are not worth keeping)")
     ap.add_argument("--distill", type=float, default=0.0,
                     help="weight of the distillation loss on simulator images: the outputs "
                          "are pulled towards the starting model's (needs --init-onnx; 0: off)")
@@ -152,6 +157,10 @@ def main() -> None:
     repeats = repeat_factors([lab[:, 0] for lab in labels[sizes[-1]]],
                              run.args.repeat_threshold)
     n_sim_items = len(repeats)  # the simulator images come first; negatives after them
+    own = {d.resolve() for d in run.args.no_distill}
+    if own - {d.resolve() for d in run.args.data}:
+        raise SystemExit("--no-distill: every directory must also be one of --data")
+    taught = np.array([(s.image.resolve().parents[2] not in own) for s in run.items])
     n_base = float(repeats.sum())
     if run.args.negatives is not None:
         negs = _negatives(run.args.negatives)
@@ -218,7 +227,7 @@ def main() -> None:
         lt, parts = loss([o.float() for o in outs], tg, len(CLASSES),  # type: ignore[union-attr]
                          box=run.args.box_loss, level_margin=run.args.level_margin,
                          level_by=run.args.level_by)
-        sim = torch.from_numpy(idx < n_sim_items)
+        sim = torch.from_numpy(taught[np.minimum(idx, n_sim_items - 1)] & (idx < n_sim_items))
         if teacher is not None and bool(sim.any()):
             with torch.no_grad(), autocast(run):
                 t_outs = teacher(x[sim])
