@@ -56,7 +56,7 @@ def test_finetune_with_real_negatives_runs_and_exports(tmp_path: Path) -> None:
                         "--threads", "1", "--distill", "1"],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "21 real negatives x 2 views" in r.stdout and "checkpoint" in r.stdout
+    assert "28 real negatives x 2 views" in r.stdout and "checkpoint" in r.stdout
     assert "distill" in r.stdout
     c = torch.load(ckpt, map_location="cpu")
     assert c["steps"] == 2 and c["init_onnx"] == str(BUNDLED)

@@ -61,6 +61,7 @@ def test_false_boxes_are_the_absent_classes_per_negative(tmp_path: Path) -> None
     assert ev["false_per_negative"] == 3.0 and ev["false_max_negative"] == 3
     assert ev["false_by_class_negatives"] == {"post": 2, "hydrant": 2, "cone": 2}
     assert ev["false_absent_per_image"] == (2 + 3 + 3 + 2) / 4
+    assert ev["false_absent_by_image"] == {"a": 2, "b": 3, "c": 3, "e": 2}
     # the planted hydrant box is the labelled one: AP 1 at every IoU; re-indexed by name
     # (the planted model's hydrant is its class 2, ours is 6)
     assert ev["positives_labelled"] == 1 and ev["ap"] == {"ap_50_95": 1.0, "ap_50": 1.0}
@@ -87,6 +88,13 @@ def test_repository_set_is_complete_and_licensed() -> None:
             assert len(row["commit"]) == 40 and row["repo"] in licences and row["licence"]
             img = cv2.imread(str(root / row["file"]))
             assert img is not None and img.shape[1] == 640
+            if row["labelled"] == "yes" and row["present"]:
+                # boxed by hand: every box inside the photo, of a class said to be present
+                rows = np.loadtxt(root / "labels" / f"{Path(row['file']).stem}.txt", ndmin=2)
+                assert len(rows), row["file"]
+                assert {CLASSES[int(k)] for k in rows[:, 0]} <= set(row["present"].split())
+                lo, hi = rows[:, 1:3] - rows[:, 3:5] / 2, rows[:, 1:3] + rows[:, 3:5] / 2
+                assert (lo > -1e-3).all() and (hi < 1 + 1e-3).all(), row["file"]
     assert sum(p.stat().st_size for p in (root / "images").iterdir()) < 5e6
 
 

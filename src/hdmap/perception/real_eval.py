@@ -100,12 +100,14 @@ def evaluate_real(det: Detector, root: Path, ap_det: Detector | None = None,
     for split in sorted({im.split for im in images}):
         part = [im for im in images if im.split == split]
         per_image, per_class_neg = [], Counter[str]()
+        by_image: dict[str, int] = {}
         neg_counts: list[int] = []
         frames, preds = [], []
         for im in part:
             img = _read(im.path)
             fb = false_boxes(det([img])[0], im.present)
             per_image.append(sum(fb.values()))
+            by_image[im.path.stem] = sum(fb.values())
             if not im.present:
                 neg_counts.append(sum(fb.values()))
                 per_class_neg += fb
@@ -121,6 +123,7 @@ def evaluate_real(det: Detector, root: Path, ap_det: Detector | None = None,
             "false_by_class_negatives": dict(per_class_neg.most_common()),
             "false_absent_per_image": round(float(np.mean(per_image)), 3),
             "positives_labelled": len(frames),
+            "false_absent_by_image": by_image,
         }
         if frames:
             res["ap"] = average_precision(preds, frames)
