@@ -109,3 +109,20 @@ def test_unknown_style_is_refused() -> None:
         Renderer(WORLD, np.eye(3), 64, 48, Look("day", "clear", "glossy"))
     res = CliRunner().invoke(app, ["sim", "--out", "/tmp/never-written-style", "--style", "x"])
     assert res.exit_code == 2 and "--style" in res.output
+
+
+def test_cars_get_paint_glass_and_wheels_and_nothing_else_does() -> None:
+    rng = np.random.default_rng(0)
+    objects = (("dynamic_obstacle", 0.0, 1.5), ("hydrant", 0.0, 0.8))
+    var = texture.draw_variety(rng, "day", 2, np.array([0.0]), np.array([0.0]), objects)
+    assert np.isfinite(var.car_paint[0]).all() and not np.isfinite(var.car_paint[1]).any()
+    z = np.array([0.1, 0.75, 1.2, 0.1, 0.75, 1.2])  # wheels, body, glass; of each object
+    obj = np.array([0, 0, 0, 1, 1, 1], np.int32)
+    lit = np.tile([0.6, 0.1, 0.1], (6, 1)) * 0.9  # the simulator's car colour, lit
+    before = lit.copy()
+    out = texture._cars(var, obj, z, lit, lit.copy(), "day")
+    np.testing.assert_array_equal(out[3:], before[3:])  # the hydrant is left alone
+    body, wheels, glass = out[1], out[0], out[2]
+    # the paint under the same shading: lit at 0.9 of the car colour's mean brightness
+    np.testing.assert_allclose(body, var.car_paint[0] * before[1].mean() / 0.267, rtol=1e-6)
+    assert wheels.max() < 0.1 and glass.mean() < body.mean() * 0.5 + 0.2

@@ -112,9 +112,11 @@ class Renderer:
         if look.style not in STYLES:
             raise ValueError(f"style {look.style!r}: one of {', '.join(STYLES)}")
         self.streets = (np.asarray(world.street_x, float), np.asarray(world.avenue_y, float))
+        objects = tuple((lm.cls, lm.box.centre[2] - lm.box.half[2], 2.0 * lm.box.half[2])
+                        for lm in world.after)
         self.variety = texture.draw_variety(
             np.random.default_rng([seed, 19]), look.condition, self.n_obj,
-            *self.streets) if look.style == "varied" else None
+            *self.streets, objects) if look.style == "varied" else None
 
     def render(self, cam_enu: F64, enu_from_camera: F64, near_m: float = 0.1,
                far_m: float = 400.0) -> Frame:

@@ -89,6 +89,8 @@ class Variety:
     sky: Sky
     white_balance: F64
     object_tone: F64  # per object index
+    car_paint: F64  # (objects, 3) body colour where the object is a car, else nan
+    car_z: F64  # (objects, 2) bottom and height of each object's box (m)
     pedestrians: F64  # (P, 6): e, n, height m, shirt r g b
     trousers: F64  # (P, 3)
     lit_share: float
@@ -116,8 +118,15 @@ def draw_sky(rng: np.random.Generator, condition: str) -> Sky:
                _jitter(rng, (0.1, 0.08, 0.08), 0.4), rng.uniform(0.0, 0.8))
 
 
+CAR_COLOURS = ((0.85, 0.85, 0.85), (0.62, 0.63, 0.65), (0.35, 0.35, 0.37), (0.06, 0.06, 0.07),
+               (0.1, 0.15, 0.35), (0.55, 0.08, 0.08), (0.7, 0.65, 0.55), (0.2, 0.3, 0.25))
+
+
 def draw_variety(rng: np.random.Generator, condition: str, n_objects: int,
-                 street_x: F64, avenue_y: F64) -> Variety:
+                 street_x: F64, avenue_y: F64,
+                 objects: tuple[tuple[str, float, float], ...] = ()) -> Variety:
+    """``objects``: per object index its class, box bottom and height (m); cars among them
+    get a body colour, glass and wheels."""
     lat = rng.random((6, LATTICE, LATTICE))
     n_ped = 400
     along_e = rng.random(n_ped) < 0.5
@@ -129,8 +138,16 @@ def draw_variety(rng: np.random.Generator, condition: str, n_objects: int,
     n = np.where(along_e, rng.choice(avenue_y, n_ped) + side, rng.uniform(*n_span, n_ped))
     peds = np.column_stack([e, n, rng.uniform(1.5, 1.9, n_ped), rng.random((n_ped, 3))])
     trousers = rng.uniform(0.05, 0.45, (n_ped, 1)) * rng.uniform(0.8, 1.2, (n_ped, 3))
+    n_obj = max(n_objects, 1)
+    paint = np.full((n_obj, 3), np.nan)
+    car_z = np.zeros((n_obj, 2))
+    for i, (cls, bottom, height) in enumerate(objects):
+        car_z[i] = bottom, height
+        if cls == "dynamic_obstacle":
+            paint[i] = np.array(CAR_COLOURS[int(rng.integers(len(CAR_COLOURS)))]) * rng.uniform(
+                0.9, 1.1)
     return Variety(lat, draw_sky(rng, condition), rng.uniform(0.92, 1.08, 3),
-                   rng.uniform(0.8, 1.15, max(n_objects, 1)), peds, trousers,
+                   rng.uniform(0.8, 1.15, n_obj), paint, car_z, peds, trousers,
                    float(rng.uniform(0.15, 0.45)))
 
 
@@ -215,6 +232,26 @@ def _ground(var: Variety, p: F64, rgb: F64, street_x: F64, avenue_y: F64) -> F64
     return out
 
 
+def _cars(var: Variety, obj: NDArray[np.int32], z: F64, col: F64, out: F64,
+          condition: str) -> F64:
+    """Cars (``dynamic_obstacle``): the body in its paint under the same shading, a band of
+    dark glass round the upper third, dark wheels and sills at the bottom."""
+    paint = var.car_paint[obj % len(var.car_paint)]
+    car = np.isfinite(paint[:, 0])
+    if not car.any():
+        return out
+    bottom, height = var.car_z[obj % len(var.car_z)].T
+    rel = (z - bottom) / np.maximum(height, 1e-6)
+    shade = col.mean(axis=1) / 0.267  # the simulator's car colour (0.6, 0.1, 0.1) lit
+    body = paint * shade[:, None]
+    light = {"day": 1.0, "dusk": 0.55, "night": 0.2}[condition]
+    glass = np.array([0.1, 0.12, 0.15]) * light + 0.25 * body
+    body = np.where(((rel > 0.6) & (rel < 0.93))[:, None], glass, body)
+    body = np.where((rel < 0.22)[:, None], np.array([0.04, 0.04, 0.045]) * (0.5 + light), body)
+    result: F64 = np.where(car[:, None], body, out)
+    return result
+
+
 def paint_surfaces(var: Variety, rgb: F32, depth: F32, ids: NDArray[np.int32], K: F64,
                    cam_enu: F64, enu_from_camera: F64, condition: str,
                    street_x: F64, avenue_y: F64) -> None:
@@ -236,6 +273,7 @@ def paint_surfaces(var: Variety, rgb: F32, depth: F32, ids: NDArray[np.int32], K
     mine = ~scen
     grain = 0.94 + 0.12 * noise(var.lattices[4], u[mine] * 0.7, v[mine] * 0.7)
     out[mine] = col[mine] * (var.object_tone[obj[mine] % len(var.object_tone)] * grain)[:, None]
+    out[mine] = _cars(var, obj[mine], p[mine, 2], col[mine], out[mine], condition)
     rgb[v, u] = np.clip(out, 0, 1).astype(np.float32)
 
 
