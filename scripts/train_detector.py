@@ -6,7 +6,7 @@ Usage: python scripts/train_detector.py --data DIR [DIR ...] --out CKPT [--epoch
        [--level-by area|long] [--repeat-threshold T]
        [--init-onnx ONNX] [--negatives DIR] [--negative-views K] [--negative-share F]
        [--positive-views K] [--positive-share F]
-       [--degrade P] [--hsv P] [--save-every N] [--distill W]
+       [--degrade P] [--hsv P] [--distort P] [--save-every N] [--distill W]
 DIR is a directory written by ``hdmap sim`` (its ``train/``). Progressive resizing: the first
 ``--warm-fraction`` of the steps run at ``--warm-size`` (cheaper), the rest at ``--size``,
 the input the model is exported with (640x384 holds a 640x360 frame at scale 1). Images
@@ -22,6 +22,7 @@ set (``tests/data/real_images``: photos without our classes, no boxes, so every 
 "nothing here"), each as ``--negative-views`` random crops, drawn as ``--negative-share`` of
 the images; ``--degrade`` blurs and JPEG-compresses that share of every image
 (training.augment); ``--hsv P`` jitters hue, saturation and value of that share;
+``--distort P`` bends that share through a lens with radial distortion, boxes with it;
 ``--save-every`` writes the checkpoint every N steps. The same set's ``train`` photos boxed by
 hand (``labelled`` yes, some class present) are real positives: ``--positive-views`` crops
 each with their boxes (training.augment.positive_views), drawn as ``--positive-share`` of the
@@ -48,7 +49,13 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from hdmap.mapping.types import CLASSES
-from training.augment import degrade, hsv_jitter, negative_views, positive_views
+from training.augment import (
+    degrade,
+    hsv_jitter,
+    lens_distortion,
+    negative_views,
+    positive_views,
+)
 from training.common import (
     Ema,
     Run,
@@ -94,6 +101,9 @@ def _args(ap: argparse.ArgumentParser) -> None:
                     help="share of the drawn images that are real positives (0: none)")
     ap.add_argument("--degrade", type=float, default=0.0,
                     help="probability of motion blur, and of JPEG artefacts, per image")
+    ap.add_argument("--distort", type=float, default=0.0,
+                    help="probability of radial lens distortion (k1 -0.2 .. 0.1) per image, "
+                         "boxes bent with it")
     ap.add_argument("--save-every", type=int, default=0, help="checkpoint every N steps")
     ap.add_argument("--hsv", type=float, default=0.0,
                     help="probability of hue / saturation / value jitter per image")
@@ -214,8 +224,14 @@ def main() -> None:
         if run.args.hsv > 0:
             raw = np.stack([hsv_jitter(im, run.rng) if run.rng.random() < run.args.hsv else im
                             for im in raw])
+        labs = [labels[wh][i] for i in idx]
+        if run.args.distort > 0:
+            raw = raw.copy()
+            for k in np.flatnonzero(run.rng.random(len(idx)) < run.args.distort):
+                raw[k], labs[k] = lens_distortion(raw[k], labs[k],
+                                                  float(run.rng.uniform(-0.2, 0.1)))
         x = as_input(raw)
-        tg = [torch.from_numpy(labels[wh][i].copy()) for i in idx]
+        tg = [torch.from_numpy(lab.copy()) for lab in labs]
         for k in np.flatnonzero(run.rng.random(len(idx)) < 0.5):  # horizontal flips
             x[k] = x[k].flip(-1)
             if len(tg[k]):

@@ -9,6 +9,9 @@ one), and the real negatives: (H, W, 3) RGB uint8 in, same shape out; boxes do n
   a grey or white sky in the negatives becomes a blue, orange or dark one);
 * :func:`negative_views`: random zoomed crops of a real negative letterboxed to the model
   input (more views of few photos; a negative has no boxes, so any crop is still one);
+* :func:`lens_distortion`: the image as a lens with radial distortion ``k1`` (barrel when
+  negative) would have drawn it, and its boxes with it (phones' wide lenses bend lines; the
+  simulator's pinhole camera does not);
 * :func:`positive_views`: the same for a real photo boxed by hand, its boxes carried into
   each crop (a box cut by more than 40 % is dropped, and the crop is kept only if it cuts
   no box in half: a half-seen car is neither a car nor "nothing here").
@@ -106,3 +109,39 @@ def positive_views(bgr: np.ndarray, rows: np.ndarray, n: int, width: int, height
                                (c[:, 2] - c[:, 0]) * lb.ratio, (c[:, 3] - c[:, 1]) * lb.ratio])
         out.append((np.ascontiguousarray(view[..., ::-1]), lab.astype(np.float32)))
     return out
+
+
+def lens_distortion(img: np.ndarray, rows: np.ndarray, k1: float,
+                    focal_frac: float = 0.85) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W, 3) image and its (n, 5) [class, cx, cy, w, h] boxes in px, as seen through a
+    lens with radial distortion ``k1`` (OpenCV's model, k2 = p1 = p2 = 0; focal length
+    ``focal_frac`` x W, principal point at the centre). Each distorted pixel samples the
+    pinhole image where ``cv2.undistortPoints`` puts it; each box becomes the bounding box of
+    its distorted outline."""
+    h, w = img.shape[:2]
+    f = focal_frac * w
+    k = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]])
+    dist = np.array([k1, 0.0, 0.0, 0.0])
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    pts = np.stack([xx.ravel(), yy.ravel()], -1)[:, None, :]
+    src = cv2.undistortPoints(pts, k, dist, P=k).reshape(h, w, 2)
+    out = cv2.remap(img, src[..., 0], src[..., 1], cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_CONSTANT, borderValue=(114, 114, 114))
+    if not len(rows):
+        return np.asarray(out, dtype=np.uint8), rows
+    t = np.linspace(0.0, 1.0, 16)
+    boxes = []
+    for c, cx, cy, bw, bh in rows:
+        x0, y0, x1, y1 = cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2
+        edge = np.concatenate([np.column_stack([x0 + (x1 - x0) * t, np.full_like(t, y0)]),
+                               np.column_stack([x0 + (x1 - x0) * t, np.full_like(t, y1)]),
+                               np.column_stack([np.full_like(t, x0), y0 + (y1 - y0) * t]),
+                               np.column_stack([np.full_like(t, x1), y0 + (y1 - y0) * t])])
+        ray = np.column_stack([(edge - k[:2, 2]) / f, np.ones(len(edge))])
+        d, _ = cv2.projectPoints(ray, np.zeros(3), np.zeros(3), k, dist)
+        d = d.reshape(-1, 2)
+        lo = np.clip(d.min(axis=0), 0, (w, h))
+        hi = np.clip(d.max(axis=0), 0, (w, h))
+        if (hi - lo).min() > 1.0:
+            boxes.append((c, *(lo + hi) / 2, *(hi - lo)))
+    return np.asarray(out, dtype=np.uint8), np.array(boxes, np.float32).reshape(-1, 5)

@@ -53,11 +53,13 @@ def test_finetune_with_real_negatives_runs_and_exports(tmp_path: Path) -> None:
                         str(REPO / "tests" / "data" / "real_images"), "--negative-views", "2",
                         "--steps", "2", "--batch", "4", "--size", "256x160",
                         "--warm-fraction", "0", "--degrade", "1", "--save-every", "1",
-                        "--threads", "1", "--distill", "1"],
+                        "--threads", "1", "--distill", "1", "--distort", "1",
+                        "--positive-share", "0.2", "--positive-views", "2"],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "28 real negatives x 2 views" in r.stdout and "checkpoint" in r.stdout
     assert "distill" in r.stdout
+    assert "6 real positives as 12 views" in r.stdout  # the set's boxed train photos
     c = torch.load(ckpt, map_location="cpu")
     assert c["steps"] == 2 and c["init_onnx"] == str(BUNDLED)
     bn = [v for k, v in c["state_dict"].items() if k.endswith("running_var")]

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
-from training.augment import hsv_jitter, negative_views, positive_views
+from training.augment import hsv_jitter, lens_distortion, negative_views, positive_views
 
 
 class _Fixed:
@@ -67,3 +67,33 @@ def test_positive_views_carry_the_boxes_into_each_crop() -> None:
                                        atol=1.5)
             seen += 1
     assert seen > 6
+
+
+def test_lens_distortion_bends_the_image_and_its_boxes_alike() -> None:
+    """Rectangles on a grey image: after distortion each box must frame its rectangle's
+    pixels (found again by colour), and a straight edge must bend (barrel: k1 < 0)."""
+    img = np.full((288, 512, 3), 100, np.uint8)
+    rects = [(20, 20, 120, 90), (300, 150, 420, 270), (240, 120, 270, 160)]
+    colours = [(0, 0, 255), (0, 255, 0), (255, 0, 0)]
+    for (x0, y0, x1, y1), c in zip(rects, colours, strict=True):
+        img[y0:y1, x0:x1] = c
+    rows = np.array([[k, (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0, y1 - y0]
+                     for k, (x0, y0, x1, y1) in enumerate(rects)], np.float32)
+    for k1 in (-0.2, 0.15):
+        out, lab = lens_distortion(img, rows, k1)
+        assert out.shape == img.shape and len(lab) == 3
+        for k, cx, cy, w, h in lab:
+            mask = np.abs(out.astype(int) - np.array(colours[int(k)])).sum(axis=2) < 60
+            ys, xs = np.nonzero(mask)
+            np.testing.assert_allclose((xs.min(), ys.min(), xs.max() + 1, ys.max() + 1),
+                                       (cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2),
+                                       atol=2.0)
+    # the corner rectangle moves towards the centre under barrel distortion, outwards under
+    # pincushion; the centre one hardly moves
+    barrel = lens_distortion(img, rows, -0.2)[1]
+    pincushion = lens_distortion(img, rows, 0.15)[1]
+    assert barrel[0, 1] > rows[0, 1] + 3 and pincushion[0, 1] < rows[0, 1] - 3
+    assert abs(barrel[2, 1] - rows[2, 1]) < 1.5
+    same, lab0 = lens_distortion(img, rows, 0.0)
+    np.testing.assert_allclose(lab0, rows, atol=0.05)
+    assert np.abs(same.astype(int) - img).mean() < 0.5
