@@ -115,6 +115,7 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
     curve: list[dict[str, Any]] = []
     first_found: dict[str, dict[str, int | None]] = {}
     false_adds: dict[str, list[dict[str, Any]]] = {}
+    false_deletes: dict[str, list[dict[str, Any]]] = {}
     for rule in opts.rules:
         pipe = PipelineOptions(params=Params(delete_rule=rule),  # type: ignore[arg-type]
                                align=opts.align, level=LevelOptions() if opts.level else None)
@@ -140,6 +141,7 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
                              **score(world, final, done, opts.match_m)})
         first_found[rule] = first
         false_adds[rule] = explain_false_adds(world, store.all_objects(), opts.match_m)
+        false_deletes[rule] = false_delete_ids(world, store.all_objects())
         if onnx:
             if progress:
                 progress(f"rule {rule}: where the missed changes were lost")
@@ -151,7 +153,7 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
     extra: dict[str, Any] = {"lost": lost, "lost_counts": {
         r: count_stages(v) for r, v in lost.items()}} if onnx else {}
     return {"rows": rows, "curve": curve, "first_found": first_found,
-            "false_adds": false_adds, **extra, "setup": {
+            "false_adds": false_adds, "false_deletes": false_deletes, **extra, "setup": {
         "perception": opts.perception, "scenario": opts.scenario,
         "sessions": [{"session_id": x.session_id, "light": x.look.condition,
                       "weather": x.look.weather, "mount_yaw_deg": x.phone.yaw_deg,
@@ -257,10 +259,16 @@ def explain_false_adds(world: World, final: Sequence[MapObject],
     return out
 
 
-def _false_deletes(world: World, final: Sequence[MapObject]) -> int:
+def false_delete_ids(world: World, final: Sequence[MapObject]) -> list[dict[str, Any]]:
+    """The objects deleted although they still stand: id, class, the sessions that saw it."""
     base, removed = {lm.object_id for lm in world.before}, set(world.removed)
-    return sum(1 for o in final if o.object_id in base and o.object_id not in removed
-               and o.status == "deleted")
+    return [{"object_id": o.object_id, "cls": o.cls, "seen_by": len(o.seen_by)}
+            for o in final if o.object_id in base and o.object_id not in removed
+            and o.status == "deleted"]
+
+
+def _false_deletes(world: World, final: Sequence[MapObject]) -> int:
+    return len(false_delete_ids(world, final))
 
 
 def sessions_needed(first: Mapping[str, int | None], ids: set[str],
