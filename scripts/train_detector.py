@@ -26,7 +26,9 @@ the images; ``--degrade`` blurs and JPEG-compresses that share of every image
 ``--save-every`` writes the checkpoint every N steps. The same set's ``train`` photos boxed by
 hand (``labelled`` yes, some class present) are real positives: ``--positive-views`` crops
 each with their boxes (training.augment.positive_views), drawn as ``--positive-share`` of the
-images (0: not used).
+images (0: not used). Each share is reckoned against the simulator images alone, so with
+both the real photos come out a little under their shares (0.35 and 0.15: about 31 % and
+10 % of the draws).
 ``--distill W`` keeps what the starting model knows (learning without forgetting): on the
 simulator images of each batch (but those of ``--no-distill`` directories) the starting
 model, frozen, is the teacher, and ``W`` times
@@ -172,8 +174,14 @@ def main() -> None:
         raise SystemExit("--no-distill: every directory must also be one of --data")
     taught = np.array([(s.image.resolve().parents[2] not in own) for s in run.items])
     n_base = float(repeats.sum())
+    if run.args.positive_share > 0 and run.args.negatives is None:
+        raise SystemExit("--positive-share needs --negatives DIR (the real-image set that "
+                         "holds the boxed photos)")
     if run.args.negatives is not None:
         negs = _negatives(run.args.negatives)
+        if not negs:
+            raise SystemExit(f"--negatives {run.args.negatives}: no train photo without our "
+                             "classes in its index.csv")
         n_sim = len(repeats)
         views = {wh: [(v, np.zeros((0, 5), np.float32)) for p in negs for v in negative_views(
             cv2.imread(str(p)), run.args.negative_views, *wh, run.rng)] for wh in sizes}
@@ -183,6 +191,9 @@ def main() -> None:
               f"{n_sim} simulator images", flush=True)
         if run.args.positive_share > 0:
             pos = _positives(run.args.negatives)
+            if not pos:
+                raise SystemExit(f"--positive-share: no train photo of {run.args.negatives} "
+                                 "is boxed by hand (labelled yes, some class present)")
             pviews = {wh: [v for img, lab in pos for v in positive_views(
                 cv2.imread(str(img)), np.loadtxt(lab, ndmin=2).astype(np.float32),
                 run.args.positive_views, *wh, run.rng)] for wh in sizes}

@@ -13,8 +13,8 @@ one), and the real negatives: (H, W, 3) RGB uint8 in, same shape out; boxes do n
   negative) would have drawn it, and its boxes with it (phones' wide lenses bend lines; the
   simulator's pinhole camera does not);
 * :func:`positive_views`: the same for a real photo boxed by hand, its boxes carried into
-  each crop (a box cut by more than 40 % is dropped, and the crop is kept only if it cuts
-  no box in half: a half-seen car is neither a car nor "nothing here").
+  each crop (a box keeps its label when at least 60 % of it is in the crop, and a crop that
+  keeps 5-60 % of any box is not drawn: a half-seen car is neither a car nor "nothing here").
 """
 
 from __future__ import annotations
@@ -78,6 +78,9 @@ def negative_views(bgr: np.ndarray, n: int, width: int, height: int,
     return out
 
 
+KEEP_BOX = 0.6  # share of a box's area a crop must hold for the box to keep its label
+
+
 def positive_views(bgr: np.ndarray, rows: np.ndarray, n: int, width: int, height: int,
                    rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
     """``n`` RGB views of a labelled photo at the model input with their boxes, (k, 5)
@@ -99,10 +102,10 @@ def positive_views(bgr: np.ndarray, rows: np.ndarray, n: int, width: int, height
                                np.clip(xyxy[:, 2], x0, x0 + cw), np.clip(xyxy[:, 3], y0, y0 + ch)])
         area = np.prod(np.maximum(xyxy[:, 2:] - xyxy[:, :2], 1e-6), axis=1)
         kept = np.prod(np.maximum(cut[:, 2:] - cut[:, :2], 0.0), axis=1) / area
-        if ((kept > 0.05) & (kept < 0.5)).any():
+        if ((kept > 0.05) & (kept < KEEP_BOX)).any():
             continue  # a box cut in half: neither an object nor nothing
         view, lb = letterbox(bgr[y0:y0 + ch, x0:x0 + cw], width, height)
-        keep = kept >= 0.6
+        keep = kept >= KEEP_BOX
         c = cut[keep] - (x0, y0, x0, y0)
         lab = np.column_stack([rows[keep, 0], (c[:, 0] + c[:, 2]) / 2 * lb.ratio + lb.left,
                                (c[:, 1] + c[:, 3]) / 2 * lb.ratio + lb.top,

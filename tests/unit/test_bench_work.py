@@ -65,3 +65,20 @@ def test_detections_kept_on_disk_are_reused(tmp_path: Path) -> None:
     fewer = CachedPerception(oracle, disk=tmp_path / "perceived", key="k1").detect(
         session, frames[:5])
     assert "cached" not in fewer.meta  # other keyframes: computed again
+
+
+def test_false_deletes_are_the_deleted_objects_that_still_stand() -> None:
+    from hdmap.bench.accuracy import false_delete_ids
+    from hdmap.mapping.types import MapObject
+    from hdmap.sim.world import WorldSpec, build_world
+
+    world = build_world(WorldSpec(seed=1, n_removed=2))
+    gone = set(world.removed)
+    standing = [lm for lm in world.before if lm.object_id not in gone]
+    objs = [MapObject(lm.object_id, lm.cls, (0.0, 0.0, 0.0)) for lm in world.before]
+    deleted = {world.removed[0], standing[0].object_id, standing[3].object_id}
+    objs = [MapObject(o.object_id, o.cls, o.llh, status="deleted",
+                      seen_by=frozenset({"s1"})) if o.object_id in deleted else o for o in objs]
+    got = false_delete_ids(world, objs)
+    assert [g["object_id"] for g in got] == [standing[0].object_id, standing[3].object_id]
+    assert got[0]["cls"] == standing[0].cls and got[0]["seen_by"] == 1

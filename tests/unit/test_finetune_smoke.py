@@ -71,3 +71,18 @@ def test_finetune_with_real_negatives_runs_and_exports(tmp_path: Path) -> None:
     det = Detector(load_manifest(out / "hdmap-det-s" / "manifest.json"))
     assert (det.width, det.height) == (256, 160)
     assert len(det([np.zeros((360, 640, 3), np.uint8)])) == 1
+
+
+def test_finetune_refuses_options_that_cannot_work(tmp_path: Path) -> None:
+    sim = tmp_path / "sim"
+    simulate(sim, SimOptions(sessions=1, seed=2, fps=5.0, duration_s=2.0, train_every=2),
+             WorldSpec(seed=2))
+    base = [sys.executable, str(SCRIPTS / "train_detector.py"), "--data", str(sim), "--out",
+            str(tmp_path / "x.pt"), "--steps", "1", "--batch", "2", "--size", "128x96",
+            "--warm-fraction", "0", "--threads", "1"]
+    cases = [(["--no-distill", str(tmp_path)], "--no-distill: every directory must also be"),
+             (["--positive-share", "0.2"], "--positive-share needs --negatives")]
+    for extra, message in cases:
+        r = subprocess.run(base + extra, capture_output=True, text=True, timeout=600)
+        assert r.returncode != 0 and message in r.stderr, r.stderr[-1000:]
+    assert not (tmp_path / "x.pt").exists()
