@@ -94,7 +94,7 @@ NEW = (
          'NYC street at bus lane: city bus + sightseeing bus + taxi + van; hydrant; manhole; solid'
          ' bus-lane line; one traffic light head only ~7px (not boxed); tall lamp post not boxed',
          'MIT',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=True,
+         labelled=True,
          boxes=(
              ('dynamic_obstacle', 140, 104, 257, 181),
              ('dynamic_obstacle', 176, 101, 201, 122),
@@ -145,7 +145,7 @@ NEW = (
          'dashcam on California freeway: 2 cars ahead + 2 oncoming; concrete median barrier with '
          'rail; right guard rail',
          'MIT',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=True,
+         labelled=True,
          boxes=(
              ('dynamic_obstacle', 407, 206, 472, 247),
              ('dynamic_obstacle', 527, 202, 635, 252),
@@ -158,7 +158,7 @@ NEW = (
          'dynamic_obstacle barrier',
          'dashcam on freeway with tree shadows: 2 cars ahead + 1 oncoming; concrete median barrier',
          'MIT',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=True,
+         labelled=True,
          boxes=(
              ('dynamic_obstacle', 407, 205, 469, 244),
              ('dynamic_obstacle', 542, 200, 640, 257),
@@ -170,7 +170,7 @@ NEW = (
          'dynamic_obstacle pavement_marking_white_solid',
          'dashcam on freeway: 7 cars; solid white right edge line',
          'MIT',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=True,
+         labelled=True,
          boxes=(
              ('dynamic_obstacle', 0, 190, 61, 240),
              ('dynamic_obstacle', 202, 198, 225, 217),
@@ -187,7 +187,7 @@ NEW = (
          'motorway from overpass at golden hour with large evening sky: 12 vehicles; 3 guard '
          'rails; 3 solid edge lines; cars <8px not boxed',
          'MIT',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=True,
+         labelled=True,
          boxes=(
              ('dynamic_obstacle', 199, 511, 232, 540),
              ('dynamic_obstacle', 273, 490, 296, 508),
@@ -231,7 +231,7 @@ NEW = (
          'dynamic_obstacle',
          'red vintage convertible on country road at sunset with bright sky',
          'Apache-2.0 (repo); original source unknown',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=True,
+         labelled=True,
          boxes=(
              ('dynamic_obstacle', 167, 111, 626, 321),
          )),
@@ -242,7 +242,7 @@ NEW = (
          'two vintage cars in Havana under dull evening sky; faded white line; thin sign post '
          '(~4px) not boxed',
          'Apache-2.0',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=True,
+         labelled=True,
          boxes=(
              ('dynamic_obstacle', 74, 143, 385, 301),
              ('dynamic_obstacle', 376, 84, 640, 405),
@@ -253,7 +253,7 @@ NEW = (
          'dynamic_obstacle',
          'white pickup truck parked at kerb in front of red wall',
          'Apache-2.0',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=True,
+         labelled=True,
          boxes=(
              ('dynamic_obstacle', 30, 100, 609, 304),
          )),
@@ -264,7 +264,7 @@ NEW = (
          'dog and bicycle on porch; white pickup truck in street behind (boxed); possible '
          'scooter/motorbike hidden in bushes at left not boxed',
          'public-domain (YOLO LICENSE v2: Darknet is public domain)',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=False,
+         labelled=False,
          boxes=(
              ('dynamic_obstacle', 388, 63, 563, 141),
          )),
@@ -274,7 +274,7 @@ NEW = (
          '',
          'Hoover Tower and arcade against deep-blue twilight sky',
          'MIT (repo); original photographer unknown',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=False,
+         labelled=False,
          boxes=()),
     Item('ns_golden_gate', 'jcjohnson/neural-style',
          '07c4b8299f8fbdafec0c514fc820ff1d7ff62e46',
@@ -283,7 +283,7 @@ NEW = (
          'Golden Gate Bridge with evening sky; cars on deck only ~4px (below size limit, none '
          'boxed)',
          'MIT (repo); original photographer unknown',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=False,
+         labelled=False,
          boxes=()),
     Item('ns_tubingen', 'jcjohnson/neural-style',
          '07c4b8299f8fbdafec0c514fc820ff1d7ff62e46',
@@ -291,7 +291,7 @@ NEW = (
          '',
          'Tuebingen riverside facades under blue sky',
          'MIT (repo); original photographer unknown',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=False,
+         labelled=False,
          boxes=()),
     Item('unsplash_sunset_pier', 'elementary/wallpapers',
          'f28b86144ba01d788ac61ad198ca16fa9477913f',
@@ -299,7 +299,7 @@ NEW = (
          '',
          'wooden pier into lake under purple-orange sunset sky',
          'CC0-1.0 (Unsplash pre-June-2017 per repo debian/copyright)',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=False,
+         labelled=False,
          boxes=()),
     Item('unsplash_bluesky_mountain', 'elementary/wallpapers',
          '47b25c2268ff011af74628dedc00d66e73fe051e',
@@ -307,7 +307,7 @@ NEW = (
          '',
          'snowy mountains under deep teal-blue sky with moon (Ryan Schroeder)',
          'CC0-1.0 (Unsplash public domain per repo debian/copyright)',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=False,
+         labelled=False,
          boxes=()),
     Item('lightglue_facade', 'cvg/LightGlue',
          '1fd587b6f5a7a0befd31188f1e5d2f05740006d7',
@@ -316,7 +316,7 @@ NEW = (
          'university building facade with steps; freestanding notice board and feather flag (not '
          'our classes)',
          'Apache-2.0',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=False,
+         labelled=False,
          boxes=()),
     Item('darknet_horses', 'pjreddie/darknet',
          'f6afaabcdf85f77e7aff2ec55c020c0e297c77f9',
@@ -324,7 +324,7 @@ NEW = (
          '',
          'horses on grassland, cloudy sky',
          'public-domain (YOLO LICENSE v2)',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=False,
+         labelled=False,
          boxes=()),
     Item('darknet_person', 'pjreddie/darknet',
          'f6afaabcdf85f77e7aff2ec55c020c0e297c77f9',
@@ -332,7 +332,7 @@ NEW = (
          '',
          'person with dog and horse on grassland',
          'public-domain (YOLO LICENSE v2)',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=False,
+         labelled=False,
          boxes=()),
     Item('darknet_kite', 'pjreddie/darknet',
          'f6afaabcdf85f77e7aff2ec55c020c0e297c77f9',
@@ -340,7 +340,7 @@ NEW = (
          '',
          'beach with kite surfers, overcast sky',
          'public-domain (YOLO LICENSE v2)',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=False,
+         labelled=False,
          boxes=()),
     Item('trt_people_park', 'justincdavis/trtutils',
          '471d1e925fd7ea41469d3a692bf5ac6c479206ca',
@@ -348,7 +348,7 @@ NEW = (
          '',
          'three people walking on park path (source only 275x183 - upscaled, blurry)',
          'MIT (repo); original source unknown',
-         crop=(0.0, 0.0, 1.0, 1.0), labelled=False,
+         labelled=False,
          boxes=()),
 )
 
