@@ -17,7 +17,7 @@ from hdmap.sim.raycast import pixel_rays, ray_box_t
 from hdmap.sim.render import Look, Renderer
 from hdmap.sim.session import SimOptions
 from hdmap.sim.truth import load_cameras, load_world, map_objects
-from hdmap.sim.world import WorldSpec, build_world
+from hdmap.sim.world import FLAT_CLASSES, Box, WorldSpec, build_world, intersects
 from hdmap.sim.write import SimResult, simulate
 
 SMALL = SimOptions(sessions=2, seed=3, fps=10.0, duration_s=6.0, train_every=20)
@@ -37,6 +37,27 @@ def test_world_has_every_class_and_the_changes() -> None:
     assert set(w.removed) <= before and not set(w.removed) & after
     assert set(w.added) <= after and not set(w.added) & before
     assert not any(lm.cls == "dynamic_obstacle" for lm in w.before)
+
+
+@pytest.mark.parametrize("seed", [0, 2, 3, 11, 23, 97])
+def test_no_two_solids_share_space(seed: int) -> None:
+    # seed 0 used to put cone-002 inside a parked car and seed 97 barrier-002 and hydrant-024:
+    # never visible, so "faced and missed" by every pass, and falsely deleted
+    w = build_world(WorldSpec(seed=seed))
+    every = {lm.object_id: lm for lm in [*w.before, *w.after]}.values()
+    solid = [lm for lm in every if lm.cls not in FLAT_CLASSES]
+    clash = [(a.object_id, b.object_id) for i, a in enumerate(solid) for b in solid[i + 1:]
+             if intersects(a.box, b.box)]
+    assert clash == []
+
+
+def test_intersects_is_a_box_overlap_test() -> None:
+    car = Box((0.0, 0.0, 0.75), (2.2, 0.9, 0.75), (1.0, 0.0, 0.0))
+    assert intersects(car, Box((1.3, 0.4, 0.36), (0.16, 0.16, 0.36), (1.0, 0.5, 0.0)))
+    beside = Box((0.0, 1.2, 0.36), (0.16, 0.16, 0.36), (1.0, 0.5, 0.0))  # 0.14 m clear
+    assert not intersects(car, beside)
+    assert intersects(car, beside, clearance_m=0.2)
+    assert not intersects(car, Box((0.0, 0.0, 5.1), (0.2, 0.2, 0.5), (0.0, 0.0, 0.0)))
 
 
 def test_bundles_validate(small_sim: SimResult) -> None:

@@ -42,6 +42,11 @@ SHAPES: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]]
 CHANGEABLE_REMOVE = ("post", "bus_stop_sign", "hydrant", "barrier", "cone")
 CHANGEABLE_ADD = ("cone", "barrier", "post")
 MIN_SPACING_M = 8.0  # same-class objects are at least this far apart (horizontally)
+# Two solids never share space: a landmark is not placed where its box would come within
+# this clearance (m) of another's. Flat ground objects (manholes, markings) may lie under
+# others (a car parked over a manhole).
+CLEARANCE_M = 0.2
+FLAT_CLASSES = ("manhole", "pavement_marking_white_solid")
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,7 +130,8 @@ def build_world(spec: WorldSpec | None = None) -> World:
 
 
 class _Placer:
-    """Places landmarks, keeping same-class objects ``MIN_SPACING_M`` apart."""
+    """Places landmarks, keeping same-class objects ``MIN_SPACING_M`` apart and every solid
+    ``CLEARANCE_M`` clear of the others (:func:`intersects`)."""
 
     def __init__(self, rng: np.random.Generator, xs: F64, ys: F64) -> None:
         self.rng, self.xs, self.ys = rng, xs, ys
@@ -135,15 +141,18 @@ class _Placer:
     def put(self, cls: str, e: float, n: float, z_base: float = 0.0,
             object_id: str | None = None) -> Landmark | None:
         half, rgb = SHAPES[cls]
+        centre = (round(e, 3), round(n, 3), round(z_base + half[2], 3))
         for other in self.items:
             if other.cls == cls and np.hypot(other.box.centre[0] - e,
                                              other.box.centre[1] - n) < MIN_SPACING_M:
                 return None
+            if cls not in FLAT_CLASSES and other.cls not in FLAT_CLASSES and intersects(
+                    Box(centre, half, rgb), other.box, CLEARANCE_M):
+                return None
         k = self.count.get(cls, 0)
         self.count[cls] = k + 1
         oid = object_id or f"{cls}-{k:03d}"
-        lm = Landmark(oid, cls, Box((round(e, 3), round(n, 3), round(z_base + half[2], 3)),
-                                    half, rgb))
+        lm = Landmark(oid, cls, Box(centre, half, rgb))
         self.items.append(lm)
         return lm
 
@@ -167,6 +176,12 @@ class _Placer:
             if lm is not None:
                 return lm
         return None
+
+
+def intersects(a: Box, b: Box, clearance_m: float = 0.0) -> bool:
+    """True when boxes ``a`` and ``b`` come closer than ``clearance_m`` on every axis."""
+    return all(abs(ca - cb) < ha + hb + clearance_m
+               for ca, cb, ha, hb in zip(a.centre, b.centre, a.half, b.half, strict=True))
 
 
 def _street_furniture(p: _Placer) -> None:
