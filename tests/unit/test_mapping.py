@@ -64,6 +64,23 @@ def test_cone_seen_by_three_sessions_added_once() -> None:
     assert d.keeps == ["hydrant-1", "post-1"] and d.deletes == []
 
 
+def test_an_added_object_moves_to_the_mean_of_every_session_that_saw_it() -> None:
+    # cones at e = 10.0, 10.2, ..., 10.8 (n = 5.0 .. 4.6) from five sessions: added after three
+    # at their mean (10.2, 4.9), then refined by the fourth and fifth to (10.4, 4.8); the
+    # surveyed post and hydrant, seen 0.3 m off by every session, stay where the survey put them
+    d = replay(BASE, _passes(5, with_cone=5), Params())
+    (cone,) = [o for o in d.adds if o.cls == "cone"]
+    assert cone.support == 5
+    e, n, _ = enu_from_geodetic(np.array(cone.llh), ORIGIN)
+    assert e == pytest.approx(10.4, abs=1e-6) and n == pytest.approx(4.8, abs=1e-6)
+    post = next(o for o in d.objects if o.object_id == "post-1")
+    assert post.llh == BASE[0].llh and post.support == 5
+    frozen = replay(BASE, _passes(5, with_cone=5), Params(refine_added=False))
+    (kept,) = [o for o in frozen.adds if o.cls == "cone"]
+    e, n, _ = enu_from_geodetic(np.array(kept.llh), ORIGIN)
+    assert e == pytest.approx(10.2, abs=1e-6) and n == pytest.approx(4.9, abs=1e-6)
+
+
 def test_cone_seen_by_one_session_not_added() -> None:
     d = replay(BASE, _passes(5, with_cone=1), Params())
     assert d.adds == [] and len(d.candidates) == 1

@@ -61,6 +61,9 @@ class Params:
     existence: ExistenceParams = field(default_factory=_existence_params)
     reset_misses_on_match: bool = True
     refine_position: bool = False
+    # an object the engine added moves to the mean of every session that saw it (a
+    # surveyed object keeps its surveyed position unless refine_position)
+    refine_added: bool = True
     skip_dynamic: bool = True  # dynamic obstacles never become map objects
     horizontal: bool = True  # match and merge on east-north distance; heights do not decide
     # how far the perception reliably sees each class (m): only objects this close can miss

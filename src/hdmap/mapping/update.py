@@ -21,6 +21,7 @@ from hdmap.mapping.types import (
     Observation,
     Params,
     SessionEvidence,
+    phone_made,
 )
 from hdmap.mapping.visible import visible_ids, visible_passes
 
@@ -151,7 +152,7 @@ def _seen(obj: MapObject, obs: Observation, sid: str, params: Params) -> MapObje
     if sid in obj.seen_by:
         return obj
     llh = obj.llh
-    if params.refine_position:
+    if params.refine_position or (params.refine_added and phone_made(obj.object_id)):
         w = obj.support
         enu = enu_from_geodetic(np.array(obs.llh), np.array(obj.llh))
         lat, lon, h = geodetic_from_enu(enu / (w + 1), np.array(obj.llh))
