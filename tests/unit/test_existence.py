@@ -11,6 +11,7 @@ from scipy.stats import binom
 
 from hdmap.geo.geodesy import geodetic_from_enu
 from hdmap.mapping import MapObject, Observation, Params, SessionEvidence, replay
+from hdmap.mapping.detection_fit import Trial, _at_least, fit_detection_model
 from hdmap.mapping.existence import (
     DetectionModel,
     ExistenceParams,
@@ -198,3 +199,60 @@ def test_a_twin_seen_by_the_session_makes_its_miss_say_nothing() -> None:
     # 3 m apart they are told apart: the unseen one goes
     far_b = MapObject("b", "hydrant", llh(6.0, 8.0))
     assert replay([a, far_b], evid, EVIDENCE).deletes == ["b"]
+
+
+def _trials_from(model: DetectionModel, n: int, seed: int) -> list[Trial]:
+    """Passes of posts at 5-60 m by day and by night, observed as ``model`` says they would."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        light = "night" if i % 2 else "day"
+        near = float(rng.uniform(5.0, 55.0))
+        k = int(rng.integers(5, 30))
+        p = Pass(tuple(np.linspace(near + 6.0, near, k)), tuple(rng.uniform(0, 0.5, k)), 0.6,
+                 light)
+        out.append(Trial("post", p, bool(rng.random() < model.p_pass("post", p))))
+    return out
+
+
+def test_fit_recovers_the_detection_rates_from_the_passes() -> None:
+    truth = DetectionModel(q_frame={"day": 0.9, "dusk": 0.8, "night": 0.4},
+                           range_scale={"day": 1.0, "dusk": 0.8, "night": 0.7},
+                           pass_max={"post": 0.85})
+    fitted = fit_detection_model(_trials_from(truth, 3000, seed=5), DetectionModel())
+    assert fitted.q_frame["night"] in (0.3, 0.4, 0.5)  # the default says 0.6
+    assert fitted.range_scale["night"] in (0.55, 0.7, 0.85)  # the default says 0.55
+    assert fitted.q_frame["day"] in (0.8, 0.9, 0.95) and fitted.range_scale["day"] in (
+        0.85, 1.0, 1.15)
+    assert fitted.pass_max["post"] in (0.8, 0.85, 0.9)
+    assert fitted.q_frame["dusk"] == 0.8  # no dusk passes: the default stays
+    assert fitted.pass_max["hydrant"] == 0.95
+
+
+def test_batched_tail_equals_the_scalar_one() -> None:
+    rng = np.random.default_rng(1)
+    q = rng.uniform(0, 1, (7, 9))
+    q[2, 4:] = 0.0
+    for m in (0, 1, 3, 5):
+        assert np.allclose(_at_least(q, m), [at_least(list(row), m) for row in q])
+
+
+def test_misses_at_night_count_once_the_sessions_show_night_is_no_worse() -> None:
+    """Eight night sessions observe all 50 posts along a street from 20-30 m; three of them
+    miss a hydrant from the same ranges. The default night model (a frame finds a hydrant
+    within 19 m) weighs those misses little and keeps it; fitted to the sessions, which find
+    everything at night, the three misses delete it."""
+    posts = [MapObject(f"post-{i}", "post", llh(10.0 * i, 30.0)) for i in range(50)]
+    hydrant = MapObject("hydrant-9", "hydrant", llh(3.0, 60.0))
+    sessions = []
+    for s in range(8):
+        p = Pass(tuple(np.linspace(30.0, 20.0, 15)), (0.2,) * 15, 0.6, "night")
+        obs = tuple(Observation(f"s{s}:post:{i}", f"s{s}", "d", s, "post", o.llh, n_frames=8)
+                    for i, o in enumerate(posts))
+        passes = {o.object_id: p for o in posts} | ({"hydrant-9": p} if s < 3 else {})
+        sessions.append(SessionEvidence(f"s{s}", s, obs, frozenset(passes), passes=passes))
+    fixed = Params(delete_rule="evidence", existence=ExistenceParams(fit_min_trials=0))
+    assert replay([*posts, hydrant], sessions, fixed).deletes == []
+    fitted = replay([*posts, hydrant], sessions, EVIDENCE)
+    assert fitted.deletes == ["hydrant-9"]
+    assert all(status(fitted.objects, o.object_id) == "active" for o in posts)

@@ -120,6 +120,9 @@ class ExistenceParams:
     prior_logodds: float = 2.0
     delete_below: float = -2.5
     model: DetectionModel = field(default_factory=DetectionModel)
+    # fit the model's rates to the sessions themselves (hdmap.mapping.detection_fit) once a
+    # light or class has this many passes of objects that are there; 0: use ``model`` as is
+    fit_min_trials: int = 40
 
 
 def clamp_p(p: float, eps: float = 1e-6) -> float:

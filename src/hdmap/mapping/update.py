@@ -11,6 +11,7 @@ import numpy as np
 from sklearn.cluster import DBSCAN
 
 from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
+from hdmap.mapping.detection_fit import Trial, fit_detection_model
 from hdmap.mapping.existence import Pass, exists, hit_llr, miss_llr
 from hdmap.mapping.match import MapIndex, match
 from hdmap.mapping.types import (
@@ -243,13 +244,17 @@ def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
     unique: dict[str, SessionEvidence] = {}
     for ev in evidence:
         unique.setdefault(ev.session_id, ev)
-    objects: list[MapObject] = list(base)
-    candidates: list[Candidate] = []
-    for ev in sorted(unique.values(), key=lambda e: (e.t_ns, e.session_id)):
-        seen = _facing(objects, ev, params)
-        step = update(objects, candidates, ev.observations, seen, params,
-                      session_id=ev.session_id)
-        objects, candidates = step.objects, step.candidates
+    ordered = sorted(unique.values(), key=lambda e: (e.t_ns, e.session_id))
+    ep = params.existence
+    if params.delete_rule == "evidence" and ep.fit_min_trials > 0:
+        trials: list[tuple[str, str, Pass, bool]] = []
+        first, _ = _replay_steps(base, ordered, params, trials)
+        there = {o.object_id for o in first if o.status == "active"}
+        model = fit_detection_model(
+            [Trial(cls, p, seen) for oid, cls, p, seen in trials if oid in there], ep.model,
+            min_trials=ep.fit_min_trials)
+        params = replace(params, existence=replace(ep, model=model))
+    objects, candidates = _replay_steps(base, ordered, params, None)
     base_ids = {o.object_id for o in base}
     return MapDiff(
         adds=[o for o in objects if o.object_id not in base_ids and o.status == "active"],
@@ -259,3 +264,23 @@ def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
                      if o.object_id in base_ids and o.status == "active" and o.support > 0),
         objects=objects, candidates=candidates,
         counters={o.object_id: o.misses for o in objects})
+
+
+def _replay_steps(base: Sequence[MapObject], ordered: Sequence[SessionEvidence],
+                  params: Params, trials: list[tuple[str, str, Pass, bool]] | None
+                  ) -> tuple[list[MapObject], list[Candidate]]:
+    """Apply ``ordered`` evidence one session at a time; with ``trials``, record every pass
+    of the evidence rule as (object id, class, pass, observed)."""
+    objects: list[MapObject] = list(base)
+    candidates: list[Candidate] = []
+    for ev in ordered:
+        seen = _facing(objects, ev, params)
+        step = update(objects, candidates, ev.observations, seen, params,
+                      session_id=ev.session_id)
+        if trials is not None and step.applied and isinstance(seen, Mapping):
+            cls = {o.object_id: o.cls for o in objects}
+            kept = set(step.keeps)
+            trials.extend((oid, cls[oid], p, oid in kept) for oid, p in seen.items()
+                          if isinstance(p, Pass) and oid in cls)
+        objects, candidates = step.objects, step.candidates
+    return objects, candidates
