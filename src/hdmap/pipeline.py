@@ -9,7 +9,7 @@ against a :class:`hdmap.ports.MapStore`, with a :class:`hdmap.ports.Perception` 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -25,8 +25,10 @@ from hdmap.geo.level import LevelOptions
 from hdmap.geo.poses import FramePoses, frame_poses
 from hdmap.geo.projection import locate, undistort_pixels
 from hdmap.geo.rotations import rot_z
+from hdmap.geo.sun import light_at
 from hdmap.mapping.align import Alignment, AlignParams, align_session
 from hdmap.mapping.cluster import cluster_session
+from hdmap.mapping.existence import stated_light
 from hdmap.mapping.gates import GateLimits, gate_located
 from hdmap.mapping.types import Observation, Params, SessionEvidence, ViewTrack
 from hdmap.ports import Detections, MapStore, Perception, Region
@@ -105,6 +107,7 @@ class PerceivedSession:
     height: int
     counts: dict[str, int]
     timings_s: dict[str, float]
+    light: str = "day"  # day, dusk or night: session_light
 
     def key_poses(self) -> FramePoses:
         n = len(self.key_t_ns)
@@ -194,7 +197,23 @@ def perceive_session(session: Session, perception: Perception,
         key_det, obs, None if k is None else np.asarray(k.K, np.float64),
         0 if k is None else k.width, 0 if k is None else k.height,
         {"frames": len(poses.t_ns), "keyframes": len(keys), "detections": len(det),
-         "observations": len(obs), **gate_counts}, clock.laps)
+         "observations": len(obs), **gate_counts}, clock.laps,
+        session_light(session.manifest, poses.position_llh[keys], poses.t_ns[keys]))
+
+
+def session_light(manifest: Mapping[str, object], position_llh: F64,
+                  t_ns: NDArray[np.int64]) -> str:
+    """The light a session was recorded in: what its manifest states
+    (:func:`hdmap.mapping.existence.stated_light`), else the sun's elevation at the middle
+    keyframe (:func:`hdmap.geo.sun.light_at`; daylight without keyframes)."""
+    stated = stated_light(manifest)
+    if stated is not None:
+        return stated
+    ok = np.flatnonzero(np.isfinite(position_llh).all(axis=1))
+    if len(ok) == 0:
+        return "day"
+    mid = int(ok[len(ok) // 2])
+    return light_at(float(position_llh[mid, 0]), float(position_llh[mid, 1]), int(t_ns[mid]))
 
 
 def map_perceived(p: PerceivedSession, store: MapStore,
@@ -217,7 +236,8 @@ def map_perceived(p: PerceivedSession, store: MapStore,
         obs, al = align_session(obs, survey, opts.align_params, p.key_t_ns)
         key_poses = corrected_poses(poses, keys, al)
     t_ns = int(p.key_t_ns[0]) if len(keys) else 0
-    views = view_track(key_poses, keys, p.K, p.width, p.height, p.det, opts.max_range_m)
+    views = view_track(key_poses, keys, p.K, p.width, p.height, p.det, opts.max_range_m,
+                       p.light)
     evidence = SessionEvidence(p.session_id, t_ns, tuple(obs), views=views)
     clock.lap("align")
     diff = store.apply(evidence, region, opts.params, dry_run=dry_run)
@@ -229,15 +249,16 @@ def map_perceived(p: PerceivedSession, store: MapStore,
 
 
 def view_track(poses: FramePoses, keys: NDArray[np.int64], K: F64 | None, width: int,
-               height: int, det: Detections, max_range_m: float) -> ViewTrack | None:
-    """Where the session looked (keyframe poses) and what it detected (occluders);
-    ``det.frame`` indexes ``keys``."""
+               height: int, det: Detections, max_range_m: float,
+               light: str = "day") -> ViewTrack | None:
+    """Where the session looked (keyframe poses), what it detected (occluders) and in which
+    light; ``det.frame`` indexes ``keys``."""
     if K is None:
         return None
     order = np.argsort(det.frame, kind="stable")
     return ViewTrack(poses.position_llh[keys], poses.ned_from_camera[keys], K, width,
                      height, det.frame[order].astype(np.int64), det.box_xyxy[order],
-                     det.depth_m[order], max_range_m)
+                     det.depth_m[order], max_range_m, light)
 
 
 def corrected_poses(poses: FramePoses, keys: NDArray[np.int64], al: Alignment) -> FramePoses:

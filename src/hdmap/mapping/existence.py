@@ -153,12 +153,17 @@ def exists(llr_sum: float, ep: ExistenceParams) -> bool:
 
 
 def light_from_manifest(manifest: Mapping[str, object]) -> str:
-    """The session's light from its bundle manifest: ``conditions.light`` (or the
-    simulator's ``look.condition``) when it is one of day, dusk, night; else ``day``."""
+    """The session's light from its bundle manifest (:func:`stated_light`), else ``day``."""
+    return stated_light(manifest) or "day"
+
+
+def stated_light(manifest: Mapping[str, object]) -> str | None:
+    """``conditions.light`` (or the simulator's ``look.condition``) of a bundle manifest
+    when it is one of day, dusk, night; else ``None``."""
     for key, sub in (("conditions", "light"), ("look", "condition")):
         block = manifest.get(key)
         if isinstance(block, Mapping):
             value = block.get(sub)
             if isinstance(value, str) and value in LIGHTS:
                 return value
-    return "day"
+    return None

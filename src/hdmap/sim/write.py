@@ -61,6 +61,7 @@ def manifest(s: SimSession, opts: SimOptions) -> dict[str, Any]:
         "sensors": {"format": "native", "orientation": {"convention": "quat_ned_from_body",
                                                         "heading_reference": "magnetic"}},
         "camera": {"mount": s.phone.mount, "clock_offset_ns": 0, "height_m": s.phone.height_m},
+        "conditions": {"light": s.look.condition, "weather": s.look.weather},
     }
 
 

@@ -44,7 +44,8 @@ def encode_views(v: ViewTrack | None) -> bytes | None:
         return None
     buf = io.BytesIO()
     np.savez(buf, width=np.int64(v.width), height=np.int64(v.height),
-             max_range_m=np.float64(v.max_range_m), **{k: getattr(v, k) for k in VIEW_ARRAYS})
+             max_range_m=np.float64(v.max_range_m), light=np.str_(v.light),
+             **{k: getattr(v, k) for k in VIEW_ARRAYS})
     return buf.getvalue()
 
 
@@ -54,7 +55,8 @@ def decode_views(b: bytes | None) -> ViewTrack | None:
     z = np.load(io.BytesIO(b))
     return ViewTrack(z["position_llh"], z["ned_from_camera"], z["K"], int(z["width"]),
                      int(z["height"]), z["occ_frame"], z["occ_box_xyxy"], z["occ_depth_m"],
-                     float(z["max_range_m"]))
+                     float(z["max_range_m"]),
+                     str(z["light"]) if "light" in z.files else "day")
 
 
 def object_row(o: MapObject, revision: int) -> dict[str, Any]:

@@ -1,0 +1,49 @@
+"""What the stores and the two-stage pipeline keep between processes comes back as it went in,
+the session's light included (views stored before it existed read as daylight)."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+from hdmap.mapping.types import ViewTrack
+from hdmap.pipeline import PerceivedSession
+from hdmap.pipeline_codec import decode_perceived, encode_perceived
+from hdmap.ports import Detections
+from hdmap.store.codec import decode_views, encode_views
+
+
+def views(light: str) -> ViewTrack:
+    rng = np.random.default_rng(0)
+    return ViewTrack(rng.normal(size=(4, 3)), rng.normal(size=(4, 3, 3)), np.eye(3), 640, 480,
+                     np.array([0, 2], np.int64), rng.normal(size=(2, 4)), np.array([3.0, 9.0]),
+                     35.0, light)
+
+
+def test_views_round_trip_with_their_light() -> None:
+    v = views("night")
+    back = decode_views(encode_views(v))
+    assert back is not None and back.light == "night" and back.max_range_m == 35.0
+    for name in ("position_llh", "ned_from_camera", "K", "occ_frame", "occ_box_xyxy",
+                 "occ_depth_m"):
+        assert np.array_equal(getattr(back, name), getattr(v, name))
+
+
+def test_views_stored_without_a_light_read_as_daylight() -> None:
+    z = dict(np.load(io.BytesIO(encode_views(views("dusk")) or b"")))
+    del z["light"]
+    buf = io.BytesIO()
+    np.savez(buf, **z)
+    back = decode_views(buf.getvalue())
+    assert back is not None and back.light == "day"
+
+
+def test_perceived_session_round_trips_its_light() -> None:
+    det = Detections(np.array([0], np.int64), np.array(["post"]), np.array([0.8]),
+                     np.array([[1.0, 2.0, 3.0, 4.0]]), np.array([7.5]), {})
+    p = PerceivedSession("s1", "d1", np.array([1, 2], np.int64), np.zeros((2, 3)),
+                         np.stack([np.eye(3)] * 2), det, [], np.eye(3), 640, 480,
+                         {"frames": 2}, {"perceive": 0.1}, "dusk")
+    back = decode_perceived(encode_perceived(p))
+    assert back.light == "dusk" and back.session_id == "s1" and back.counts == {"frames": 2}
