@@ -256,3 +256,23 @@ def test_misses_at_night_count_once_the_sessions_show_night_is_no_worse() -> Non
     fitted = replay([*posts, hydrant], sessions, EVIDENCE)
     assert fitted.deletes == ["hydrant-9"]
     assert all(status(fitted.objects, o.object_id) == "active" for o in posts)
+
+
+def test_a_cluster_most_facing_sessions_did_not_see_stays_pending() -> None:
+    """Eight sessions drive the same street; a "cone" 30 m ahead that only the last three
+    report (an error some passes repeat) is not added: five sessions before them faced the
+    place and saw nothing. One that the last five report is added (at the third of them, 3 of
+    6 facing sessions). Without views (nothing says who faced it) three are enough."""
+    def drives(n_seeing: int, with_views: bool = True) -> list[SessionEvidence]:
+        out = []
+        for i in range(8):
+            obs = (Observation(f"s{i}:cone:0", f"s{i}", "d", i, "cone", llh(3.0, 30.0),
+                               n_frames=6),) if i >= 8 - n_seeing else ()
+            out.append(SessionEvidence(f"s{i}", i, obs, views=_views("day") if with_views
+                                       else None))
+        return out
+    assert replay([], drives(3), Params()).adds == []
+    assert replay([], drives(3), Params(delete_rule="evidence")).adds == []
+    assert [o.support for o in replay([], drives(5), Params()).adds] == [5]
+    assert [o.support for o in replay([], drives(3), Params(add_min_share=0.0)).adds] == [3]
+    assert [o.support for o in replay([], drives(3, with_views=False), Params()).adds] == [3]

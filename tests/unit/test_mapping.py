@@ -123,9 +123,27 @@ def test_two_classes_at_one_spot_stay_apart() -> None:
         evs.append(ev(f"s{i}", i, [ob(f"s{i}", "cone", 30, 1, t=i, k=1),
                                    ob(f"s{i}", "barrier", 30.1, 1, t=i, k=2),
                                    ob(f"s{i}", "hydrant", 0.2, 0.1, t=i, k=3)]))
-    d = replay(BASE, evs, Params())
+    d = replay(BASE, evs, Params(colocated_m=0.0))
     assert sorted(o.cls for o in d.adds) == ["barrier", "cone", "hydrant"]  # hydrant != post
     assert "post-1" in d.counters and d.keeps == []
+
+
+def test_a_new_class_where_a_standing_object_is_waits_until_that_object_is_gone() -> None:
+    # sessions that report a "hydrant" 0.2 m from the surveyed post-1 and never the post: a
+    # post called a hydrant, or the post replaced by one. Two solids cannot share a place,
+    # so the hydrant waits while the post stands; the fourth miss deletes the post, and the
+    # hydrant is added in the same session
+    evs = [ev(f"s{i}", i, [ob(f"s{i}", "hydrant", 0.2, 0.1, t=i, k=3)], visible={"post-1"})
+           for i in range(4)]
+    three = replay(BASE, evs[:3], Params())
+    assert three.adds == [] and three.deletes == [] and len(three.candidates) == 3
+    four = replay(BASE, evs, Params())
+    assert four.deletes == ["post-1"] and [o.cls for o in four.adds] == ["hydrant"]
+    # a cone 0.2 m from a surveyed manhole is not held back: flat objects lie under others
+    manhole = [obj("manhole-1", "manhole", 40, 0)]
+    cones = [ev(f"s{i}", i, [ob(f"s{i}", "cone", 40.2, 0.1, t=i)], visible=set())
+             for i in range(3)]
+    assert [o.cls for o in replay(manhole, cones, Params()).adds] == ["cone"]
 
 
 def test_reapplying_a_session_changes_nothing() -> None:

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from hdmap.bundle.validate import validate
-from hdmap.mapping.types import CLASSES
+from hdmap.mapping.types import CLASSES, FLAT_CLASSES
 from hdmap.sim.oracle import OracleNoise, OraclePerception
 from hdmap.sim.raycast import pixel_rays, ray_box_t
 from hdmap.sim.render import Look, Renderer
 from hdmap.sim.session import SimOptions
 from hdmap.sim.truth import load_cameras, load_world, map_objects
-from hdmap.sim.world import FLAT_CLASSES, Box, WorldSpec, build_world, intersects
+from hdmap.sim.world import Box, WorldSpec, build_world, intersects
 from hdmap.sim.write import SimResult, simulate
 
 SMALL = SimOptions(sessions=2, seed=3, fps=10.0, duration_s=6.0, train_every=20)

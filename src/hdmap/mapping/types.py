@@ -21,6 +21,9 @@ CLASSES: tuple[str, ...] = (
     "landmark",
 )
 
+# Flat ground objects: other objects may stand on or over them (a car over a manhole)
+FLAT_CLASSES: tuple[str, ...] = ("pavement_marking_white_solid", "manhole")
+
 # Per-class defaults (metres). Small street furniture is matched tightly; long or large objects
 # (markings, bridges) whose detected centre wanders along them get more room.
 DEFAULT_MATCH_M: dict[str, float] = {c: 3.0 for c in CLASSES} | {
@@ -54,6 +57,16 @@ class Params:
     mahalanobis_gate: float = 3.0  # sigma: sqrt of the chi-square distance in ENU
     adding_threshold: int = 2  # ADD when supported by MORE than this many distinct sessions
     duplicate_factor: float = 2.0  # see mapping.update.promote: the duplicate guard
+    # promote's other guards: a cluster this close (m) to an active object of another
+    # standing class is that object misclassified; a cluster observed by fewer than this
+    # share of the sessions that faced its place is an error some passes repeat (0: off)
+    colocated_m: float = 0.5
+    add_min_share: float = 0.5
+    # and a cluster whose median confidence is below this percentile of the confidences of
+    # the observations the sessions matched to surveyed objects of its class (once there
+    # are this many; 0: off) does not look like its class
+    add_confidence_percentile: float = 5.0
+    add_min_confidence_matches: int = 20
     deleting_threshold: int = 3  # DELETE when misses exceed this
     # "visible": misses counted by sessions that faced the object; "region": by every session
     # over the region (the paper); "evidence": a log-odds existence belief (mapping.existence)
@@ -177,3 +190,5 @@ class MapDiff:
     candidates: list[Candidate] = field(default_factory=list)
     counters: dict[str, int] = field(default_factory=dict)
     applied: bool = True  # False when the session had already been applied
+    # per observation of the session, the id of the map object it matched (None: none)
+    matched: list[str | None] = field(default_factory=list)

@@ -3,7 +3,7 @@ which derives the map from every session's evidence in recording-time order."""
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import replace
 from typing import Literal
 
@@ -16,6 +16,7 @@ from hdmap.mapping.existence import Pass, exists, hit_llr, miss_llr
 from hdmap.mapping.match import MapIndex, match
 from hdmap.mapping.types import (
     ADDED_PREFIX,
+    FLAT_CLASSES,
     Candidate,
     MapDiff,
     MapObject,
@@ -26,13 +27,21 @@ from hdmap.mapping.types import (
 )
 from hdmap.mapping.visible import visible_ids, visible_passes
 
+# which sessions so far faced a point: (class, llh) -> session ids (promote's facing share)
+Faced = Callable[[str, tuple[float, float, float]], set[str]]
+# the confidence below which a cluster of a class does not look like that class (or None)
+ConfidenceFloor = Callable[[str], float | None]
+
 
 def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
            observations: Sequence[Observation], visibility: Iterable[str] | Mapping[str, Pass],
-           params: Params, session_id: str | None = None) -> MapDiff:
+           params: Params, session_id: str | None = None,
+           faced: Faced | None = None, floor: ConfidenceFloor | None = None) -> MapDiff:
     """Apply one session. ``visibility``: ids of map objects the session could have seen
     (for ``delete_rule="evidence"`` a mapping id -> :class:`Pass`, how it saw each; plain ids
     count as passes of unknown geometry, see :func:`hdmap.mapping.existence.miss_llr`).
+    ``faced``, ``floor``: what the sessions so far say about a new cluster (:func:`promote`;
+    ``replay`` gives them).
 
     Idempotent: a session already applied (its id is in an object's ``seen_by``/``missed_by``
     or among the candidates) changes nothing and returns ``applied=False``.
@@ -59,7 +68,8 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
         passes = visibility if isinstance(visibility, Mapping) else dict.fromkeys(visibility)
         gone = _existence_step(by_id, seen_ids, passes, sid, params,
                                _twins_seen(index, seen_ids, passes, params))
-        return _finish(by_id, candidates, observations, matched, keeps, gone, params)
+        return _finish(by_id, candidates, observations, matched, keeps, gone, params, faced,
+                       floor)
     region = params.delete_rule == "region"
     looked_at = set(visibility)
     deletes: list[str] = []
@@ -72,20 +82,23 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
                              status="deleted" if deleted else "active")
         if deleted:
             deletes.append(oid)
-    return _finish(by_id, candidates, observations, matched, keeps, deletes, params)
+    return _finish(by_id, candidates, observations, matched, keeps, deletes, params, faced,
+                   floor)
 
 
 def _finish(by_id: dict[str, MapObject], candidates: Sequence[Candidate],
             observations: Sequence[Observation], matched: Sequence[str | None],
-            keeps: list[str], deletes: list[str], params: Params) -> MapDiff:
+            keeps: list[str], deletes: list[str], params: Params,
+            faced: Faced | None = None, floor: ConfidenceFloor | None = None) -> MapDiff:
     new_cands = list(candidates) + [
         Candidate(o) for o, m in zip(observations, matched, strict=True)
         if m is None and not (params.skip_dynamic and o.cls == "dynamic_obstacle")]
-    adds, remaining = promote(new_cands, params, list(by_id.values()))
+    adds, remaining = promote(new_cands, params, list(by_id.values()), faced, floor)
     for a in adds:
         by_id[a.object_id] = a
     final = sorted(by_id.values(), key=lambda o: o.object_id)
     return MapDiff(adds=adds, deletes=sorted(deletes), keeps=sorted(set(keeps)), objects=final,
+                   matched=list(matched),
                    candidates=remaining, counters={o.object_id: o.misses for o in final})
 
 
@@ -166,14 +179,25 @@ def _seen(obj: MapObject, obs: Observation, sid: str, params: Params) -> MapObje
 
 
 def promote(candidates: Sequence[Candidate], params: Params,
-            objects: Sequence[MapObject] = ()) -> tuple[list[MapObject], list[Candidate]]:
+            objects: Sequence[MapObject] = (), faced: Faced | None = None,
+            floor: ConfidenceFloor | None = None) -> tuple[list[MapObject], list[Candidate]]:
     """Cluster the candidates across sessions (per class, DBSCAN with the class's matching
     distance, one sample suffices); a cluster supported by more than ``adding_threshold``
     distinct sessions becomes a new object at the frame-count-weighted mean position.
+    Four guards keep a cluster pending:
 
-    Duplicate guard: a cluster within ``duplicate_factor`` x the matching distance of an
-    active same-class object that most of the cluster's sessions did *not* match is that
-    object seen with a large error, not a new one; it stays pending."""
+    * duplicate: within ``duplicate_factor`` x the matching distance of an active same-class
+      object that most of the cluster's sessions did *not* match: that object seen with a
+      large error, not a new one;
+    * another class: within ``colocated_m`` of an active object of another standing class:
+      two solids cannot share a place, so it is that object called by this class (a true
+      replacement is added once the old object is deleted);
+    * facing share: ``faced(cls, llh)`` (the sessions so far that faced the point) given,
+      fewer than ``add_min_share`` of the sessions that faced it or observed it observed
+      it: an error that some passes repeat (a far range, a ghost), not an object;
+    * confidence: ``floor(cls)`` given, the median of its observations' mean confidence below
+      it: it does not look like the objects of its class the sessions matched (a part of a
+      parked car called a hydrant)."""
     if not candidates:
         return [], []
     origin = np.array(candidates[0].observation.llh)
@@ -196,10 +220,21 @@ def promote(candidates: Sequence[Candidate], params: Params,
                 continue
             w = np.array([c.observation.n_frames for c in members], dtype=np.float64)
             mean = (enu[labels == k] * w[:, None]).sum(axis=0) / w.sum()
-            if _duplicate(guard, cls, mean, sessions, objects, params):
+            if _duplicate(guard, cls, mean, sessions, objects, params) or _other_class(
+                    guard, cls, mean, params):
+                keep.extend(members)
+                continue
+            low = None if floor is None else floor(cls)
+            if low is not None and float(np.median(
+                    [c.observation.mean_confidence for c in members])) < low:
                 keep.extend(members)
                 continue
             lat, lon, h = geodetic_from_enu(mean, origin)
+            if faced is not None and params.add_min_share > 0:
+                facing = faced(cls, (float(lat), float(lon), float(h))) | sessions
+                if len(sessions) < params.add_min_share * len(facing):
+                    keep.extend(members)
+                    continue
             times = [c.observation.t_ns for c in members]
             adds.append(MapObject(
                 object_id=ADDED_PREFIX + members[0].observation.obs_id, cls=cls,
@@ -219,6 +254,17 @@ def _duplicate(guard: MapIndex, cls: str, mean: np.ndarray, sessions: set[str],
     for j in near:
         obj = by_id[str(ix.ids[j])]
         if len(obj.seen_by & sessions) < 0.5 * len(sessions):
+            return True
+    return False
+
+
+def _other_class(guard: MapIndex, cls: str, mean: np.ndarray, params: Params) -> bool:
+    if params.colocated_m <= 0 or cls in FLAT_CLASSES:
+        return False
+    for other, ix in guard.by_class.items():
+        if other == cls or other in FLAT_CLASSES:
+            continue
+        if ix.tree.query_ball_point(mean[:guard.dims], r=params.colocated_m):
             return True
     return False
 
@@ -273,10 +319,29 @@ def _replay_steps(base: Sequence[MapObject], ordered: Sequence[SessionEvidence],
     of the evidence rule as (object id, class, pass, observed)."""
     objects: list[MapObject] = list(base)
     candidates: list[Candidate] = []
+    so_far: list[SessionEvidence] = []
+    confidences: dict[str, list[float]] = {}
+
+    def faced(cls: str, llh: tuple[float, float, float]) -> set[str]:
+        probe = [MapObject("probe", cls, llh)]
+        return {e.session_id for e in so_far
+                if e.views is not None and visible_ids(probe, e.views, params)}
+
+    def floor(cls: str) -> float | None:
+        seen = confidences.get(cls, [])
+        if params.add_min_confidence_matches <= 0 or len(seen) < \
+                params.add_min_confidence_matches:
+            return None
+        return float(np.percentile(seen, params.add_confidence_percentile))
+
     for ev in ordered:
+        so_far.append(ev)
         seen = _facing(objects, ev, params)
         step = update(objects, candidates, ev.observations, seen, params,
-                      session_id=ev.session_id)
+                      session_id=ev.session_id, faced=faced, floor=floor)
+        for o, m in zip(ev.observations, step.matched, strict=False):
+            if m is not None and not phone_made(m):
+                confidences.setdefault(o.cls, []).append(o.mean_confidence)
         if trials is not None and step.applied and isinstance(seen, Mapping):
             cls = {o.object_id: o.cls for o in objects}
             kept = set(step.keeps)

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from hdmap.mapping.types import FLAT_CLASSES
+
 F64 = NDArray[np.float64]
 
 ORIGIN_LLH = (51.0450, -114.0745, 1030.0)  # 6th Ave SW & 4th St SW, road surface
@@ -46,7 +48,6 @@ MIN_SPACING_M = 8.0  # same-class objects are at least this far apart (horizonta
 # this clearance (m) of another's. Flat ground objects (manholes, markings) may lie under
 # others (a car parked over a manhole).
 CLEARANCE_M = 0.2
-FLAT_CLASSES = ("manhole", "pavement_marking_white_solid")
 
 
 @dataclass(frozen=True, slots=True)
