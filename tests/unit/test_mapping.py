@@ -249,3 +249,14 @@ def test_one_object_split_into_near_and_far_clusters_is_one_observation() -> Non
                            fr2, np.arange(len(fr2)) * 10, "s0", "dev", Params(),
                            camera_llh=cam2)
     assert len(obs2) == 2
+
+
+def test_a_pole_ranged_8_m_too_far_is_a_duplicate_a_post_is_not() -> None:
+    # three sessions that never matched the surveyed pole (or post) report one 8 m from it:
+    # for a traffic-light pole, ranged from its unlit foot at night, that is the pole itself
+    # (duplicate_m 9 m); for a post (2 x 3 m) it is a new post
+    for cls, expect in (("traffic_light_pole", []), ("post", ["post"])):
+        base = [obj("old", cls, 0, 100)]
+        evs = [ev(f"s{i}", i, [ob(f"s{i}", cls, 8.0, 100.0, t=i)], visible=set())
+               for i in range(3)]
+        assert [o.cls for o in replay(base, evs, Params()).adds] == expect

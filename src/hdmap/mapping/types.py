@@ -57,6 +57,11 @@ class Params:
     mahalanobis_gate: float = 3.0  # sigma: sqrt of the chi-square distance in ENU
     adding_threshold: int = 2  # ADD when supported by MORE than this many distinct sessions
     duplicate_factor: float = 2.0  # see mapping.update.promote: the duplicate guard
+    # ... and classes whose errors reach farther (m, replacing duplicate_factor x match_m;
+    # also their split_merge_m): a traffic-light pole is ranged from its foot, which at
+    # night the headlights do not reach, so one session places it 5-8 m too far
+    duplicate_m: dict[str, float] = field(
+        default_factory=lambda: {"traffic_light_pole": 9.0})
     # promote's other guards: a cluster this close (m) to an active object of another
     # standing class is that object misclassified; a cluster observed by fewer than this
     # share of the sessions that faced its place is an error some passes repeat (0: off)
@@ -86,10 +91,14 @@ class Params:
     # one object seen from near and from far: only the near one is kept (mapping.cluster.
     # one_per_object); 0 turns it off for the class
     split_merge_m: dict[str, float] = field(
-        default_factory=lambda: {c: 2.0 * DEFAULT_MATCH_M[c] for c in CLASSES})
+        default_factory=lambda: {c: 2.0 * DEFAULT_MATCH_M[c] for c in CLASSES}
+        | {"traffic_light_pole": 9.0})
 
     def match_radius(self, cls: str) -> float:
         return self.match_m.get(cls, 3.0)
+
+    def duplicate_radius(self, cls: str) -> float:
+        return self.duplicate_m.get(cls, self.duplicate_factor * self.match_radius(cls))
 
 
 @dataclass(frozen=True, slots=True)

@@ -186,9 +186,9 @@ def promote(candidates: Sequence[Candidate], params: Params,
     distinct sessions becomes a new object at the frame-count-weighted mean position.
     Four guards keep a cluster pending:
 
-    * duplicate: within ``duplicate_factor`` x the matching distance of an active same-class
-      object that most of the cluster's sessions did *not* match: that object seen with a
-      large error, not a new one;
+    * duplicate: within ``duplicate_factor`` x the matching distance (``duplicate_m`` for
+      some classes) of an active same-class object that most of the cluster's sessions did
+      *not* match: that object seen with a large error, not a new one;
     * another class: within ``colocated_m`` of an active object of another standing class:
       two solids cannot share a place, so it is that object called by this class (a true
       replacement is added once the old object is deleted);
@@ -248,8 +248,7 @@ def _duplicate(guard: MapIndex, cls: str, mean: np.ndarray, sessions: set[str],
     ix = guard.by_class.get(cls)
     if ix is None:
         return False
-    near = ix.tree.query_ball_point(mean[:guard.dims],
-                                    r=params.duplicate_factor * params.match_radius(cls))
+    near = ix.tree.query_ball_point(mean[:guard.dims], r=params.duplicate_radius(cls))
     by_id = {o.object_id: o for o in objects}
     for j in near:
         obj = by_id[str(ix.ids[j])]
