@@ -55,7 +55,7 @@ class Settings(BaseSettings):
     max_h_acc_m: float = Field(8.0, gt=0)
     align: bool = True
     level_attitude: bool = True  # remove the attitude's tilt error (accelerometer + GNSS)
-    delete_rule: Literal["visible", "region", "evidence"] = "visible"  # docs/algorithm.md
+    delete_rule: Literal["visible", "region", "evidence"] = "evidence"  # docs/algorithm.md
     perception_threads: int = Field(2, ge=1)
     # -- uploads
     oneshot_max_bytes: int = Field(64 * 1024**2, gt=0)

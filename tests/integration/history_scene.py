@@ -11,7 +11,8 @@ from hdmap.mapping.types import Params, SessionEvidence
 from tests.integration import scene
 
 MOVED = "post-20"
-PARAMS = Params(refine_position=True)
+# the scene's timeline (a delete at the fourth miss) is the count rule's
+PARAMS = Params(refine_position=True, delete_rule="visible")
 
 
 def sessions() -> list[SessionEvidence]:

@@ -14,7 +14,7 @@ pytestmark = pytest.mark.integration
 
 def test_dry_run_returns_the_diff_and_writes_nothing(store: MapRepository) -> None:
     store.import_objects(scene.survey())
-    params = Params()
+    params = Params(delete_rule="visible")  # "the fourth miss deletes", below
     evs = scene.sessions()
     for ev in evs[:3]:
         store.apply(ev, scene.region(), params)

@@ -69,7 +69,8 @@ def test_hydrant_missed_from_close_in_daylight_by_two_sessions_goes() -> None:
     assert two.deletes == ["hydrant-1"]
     # the same two sessions counted as misses by the count rule are not enough there
     assert replay([HYDRANT], [miss("s1", 1, "hydrant-1", close_day()),
-                              miss("s2", 2, "hydrant-1", close_day())], Params()).deletes == []
+                              miss("s2", 2, "hydrant-1", close_day())],
+                  Params(delete_rule="visible")).deletes == []
 
 
 def test_thin_pole_missed_at_long_range_at_night_by_six_stays() -> None:

@@ -12,6 +12,7 @@ from hdmap.mapping import MapObject, Observation, Params, SessionEvidence, repla
 from hdmap.mapping.cluster import cluster_session
 
 ORIGIN = np.array([51.0466, -114.0719, 1048.0])
+VISIBLE = Params(delete_rule="visible")  # "four misses": the tests of the count rule name it
 
 
 def llh(e: float, n: float, u: float = 0.0) -> tuple[float, float, float]:
@@ -94,11 +95,11 @@ def test_many_frames_of_one_session_are_one_vote() -> None:
 
 
 def test_removed_post_unseen_by_four_passes_is_deleted() -> None:
-    d = replay(BASE, _passes(4, with_cone=0, see_post=False), Params())
+    d = replay(BASE, _passes(4, with_cone=0, see_post=False), VISIBLE)
     assert d.deletes == ["post-1"]
     post = next(o for o in d.objects if o.object_id == "post-1")
     assert post.status == "deleted" and post.misses == 4
-    d3 = replay(BASE, _passes(3, with_cone=0, see_post=False), Params())
+    d3 = replay(BASE, _passes(3, with_cone=0, see_post=False), VISIBLE)
     assert d3.deletes == [] and d3.counters["post-1"] == 3
 
 
@@ -135,9 +136,9 @@ def test_a_new_class_where_a_standing_object_is_waits_until_that_object_is_gone(
     # hydrant is added in the same session
     evs = [ev(f"s{i}", i, [ob(f"s{i}", "hydrant", 0.2, 0.1, t=i, k=3)], visible={"post-1"})
            for i in range(4)]
-    three = replay(BASE, evs[:3], Params())
+    three = replay(BASE, evs[:3], VISIBLE)
     assert three.adds == [] and three.deletes == [] and len(three.candidates) == 3
-    four = replay(BASE, evs, Params())
+    four = replay(BASE, evs, VISIBLE)
     assert four.deletes == ["post-1"] and [o.cls for o in four.adds] == ["hydrant"]
     # a cone 0.2 m from a surveyed manhole is not held back: flat objects lie under others
     manhole = [obj("manhole-1", "manhole", 40, 0)]

@@ -50,9 +50,9 @@ def test_a_setting_changes_the_options(monkeypatch: pytest.MonkeyPatch,
                                        defaults: Settings) -> None:
     monkeypatch.setenv("HDMAP_MAX_RANGE_M", "25")
     monkeypatch.setenv("HDMAP_GNSS_PROVIDER_PREFERENCE", '["FLP", "GPS"]')
-    monkeypatch.setenv("HDMAP_DELETE_RULE", "evidence")
+    monkeypatch.setenv("HDMAP_DELETE_RULE", "visible")
     opts = pipeline_options(load_settings())
-    assert opts.max_range_m == 25.0 and opts.params.delete_rule == "evidence"
+    assert opts.max_range_m == 25.0 and opts.params.delete_rule == "visible"
     assert opts.read.gnss_provider_preference == ("FLP", "GPS")
     changed = {f.name for f in dataclasses.fields(PipelineOptions)
                if getattr(opts, f.name) != getattr(PipelineOptions(), f.name)}

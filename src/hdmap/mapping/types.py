@@ -75,7 +75,7 @@ class Params:
     deleting_threshold: int = 3  # DELETE when misses exceed this
     # "visible": misses counted by sessions that faced the object; "region": by every session
     # over the region (the paper); "evidence": a log-odds existence belief (mapping.existence)
-    delete_rule: Literal["visible", "region", "evidence"] = "visible"
+    delete_rule: Literal["visible", "region", "evidence"] = "evidence"
     existence: ExistenceParams = field(default_factory=_existence_params)
     reset_misses_on_match: bool = True
     refine_position: bool = False
