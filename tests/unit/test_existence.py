@@ -238,25 +238,50 @@ def test_batched_tail_equals_the_scalar_one() -> None:
         assert np.allclose(_at_least(q, m), [at_least(list(row), m) for row in q])
 
 
-def test_misses_at_night_count_once_the_sessions_show_night_is_no_worse() -> None:
-    """Eight night sessions observe all 50 posts along a street from 20-30 m; three of them
-    miss a hydrant from the same ranges. The default night model (a frame finds a hydrant
-    within 19 m) weighs those misses little and keeps it; fitted to the sessions, which find
-    everything at night, the three misses delete it."""
-    posts = [MapObject(f"post-{i}", "post", llh(10.0 * i, 30.0)) for i in range(50)]
-    hydrant = MapObject("hydrant-9", "hydrant", llh(3.0, 60.0))
+def _street(n_sessions: int, light: str, missed: MapObject, n_missing: int,
+            miss_pass: Pass) -> tuple[list[MapObject], list[SessionEvidence]]:
+    """50 hydrants along a street that every session observes from 20-30 m in ``light``, and
+    ``missed``, which the first ``n_missing`` sessions face (``miss_pass``) and do not see."""
+    hydrants = [MapObject(f"hydrant-{i}", "hydrant", llh(10.0 * i, 30.0)) for i in range(50)]
     sessions = []
-    for s in range(8):
-        p = Pass(tuple(np.linspace(30.0, 20.0, 15)), (0.2,) * 15, 0.6, "night")
-        obs = tuple(Observation(f"s{s}:post:{i}", f"s{s}", "d", s, "post", o.llh, n_frames=8)
-                    for i, o in enumerate(posts))
-        passes = {o.object_id: p for o in posts} | ({"hydrant-9": p} if s < 3 else {})
+    for s in range(n_sessions):
+        p = Pass(tuple(np.linspace(30.0, 20.0, 15)), (0.2,) * 15, 0.6, light)
+        obs = tuple(Observation(f"s{s}:hydrant:{i}", f"s{s}", "d", s, "hydrant", o.llh,
+                                n_frames=8) for i, o in enumerate(hydrants))
+        passes = {o.object_id: p for o in hydrants} | (
+            {missed.object_id: miss_pass} if s < n_missing else {})
         sessions.append(SessionEvidence(f"s{s}", s, obs, frozenset(passes), passes=passes))
+    return [*hydrants, missed], sessions
+
+
+def test_misses_at_night_count_once_the_sessions_show_night_is_no_worse() -> None:
+    """Eight night sessions observe all 50 hydrants of a street from 20-30 m; three of them
+    miss another hydrant from the same ranges. The default night model (a frame finds a
+    hydrant within 19 m) weighs those misses little and keeps it; fitted to the sessions,
+    which find everything at night, the three misses delete it."""
+    gone = MapObject("hydrant-x", "hydrant", llh(3.0, 60.0))
+    night = Pass(tuple(np.linspace(30.0, 20.0, 15)), (0.2,) * 15, 0.6, "night")
+    base, sessions = _street(8, "night", gone, 3, night)
     fixed = Params(delete_rule="evidence", existence=ExistenceParams(fit_min_trials=0))
-    assert replay([*posts, hydrant], sessions, fixed).deletes == []
-    fitted = replay([*posts, hydrant], sessions, EVIDENCE)
-    assert fitted.deletes == ["hydrant-9"]
-    assert all(status(fitted.objects, o.object_id) == "active" for o in posts)
+    assert replay(base, sessions, fixed).deletes == []
+    fitted = replay(base, sessions, EVIDENCE)
+    assert fitted.deletes == ["hydrant-x"]
+    assert all(status(fitted.objects, o.object_id) == "active" for o in base[:-1])
+
+
+def test_a_class_the_sessions_say_little_about_is_not_deleted_on_two_misses() -> None:
+    """The same street by day, and the only landmark on it missed twice from close by: the
+    constants (a landmark is seen like anything else) delete it; fitted, the sessions have
+    shown how well hydrants are seen, not landmarks, so two misses are not enough."""
+    landmark = MapObject("landmark-1", "landmark", llh(3.0, 60.0))
+    base, sessions = _street(8, "day", landmark, 2, close_day())
+    fixed = Params(delete_rule="evidence", existence=ExistenceParams(fit_min_trials=0))
+    assert replay(base, sessions, fixed).deletes == ["landmark-1"]
+    assert replay(base, sessions, EVIDENCE).deletes == []
+    # five such misses are enough even so (each counts for less: a class that is never seen
+    # may be one the perception does not see)
+    base, sessions = _street(8, "day", landmark, 5, close_day())
+    assert replay(base, sessions, EVIDENCE).deletes == ["landmark-1"]
 
 
 def test_a_cluster_most_facing_sessions_did_not_see_stays_pending() -> None:

@@ -46,17 +46,29 @@ class Trial:
     cls: str
     pass_: Pass
     observed: bool
+    there: bool = True  # the object was kept by the replay the trials came from
 
 
 def fit_detection_model(trials: Sequence[Trial], model: DetectionModel, min_frames: int = 3,
-                        min_trials: int = 40) -> DetectionModel:
+                        min_trials: int = 40, prior_trials: float = 10.0) -> DetectionModel:
     """``model`` with ``q_frame`` and ``range_scale`` of every light, and ``pass_max`` of
-    every class, that has at least ``min_trials`` trials set to the grid values that
-    maximise the trials' log-likelihood (``min_frames``: keyframes a session needs to
-    observe an object, the clustering's ``min_samples``)."""
+    every class, that has at least ``min_trials`` trials of objects that are there set to
+    the grid values that maximise those trials' log-likelihood (``min_frames``: keyframes a
+    session needs to observe an object, the clustering's ``min_samples``).
+
+    Once the trials of objects that are there reach ``min_trials`` in all, a class with
+    fewer (a landmark, a footbridge: a few in a city) has not shown how reliably it is seen
+    while the others have: its ``pass_max`` becomes the share of *all* its trials observed
+    (the objects judged gone included), shrunk towards the model's value as if that had
+    been seen in ``prior_trials`` trials, and never above it. Two misses of the only
+    landmark a street has then do not delete it. With fewer trials in all nothing is
+    fitted and the model is returned as given."""
+    there = [t for t in trials if t.there]
+    if len(there) < min_trials:
+        return model
     q_frame, scale = dict(model.q_frame), dict(model.range_scale)
     for light in LIGHTS:
-        mine = [t for t in trials if t.pass_.light == light]
+        mine = [t for t in there if t.pass_.light == light]
         if len(mine) < min_trials:
             continue
         batch = _Batch(mine, model, min_frames)
@@ -65,8 +77,12 @@ def fit_detection_model(trials: Sequence[Trial], model: DetectionModel, min_fram
     fitted = replace(model, q_frame=q_frame, range_scale=scale)
     pass_max = dict(model.pass_max)
     for cls in sorted({t.cls for t in trials}):
-        mine = [t for t in trials if t.cls == cls]
+        mine = [t for t in there if t.cls == cls]
         if len(mine) < min_trials:
+            every = [t for t in trials if t.cls == cls]
+            top = model.pass_max.get(cls, 0.95)
+            seen = sum(t.observed for t in every)
+            pass_max[cls] = min(top, (prior_trials * top + seen) / (prior_trials + len(every)))
             continue
         batch = _Batch(mine, fitted, min_frames)
         pass_max[cls] = max((batch.loglik(None, None, pm), pm) for pm in PASS_MAX_GRID)[1]

@@ -296,7 +296,7 @@ def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
         first, _ = _replay_steps(base, ordered, params, trials)
         there = {o.object_id for o in first if o.status == "active"}
         model = fit_detection_model(
-            [Trial(cls, p, seen) for oid, cls, p, seen in trials if oid in there], ep.model,
+            [Trial(cls, p, seen, oid in there) for oid, cls, p, seen in trials], ep.model,
             min_trials=ep.fit_min_trials)
         params = replace(params, existence=replace(ep, model=model))
     objects, candidates = _replay_steps(base, ordered, params, None)
