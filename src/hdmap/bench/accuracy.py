@@ -196,7 +196,7 @@ def _perception_key(opts: AccuracyOptions, ranging: RangingOptions) -> str:
     return hashlib.sha256(doc.encode()).hexdigest()[:16]
 
 
-SIM_STAMP_VERSION = 2  # bump when the simulator's output changes for the same options
+SIM_STAMP_VERSION = 3  # bump when the simulator's output changes for the same options
 
 
 class LitMemoryStore(MemoryMapStore):
