@@ -35,6 +35,7 @@ SCALE_GRID: tuple[float, ...] = (0.4, 0.55, 0.7, 0.85, 1.0, 1.15, 1.3)
 # at most the default 0.95: above it one close miss in daylight would delete (the prior and
 # threshold are set so that it takes two, docs/algorithm.md)
 PASS_MAX_GRID: tuple[float, ...] = (0.6, 0.7, 0.8, 0.85, 0.9, 0.95)
+MIN_KNOWN = 5  # a rare class's passes of kept objects that its share is taken from
 MAX_FRAMES = 120  # a pass's keyframes beyond this many (its farthest) add nothing to P(>= 3)
 
 
@@ -58,10 +59,12 @@ def fit_detection_model(trials: Sequence[Trial], model: DetectionModel, min_fram
 
     Once the trials of objects that are there reach ``min_trials`` in all, a class with
     fewer (a landmark, a footbridge: a few in a city) has not shown how reliably it is seen
-    while the others have: its ``pass_max`` becomes the share of *all* its trials observed
-    (the objects judged gone included), shrunk towards the model's value as if that had
-    been seen in ``prior_trials`` trials, and never above it. Two misses of the only
-    landmark a street has then do not delete it. With fewer trials in all nothing is
+    while the others have: its ``pass_max`` becomes the share of its kept objects' trials
+    observed (of all its trials, the objects judged gone included, when the kept ones have
+    fewer than ``MIN_KNOWN``), shrunk towards the model's value as if that had been seen in
+    ``prior_trials`` trials, and never above it. Two misses of the only landmark a street
+    has then do not delete it; 15 sightings in 16 passes of a street's hydrants let two
+    close misses of a removed one count almost fully. With fewer trials in all nothing is
     fitted and the model is returned as given."""
     there = [t for t in trials if t.there]
     if len(there) < min_trials:
@@ -79,10 +82,12 @@ def fit_detection_model(trials: Sequence[Trial], model: DetectionModel, min_fram
     for cls in sorted({t.cls for t in trials}):
         mine = [t for t in there if t.cls == cls]
         if len(mine) < min_trials:
-            every = [t for t in trials if t.cls == cls]
+            # few passes: the kept objects' share observed; almost none (the class's only
+            # object was judged gone): the share of all its passes
+            some = mine if len(mine) >= MIN_KNOWN else [t for t in trials if t.cls == cls]
             top = model.pass_max.get(cls, 0.95)
-            seen = sum(t.observed for t in every)
-            pass_max[cls] = min(top, (prior_trials * top + seen) / (prior_trials + len(every)))
+            seen = sum(t.observed for t in some)
+            pass_max[cls] = min(top, (prior_trials * top + seen) / (prior_trials + len(some)))
             continue
         batch = _Batch(mine, fitted, min_frames)
         pass_max[cls] = max((batch.loglik(None, None, pm), pm) for pm in PASS_MAX_GRID)[1]
