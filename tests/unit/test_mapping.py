@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import random
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -261,3 +262,23 @@ def test_a_pole_ranged_8_m_too_far_is_a_duplicate_a_post_is_not() -> None:
         evs = [ev(f"s{i}", i, [ob(f"s{i}", cls, 8.0, 100.0, t=i)], visible=set())
                for i in range(3)]
         assert [o.cls for o in replay(base, evs, Params()).adds] == expect
+
+
+def test_a_cluster_that_does_not_look_like_its_class_stays_pending() -> None:
+    # 25 sessions see the surveyed hydrant-1 at confidence 0.85; three of them also report
+    # a "hydrant" 40 m away at 0.5 (below the 5th percentile of what they matched): pending.
+    # The same three at 0.85 add it. Fewer than 20 matched observations: no floor at all.
+    def sessions(n: int, conf: float) -> list[SessionEvidence]:
+        out = []
+        for i in range(n):
+            obs = [replace(ob(f"s{i}", "hydrant", 20.1, 3.0, t=i), mean_confidence=0.85)]
+            if i >= n - 3:
+                obs.append(replace(ob(f"s{i}", "hydrant", 60.0, 3.0, t=i, k=1),
+                                   mean_confidence=conf))
+            out.append(ev(f"s{i}", i, obs, visible={"hydrant-1"}))
+        return out
+    assert replay(BASE, sessions(25, 0.5), Params()).adds == []
+    assert [o.cls for o in replay(BASE, sessions(25, 0.85), Params()).adds] == ["hydrant"]
+    assert [o.cls for o in replay(BASE, sessions(10, 0.5), Params()).adds] == ["hydrant"]
+    off = Params(add_min_confidence_matches=0)
+    assert [o.cls for o in replay(BASE, sessions(25, 0.5), off).adds] == ["hydrant"]
