@@ -113,3 +113,26 @@ class InternalError(HdmapError):
     def __init__(self, code: str, message: str) -> None:
         self.code = code
         super().__init__(message)
+
+
+def interruption(exc: BaseException) -> BaseException | None:
+    """The ``SystemExit`` or ``KeyboardInterrupt`` behind an exception, if any, to raise
+    again. A signal that stops the process during a C extension's import (Celery terminates
+    a task whose broker connection was lost, and billiard's handler raises ``SystemExit``)
+    comes out of pybind11 modules such as onnxruntime's as ``ImportError: initialization
+    failed``: that is a stop to pass on, not a bad setting or a bug to record on the job."""
+    seen: set[int] = set()
+    cause = _behind(exc)
+    while cause is not None and id(cause) not in seen:
+        if not isinstance(cause, Exception):
+            return cause
+        seen.add(id(cause))
+        cause = _behind(cause)
+    return None
+
+
+def _behind(exc: BaseException) -> BaseException | None:
+    """What ``exc`` was raised from, as a traceback shows it."""
+    if exc.__cause__ is not None:
+        return exc.__cause__
+    return None if exc.__suppress_context__ else exc.__context__

@@ -100,7 +100,8 @@ class Rig:
 
     def succeeded(self, job_id: str, i: int, timeout_s: float = 150.0) -> dict[str, Any]:
         job = self.s.wait_job(job_id, timeout_s=timeout_s)
-        assert job["state"] == "succeeded", (job, self.s.logs())
+        # the job's error first: pytest cuts a long message short
+        assert job["state"] == "succeeded", (job.get("error"), self.s.logs()[-6000:])
         assert self.applied(i) == (1, 1)  # exactly once
         return job
 

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 from hdmap.bundle.open import ReadOptions
 from hdmap.config import Settings
-from hdmap.errors import ConfigError
+from hdmap.errors import ConfigError, interruption
 from hdmap.pipeline import PipelineOptions
 from hdmap.ports import Perception
 from hdmap.service import options
@@ -114,7 +114,11 @@ def load_perception(s: Settings) -> Perception:
     try:
         factory: Any = getattr(importlib.import_module(module), name)
     except (ImportError, AttributeError, ValueError) as exc:
+        stopped = interruption(exc)
+        if stopped is not None:  # not the plug-in's fault: the process is being stopped
+            raise stopped from exc
         raise ConfigError("config.bad_perception", f"HDMAP_PERCEPTION={spec!r}: cannot load "
                           f"it ({exc}); use 'onnx' or 'module:factory'") from exc
     got: Perception = factory(s)
     return got
+

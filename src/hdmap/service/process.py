@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from hdmap.bundle.validate import read_session
-from hdmap.errors import HdmapError, InfraError, Problem
+from hdmap.errors import HdmapError, InfraError, Problem, interruption
 from hdmap.pipeline import SessionResult, map_perceived, perceive_session
 from hdmap.pipeline_codec import decode_perceived, encode_perceived
 from hdmap.service.context import AppContext
@@ -107,6 +107,9 @@ def run_phase(ctx: AppContext, job_id: str, phase: Phase, claimer: str,
         log.warning("job %s: %s ran past its soft time limit", job_id, phase)
         return "failed (job.timeout)"
     except Exception as exc:  # a bug of ours: fail the job with a code, log the traceback
+        stopped = interruption(exc)
+        if stopped is not None:  # the process is being stopped: the task is redelivered
+            raise stopped from exc
         log.exception("job %s: %s failed unexpectedly", job_id, phase)
         ctx.jobs.fail(job_id, claimer, "internal.error", f"{phase} failed unexpectedly "
                       f"({type(exc).__name__}); the operators have the details in the "
