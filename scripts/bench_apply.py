@@ -1,0 +1,169 @@
+"""What a store's ``apply`` costs as sessions pile up in one place, per delete rule.
+
+Every apply re-derives the closure of the session's region from the surveyed objects and all
+evidence touching it (``hdmap.store.apply``). With the ``evidence`` rule that replay runs
+twice: once with the existence model's constants, to fit the model to the passes of the
+objects it kept (``hdmap.mapping.detection_fit``), and once more with the fitted model.
+This script measures that cost side by side, in one run, on the same perceived sessions:
+
+* ``visible``: the count rule (one replay);
+* ``evidence-constants``: the evidence rule without the fit (``fit_min_trials = 0``, one
+  replay);
+* ``evidence``: the default (the fit, so two replays).
+
+Drives are simulated without rendering over one world (``hdmap sim``'s default town) and
+perceived once with the simulator's oracle; each variant then applies them in recording
+order to its own fresh store (SQLite by default, PostGIS with ``--postgis``), timing
+``map_perceived`` (fetch, align, apply). Printed: the apply time at chosen k, the total, the
+ratio of each variant to ``visible``, and the changes each map ends with.
+
+Usage: python scripts/bench_apply.py [--sessions N] [--duration S] [--seed N]
+       [--postgis ADMIN_URL] [--work DIR] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import tempfile
+import time
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from hdmap.bundle.validate import read_session
+from hdmap.mapping.types import Params
+from hdmap.pipeline import PerceivedSession, PipelineOptions, map_perceived, perceive_session
+from hdmap.sim.oracle import OraclePerception
+from hdmap.sim.session import SimOptions
+from hdmap.sim.truth import load_cameras, load_world, map_objects
+from hdmap.sim.world import WorldSpec
+from hdmap.sim.write import simulate
+from hdmap.store.open import MapRepository, open_store
+
+VARIANTS: dict[str, Params] = {
+    "visible": Params(delete_rule="visible"),
+    "evidence-constants": dataclasses.replace(
+        Params(delete_rule="evidence"),
+        existence=dataclasses.replace(Params().existence, fit_min_trials=0)),
+    "evidence": Params(delete_rule="evidence"),
+}
+
+
+def perceived(work: Path, sessions: int, duration_s: float, seed: int,
+              say: Any) -> list[PerceivedSession]:
+    say(f"simulating {sessions} drives of {duration_s:g} s (no rendering), seed {seed}")
+    res = simulate(work / "sim", SimOptions(sessions=sessions, seed=seed, fps=10.0,
+                                            duration_s=duration_s, render=False,
+                                            train_every=0), WorldSpec(seed=seed))
+    world = load_world(work / "sim")
+    oracle = OraclePerception(world, load_cameras(work / "sim"), seed=seed)
+    out = []
+    for i, s in enumerate(sorted(res.sessions, key=lambda s: s.t0_ns), start=1):
+        say(f"perceiving {i}/{sessions} (oracle)")
+        out.append(perceive_session(read_session(res.bundle(s)), oracle, PipelineOptions()))
+    return out
+
+
+@contextmanager
+def fresh_store(work: Path, name: str, postgis: str | None) -> Iterator[MapRepository]:
+    if postgis is None:
+        path = work / f"{name}.sqlite"
+        path.unlink(missing_ok=True)
+        yield open_store(f"sqlite:///{path}")
+        return
+    from sqlalchemy import text
+
+    from hdmap.store.migrate import upgrade
+    from hdmap.store.postgis import make_engine
+
+    db = f"bench_apply_{uuid.uuid4().hex[:8]}"
+    admin = make_engine(postgis).execution_options(isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.execute(text(f'CREATE DATABASE "{db}"'))
+    url = postgis.rsplit("/", 1)[0] + f"/{db}"
+    try:
+        upgrade(url)
+        yield open_store(url)
+    finally:
+        with admin.connect() as c:
+            c.execute(text(f'DROP DATABASE IF EXISTS "{db}" WITH (FORCE)'))
+        admin.dispose()
+
+
+def run_variant(store: MapRepository, survey: Path, sessions: list[PerceivedSession],
+                params: Params) -> dict[str, Any]:
+    store.import_objects(map_objects(survey))
+    opts = PipelineOptions(params=params)
+    apply_s, total_s, adds, deletes = [], [], 0, 0
+    for p in sessions:
+        t0 = time.perf_counter()
+        r = map_perceived(p, store, opts)
+        total_s.append(time.perf_counter() - t0)
+        apply_s.append(r.timings_s.get("apply", 0.0))
+        adds, deletes = adds + len(r.adds), deletes + len(r.deletes)
+    return {"apply_s": apply_s, "map_s": total_s, "adds": adds, "deletes": deletes}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sessions", type=int, default=30)
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--seed", type=int, default=97)
+    ap.add_argument("--at", type=int, nargs="*", default=[1, 5, 10, 20, 30],
+                    help="report the apply time after these many sessions")
+    ap.add_argument("--postgis", metavar="ADMIN_URL", default=None,
+                    help="apply to scratch PostGIS databases made through this URL "
+                         "(e.g. postgresql://postgres@127.0.0.1:5432/postgres)")
+    ap.add_argument("--work", type=Path, default=None)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+
+    def say(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    tmp = None
+    if a.work is None:
+        tmp = tempfile.TemporaryDirectory(prefix="hdmap-bench-apply-")
+        a.work = Path(tmp.name)
+    a.work.mkdir(parents=True, exist_ok=True)
+    sessions = perceived(a.work, a.sessions, a.duration, a.seed, say)
+    survey = a.work / "sim" / "truth" / "hdmap_before.geojson"
+    results: dict[str, dict[str, Any]] = {}
+    for name, params in VARIANTS.items():
+        say(f"applying {len(sessions)} sessions: {name}")
+        with fresh_store(a.work, name, a.postgis) as store:
+            results[name] = run_variant(store, survey, sessions, params)
+    ks = sorted({k for k in a.at if 1 <= k <= len(sessions)} | {len(sessions)})
+    base = sum(results["visible"]["apply_s"])
+    rows = [{"variant": name, "store": "postgis" if a.postgis else "sqlite",
+             **{f"apply_ms_k{k}": round(1000 * r["apply_s"][k - 1], 1) for k in ks},
+             "apply_total_s": round(sum(r["apply_s"]), 3),
+             "map_total_s": round(sum(r["map_s"]), 3),
+             "ratio_vs_visible": round(sum(r["apply_s"]) / base, 2) if base else None,
+             "adds": r["adds"], "deletes": r["deletes"]} for name, r in results.items()]
+    out = {"rows": rows, "setup": {"sessions": len(sessions), "duration_s": a.duration,
+                                   "seed": a.seed, "observations": sum(
+                                       len(p.observations) for p in sessions)}}
+    if tmp is not None:
+        tmp.cleanup()
+    if a.json:
+        print(json.dumps(out, indent=1))
+        return
+    head = ["variant", *[f"k={k} ms" for k in ks], "apply total s", "x visible", "adds",
+            "deletes"]
+    print("| " + " | ".join(head) + " |")
+    print("|" + " --- |" * len(head))
+    for r in rows:
+        cells = [r["variant"], *[f'{r[f"apply_ms_k{k}"]:.1f}' for k in ks],
+                 f'{r["apply_total_s"]:.2f}', f'{r["ratio_vs_visible"]:.2f}',
+                 str(r["adds"]), str(r["deletes"])]
+        print("| " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
