@@ -9,6 +9,7 @@ point 80 m away by about 1 cm, far below what decides visibility.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -31,54 +32,96 @@ class Occluders:
     position_sigma_m: float = 1.5  # pose uncertainty: boxes grow by fx * sigma / Z pixels
     fx: float = 0.0
 
-    def hides(self, f: int, u: F64, v: F64, z: F64) -> NDArray[np.bool_]:
-        lo, hi = np.searchsorted(self.frame, [f, f + 1])
-        out = np.zeros(len(u), dtype=bool)
-        pad = self.fx * self.position_sigma_m / np.maximum(z, 1.0)
-        for b, d in zip(self.box_xyxy[lo:hi], self.depth_m[lo:hi], strict=True):
-            out |= ((u >= b[0] - pad) & (u <= b[2] + pad) & (v >= b[1] - pad) & (v <= b[3] + pad)
-                    & (d < z - self.margin_m))
+    def hides(self, frame: NDArray[np.int64], u: F64, v: F64, z: F64) -> NDArray[np.bool_]:
+        """For P object-frame pairs (``frame`` (P,) positions in the frame list, pixel ``u``,
+        ``v`` and depth ``z`` of the object there), whether a box of that frame hides it."""
+        lo = np.searchsorted(self.frame, frame, side="left")
+        n = np.searchsorted(self.frame, frame, side="right") - lo
+        out = np.zeros(len(frame), dtype=bool)
+        if not n.any():
+            return out
+        pair = np.repeat(np.arange(len(frame)), n)  # one row per (pair, box of its frame)
+        start = np.cumsum(n) - n
+        box = lo[pair] + np.arange(len(pair)) - start[pair]
+        b, d = self.box_xyxy[box], self.depth_m[box]
+        pad = self.fx * self.position_sigma_m / np.maximum(z[pair], 1.0)
+        up, vp = u[pair], v[pair]
+        hit = ((up >= b[:, 0] - pad) & (up <= b[:, 2] + pad) & (vp >= b[:, 1] - pad)
+               & (vp <= b[:, 3] + pad) & (d < z[pair] - self.margin_m))
+        out[pair[hit]] = True
         return out
 
 
-def frames_seeing(objects_llh: ArrayLike, camera_llh: ArrayLike, ned_from_camera: ArrayLike,
-                  K: ArrayLike, width: int, height: int, min_depth_m: float = 0.2,
-                  max_depth_m: float = 80.0, margin_px: float = 0.0,
-                  occluders: Occluders | None = None) -> NDArray[np.int64]:
-    """For (M, 3) objects (llh) and F camera poses ((F, 3) llh, (F, 3, 3) ``ned_from_camera``),
-    the number of frames in which each object projects inside the image (shrunk by
-    ``margin_px``) with camera-frame depth Z in [``min_depth_m``, ``max_depth_m``]. (M,) int.
+@dataclass(frozen=True, slots=True)
+class InView:
+    """The object-frame pairs where an object is in view, sorted by object, then frame:
+    ``obj`` and ``frame`` indices, the camera-frame depth ``z_m`` and the angle off the
+    optical axis ``off_axis_rad``."""
 
-    ``occluders``: boxes detected in those frames (a parked car, say); an object whose pixel
-    falls inside a box whose depth is ``occluders.margin_m`` or more nearer is hidden there.
-    """
+    obj: NDArray[np.int64]
+    frame: NDArray[np.int64]
+    z_m: F64
+    off_axis_rad: F64
+
+    def per_object(self, m: int) -> list[slice]:
+        """For each of ``m`` objects, the slice of its pairs."""
+        bounds = np.searchsorted(self.obj, np.arange(m + 1)).tolist()
+        return [slice(a, b) for a, b in pairwise(bounds)]
+
+
+def in_view(objects_llh: ArrayLike, camera_llh: ArrayLike, ned_from_camera: ArrayLike,
+            K: ArrayLike, width: int, height: int, min_depth_m: float = 0.2,
+            max_depth_m: float | ArrayLike = 80.0, margin_px: float = 0.0,
+            occluders: Occluders | None = None) -> InView:
+    """The pairs of (M, 3) objects (llh) and F camera poses ((F, 3) llh, (F, 3, 3)
+    ``ned_from_camera``) where the object lies within ``max_depth_m`` horizontally (a number,
+    or (M,) one per object), projects inside the image (shrunk by ``margin_px``) with
+    camera-frame depth Z in [``min_depth_m``, ``max_depth_m``], and is not hidden by
+    ``occluders`` (boxes detected in those frames: an object whose pixel falls inside a box
+    whose depth is ``occluders.margin_m`` or more nearer is hidden there). All pairs at once,
+    from one k-d tree query between the cameras and the objects."""
     obj = np.asarray(objects_llh, dtype=np.float64).reshape(-1, 3)
     cams = np.asarray(camera_llh, dtype=np.float64).reshape(-1, 3)
     R = np.asarray(ned_from_camera, dtype=np.float64).reshape(-1, 3, 3)
     k = np.asarray(K, dtype=np.float64)
-    counts = np.zeros(len(obj), dtype=np.int64)
+    reach = np.broadcast_to(np.asarray(max_depth_m, dtype=np.float64), (len(obj),))
+    none = np.zeros(0, dtype=np.int64)
     if len(obj) == 0 or len(cams) == 0:
-        return counts
+        return InView(none, none, np.zeros(0), np.zeros(0))
     origin = cams[0]
     obj_ned = ned_from_geodetic(obj, origin)
     cam_ned = ned_from_geodetic(cams, origin)
-    tree = cKDTree(obj_ned[:, :2])
-    for f, near in enumerate(tree.query_ball_point(cam_ned[:, :2], r=max_depth_m)):
-        if not near:
-            continue
-        idx = np.asarray(near, dtype=np.int64)
-        pc = (obj_ned[idx] - cam_ned[f]) @ R[f]  # camera_from_ned = R.T, applied row-wise
-        z = pc[:, 2]
-        ok = (z >= min_depth_m) & (z <= max_depth_m)
-        zs = np.where(ok, z, 1.0)
-        u = k[0, 0] * pc[:, 0] / zs + k[0, 2]
-        v = k[1, 1] * pc[:, 1] / zs + k[1, 2]
-        ok &= (u >= margin_px) & (u <= width - margin_px) & (v >= margin_px) & (
-            v <= height - margin_px)
-        if occluders is not None and ok.any():
-            ok &= ~occluders.hides(f, u, v, z)
-        counts[idx[ok]] += 1
-    return counts
+    near = cKDTree(cam_ned[:, :2]).sparse_distance_matrix(
+        cKDTree(obj_ned[:, :2]), float(reach.max()), output_type="ndarray")
+    f, o = near["i"].astype(np.int64), near["j"].astype(np.int64)
+    keep = near["v"] <= reach[o]
+    f, o = f[keep], o[keep]
+    # camera_from_ned = R.T, applied row-wise: (p - c) @ R
+    pc = np.einsum("pi,pij->pj", obj_ned[o] - cam_ned[f], R[f])
+    z = pc[:, 2]
+    ok = (z >= min_depth_m) & (z <= reach[o])
+    zs = np.where(ok, z, 1.0)
+    u = k[0, 0] * pc[:, 0] / zs + k[0, 2]
+    v = k[1, 1] * pc[:, 1] / zs + k[1, 2]
+    ok &= (u >= margin_px) & (u <= width - margin_px) & (v >= margin_px) & (
+        v <= height - margin_px)
+    if occluders is not None and ok.any():
+        ok[ok] = ~occluders.hides(f[ok], u[ok], v[ok], z[ok])
+    order = np.lexsort((f[ok], o[ok]))
+    off = np.arctan2(np.hypot(pc[ok, 0], pc[ok, 1]), z[ok])
+    return InView(o[ok][order], f[ok][order], z[ok][order], off[order])
+
+
+def frames_seeing(objects_llh: ArrayLike, camera_llh: ArrayLike, ned_from_camera: ArrayLike,
+                  K: ArrayLike, width: int, height: int, min_depth_m: float = 0.2,
+                  max_depth_m: float | ArrayLike = 80.0, margin_px: float = 0.0,
+                  occluders: Occluders | None = None) -> NDArray[np.int64]:
+    """For (M, 3) objects (llh) and F camera poses, the number of frames in which each
+    object is in view (:func:`in_view`, same arguments). (M,) int."""
+    m = len(np.asarray(objects_llh, dtype=np.float64).reshape(-1, 3))
+    pairs = in_view(objects_llh, camera_llh, ned_from_camera, K, width, height, min_depth_m,
+                    max_depth_m, margin_px, occluders)
+    return np.bincount(pairs.obj, minlength=m).astype(np.int64)
 
 
 def visible(objects_llh: ArrayLike, camera_llh: ArrayLike, ned_from_camera: ArrayLike,
