@@ -15,10 +15,11 @@ Drives are simulated without rendering over one world (``hdmap sim``'s default t
 perceived once with the simulator's oracle; each variant then applies them in recording
 order to its own fresh store (SQLite by default, PostGIS with ``--postgis``), timing
 ``map_perceived`` (fetch, align, apply). Printed: the apply time at chosen k, the total, the
-ratio of each variant to ``visible``, and the changes each map ends with.
+ratio of each variant to ``visible``, and the final map scored against the simulator's truth
+as ``hdmap bench accuracy`` scores it (changes found, false adds, false deletes).
 
 Usage: python scripts/bench_apply.py [--sessions N] [--duration S] [--seed N]
-       [--postgis ADMIN_URL] [--work DIR] [--json]
+       [--variants NAME ...] [--postgis ADMIN_URL] [--work DIR] [--json]
 """
 
 from __future__ import annotations
@@ -35,13 +36,14 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from hdmap.bench.accuracy import changes_found, explain_false_adds, false_delete_ids
 from hdmap.bundle.validate import read_session
-from hdmap.mapping.types import Params
+from hdmap.mapping.types import MapObject, Params
 from hdmap.pipeline import PerceivedSession, PipelineOptions, map_perceived, perceive_session
 from hdmap.sim.oracle import OraclePerception
 from hdmap.sim.session import SimOptions
 from hdmap.sim.truth import load_cameras, load_world, map_objects
-from hdmap.sim.world import WorldSpec
+from hdmap.sim.world import World, WorldSpec
 from hdmap.sim.write import simulate
 from hdmap.store.open import MapRepository, open_store
 
@@ -99,14 +101,23 @@ def run_variant(store: MapRepository, survey: Path, sessions: list[PerceivedSess
                 params: Params) -> dict[str, Any]:
     store.import_objects(map_objects(survey))
     opts = PipelineOptions(params=params)
-    apply_s, total_s, adds, deletes = [], [], 0, 0
+    apply_s, total_s = [], []
     for p in sessions:
         t0 = time.perf_counter()
         r = map_perceived(p, store, opts)
         total_s.append(time.perf_counter() - t0)
         apply_s.append(r.timings_s.get("apply", 0.0))
-        adds, deletes = adds + len(r.adds), deletes + len(r.deletes)
-    return {"apply_s": apply_s, "map_s": total_s, "adds": adds, "deletes": deletes}
+    return {"apply_s": apply_s, "map_s": total_s, "final": store.all_objects()}
+
+
+def end_state(world: World, final: list[MapObject]) -> dict[str, int]:
+    """The final map against the truth (``hdmap bench accuracy``'s scoring)."""
+    found = changes_found(world, final, 2.0)
+    return {"added_found": len(found & set(world.added)), "added_true": len(world.added),
+            "removed_found": len(found & set(world.removed)),
+            "removed_true": len(world.removed),
+            "false_adds": len(explain_false_adds(world, final, 2.0)),
+            "false_deletes": len(false_delete_ids(world, final))}
 
 
 def main() -> None:
@@ -119,6 +130,8 @@ def main() -> None:
     ap.add_argument("--postgis", metavar="ADMIN_URL", default=None,
                     help="apply to scratch PostGIS databases made through this URL "
                          "(e.g. postgresql://postgres@127.0.0.1:5432/postgres)")
+    ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=list(VARIANTS),
+                    help="which to run (the ratio needs visible)")
     ap.add_argument("--work", type=Path, default=None)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
@@ -133,19 +146,21 @@ def main() -> None:
     a.work.mkdir(parents=True, exist_ok=True)
     sessions = perceived(a.work, a.sessions, a.duration, a.seed, say)
     survey = a.work / "sim" / "truth" / "hdmap_before.geojson"
+    world = load_world(a.work / "sim")
     results: dict[str, dict[str, Any]] = {}
-    for name, params in VARIANTS.items():
+    for name in a.variants:
+        params = VARIANTS[name]
         say(f"applying {len(sessions)} sessions: {name}")
         with fresh_store(a.work, name, a.postgis) as store:
             results[name] = run_variant(store, survey, sessions, params)
     ks = sorted({k for k in a.at if 1 <= k <= len(sessions)} | {len(sessions)})
-    base = sum(results["visible"]["apply_s"])
+    base = sum(results["visible"]["apply_s"]) if "visible" in results else 0.0
     rows = [{"variant": name, "store": "postgis" if a.postgis else "sqlite",
              **{f"apply_ms_k{k}": round(1000 * r["apply_s"][k - 1], 1) for k in ks},
              "apply_total_s": round(sum(r["apply_s"]), 3),
              "map_total_s": round(sum(r["map_s"]), 3),
              "ratio_vs_visible": round(sum(r["apply_s"]) / base, 2) if base else None,
-             "adds": r["adds"], "deletes": r["deletes"]} for name, r in results.items()]
+             **end_state(world, r["final"])} for name, r in results.items()]
     out = {"rows": rows, "setup": {"sessions": len(sessions), "duration_s": a.duration,
                                    "seed": a.seed, "observations": sum(
                                        len(p.observations) for p in sessions)}}
@@ -154,14 +169,16 @@ def main() -> None:
     if a.json:
         print(json.dumps(out, indent=1))
         return
-    head = ["variant", *[f"k={k} ms" for k in ks], "apply total s", "x visible", "adds",
-            "deletes"]
+    head = ["variant", *[f"k={k} ms" for k in ks], "apply total s", "x visible",
+            "adds found", "removals found", "false adds", "false deletes"]
     print("| " + " | ".join(head) + " |")
     print("|" + " --- |" * len(head))
     for r in rows:
         cells = [r["variant"], *[f'{r[f"apply_ms_k{k}"]:.1f}' for k in ks],
-                 f'{r["apply_total_s"]:.2f}', f'{r["ratio_vs_visible"]:.2f}',
-                 str(r["adds"]), str(r["deletes"])]
+                 f'{r["apply_total_s"]:.2f}', f'{r["ratio_vs_visible"] or 0:.2f}',
+                 f'{r["added_found"]}/{r["added_true"]}',
+                 f'{r["removed_found"]}/{r["removed_true"]}', str(r["false_adds"]),
+                 str(r["false_deletes"])]
         print("| " + " | ".join(cells) + " |")
 
 
