@@ -78,7 +78,7 @@ def fresh_store(work: Path, name: str, postgis: str | None) -> Iterator[MapRepos
         path.unlink(missing_ok=True)
         yield open_store(f"sqlite:///{path}")
         return
-    from sqlalchemy import text
+    from sqlalchemy import make_url, text
 
     from hdmap.store.migrate import upgrade
     from hdmap.store.postgis import make_engine
@@ -87,7 +87,7 @@ def fresh_store(work: Path, name: str, postgis: str | None) -> Iterator[MapRepos
     admin = make_engine(postgis).execution_options(isolation_level="AUTOCOMMIT")
     with admin.connect() as c:
         c.execute(text(f'CREATE DATABASE "{db}"'))
-    url = postgis.rsplit("/", 1)[0] + f"/{db}"
+    url = make_url(postgis).set(database=db).render_as_string(hide_password=False)
     try:
         upgrade(url)
         yield open_store(url)
@@ -147,6 +147,10 @@ def main() -> None:
     sessions = perceived(a.work, a.sessions, a.duration, a.seed, say)
     survey = a.work / "sim" / "truth" / "hdmap_before.geojson"
     world = load_world(a.work / "sim")
+    # one apply before timing anything, so that no variant pays the first-call costs
+    warm = open_store("memory")
+    warm.import_objects(map_objects(survey))
+    map_perceived(sessions[0], warm, PipelineOptions(params=VARIANTS["evidence"]))
     results: dict[str, dict[str, Any]] = {}
     for name in a.variants:
         params = VARIANTS[name]
@@ -175,7 +179,8 @@ def main() -> None:
     print("|" + " --- |" * len(head))
     for r in rows:
         cells = [r["variant"], *[f'{r[f"apply_ms_k{k}"]:.1f}' for k in ks],
-                 f'{r["apply_total_s"]:.2f}', f'{r["ratio_vs_visible"] or 0:.2f}',
+                 f'{r["apply_total_s"]:.2f}',
+                 "n/a" if r["ratio_vs_visible"] is None else f'{r["ratio_vs_visible"]:.2f}',
                  f'{r["added_found"]}/{r["added_true"]}',
                  f'{r["removed_found"]}/{r["removed_true"]}', str(r["false_adds"]),
                  str(r["false_deletes"])]

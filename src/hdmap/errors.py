@@ -124,7 +124,7 @@ def interruption(exc: BaseException) -> BaseException | None:
     seen: set[int] = set()
     cause = _behind(exc)
     while cause is not None and id(cause) not in seen:
-        if not isinstance(cause, Exception):
+        if isinstance(cause, (SystemExit, KeyboardInterrupt)):
             return cause
         seen.add(id(cause))
         cause = _behind(cause)

@@ -46,6 +46,10 @@ def test_a_stop_during_the_import_stops_the_process(plugins: Path) -> None:
     with pytest.raises(SystemExit) as got:
         load_perception(load_settings(perception="pl_interrupted:factory"))
     assert got.value.code == -241
+    # a new SystemExit, raised from the import error: no loop in the chain of causes
+    cause = got.value.__cause__
+    assert isinstance(cause, ImportError) and isinstance(cause.__cause__, SystemExit)
+    assert cause.__cause__ is not got.value and cause.__cause__.__cause__ is None
 
 
 def test_a_plugin_that_cannot_be_imported_is_a_configuration_error(plugins: Path) -> None:
@@ -73,6 +77,9 @@ def test_interruption_follows_causes_and_contexts() -> None:
     outer.__cause__ = middle
     assert interruption(outer) is stop
     assert interruption(InfraError("db down", "infra.database")) is None
+    closing = RuntimeError("generator closed")
+    closing.__cause__ = GeneratorExit()
+    assert interruption(closing) is None  # only a stop of the process counts
     loop = ValueError("a")
     loop.__context__ = ValueError("b")
     loop.__context__.__context__ = loop

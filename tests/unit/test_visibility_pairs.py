@@ -23,8 +23,8 @@ BODY_FROM_CAMERA = np.array([[0.0, 0, 1], [1, 0, 0], [0, 1, 0]])
 
 
 def reference(obj_llh: np.ndarray, cam_llh: np.ndarray, R: np.ndarray,
-              reach: np.ndarray, occ: Occluders | None, min_depth_m: float = 0.2
-              ) -> dict[tuple[int, int], tuple[float, float]]:
+              reach: np.ndarray, occ: Occluders | None, min_depth_m: float = 0.2,
+              margin_px: float = 0.0) -> dict[tuple[int, int], tuple[float, float]]:
     """The former loop: per frame, the objects within its reach, projected, tested against
     each box of that frame in turn. {(object, frame): (depth m, off-axis rad)}."""
     obj_ned = ned_from_geodetic(obj_llh, cam_llh[0])
@@ -40,7 +40,7 @@ def reference(obj_llh: np.ndarray, cam_llh: np.ndarray, R: np.ndarray,
             if not min_depth_m <= z <= reach[i]:
                 continue
             u, v = K[0, 0] * pc[0] / z + K[0, 2], K[1, 1] * pc[1] / z + K[1, 2]
-            if not (0 <= u <= W and 0 <= v <= H):
+            if not (margin_px <= u <= W - margin_px and margin_px <= v <= H - margin_px):
                 continue
             hidden = False
             if occ is not None:
@@ -95,6 +95,26 @@ def test_in_view_finds_the_pairs_the_frame_loop_found(seed: int, boxes: bool) ->
     np.testing.assert_array_equal(counts, expect)
     for i, at in enumerate(got.per_object(len(obj))):
         assert (got.obj[at] == i).all() and at.stop - at.start == expect[i]
+
+
+def test_blocks_of_frames_margins_and_depth_limits(monkeypatch: pytest.MonkeyPatch) -> None:
+    import hdmap.geo.visibility as vis
+
+    obj, cam, R, reach, occ = scene(5, n_cam=50)
+    want = reference(obj, cam, R, reach, occ, min_depth_m=4.0, margin_px=30.0)
+    assert len(want) < len(reference(obj, cam, R, reach, occ))
+    for block in (7, 50, 2048):  # 7 does not divide 50: the last block is short
+        monkeypatch.setattr(vis, "FRAMES_PER_BLOCK", block)
+        got = in_view(obj, cam, R, K, W, H, min_depth_m=4.0, max_depth_m=reach,
+                      margin_px=30.0, occluders=occ)
+        pairs = list(zip(got.obj.tolist(), got.frame.tolist(), strict=True))
+        assert pairs == sorted(want)
+        np.testing.assert_allclose(got.z_m, [want[p][0] for p in pairs], rtol=0, atol=1e-9)
+
+
+def test_occluders_must_come_sorted_by_frame() -> None:
+    with pytest.raises(ValueError, match="sorted"):
+        Occluders(np.array([2, 1]), np.zeros((2, 4)), np.ones(2))
 
 
 def test_a_single_reach_and_empty_inputs() -> None:

@@ -32,6 +32,10 @@ class Occluders:
     position_sigma_m: float = 1.5  # pose uncertainty: boxes grow by fx * sigma / Z pixels
     fx: float = 0.0
 
+    def __post_init__(self) -> None:
+        if len(self.frame) > 1 and bool((np.diff(self.frame) < 0).any()):
+            raise ValueError("Occluders.frame must be sorted: boxes are looked up by frame")
+
     def hides(self, frame: NDArray[np.int64], u: F64, v: F64, z: F64) -> NDArray[np.bool_]:
         """For P object-frame pairs (``frame`` (P,) positions in the frame list, pixel ``u``,
         ``v`` and depth ``z`` of the object there), whether a box of that frame hides it."""
@@ -78,8 +82,9 @@ def in_view(objects_llh: ArrayLike, camera_llh: ArrayLike, ned_from_camera: Arra
     or (M,) one per object), projects inside the image (shrunk by ``margin_px``) with
     camera-frame depth Z in [``min_depth_m``, ``max_depth_m``], and is not hidden by
     ``occluders`` (boxes detected in those frames: an object whose pixel falls inside a box
-    whose depth is ``occluders.margin_m`` or more nearer is hidden there). All pairs at once,
-    from one k-d tree query between the cameras and the objects."""
+    whose depth is ``occluders.margin_m`` or more nearer is hidden there). The pairs of
+    ``FRAMES_PER_BLOCK`` frames at a time, from one k-d tree query between those cameras and
+    the objects, tested together."""
     obj = np.asarray(objects_llh, dtype=np.float64).reshape(-1, 3)
     cams = np.asarray(camera_llh, dtype=np.float64).reshape(-1, 3)
     R = np.asarray(ned_from_camera, dtype=np.float64).reshape(-1, 3, 3)
@@ -91,9 +96,28 @@ def in_view(objects_llh: ArrayLike, camera_llh: ArrayLike, ned_from_camera: Arra
     origin = cams[0]
     obj_ned = ned_from_geodetic(obj, origin)
     cam_ned = ned_from_geodetic(cams, origin)
-    near = cKDTree(cam_ned[:, :2]).sparse_distance_matrix(
-        cKDTree(obj_ned[:, :2]), float(reach.max()), output_type="ndarray")
-    f, o = near["i"].astype(np.int64), near["j"].astype(np.int64)
+    objects = cKDTree(obj_ned[:, :2])
+    found = [_in_view_block(range(a, min(a + FRAMES_PER_BLOCK, len(cams))), objects, obj_ned,
+                            cam_ned, R, k, reach, width, height, min_depth_m, margin_px,
+                            occluders)
+             for a in range(0, len(cams), FRAMES_PER_BLOCK)]
+    o, f, z, off = (np.concatenate([b[i] for b in found]) for i in range(4))
+    order = np.lexsort((f, o))
+    return InView(o[order], f[order], z[order], off[order])
+
+
+FRAMES_PER_BLOCK = 2048  # in_view pairs this many frames at a time: memory stays bounded
+
+
+def _in_view_block(frames: range, objects: cKDTree, obj_ned: F64, cam_ned: F64, R: F64,
+                   k: F64, reach: F64, width: int, height: int, min_depth_m: float,
+                   margin_px: float, occluders: Occluders | None
+                   ) -> tuple[NDArray[np.int64], NDArray[np.int64], F64, F64]:
+    """:func:`in_view` for the cameras ``frames``: (object, frame, depth, off-axis angle)."""
+    near = cKDTree(cam_ned[frames.start:frames.stop, :2]).sparse_distance_matrix(
+        objects, float(reach.max()), output_type="ndarray")
+    f = near["i"].astype(np.int64) + frames.start
+    o = near["j"].astype(np.int64)
     keep = near["v"] <= reach[o]
     f, o = f[keep], o[keep]
     # camera_from_ned = R.T, applied row-wise: (p - c) @ R
@@ -107,9 +131,8 @@ def in_view(objects_llh: ArrayLike, camera_llh: ArrayLike, ned_from_camera: Arra
         v <= height - margin_px)
     if occluders is not None and ok.any():
         ok[ok] = ~occluders.hides(f[ok], u[ok], v[ok], z[ok])
-    order = np.lexsort((f[ok], o[ok]))
     off = np.arctan2(np.hypot(pc[ok, 0], pc[ok, 1]), z[ok])
-    return InView(o[ok][order], f[ok][order], z[ok][order], off[order])
+    return o[ok], f[ok], z[ok], off
 
 
 def frames_seeing(objects_llh: ArrayLike, camera_llh: ArrayLike, ned_from_camera: ArrayLike,

@@ -116,9 +116,8 @@ def load_perception(s: Settings) -> Perception:
     except (ImportError, AttributeError, ValueError) as exc:
         stopped = interruption(exc)
         if stopped is not None:  # not the plug-in's fault: the process is being stopped
-            raise stopped from exc
+            raise type(stopped)(*stopped.args) from exc
         raise ConfigError("config.bad_perception", f"HDMAP_PERCEPTION={spec!r}: cannot load "
                           f"it ({exc}); use 'onnx' or 'module:factory'") from exc
     got: Perception = factory(s)
     return got
-

@@ -94,30 +94,52 @@ def run_phase(ctx: AppContext, job_id: str, phase: Phase, claimer: str,
                 _mapping(ctx, job_id, job.session_id, claimer, hb)
     except JobStoppedError as stop:
         return f"stopped ({stop})"
-    except InfraError:
-        ctx.jobs.release(job_id, claimer)
+    except (SystemExit, KeyboardInterrupt):  # the process is being stopped
+        _give_back(ctx, job_id, claimer)
         raise
-    except HdmapError as exc:
+    except Exception as exc:
+        stopped = interruption(exc)
+        if stopped is not None:  # the process is being stopped: the task is redelivered
+            _give_back(ctx, job_id, claimer)
+            raise type(stopped)(*stopped.args) from exc
+        return _failed(ctx, job_id, phase, claimer, exc, timeouts)
+    if phase == "perception":
+        ctx.queue.publish(job_id, "mapping")
+    return "done"
+
+
+def _failed(ctx: AppContext, job_id: str, phase: Phase, claimer: str, exc: Exception,
+            timeouts: tuple[type[BaseException], ...]) -> str:
+    """What an error does to the job: an outage of ours gives the phase back and is raised
+    again (Celery retries); the user's problem, a configuration problem or a timeout fails
+    the job with its code; anything else is a bug (``internal.error``, traceback logged)."""
+    if isinstance(exc, InfraError):
+        ctx.jobs.release(job_id, claimer)
+        raise exc
+    if isinstance(exc, HdmapError):
         ctx.jobs.fail(job_id, claimer, exc.code, str(exc)[:2000], exc.problems_dict())
         return f"failed ({exc.code})"
-    except timeouts:
+    if isinstance(exc, timeouts):
         ctx.jobs.fail(job_id, claimer, "job.timeout", f"{phase} ran past "
                       f"{ctx.settings.task_soft_time_limit_s} s and was stopped; a bundle "
                       "this long needs a larger HDMAP_TASK_SOFT_TIME_LIMIT_S, or split it")
         log.warning("job %s: %s ran past its soft time limit", job_id, phase)
         return "failed (job.timeout)"
-    except Exception as exc:  # a bug of ours: fail the job with a code, log the traceback
-        stopped = interruption(exc)
-        if stopped is not None:  # the process is being stopped: the task is redelivered
-            raise stopped from exc
-        log.exception("job %s: %s failed unexpectedly", job_id, phase)
-        ctx.jobs.fail(job_id, claimer, "internal.error", f"{phase} failed unexpectedly "
-                      f"({type(exc).__name__}); the operators have the details in the "
-                      "worker log")
-        return "failed (internal.error)"
-    if phase == "perception":
-        ctx.queue.publish(job_id, "mapping")
-    return "done"
+    log.error("job %s: %s failed unexpectedly", job_id, phase, exc_info=exc)
+    ctx.jobs.fail(job_id, claimer, "internal.error", f"{phase} failed unexpectedly "
+                  f"({type(exc).__name__}); the operators have the details in the "
+                  "worker log")
+    return "failed (internal.error)"
+
+
+def _give_back(ctx: AppContext, job_id: str, claimer: str) -> None:
+    """Before a stop of the process is passed on: the phase goes back to its queue state and
+    the attempt does not count (the stop is not the bundle's doing). Best effort: with the
+    database down too, the redelivered task takes the claim over as its own."""
+    try:
+        ctx.jobs.release(job_id, claimer)
+    except InfraError as exc:
+        log.warning("job %s: could not give the phase back before stopping: %s", job_id, exc)
 
 
 def _perception(ctx: AppContext, job_id: str, session_id: str, claimer: str,
