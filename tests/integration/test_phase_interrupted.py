@@ -1,6 +1,7 @@
 """``run_phase`` when the process is being stopped during a phase (the race that
-``tests/reliability/test_faults.py``'s Redis restart hit): the stop is passed on, and the
-phase is given back with its attempt refunded, so the redelivered task runs it. The same
+``tests/reliability/test_faults.py``'s Redis restart hit): the stop is passed on and the job
+is left as a killed process leaves it, claimed and not failed, so the task Celery delivers
+again (the same task id) takes it over. The same
 plug-in failing to import for a real reason fails the job with ``config.bad_perception``.
 A real job on the embedded service database (SQLite) and local blob storage, a simulated
 bundle; only the perception plug-in is the test's."""
@@ -73,14 +74,16 @@ def _job(tmp_path: Path, bundle: Path, perception: str) -> tuple[AppContext, str
     return ctx, transaction(ctx.engine, run)
 
 
-def test_a_stop_during_the_phase_gives_it_back_and_is_passed_on(
+def test_a_stop_during_the_phase_is_passed_on_and_the_job_is_not_failed(
         tmp_path: Path, bundle_zip: Path, plugins: None) -> None:
     ctx, job_id = _job(tmp_path, bundle_zip, "pl_stopped_import:factory")
     with pytest.raises(SystemExit):
         run_phase(ctx, job_id, "perception", "task-1")
     job = ctx.jobs.get(job_id)
     assert job is not None
-    assert (job.state, job.claimed_by, job.attempts, job.error_code) == ("queued", None, 0, None)
+    assert (job.state, job.claimed_by, job.error_code) == ("perceiving", "task-1", None)
+    assert ctx.jobs.claim(job_id, "perception", "task-1") is not None  # the redelivery
+    assert ctx.jobs.claim(job_id, "perception", "task-2") is None  # nobody else
 
 
 def test_a_plugin_that_cannot_be_imported_fails_the_job_with_its_code(

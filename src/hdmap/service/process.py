@@ -94,13 +94,10 @@ def run_phase(ctx: AppContext, job_id: str, phase: Phase, claimer: str,
                 _mapping(ctx, job_id, job.session_id, claimer, hb)
     except JobStoppedError as stop:
         return f"stopped ({stop})"
-    except (SystemExit, KeyboardInterrupt):  # the process is being stopped
-        _give_back(ctx, job_id, claimer)
-        raise
     except Exception as exc:
         stopped = interruption(exc)
-        if stopped is not None:  # the process is being stopped: the task is redelivered
-            _give_back(ctx, job_id, claimer)
+        if stopped is not None:  # the process is being stopped: as after a kill, the claim
+            # stays, and the task Celery delivers again takes it over (the same task id)
             raise type(stopped)(*stopped.args) from exc
         return _failed(ctx, job_id, phase, claimer, exc, timeouts)
     if phase == "perception":
@@ -130,16 +127,6 @@ def _failed(ctx: AppContext, job_id: str, phase: Phase, claimer: str, exc: Excep
                   f"({type(exc).__name__}); the operators have the details in the "
                   "worker log")
     return "failed (internal.error)"
-
-
-def _give_back(ctx: AppContext, job_id: str, claimer: str) -> None:
-    """Before a stop of the process is passed on: the phase goes back to its queue state and
-    the attempt does not count (the stop is not the bundle's doing). Best effort: with the
-    database down too, the redelivered task takes the claim over as its own."""
-    try:
-        ctx.jobs.release(job_id, claimer)
-    except InfraError as exc:
-        log.warning("job %s: could not give the phase back before stopping: %s", job_id, exc)
 
 
 def _perception(ctx: AppContext, job_id: str, session_id: str, claimer: str,
