@@ -131,6 +131,14 @@ def interruption(exc: BaseException) -> BaseException | None:
     return None
 
 
+def raise_interruption(exc: BaseException) -> None:
+    """Raise a new stop from ``exc`` if :func:`interruption` finds one behind it (a new one,
+    so that the chain of causes has no loop); otherwise return."""
+    stopped = interruption(exc)
+    if stopped is not None:
+        raise type(stopped)(*stopped.args) from exc
+
+
 def _behind(exc: BaseException) -> BaseException | None:
     """What ``exc`` was raised from, as a traceback shows it."""
     if exc.__cause__ is not None:

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 from hdmap.bundle.open import ReadOptions
 from hdmap.config import Settings
-from hdmap.errors import ConfigError, interruption
+from hdmap.errors import ConfigError, raise_interruption
 from hdmap.pipeline import PipelineOptions
 from hdmap.ports import Perception
 from hdmap.service import options
@@ -114,9 +114,7 @@ def load_perception(s: Settings) -> Perception:
     try:
         factory: Any = getattr(importlib.import_module(module), name)
     except (ImportError, AttributeError, ValueError) as exc:
-        stopped = interruption(exc)
-        if stopped is not None:  # not the plug-in's fault: the process is being stopped
-            raise type(stopped)(*stopped.args) from exc
+        raise_interruption(exc)  # not the plug-in's fault: the process is being stopped
         raise ConfigError("config.bad_perception", f"HDMAP_PERCEPTION={spec!r}: cannot load "
                           f"it ({exc}); use 'onnx' or 'module:factory'") from exc
     got: Perception = factory(s)

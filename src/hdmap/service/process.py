@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from hdmap.bundle.validate import read_session
-from hdmap.errors import HdmapError, InfraError, Problem, interruption
+from hdmap.errors import HdmapError, InfraError, Problem, raise_interruption
 from hdmap.pipeline import SessionResult, map_perceived, perceive_session
 from hdmap.pipeline_codec import decode_perceived, encode_perceived
 from hdmap.service.context import AppContext
@@ -94,11 +94,10 @@ def run_phase(ctx: AppContext, job_id: str, phase: Phase, claimer: str,
                 _mapping(ctx, job_id, job.session_id, claimer, hb)
     except JobStoppedError as stop:
         return f"stopped ({stop})"
-    except Exception as exc:
-        stopped = interruption(exc)
-        if stopped is not None:  # the process is being stopped: as after a kill, the claim
-            # stays, and the task Celery delivers again takes it over (the same task id)
-            raise type(stopped)(*stopped.args) from exc
+    except Exception as exc:  # noqa: BLE001 -- _failed records it on the job or raises it
+        # the process is being stopped: as after a kill, the claim stays, and the task
+        # Celery delivers again takes it over (the same task id)
+        raise_interruption(exc)
         return _failed(ctx, job_id, phase, claimer, exc, timeouts)
     if phase == "perception":
         ctx.queue.publish(job_id, "mapping")
