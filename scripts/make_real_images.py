@@ -329,7 +329,7 @@ NEW = (
     Item('darknet_person', 'pjreddie/darknet',
          'f6afaabcdf85f77e7aff2ec55c020c0e297c77f9',
          'data/person.jpg', 'train',
-         '',
+         'dynamic_obstacle',  # people: dynamic obstacles since issue 25
          'person with dog and horse on grassland',
          'public-domain (YOLO LICENSE v2)',
          labelled=False,
@@ -337,7 +337,7 @@ NEW = (
     Item('darknet_kite', 'pjreddie/darknet',
          'f6afaabcdf85f77e7aff2ec55c020c0e297c77f9',
          'data/kite.jpg', 'eval',
-         '',
+         'dynamic_obstacle',  # people: dynamic obstacles since issue 25
          'beach with kite surfers, overcast sky',
          'public-domain (YOLO LICENSE v2)',
          labelled=False,
@@ -345,7 +345,7 @@ NEW = (
     Item('trt_people_park', 'justincdavis/trtutils',
          '471d1e925fd7ea41469d3a692bf5ac6c479206ca',
          'data/people.jpeg', 'train',
-         '',
+         'dynamic_obstacle',  # people: dynamic obstacles since issue 25
          'three people walking on park path (source only 275x183 - upscaled, blurry)',
          'MIT (repo); original source unknown',
          labelled=False,
@@ -353,9 +353,11 @@ NEW = (
 )
 
 
-def _sk(name: str, file: str, split: str, what: str, licence_note: str) -> Item:
-    """An image of scikit-image's data at ``SK_HEAD``, none of our classes in it."""
-    return Item(name, SKIMAGE, SK_HEAD, "src/_skimage2/data/" + file, split, "", what,
+def _sk(name: str, file: str, split: str, what: str, licence_note: str,
+        present: str = "") -> Item:
+    """An image of scikit-image's data at ``SK_HEAD`` (none of our classes in it unless
+    ``present`` says)."""
+    return Item(name, SKIMAGE, SK_HEAD, "src/_skimage2/data/" + file, split, present, what,
                 licence_note)
 
 
@@ -369,8 +371,10 @@ def items() -> list[Item]:
              "residential corner: trees, bushes, a house, a wooden utility pole, road, sky",
              "BSD-3-Clause"),
     ]
+    # the br crop holds the far parked car (a dynamic obstacle since issue 25)
     out += [Item(f"mt_dsc00497_{k}", MAPILLARY, MT_HEAD, "tests/data/images/DSC00497.JPG",
-                 "train", "", f"crop {k} of mt_dsc00497", "BSD-3-Clause", box)
+                 "train", "dynamic_obstacle" if k == "br" else "", f"crop {k} of mt_dsc00497",
+                 "BSD-3-Clause", box)
             for k, box in QUADRANTS.items()]
     out += [
         _sk("sk_brick", "brick.png", "train", "brick wall (facade)",
@@ -383,7 +387,7 @@ def items() -> list[Item]:
              "coffee cup on a wooden table (interior)", "CC0 (photographer Rachel Michetti)"),
         _sk("sk_camera", "camera.png", "train",
              "photographer with a tripod, grass, buildings far off (grey)",
-             "CC0 (photographer Lav Varshney)"),
+             "CC0 (photographer Lav Varshney)", "dynamic_obstacle"),
         _sk("sk_clock_motion", "clock_motion.png", "train",
              "motion-blurred wall clock (interior)",
              "public domain (photographer Stefan van der Walt)"),

@@ -57,6 +57,9 @@ class Settings(BaseSettings):
     level_attitude: bool = True  # remove the attitude's tilt error (accelerometer + GNSS)
     delete_rule: Literal["visible", "region", "evidence"] = "evidence"  # docs/algorithm.md
     perception_threads: int = Field(2, ge=1)
+    # onnxruntime execution providers in order, comma-separated; those the installed build
+    # lacks are skipped and the CPU is always last (a GPU worker with onnxruntime-gpu: CUDA)
+    onnx_providers: str = "CUDAExecutionProvider,CPUExecutionProvider"
     # -- uploads
     oneshot_max_bytes: int = Field(64 * 1024**2, gt=0)
     upload_expiry_s: int = Field(24 * 3600, gt=0)

@@ -37,11 +37,12 @@ def round_to(v: int, multiple: int) -> int:
 
 
 class DepthModel:
-    def __init__(self, manifest: Manifest, threads: int = 2) -> None:
+    def __init__(self, manifest: Manifest, threads: int = 2,
+                 providers: tuple[str, ...] | None = None) -> None:
         if manifest.task != "depth":
             raise ModelError("model.bad_task", f"{manifest.name} is a {manifest.task} model")
         self.m = manifest
-        self.session = open_session(manifest.file, threads)
+        self.session = open_session(manifest.file, threads, providers)
         inp = self.session.get_inputs()[0]
         self.input_name = inp.name
         self.static = (inp.shape[2], inp.shape[3]) if all(

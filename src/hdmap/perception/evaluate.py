@@ -95,41 +95,72 @@ def _iou(a: F64, b: F64) -> F64:
     return inter / np.maximum(aa[:, None] + bb[None] - inter, 1e-9)
 
 
+Truth = list[tuple[NDArray[np.float64], NDArray[np.bool_]]]  # per frame: boxes, counted
+
+
+def _truth(frames: list[Frame], c: int, min_w: float, min_h: float) -> Truth:
+    """Per frame the ground-truth boxes of class ``c`` and which count (not tiny)."""
+    gts = []
+    for fr in frames:
+        b = fr.boxes[fr.cls == c]
+        gts.append((b, ((b[:, 2] - b[:, 0]) >= min_w) & ((b[:, 3] - b[:, 1]) >= min_h)))
+    return gts
+
+
+def _match(preds: list[Boxes], gts: Truth, c: int, t: float) -> tuple[list[int], list[int]]:
+    """Greedy matching of class ``c``'s predictions, best score first, at IoU ``t``: the
+    true- and false-positive flags in score order (a match to a tiny box counts neither)."""
+    dets = [(float(s), k, box) for k, p in enumerate(preds)
+            for s, box, cc in zip(p.score, p.xyxy, p.cls, strict=True) if cc == c]
+    dets.sort(key=lambda d: -d[0])
+    used = [np.zeros(len(g[0]), bool) for g in gts]
+    tp, fp = [], []
+    for _, k, box in dets:
+        b, big = gts[k]
+        if len(b):
+            ious = _iou(np.asarray(box, np.float64)[None], b)[0]
+            ious[used[k]] = -1
+            j = int(np.argmax(ious))
+            if ious[j] >= t:
+                used[k][j] = True
+                if big[j]:
+                    tp.append(1)
+                    fp.append(0)
+                continue  # matched an ignored (tiny) box: neither
+        tp.append(0)
+        fp.append(1)
+    return tp, fp
+
+
+def per_class(ranked: list[Boxes], serving: list[Boxes], frames: list[Frame],
+              min_w: float = 4.0, min_h: float = 8.0) -> dict[str, dict[str, float | int]]:
+    """Per class with ground truth: boxes, recall at IoU 0.5 of the ``serving`` detections
+    (the serving confidence), and AP@0.5 of the ``ranked`` ones (a low confidence)."""
+    out: dict[str, dict[str, float | int]] = {}
+    for c, name in enumerate(CLASSES):
+        gts = _truth(frames, c, min_w, min_h)
+        n_gt = sum(int(big.sum()) for _, big in gts)
+        if n_gt == 0:
+            continue
+        tp, _ = _match(serving, gts, c, 0.5)
+        rtp, rfp = _match(ranked, gts, c, 0.5)
+        out[name] = {"boxes": n_gt, "recall": round(sum(tp) / n_gt, 3),
+                     "ap_50": round(_ap(np.array(rtp), np.array(rfp), n_gt), 4)}
+    return out
+
+
 def average_precision(preds: list[Boxes], frames: list[Frame], min_w: float = 4.0,
                       min_h: float = 8.0) -> dict[str, float]:
     """COCO-style AP at IoU 0.50:0.05:0.95 and at 0.5, mean over classes with ground truth."""
     thresholds = np.round(np.arange(0.5, 0.96, 0.05), 2)
     aps: dict[float, list[float]] = {t: [] for t in thresholds}
     for c in range(len(CLASSES)):
-        gts = []
-        for fr in frames:
-            m = fr.cls == c
-            b = fr.boxes[m]
-            big = ((b[:, 2] - b[:, 0]) >= min_w) & ((b[:, 3] - b[:, 1]) >= min_h)
-            gts.append((b, big))
+        gts = _truth(frames, c, min_w, min_h)
         n_gt = sum(int(big.sum()) for _, big in gts)
         if n_gt == 0:
             continue
-        dets = [(float(s), k, box) for k, p in enumerate(preds)
-                for s, box, cc in zip(p.score, p.xyxy, p.cls, strict=True) if cc == c]
-        dets.sort(key=lambda d: -d[0])
         for t in thresholds:
-            used = [np.zeros(len(g[0]), bool) for g in gts]
-            tp, fp = [], []
-            for _, k, box in dets:
-                b, big = gts[k]
-                if len(b):
-                    ious = _iou(np.asarray(box, np.float64)[None], b)[0]
-                    ious[used[k]] = -1
-                    j = int(np.argmax(ious))
-                    if ious[j] >= t:
-                        used[k][j] = True
-                        if big[j]:
-                            tp.append(1)
-                            fp.append(0)
-                        continue  # matched an ignored (tiny) box: neither
-                tp.append(0)
-                fp.append(1)
+            tp, fp = _match(preds, gts, c, t)
             aps[t].append(_ap(np.array(tp), np.array(fp), n_gt))
     mean = {t: float(np.mean(v)) if v else 0.0 for t, v in aps.items()}
     return {"ap_50_95": round(float(np.mean(list(mean.values()))), 4),
@@ -167,10 +198,19 @@ def evaluate(models_dir: Path, sim_dir: Path, threads: int = 2,
                            "latency_ms_median": round(1000 * float(np.median(times)), 2),
                            "input": f"{det.width}x{det.height}"}
         if real:
+            from hdmap.perception.ensemble import DetectorSet
+            from hdmap.perception.onnx import load_detectors
             from hdmap.perception.real_eval import evaluate_real
 
-            serving = Detector(load_manifest(det_m), threads=threads, batch=1)
-            out["real"] = [evaluate_real(serving, r, ap_det=det) for r in real]
+            serving = load_detectors(models_dir, threads)
+            ranked = load_detectors(models_dir, threads, conf=0.001)
+            out["real"] = [evaluate_real(serving, r, ap_det=ranked) for r in real]
+            if len(serving.detectors) > 1:  # each model alone too, for the per-class table
+                out["real_by_model"] = {
+                    s.m.name: [evaluate_real(DetectorSet([s]), r, ap_det=DetectorSet([a]))
+                               for r in real]
+                    for s, a in zip(serving.detectors, ranked.detectors, strict=True)}
+            out["serving"] = serving.serving()
     if depth_model is not None:
         absrel, sq, n, times = 0.0, 0.0, 0, []
         learned, ground = [], []

@@ -42,6 +42,8 @@ class Manifest:
     input_width: int | None = None  # None: taken from the model (dynamic: the image's)
     input_height: int | None = None
     multiple: int = 32  # dynamic inputs are rounded to this
+    input_layout: Literal["nchw", "nhwc"] = "nchw"
+    input_resize: Literal["letterbox", "stretch"] = "letterbox"  # stretch: no aspect kept
     normalization: Normalization = field(default_factory=Normalization)
     class_names: tuple[str, ...] = ()  # the model's own names, by index
     class_map: dict[str, str] = field(default_factory=dict)  # model name -> our class
@@ -88,6 +90,8 @@ def load_manifest(path: Path, check: bool = True) -> Manifest:
         name=doc["name"], version=str(doc["version"]), task=doc["task"], file=model,
         sha256=doc["sha256"], input_width=inp.get("width"), input_height=inp.get("height"),
         multiple=int(inp.get("multiple", 32)),
+        input_layout=_choice(inp, "layout", ("nchw", "nhwc"), path),
+        input_resize=_choice(inp, "resize", ("letterbox", "stretch"), path),
         normalization=Normalization(norm.get("scale", "0-1"),
                                     tuple(norm.get("mean", (0.0, 0.0, 0.0))),
                                     tuple(norm.get("std", (1.0, 1.0, 1.0))),
@@ -98,6 +102,14 @@ def load_manifest(path: Path, check: bool = True) -> Manifest:
         extra={k: v for k, v in doc.items() if k not in {
             "name", "version", "task", "file", "sha256", "input", "normalization",
             "class_names", "class_map", "min_depth_m", "max_depth_m", "licence"}})
+
+
+def _choice(inp: dict[str, Any], key: str, allowed: tuple[str, ...], path: Path) -> Any:
+    value = inp.get(key, allowed[0])
+    if value not in allowed:
+        raise ModelError("model.bad_input", f"input.{key} is {value!r}", str(path),
+                         f"use one of {', '.join(allowed)}")
+    return value
 
 
 def write_manifest(path: Path, model: Path, **fields: Any) -> dict[str, Any]:

@@ -20,8 +20,10 @@ from hdmap.geo.poses import FramePoses, frame_poses
 from hdmap.geo.projection import undistort_pixels
 from hdmap.perception.depth import DepthModel, depth_at_boxes
 from hdmap.perception.detector import Boxes, Detector
+from hdmap.perception.ensemble import DetectorSet
 from hdmap.perception.ground import ground_depth, height_depth
 from hdmap.perception.manifest import load_manifest
+from hdmap.perception.runtime import available_providers
 from hdmap.perception.upright import (
     boxes_to_real,
     level_affine,
@@ -58,7 +60,7 @@ class RangingOptions:
 class OnnxPerception:
     name = "onnx"
 
-    def __init__(self, detector: Detector, depth: DepthModel | None = None,
+    def __init__(self, detector: Detector | DetectorSet, depth: DepthModel | None = None,
                  ranging: RangingOptions | None = None, chunk: int = 32) -> None:
         self.detector, self.depth, self.chunk = detector, depth, chunk
         self.r = ranging or RangingOptions()
@@ -194,12 +196,28 @@ def models_dir() -> Path:
     return Path(env) if env else Path(__file__).resolve().parents[3] / "models"
 
 
+DETECTORS = ("hdmap-det-s", "hdmap-det-coco")  # ours first, then the COCO real-image one
+
+
+def load_detectors(d: Path, threads: int = 2, providers: tuple[str, ...] | None = None,
+                   conf: float = 0.3) -> DetectorSet:
+    """The detectors of the model folder ``d`` as one: ``hdmap-det-s`` (required) and
+    ``hdmap-det-coco`` when present (docs/perception.md, which model serves which class)."""
+    found = [d / name / "manifest.json" for name in DETECTORS]
+    return DetectorSet([Detector(load_manifest(m), conf=conf, threads=threads,
+                                 providers=providers)
+                        for k, m in enumerate(found) if k == 0 or m.exists()])
+
+
 def load_models(mdir: Path | None = None, threads: int = 2,
-                ranging: RangingOptions | None = None) -> OnnxPerception:
-    """``OnnxPerception`` from ``mdir/hdmap-det-s`` and (when present) ``hdmap-depth-s``."""
+                ranging: RangingOptions | None = None,
+                providers: str | tuple[str, ...] | None = None) -> OnnxPerception:
+    """``OnnxPerception`` from the detectors of ``mdir`` (:func:`load_detectors`) and (when
+    present) ``hdmap-depth-s``; ``providers``: onnxruntime's execution providers, in order
+    (``HDMAP_ONNX_PROVIDERS``; those this build lacks are skipped, the CPU always last)."""
     d = mdir or models_dir()
+    chosen = available_providers(providers)
     depth = d / "hdmap-depth-s" / "manifest.json"
-    return OnnxPerception(Detector(load_manifest(d / "hdmap-det-s" / "manifest.json"),
-                                   threads=threads),
-                          DepthModel(load_manifest(depth), threads) if depth.exists() else None,
-                          ranging)
+    return OnnxPerception(load_detectors(d, threads, chosen),
+                          DepthModel(load_manifest(depth), threads, chosen)
+                          if depth.exists() else None, ranging)

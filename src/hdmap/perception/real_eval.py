@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from hdmap.mapping.types import CLASSES
 from hdmap.perception.detector import Boxes, Detector
+from hdmap.perception.ensemble import DetectorSet
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
@@ -87,13 +88,13 @@ def _labels(path: Path, wh: tuple[int, int]) -> tuple[NDArray[np.float64], NDArr
             rows[:, 0].astype(np.int64))
 
 
-def evaluate_real(det: Detector, root: Path, ap_det: Detector | None = None,
-                  ) -> dict[str, Any]:
+def evaluate_real(det: Detector | DetectorSet, root: Path,
+                  ap_det: Detector | DetectorSet | None = None) -> dict[str, Any]:
     """Per split of the set: images, negatives (images with nothing present), false boxes
     per negative image (mean, max, per class), false boxes per image of absent classes over
     all images, and, where images are labelled, AP on them with ``ap_det`` (a detector at a
     low confidence, as AP needs the whole ranking)."""
-    from hdmap.perception.evaluate import Frame, average_precision
+    from hdmap.perception.evaluate import Frame, average_precision, per_class
 
     images = load_set(root)
     out: dict[str, Any] = {"set": str(root), "conf": det.conf}
@@ -102,10 +103,11 @@ def evaluate_real(det: Detector, root: Path, ap_det: Detector | None = None,
         per_image, per_class_neg = [], Counter[str]()
         by_image: dict[str, int] = {}
         neg_counts: list[int] = []
-        frames, preds = [], []
+        frames, preds, served = [], [], []
         for im in part:
             img = _read(im.path)
-            fb = false_boxes(det([img])[0], im.present)
+            found = det([img])[0]
+            fb = false_boxes(found, im.present)
             per_image.append(sum(fb.values()))
             by_image[im.path.stem] = sum(fb.values())
             if not im.present:
@@ -116,6 +118,7 @@ def evaluate_real(det: Detector, root: Path, ap_det: Detector | None = None,
                 frames.append(Frame(im.path, xyxy, cls, np.zeros((1, 1), np.float32),
                                     None, None, None))
                 preds.append(_ours(ap_det([img])[0]))
+                served.append(_ours(found))
         res: dict[str, Any] = {
             "images": len(part), "negatives": len(neg_counts),
             "false_per_negative": round(float(np.mean(neg_counts)), 3) if neg_counts else None,
@@ -127,5 +130,6 @@ def evaluate_real(det: Detector, root: Path, ap_det: Detector | None = None,
         }
         if frames:
             res["ap"] = average_precision(preds, frames)
+            res["per_class"] = per_class(preds, served, frames)
         out[split] = res
     return out
