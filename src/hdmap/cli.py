@@ -16,6 +16,7 @@ from hdmap.bundle.open import ReadOptions, load_session
 from hdmap.bundle.validate import validate as validate_bundle
 from hdmap.cli_demo import register as register_demo
 from hdmap.cli_eval import register as register_eval
+from hdmap.cli_import import register as register_import
 from hdmap.cli_map import register as register_map
 from hdmap.cli_service import register as register_service
 from hdmap.cli_sim import register as register_sim
@@ -143,6 +144,7 @@ register_demo(app)
 register_map(app)
 register_eval(app)
 register_viewer(app)
+register_import(app)
 
 
 def main() -> None:  # pragma: no cover - console entry

@@ -22,6 +22,7 @@ import numpy as np
 from hdmap.bundle.browser import browser_problems
 from hdmap.bundle.fs import Limits
 from hdmap.bundle.images import decode_frame, video_frame_count, video_size
+from hdmap.bundle.imported import import_problems
 from hdmap.bundle.model import (
     AttitudeTrack,
     Frames,
@@ -90,6 +91,7 @@ def check_session(session: Session, options: ReadOptions) -> list[Problem]:
     out += _units(session)
     out += _mount(session.manifest)
     out += browser_problems(session.manifest)
+    out += import_problems(session.manifest)
     for name, stream in session.streams().items():
         if isinstance(stream, GnssTrack):
             for prov in stream.providers():

@@ -1,0 +1,68 @@
+"""``hdmap import``: real recordings (geotagged photos, ...) -> bundle format v1.
+
+:func:`import_recording` finds which importer a source needs, reads it into a
+:class:`.recording.Recording` and writes it all or nothing (:func:`.emit.emit`). Every failure
+is a :class:`hdmap.errors.BundleError` with an ``import.*`` code (docs/bundle-format.md,
+"Imported recordings").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from hdmap.bundle.importers.emit import emit
+from hdmap.bundle.importers.photos import import_photos as _import_photos
+from hdmap.bundle.importers.photos import is_photo_folder, photo_files
+from hdmap.bundle.importers.recording import Recording
+from hdmap.bundle.open import ReadOptions
+from hdmap.bundle.textcheck import quoted
+from hdmap.bundle.validate import Report
+from hdmap.errors import BundleError, Problem
+
+
+@dataclass(frozen=True, slots=True)
+class ImportOptions:
+    fov_deg: float | None = None  # horizontal field of view when the source has no focal length
+
+
+def detect(sources: list[Path]) -> str:
+    """The kind of recording ``sources`` make (``photos``), or :class:`BundleError`."""
+    for p in sources:
+        if not p.exists():
+            raise BundleError(Problem("bundle.not_found", "no such file or directory",
+                                      file=str(p), hint="check the path"))
+    if len(sources) == 1 and is_photo_folder(sources[0]):
+        return "photos"
+    names = ", ".join(quoted(p.name) for p in sources[:5])
+    raise BundleError(Problem(
+        "import.unknown_source", f"not a recording hdmap import reads: {names}",
+        file=str(sources[0]), hint="pass a folder of geotagged JPEG photos "
+                                   "(see docs/bundle-format.md, 'Imported recordings')"))
+
+
+def work_items(kind: str, sources: list[Path]) -> int:
+    """How many steps reading ``sources`` takes (for a progress bar)."""
+    return len(photo_files(sources[0])) if kind == "photos" else 1
+
+
+def read_recording(kind: str, sources: list[Path], opts: ImportOptions,
+                   progress: Callable[[int], None] | None = None) -> Recording:
+    if kind == "photos":
+        return _import_photos(sources[0], opts.fov_deg, progress)
+    raise BundleError(Problem("import.unknown_source", f"no importer for {kind}",
+                              file=str(sources[0])))
+
+
+def import_recording(sources: list[Path], out: Path, opts: ImportOptions | None = None,
+                     read_options: ReadOptions | None = None,
+                     progress: Callable[[int], None] | None = None) -> Report:
+    """Convert ``sources`` into the bundle folder ``out``; returns its validation report."""
+    opts = opts or ImportOptions()
+    kind = detect(sources)
+    rec = read_recording(kind, sources, opts, progress)
+    return emit(rec, out, read_options)
+
+
+__all__ = ["ImportOptions", "detect", "import_recording", "read_recording", "work_items"]
