@@ -8,7 +8,8 @@ Codes (see docs/bundle-format.md for the full table): ``bundle.*`` (files), ``zi
 plausibility: ``<stream>.empty``, ``<stream>.time_out_of_range`` (outside 2000..2100),
 ``accel.wrong_unit`` (g for m/s^2), ``gyro.wrong_unit`` (deg/s for rad/s), ``mag.wrong_unit``,
 ``orientation.out_of_range``, ``gnss.bad_accuracy``, ``gnss.height_out_of_range``,
-``manifest.bad_mount``. Every message is escaped and bounded before it is returned.
+``manifest.bad_mount``; ``import.*`` (what an imported recording lacked). Every message is
+escaped and bounded before it is returned.
 """
 
 from __future__ import annotations
