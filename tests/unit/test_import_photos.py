@@ -258,3 +258,17 @@ def test_cli_import_json(drive: Path, tmp_path: Path) -> None:
                        timeout=120)
     assert r.returncode == 1 and json.loads(r.stdout)["problems"][0]["code"] == \
         "import.out_exists"
+
+
+def test_invalid_bundle_is_not_left_behind(tmp_path: Path) -> None:
+    """Two photos at one instant: the written bundle fails validation (gnss.duplicate_time)
+    and the hidden partial folder is removed."""
+    folder = tmp_path / "p"
+    folder.mkdir()
+    for i in range(2):
+        make_photo(folder / f"{i}.jpg", 51.0 + i * 1e-4, -114.0, "2026:05:28 14:26:40",
+                   offset="-06:00")
+    with pytest.raises(BundleError) as exc:
+        import_recording([folder], tmp_path / "b")
+    assert "gnss.duplicate_time" in {p.code for p in exc.value.problems}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p"]
