@@ -8,7 +8,8 @@ Codes (see docs/bundle-format.md for the full table): ``bundle.*`` (files), ``zi
 plausibility: ``<stream>.empty``, ``<stream>.time_out_of_range`` (outside 2000..2100),
 ``accel.wrong_unit`` (g for m/s^2), ``gyro.wrong_unit`` (deg/s for rad/s), ``mag.wrong_unit``,
 ``orientation.out_of_range``, ``gnss.bad_accuracy``, ``gnss.height_out_of_range``,
-``manifest.bad_mount``. Every message is escaped and bounded before it is returned.
+``manifest.bad_mount``; ``import.*`` (what an imported recording lacked). Every message is
+escaped and bounded before it is returned.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import numpy as np
 from hdmap.bundle.browser import browser_problems
 from hdmap.bundle.fs import Limits
 from hdmap.bundle.images import decode_frame, video_frame_count, video_size
+from hdmap.bundle.imported import import_problems
 from hdmap.bundle.model import (
     AttitudeTrack,
     Frames,
@@ -90,6 +92,7 @@ def check_session(session: Session, options: ReadOptions) -> list[Problem]:
     out += _units(session)
     out += _mount(session.manifest)
     out += browser_problems(session.manifest)
+    out += import_problems(session.manifest)
     for name, stream in session.streams().items():
         if isinstance(stream, GnssTrack):
             for prov in stream.providers():
