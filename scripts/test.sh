@@ -5,6 +5,7 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/setup-env.sh dev,api,worker,train
 bash scripts/test-services.sh
 bash scripts/test-browser.sh
+bash scripts/test-tools.sh
 set +e
 .venv/bin/python -m pytest "$@"
 rc=$?
