@@ -46,7 +46,8 @@ class Settings(BaseSettings):
     gnss_provider_preference: tuple[str, ...] = ("GPS", "FLP", "NLP")
     max_gnss_gap_s: float = Field(2.0, gt=0)
     max_bundle_bytes: int = Field(8 * 1024**3, gt=0)
-    max_zip_ratio: float = Field(200.0, gt=1)
+    max_zip_ratio: float = Field(200.0, gt=1)  # an entry's or a whole zip's inflated/stored
+    max_inflated_bytes: int = Field(16 * 1024**3, gt=0)  # what one bundle's zip may inflate to
     # -- the pipeline
     keyframe_every_s: float = Field(0.1, ge=0)
     keyframe_every_m: float = Field(1.0, ge=0)

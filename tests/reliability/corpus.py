@@ -18,6 +18,7 @@ Directory cases are directories; the HTTP caller zips them (``zip_dir``) to send
 
 from __future__ import annotations
 
+import bz2
 import codecs
 import json
 import os
@@ -139,6 +140,15 @@ def _stored(name: str, data: bytes) -> RawEntry:
 def _deflated(name: str, data: bytes) -> RawEntry:
     c = zlib.compressobj(9, zlib.DEFLATED, -15)
     return RawEntry(name.encode(), c.compress(data) + c.flush(), len(data), zlib.crc32(data), 8)
+
+
+def zeros_deflated(n_mib: int) -> bytes:
+    """A raw Deflate stream of ``n_mib`` MiB of zeros, made in a millisecond: one MiB
+    compressed and sync-flushed (its back-references stay inside it), repeated, then an empty
+    final block."""
+    c = zlib.compressobj(9, zlib.DEFLATED, -15)
+    part = c.compress(bytes(1 << 20)) + c.flush(zlib.Z_SYNC_FLUSH)
+    return part * n_mib + b"\x03\x00"
 
 
 def raw_zip(out: Path, entries: list[RawEntry]) -> Path:
@@ -691,6 +701,9 @@ def _zips(c: _Corpus) -> None:
     (out / "zip_zero_bytes.zip").write_bytes(b"")
     c.add("zip_zero_bytes", out / "zip_zero_bytes.zip", "zip.bad_zip", "zip")
     entries = _bundle_entries(src)
+
+    def with_entry(name: bytes, fn: Callable[[RawEntry], RawEntry]) -> list[RawEntry]:
+        return [fn(e) if e.name == name else e for e in entries]
     c.zipped("zip_slip", "zip.unsafe_path", "zip", [*entries, _stored("../../evil.txt", b"x")])
     c.zipped("zip_absolute_path", "zip.unsafe_path", "zip",
              [*entries, _stored("/etc/cron.d/evil", b"x")])
@@ -702,6 +715,17 @@ def _zips(c: _Corpus) -> None:
                                  mode=stat.S_IFLNK | 0o777)])
     c.zipped("zip_bomb", "zip.bomb_ratio", "zip",
              [*entries, _deflated("frames/zeros.png", b"\0" * 20_000_000)])
+    manifest = next(e for e in entries if e.name == b"manifest.json")
+    c.zipped("zip_manifest_inflates_to_1gib", "zip.bad_member", "zip",  # declares 600 bytes
+             with_entry(b"manifest.json", lambda e: RawEntry(e.name, zeros_deflated(1024), 600,
+                                                             manifest.crc, 8)))
+    bz_bomb = bz2.compress(bytes(64 << 20))  # 64 MiB in 79 bytes
+    c.zipped("zip_csv_bzip2_inflates_past_its_size", "zip.bad_member", "zip",
+             with_entry(b"gnss.csv", lambda e: RawEntry(e.name, bz_bomb, e.size, e.crc, 12)))
+    one_mb = zeros_deflated(1)
+    c.zipped("zip_1024_entries_of_1mb_zeros", "zip.bomb_ratio", "zip",
+             [*entries, *[RawEntry(f"frames/zeros{i:04d}.bin".encode(), one_mb, 1 << 20,
+                                   zlib.crc32(bytes(1 << 20)), 8) for i in range(1024)]])
     lying = [RawEntry(f"frames/big{i}.png".encode(), b"x", 3_500_000_000, 0) for i in range(5)]
     c.zipped("zip_declares_17_5_gb", "zip.too_large", "zip", [*entries, *lying])
     many = [RawEntry(f"f/{i}".encode(), b"", 0, 0) for i in range(100_000)]
@@ -709,8 +733,6 @@ def _zips(c: _Corpus) -> None:
     c.zipped("zip_duplicate_entry", "zip.duplicate_entry", "zip",
              [*entries, next(e for e in entries if e.name == b"gnss.csv")])
 
-    def with_entry(name: bytes, fn: Callable[[RawEntry], RawEntry]) -> list[RawEntry]:
-        return [fn(e) if e.name == name else e for e in entries]
     c.zipped("zip_encrypted_member", "zip.encrypted", "zip",
              with_entry(b"gnss.csv", lambda e: RawEntry(e.name, e.payload, e.size, e.crc,
                                                         e.method, flags=0x1)))

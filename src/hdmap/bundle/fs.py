@@ -3,7 +3,9 @@
 A zip is checked before anything in it is read: its entry count (from the end record, before
 the central directory is parsed), entries escaping the bundle (``../``, absolute paths, drive
 letters), symbolic links, duplicate names, encryption, compression methods we cannot read
-(Deflate64, ...), total uncompressed size and compression ratio (zip bombs). A problem here stops
+(Deflate64, ...), total uncompressed size and compression ratio (zip bombs,
+:mod:`hdmap.bundle.zipread`). Members are inflated as a stream, never past their declared
+size nor past the bundle's inflation budget. A problem here stops
 the read: nothing of an unsafe zip is extracted. A member that turns out damaged when read is
 ``zip.bad_member``.
 
@@ -15,6 +17,7 @@ nowhere) is ``bundle.unsafe_link``, a FIFO, socket or device inside it is
 
 from __future__ import annotations
 
+import lzma
 import os
 import stat
 import struct
@@ -25,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
 from hdmap.bundle.textcheck import MAX_LINE_BYTES, checked_text, quoted
+from hdmap.bundle.zipread import InflateBudget, inflation_problems, iter_member, read_member
 from hdmap.errors import BundleError, Problem
 
 #: zip compression methods Python reads (stored, deflate, bzip2, lzma)
@@ -32,7 +36,7 @@ READABLE_COMPRESSION = frozenset({zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED, zipf
                                   zipfile.ZIP_LZMA})
 #: what a damaged archive or member can raise from the standard library
 ZIP_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, struct.error,
-              NotImplementedError, RuntimeError, UnicodeDecodeError, OverflowError)
+              NotImplementedError, RuntimeError, UnicodeDecodeError, OverflowError, lzma.LZMAError)
 
 
 @dataclass(frozen=True, slots=True)
@@ -184,7 +188,7 @@ class DirFS(BundleFS):
         return self._root / name
 
 
-def _unsafe_name(name: str) -> bool:
+def unsafe_name(name: str) -> bool:
     p = PurePosixPath(name.replace("\\", "/"))
     return name.startswith(("/", "\\")) or ".." in p.parts or (len(name) > 1 and name[1] == ":")
 
@@ -220,6 +224,8 @@ class ZipFS(BundleFS):
         self.root = str(path)
         self.limits = limits
         size = path.stat().st_size
+        self._archive_bytes = size
+        self._budget = InflateBudget(limits.max_uncompressed_bytes)
         if size > limits.max_bundle_bytes:
             raise BundleError(Problem(
                 "bundle.too_large", f"zip is {size} bytes, over the limit of "
@@ -250,7 +256,6 @@ class ZipFS(BundleFS):
 
     def _check(self, limits: Limits) -> list[Problem]:
         problems: list[Problem] = []
-        total = 0
         infos = self._zip.infolist()
         if len(infos) > limits.max_entries:
             return [Problem("zip.too_many_entries", f"archive holds {len(infos)} entries, over "
@@ -260,7 +265,7 @@ class ZipFS(BundleFS):
         for info in infos:
             mode = info.external_attr >> 16
             shown_name = quoted(info.filename)
-            if _unsafe_name(info.filename):
+            if unsafe_name(info.filename):
                 problems.append(Problem(
                     "zip.unsafe_path", f"entry {shown_name} points outside the bundle",
                     file=self.root, hint="zip the bundle with paths relative to its root"))
@@ -282,19 +287,8 @@ class ZipFS(BundleFS):
                     "zip.unsupported_compression", f"entry {shown_name} uses compression "
                     f"method {info.compress_type} (9 is Deflate64)", file=self.root,
                     hint="zip with the standard Deflate method (or store the files)"))
-            total += info.file_size
-            if info.file_size > 1_000_000 and info.file_size > limits.max_zip_ratio * max(
-                    info.compress_size, 1):
-                problems.append(Problem(
-                    "zip.bomb_ratio", f"entry {shown_name} expands "
-                    f"{info.file_size / max(info.compress_size, 1):.0f}x, over the limit of "
-                    f"{limits.max_zip_ratio:.0f}x", file=self.root,
-                    hint="this does not look like a recording; re-export the bundle"))
-        if total > limits.max_uncompressed_bytes:
-            problems.append(Problem(
-                "zip.too_large", f"entries expand to {total} bytes, over the limit of "
-                f"{limits.max_uncompressed_bytes}", file=self.root,
-                hint="split the recording into shorter sessions"))
+        problems += inflation_problems(infos, self._archive_bytes, limits.max_zip_ratio,
+                                       limits.max_uncompressed_bytes, self.root)
         return problems
 
     def names(self) -> list[str]:
@@ -310,7 +304,7 @@ class ZipFS(BundleFS):
 
     def read_bytes(self, name: str) -> bytes:
         try:
-            return self._zip.read(self._infos[name])
+            return read_member(self._zip, self._infos[name], self._budget, name)
         except ZIP_ERRORS as exc:
             raise self._bad_member(name, exc) from exc
 
@@ -321,9 +315,12 @@ class ZipFS(BundleFS):
         if not out.exists():
             out.parent.mkdir(parents=True, exist_ok=True)
             try:
-                with self._zip.open(self._infos[name]) as src, out.open("wb") as dst:
-                    while chunk := src.read(1 << 20):
+                with out.open("wb") as dst:
+                    for chunk in iter_member(self._zip, self._infos[name], self._budget, name):
                         dst.write(chunk)
+            except BundleError:
+                out.unlink(missing_ok=True)
+                raise
             except ZIP_ERRORS as exc:
                 out.unlink(missing_ok=True)
                 raise self._bad_member(name, exc) from exc

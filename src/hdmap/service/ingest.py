@@ -7,18 +7,19 @@ with another sha256 it is a conflict. The full validation runs in the worker (``
 
 from __future__ import annotations
 
+import os
 import re
 import stat
 import zipfile
 from dataclasses import dataclass
-from pathlib import PurePosixPath
 from typing import TYPE_CHECKING, BinaryIO
 
 from sqlalchemy.exc import IntegrityError
 
-from hdmap.bundle.fs import Limits
+from hdmap.bundle.fs import ZIP_ERRORS, Limits, unsafe_name
 from hdmap.bundle.jsonparts import parse_json
 from hdmap.bundle.textcheck import checked_text
+from hdmap.bundle.zipread import InflateBudget, inflation_problems, read_member
 from hdmap.errors import BundleError, Problem, RequestError
 from hdmap.service.db import transaction
 from hdmap.service.jobs import Job, JobStore
@@ -69,27 +70,17 @@ def quick_check(reader: BinaryIO, limits: Limits, session_id: str) -> dict[str, 
                                       f"the limit of {min(MAX_MEMBERS, limits.max_entries)}",
                                       hint="split the recording into shorter sessions"))
         problems: list[Problem] = []
-        total = 0
         for i in infos:
             name = i.filename.replace("\\", "/")
-            if name.startswith("/") or ".." in PurePosixPath(name).parts or (
-                    len(name) > 1 and name[1] == ":"):
+            if unsafe_name(i.filename):
                 problems.append(Problem("zip.unsafe_path", f"entry {name[:200]!r} points "
                                         "outside the bundle", hint="zip the bundle with paths "
                                         "relative to its root"))
             if stat.S_ISLNK(i.external_attr >> 16):
                 problems.append(Problem("zip.link", f"entry {name[:200]!r} is a symbolic link",
                                         hint="store files themselves, not links"))
-            if i.file_size > 1_000_000 and i.file_size > limits.max_zip_ratio * max(
-                    i.compress_size, 1):
-                problems.append(Problem("zip.bomb_ratio", f"entry {name[:200]!r} expands "
-                                        f"{i.file_size / max(i.compress_size, 1):.0f}x",
-                                        hint="this does not look like a recording"))
-            total += i.file_size
-        if total > limits.max_uncompressed_bytes:
-            problems.append(Problem("zip.too_large", f"entries expand to {total} bytes, over "
-                                    f"the limit of {limits.max_uncompressed_bytes}",
-                                    hint="split the recording into shorter sessions"))
+        problems += inflation_problems(infos, reader.seek(0, os.SEEK_END), limits.max_zip_ratio,
+                                       limits.max_uncompressed_bytes)
         if problems:
             raise BundleError(problems[:50])
         names = [i.filename for i in infos if not i.is_dir()]
@@ -103,10 +94,9 @@ def quick_check(reader: BinaryIO, limits: Limits, session_id: str) -> dict[str, 
             raise BundleError(Problem("manifest.too_large", "manifest.json is over 1 MiB",
                                       file="manifest.json", hint="the manifest holds metadata "
                                       "only"))
-        try:
-            data = zf.read(manifest)
-        except (zipfile.BadZipFile, OSError, ValueError, EOFError, NotImplementedError,
-                RuntimeError) as exc:
+        try:  # inflated as a stream, never past its declared size (a bomb stops at 1 MiB)
+            data = read_member(zf, zf.getinfo(manifest), InflateBudget(MAX_MANIFEST_BYTES))
+        except ZIP_ERRORS as exc:
             raise BundleError(Problem("zip.bad_member", f"manifest.json cannot be read: {exc}",
                                       file="manifest.json",
                                       hint="zip the bundle again")) from exc

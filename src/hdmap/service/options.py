@@ -16,7 +16,8 @@ def read_options(s: Settings) -> ReadOptions:
     return ReadOptions(gnss_provider_preference=tuple(s.gnss_provider_preference),
                        max_gnss_gap_s=s.max_gnss_gap_s,
                        limits=Limits(max_bundle_bytes=s.max_bundle_bytes,
-                                     max_zip_ratio=s.max_zip_ratio))
+                                     max_zip_ratio=s.max_zip_ratio,
+                                     max_uncompressed_bytes=s.max_inflated_bytes))
 
 
 def pipeline_options(s: Settings) -> PipelineOptions:
