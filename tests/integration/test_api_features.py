@@ -282,6 +282,18 @@ def test_diff_between_revisions_equals_the_engines_changes(server: Server) -> No
     assert server.get("/v1/diff", **{"from": 5, "to": 2}).status_code == 400
 
 
+
+@pytest.mark.parametrize("bbox", ["a,b,c,d", "NaN,51,-114,52", "1,2,3", "10,51,-10,52",
+                                  "-114,52,-113,51", "inf,1,2,3", "1,2,3,4,5"])
+@pytest.mark.parametrize("span", [{}, {"from": 3, "to": 3}, {"from": 0, "to": 0}])
+def test_diff_checks_bbox_as_items_does(server: Server, bbox: str, span: dict[str, int]) -> None:
+    """An empty range (from = to) checked its bbox before either (200 for ``a,b,c,d``)."""
+    for path in ("/v1/diff", "/v1/collections/changes/items"):
+        params = {**span, "bbox": bbox} if path == "/v1/diff" else {"bbox": bbox}
+        r = server.get(path, **params)
+        assert r.status_code == 400, (path, params, r.status_code, r.text[:200])
+        assert r.json()["code"] == "request.bbox"
+
 def test_diff_downloads_as_geojson_and_geopackage(server: Server, tmp_path: Path) -> None:
     import pyogrio
 

@@ -244,6 +244,57 @@ def test_termination_frees_the_spool_and_parts_and_the_url_is_gone(tus: Stack) -
     assert r.headers["Location"] != url
 
 
+def _upload_rows(s: Stack) -> int:
+    with sqlite3.connect(s.data_dir / "service.sqlite") as c:
+        return int(c.execute("SELECT count(*) FROM uploads").fetchone()[0])
+
+
+def test_ended_uploads_refuse_every_patch_and_leave_no_empty_folder(tus: Stack,
+                                                                    tmp_path: Path) -> None:
+    """A PATCH to a finished, refused or terminated upload is refused even at its end offset
+    (tus: 409 / 404); ``Upload-Length: 0`` is refused at creation (nothing would ever finish
+    it); and no ended upload leaves a folder in the blob store."""
+    h = _auth(tus, "ended-phone")
+    bundles = tus.data_dir / "blobs" / "bundles"
+    # finished: the last PATCH again, at the end offset, is 409 (was 204)
+    sid = "e4d00000-0000-4000-8000-000000000001"
+    z = _bundle(tmp_path, sid)
+    r = _create(tus, h, sid, _sha256(z), len(z), body=z)
+    assert r.status_code == 201 and r.headers["Upload-Offset"] == str(len(z)), r.text
+    url = r.headers["Location"]
+    for offset, body in ((len(z), b""), (len(z), b"x"), (0, z[:10])):
+        r = _patch(url, h, offset, body)
+        assert r.status_code == 409, (offset, r.status_code, r.text)
+        assert r.json()["code"] == "upload.finished"
+        assert r.headers["Upload-Offset"] == str(len(z))
+    assert _head(url, h).headers["Hdmap-Job-Id"]  # what a client learns after the 409
+    # refused by the quick checks (not a zip): 422, then 409 at its end, no folder left
+    sid = "e4d00000-0000-4000-8000-000000000002"
+    junk = b"not a zip at all" * 100
+    r = _create(tus, h, sid, _sha256(junk), len(junk))
+    url = r.headers["Location"]
+    r = _patch(url, h, 0, junk)
+    assert r.status_code == 422 and r.json()["code"] == "zip.bad_zip", r.text
+    r = _patch(url, h, len(junk), b"")
+    assert r.status_code == 409 and r.json()["code"] == "upload.finished", r.text
+    assert not (bundles / sid).exists(), sorted((bundles / sid).rglob("*"))
+    # terminated with a part stored: nothing of it, not even its session's folder
+    sid = "e4d00000-0000-4000-8000-000000000003"
+    data = os.urandom(6 * MIB)
+    r = _create(tus, h, sid, _sha256(data + b"rest"), len(data) + 4)
+    url = r.headers["Location"]
+    assert _patch(url, h, 0, data).status_code == 204
+    assert (bundles / sid).is_dir()
+    assert httpx.delete(url, headers=h, timeout=30).status_code == 204
+    assert not (bundles / sid).exists(), sorted((bundles / sid).rglob("*"))
+    # Upload-Length 0: refused, no upload made
+    before = _upload_rows(tus)
+    sid = "e4d00000-0000-4000-8000-000000000004"
+    r = _create(tus, h, sid, _sha256(b""), 0)
+    assert r.status_code == 400 and r.json()["code"] == "upload.bad_length", r.text
+    assert _upload_rows(tus) == before and not (bundles / sid).exists()
+
+
 # ---------------------------------------------------------------- creation-with-upload
 
 

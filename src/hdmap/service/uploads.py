@@ -156,8 +156,9 @@ class UploadService:
         if length is None:
             raise RequestError(400, "upload.length_required", "send Upload-Length (deferred "
                                "length is not supported)")
-        if length < 0:
-            raise RequestError(400, "upload.bad_length", "Upload-Length must be >= 0")
+        if length <= 0:  # tus allows 0; no bundle is empty, and nothing would finish it
+            raise RequestError(400, "upload.bad_length", "Upload-Length must be the bundle's "
+                               "size in bytes (> 0)")
         if length > self.s.max_bundle_bytes:
             raise RequestError(413, "upload.too_large", f"{length} bytes is over the limit of "
                                f"{self.s.max_bundle_bytes} bytes (Tus-Max-Size)",
@@ -464,11 +465,11 @@ class UploadService:
 
 
 def _finished(up: Upload, offset: int) -> Upload:
-    """A PATCH to an upload that is no longer uploading: the last PATCH again (its answer was
-    lost) gets the finished upload; anything else is refused."""
-    if offset == up.length:
-        return up  # finished already: nothing to append
-    raise RequestError(409, "upload.finished", f"upload {up.upload_id} is {up.state}",
+    """A PATCH to an upload that is no longer uploading is refused, at any offset (tus: a
+    PATCH to a finished upload is 409; the last PATCH sent again, its answer lost, learns the
+    job from the ``HEAD`` that follows)."""
+    raise RequestError(409, "upload.finished", f"upload {up.upload_id} is {up.state}; "
+                       "nothing more can be appended (HEAD shows its job)",
                        headers={"Upload-Offset": str(up.offset)})
 
 

@@ -117,7 +117,22 @@ class LocalBlobStore:
         return self._path(key).exists()
 
     def delete(self, key: str) -> None:
-        self._path(key).unlink(missing_ok=True)
+        path = self._path(key)
+        path.unlink(missing_ok=True)
+        self._prune(path.parent)
+
+    def _prune(self, folder: Path) -> None:
+        """Remove ``folder`` and the folders above it while they are empty, up to the root
+        (a refused or terminated upload leaves no empty ``bundles/<session>/``)."""
+        while folder != self.root and folder.is_relative_to(self.root):
+            try:
+                folder.rmdir()
+            except FileNotFoundError:  # already gone (another request pruned it): go on up
+                folder = folder.parent
+                continue
+            except OSError:  # not empty (or in use): it and those above stay
+                return
+            folder = folder.parent
 
     def _parts_dir(self, key: str, upload_id: str) -> Path:
         return self._path(key).with_name(self._path(key).name + f".mp-{_safe_key(upload_id)}")
@@ -150,9 +165,12 @@ class LocalBlobStore:
                     shutil.copyfileobj(part, out, CHUNK)
         tmp.replace(dest)
         shutil.rmtree(d, ignore_errors=True)
+        self._prune(d.parent)
 
     def abort_multipart(self, key: str, upload_id: str) -> None:
-        shutil.rmtree(self._parts_dir(key, upload_id), ignore_errors=True)
+        d = self._parts_dir(key, upload_id)
+        shutil.rmtree(d, ignore_errors=True)
+        self._prune(d.parent)
 
 
 class S3BlobStore:

@@ -123,6 +123,7 @@ def diff(
                                    "GeoJSON document)")] = None,
 ) -> Response:
     ogc.check_params(request, {"from", "to", "bbox", "f"})
+    box = ogc.parse_bbox(bbox)  # checked whatever the range (an empty diff too), as /items does
     h = history_of(ctx)
     revs = h.revisions()
     latest = revs[-1].revision if revs else 0
@@ -130,7 +131,7 @@ def diff(
     b = _revision(h, to, latest, "to")
     if a > b:
         raise ApiError(400, "request.diff_range", f"from={a} is after to={b}")
-    entries = h.diff(a, b, ogc.parse_bbox(bbox)) if a < b else []
+    entries = h.diff(a, b, box) if a < b else []
     name = f"hdmap-diff-{a}-{b}"
     if f == "gpkg":
         with tempfile.TemporaryDirectory() as tmp:
