@@ -73,6 +73,17 @@ def _start_reaper(**_: Any) -> None:
     start_reaper(AppContext(load_settings()))  # its own: pool children never inherit it
 
 
-from celery.signals import worker_ready  # noqa: E402
+def _die_with_main_process(**_: Any) -> None:
+    """A pool child exits when the worker's main process dies, however it dies (an orphan
+    would go on taking tasks from the broker)."""
+    import signal
+
+    from hdmap.service.lifeline import guard
+
+    guard(os.getppid(), signal.SIGKILL)
+
+
+from celery.signals import worker_process_init, worker_ready  # noqa: E402
 
 worker_ready.connect(_start_reaper, weak=False)
+worker_process_init.connect(_die_with_main_process, weak=False)

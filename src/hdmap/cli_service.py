@@ -94,8 +94,14 @@ def _migrate(s: Any) -> None:
 
 
 def _start_worker(s: Any) -> subprocess.Popen[bytes]:
+    """An embedded worker that dies with this process, however it dies (SIGKILL too:
+    :mod:`hdmap.service.lifeline`)."""
+    from hdmap.service.lifeline import PARENT_ENV, child_preexec
+
     return subprocess.Popen([sys.executable, "-m", "hdmap", "worker"],
-                            env={**os.environ, "HDMAP_DATA_DIR": str(Path(s.data_dir).resolve())})
+                            env={**os.environ, "HDMAP_DATA_DIR": str(Path(s.data_dir).resolve()),
+                                 PARENT_ENV: str(os.getpid())},
+                            preexec_fn=child_preexec)
 
 
 def worker(queues: Annotated[str, typer.Option(
@@ -109,6 +115,12 @@ def worker(queues: Annotated[str, typer.Option(
     many as needed, on as many machines)."""
     s = settings_for(data_dir)
     from workers.app import make_app
+
+    from hdmap.service.lifeline import ORPHAN_GRACE_S, embedded_parent, watch_parent
+
+    parent = embedded_parent()
+    if parent is not None:  # started by `hdmap serve`: gone when it is
+        watch_parent(parent, signal.SIGTERM, ORPHAN_GRACE_S)
 
     app = make_app(s)
     app.worker_main(["worker", "-Q", queues, "--concurrency", str(concurrency), "--pool", pool,
