@@ -722,10 +722,10 @@ def _zips(c: _Corpus) -> None:
     bz_bomb = bz2.compress(bytes(64 << 20))  # 64 MiB in 79 bytes
     c.zipped("zip_csv_bzip2_inflates_past_its_size", "zip.bad_member", "zip",
              with_entry(b"gnss.csv", lambda e: RawEntry(e.name, bz_bomb, e.size, e.crc, 12)))
-    one_mb = zeros_deflated(1)
+    one_mb = _deflated("", bytes(1_000_000))  # each under the old 1,000,000-byte floor
     c.zipped("zip_1024_entries_of_1mb_zeros", "zip.bomb_ratio", "zip",
-             [*entries, *[RawEntry(f"frames/zeros{i:04d}.bin".encode(), one_mb, 1 << 20,
-                                   zlib.crc32(bytes(1 << 20)), 8) for i in range(1024)]])
+             [*entries, *[RawEntry(f"frames/zeros{i:04d}.bin".encode(), one_mb.payload,
+                                   one_mb.size, one_mb.crc, 8) for i in range(1024)]])
     lying = [RawEntry(f"frames/big{i}.png".encode(), b"x", 3_500_000_000, 0) for i in range(5)]
     c.zipped("zip_declares_17_5_gb", "zip.too_large", "zip", [*entries, *lying])
     many = [RawEntry(f"f/{i}".encode(), b"", 0, 0) for i in range(100_000)]
