@@ -55,6 +55,25 @@ def _gnss_header(b: Path) -> Path:
     return b
 
 
+def _gnss_in_radians(b: Path) -> Path:
+    import math
+
+    p = b / "gnss.csv"
+    lines = p.read_text().splitlines()
+    out = [lines[0]]
+    for line in lines[1:]:
+        c = line.split(",")
+        c[1], c[2] = (f"{math.radians(float(c[1])):.9f}", f"{math.radians(float(c[2])):.9f}")
+        out.append(",".join(c))
+    p.write_text("\n".join(out) + "\n")
+    return b
+
+
+def _one_fix(b: Path) -> Path:
+    drop_rows(b / "gnss.csv", range(1, 1000))
+    return b
+
+
 def _gnss_gap(b: Path) -> Path:
     drop_rows(b / "gnss.csv", range(10, 58))  # 2.4 s without a fix, frames inside
     return b
@@ -164,6 +183,8 @@ CASES: list[tuple[str, Mutation, ReadOptions | None]] = [
      None),
     ("frames.duplicate_time", _csv("frames.csv", 2, "t_ns", "1780000000300000000"), None),
     ("gnss.gap", _gnss_gap, None),
+    ("gnss.not_degrees", _gnss_in_radians, None),
+    ("gnss.too_few_fixes", _one_fix, None),
     ("frames.outside_gnss_span", _shift_frames, None),
     ("frames.unreadable_image", _write("frames/000002.png", b"\x89PNG broken"), None),
     ("frames.wrong_size", _small_image, None),

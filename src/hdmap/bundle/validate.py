@@ -244,6 +244,7 @@ def _gnss(gnss: GnssTrack, frames: Frames | None, options: ReadOptions,
             out.append(Problem(code, f"{values[i]} is outside [-{limit:g}, {limit:g}] degrees",
                                file=gnss.file, row=int(gnss.line[i]),
                                hint="write WGS84 latitude and longitude in decimal degrees"))
+    out += _degrees_and_count(gnss, gnss.preferred(options.gnss_provider_preference))
     track = gnss.preferred(options.gnss_provider_preference)
     if len(track) >= 2:
         t = np.sort(track.t_ns)
@@ -256,6 +257,27 @@ def _gnss(gnss: GnssTrack, frames: Frames | None, options: ReadOptions,
                 f"t={int(t[i])} (limit {options.max_gnss_gap_s:g} s); {inside} frames inside",
                 file=gnss.file, severity="error" if inside else "warning",
                 hint="frames in a GNSS gap cannot be placed; keep GNSS on while recording"))
+    return out
+
+
+def _degrees_and_count(gnss: GnssTrack, track: GnssTrack) -> list[Problem]:
+    """Coordinates that are numbers in range but not degrees (every fix within +-pi/2 and
+    +-pi: radians; in degrees that is open sea off Africa, no road), and a track of a single
+    fix per provider (nothing can place frames over time): errors."""
+    out: list[Problem] = []
+    lat, lon = gnss.lat_deg[np.isfinite(gnss.lat_deg)], gnss.lon_deg[np.isfinite(gnss.lon_deg)]
+    if lat.size and bool(np.all(np.abs(lat) <= np.pi / 2) and np.all(np.abs(lon) <= np.pi)):
+        out.append(Problem(
+            "gnss.not_degrees", f"every fix lies within +-{np.pi / 2:.4f} latitude and "
+            f"+-{np.pi:.4f} longitude (first {lat[0]:.6f}, {lon[0]:.6f}): radians, not degrees",
+            file=gnss.file, hint="write WGS84 latitude and longitude in decimal degrees "
+            "(multiply radians by 180/pi)"))
+    if len(gnss) and not len(track):  # no provider has two fixes
+        counts = ", ".join(f"{n} {p}" for p, n in gnss.providers().items())
+        out.append(Problem(
+            "gnss.too_few_fixes", f"no provider has two fixes ({counts}): a single fix "
+            "cannot place frames along a drive", file=gnss.file, row=int(gnss.line[0]),
+            hint="keep GNSS on while recording: a track needs fixes all along it"))
     return out
 
 
