@@ -29,10 +29,13 @@ from hdmap.errors import BundleError, Problem
 
 READ_BYTES = 64 * 1024  # compressed bytes per read
 OUT_BYTES = 1024 * 1024  # inflated bytes per step
-#: entries smaller than this are not judged by their own ratio (a 2 KB JSON of spaces)
-RATIO_MIN_BYTES = 64 * 1024
-#: nor is an archive that inflates to less than this as a whole
-ARCHIVE_RATIO_MIN_BYTES = 1024 * 1024
+#: entries smaller than this are not judged by their own ratio (a 2 KB JSON of spaces, a
+#: 1 MB header line or a zero-filled PNG, which have codes of their own: they inflate as a
+#: bounded stream, so only their content is wrong)
+RATIO_MIN_BYTES = 1_000_000
+#: nor is an archive that inflates to less than this as a whole (1,024 entries of 1 MB of
+#: zeros, 1 GB, are a bomb; a bundle of a few small compressible files is not)
+ARCHIVE_RATIO_MIN_BYTES = 64 * 1024 * 1024
 
 
 class _Inflater(Protocol):
