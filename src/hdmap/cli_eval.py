@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import tempfile
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -78,6 +78,28 @@ def eval_models(
                                      list(s["false_by_class_negatives"].items())[:3]),
                            str(s.get("ap", {}).get("ap_50_95", "-")))
         console.print(rt)
+        _print_per_class(r, "the bundled detectors together")
+    for name, sets in out.get("real_by_model", {}).items():
+        for r in sets:
+            _print_per_class(r, f"{name} alone")
+    if out.get("serving"):
+        console.print("serving: " + "; ".join(f"{c}: {', '.join(m)}"
+                                              for c, m in out["serving"].items()))
+
+
+def _print_per_class(r: dict[str, Any], who: str) -> None:
+    """Per class of the labelled real photos: boxes, recall at the serving confidence, AP@0.5."""
+    rows = [(split, c, v) for split in ("train", "eval")
+            for c, v in (r.get(split) or {}).get("per_class", {}).items()]
+    if not rows:
+        return
+    t = Table(title=f"{who} on the labelled photos of {r['set']} (IoU 0.5, confidence "
+                    f"{r['conf']})")
+    for c in ("split", "class", "boxes", "recall", "AP@0.5"):
+        t.add_column(c)
+    for split, c, v in rows:
+        t.add_row(split, c, str(v["boxes"]), str(v["recall"]), str(v["ap_50"]))
+    console.print(t)
 
 
 def register(app: typer.Typer) -> None:

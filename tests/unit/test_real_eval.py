@@ -65,6 +65,12 @@ def test_false_boxes_are_the_absent_classes_per_negative(tmp_path: Path) -> None
     # the planted hydrant box is the labelled one: AP 1 at every IoU; re-indexed by name
     # (the planted model's hydrant is its class 2, ours is 6)
     assert ev["positives_labelled"] == 1 and ev["ap"] == {"ap_50_95": 1.0, "ap_50": 1.0}
+    # per class: the one labelled hydrant found at the serving confidence
+    assert ev["per_class"] == {"hydrant": {"boxes": 1, "recall": 1.0, "ap_50": 1.0}}
+    # a serving detector above every planted score finds nothing: recall 0, AP kept
+    high = evaluate_real(_detector(tmp_path, conf=0.9), _set(tmp_path),
+                         ap_det=_detector(tmp_path, conf=0.001))
+    assert high["eval"]["per_class"]["hydrant"] == {"boxes": 1, "recall": 0.0, "ap_50": 1.0}
     assert res["train"]["negatives"] == 1 and res["train"]["false_per_negative"] == 3.0
 
 
