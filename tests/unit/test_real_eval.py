@@ -68,7 +68,7 @@ def test_false_boxes_are_the_absent_classes_per_negative(tmp_path: Path) -> None
     # per class: the one labelled hydrant found at the serving confidence
     assert ev["per_class"] == {"hydrant": {"boxes": 1, "recall": 1.0, "ap_50": 1.0}}
     # a serving detector above every planted score finds nothing: recall 0, AP kept
-    high = evaluate_real(_detector(tmp_path, conf=0.9), _set(tmp_path),
+    high = evaluate_real(_detector(tmp_path, conf=0.9), tmp_path / "real",
                          ap_det=_detector(tmp_path, conf=0.001))
     assert high["eval"]["per_class"]["hydrant"] == {"boxes": 1, "recall": 0.0, "ap_50": 1.0}
     assert res["train"]["negatives"] == 1 and res["train"]["false_per_negative"] == 3.0
