@@ -13,6 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hdmap.bundle.importers.emit import emit
+from hdmap.bundle.importers.gopro import import_gopro
+from hdmap.bundle.importers.mp4 import MP4_SUFFIXES, mp4_error, open_movie
 from hdmap.bundle.importers.photos import import_photos as _import_photos
 from hdmap.bundle.importers.photos import is_photo_folder, photo_files
 from hdmap.bundle.importers.recording import Recording
@@ -27,18 +29,31 @@ class ImportOptions:
     fov_deg: float | None = None  # horizontal field of view when the source has no focal length
 
 
+#: telemetry sample entry -> source kind
+TELEMETRY_ENTRIES = {"gpmd": "gopro"}
+
+
 def detect(sources: list[Path]) -> str:
-    """The kind of recording ``sources`` make (``photos``), or :class:`BundleError`."""
+    """The kind of recording ``sources`` make (``photos``, ``gopro``), or
+    :class:`BundleError`. An MP4's kind is its telemetry track's (only ``moov`` is read)."""
     for p in sources:
         if not p.exists():
             raise BundleError(Problem("bundle.not_found", "no such file or directory",
                                       file=str(p), hint="check the path"))
     if len(sources) == 1 and is_photo_folder(sources[0]):
         return "photos"
+    if len(sources) == 1 and sources[0].is_file() and sources[0].suffix.lower() in MP4_SUFFIXES:
+        movie = open_movie(sources[0])
+        for t in movie.tracks:
+            if t.entry in TELEMETRY_ENTRIES:
+                return TELEMETRY_ENTRIES[t.entry]
+        raise mp4_error("no_telemetry", "the video has no telemetry track hdmap reads "
+                        f"(tracks: {', '.join(t.entry or t.handler for t in movie.tracks)})",
+                        sources[0], "pass a GoPro MP4 recorded with GPS on")
     names = ", ".join(quoted(p.name) for p in sources[:5])
     raise BundleError(Problem(
         "import.unknown_source", f"not a recording hdmap import reads: {names}",
-        file=str(sources[0]), hint="pass a folder of geotagged JPEG photos "
+        file=str(sources[0]), hint="pass a folder of geotagged JPEG photos or a GoPro MP4 "
                                    "(see docs/bundle-format.md, 'Imported recordings')"))
 
 
@@ -51,6 +66,8 @@ def read_recording(kind: str, sources: list[Path], opts: ImportOptions,
                    progress: Callable[[int], None] | None = None) -> Recording:
     if kind == "photos":
         return _import_photos(sources[0], opts.fov_deg, progress)
+    if kind == "gopro":
+        return import_gopro(open_movie(sources[0]), opts.fov_deg)
     raise BundleError(Problem("import.unknown_source", f"no importer for {kind}",
                               file=str(sources[0])))
 

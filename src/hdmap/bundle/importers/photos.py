@@ -16,14 +16,18 @@ import numpy as np
 
 from hdmap.bundle.importers.camera import from_exif, from_fov
 from hdmap.bundle.importers.exif import PhotoMeta, read_photo
-from hdmap.bundle.importers.recording import Assumption, ImageFrames, Recording, Track
+from hdmap.bundle.importers.recording import (
+    Assumption,
+    ImageFrames,
+    Recording,
+    Track,
+    horizontal_accuracy,
+)
 from hdmap.bundle.importers.track import track_heading_deg
 from hdmap.bundle.textcheck import quoted
 from hdmap.errors import BundleError, Problem
 
 PHOTO_SUFFIXES = (".jpg", ".jpeg")
-UERE_M = 5.0  # user equivalent range error: h_acc_m = DOP x UERE
-DEFAULT_H_ACC_M = 10.0
 LISTED = 5  # files named in one error message
 
 
@@ -68,16 +72,7 @@ def read_folder(folder: Path, progress: Callable[[int], None] | None = None) -> 
 def _accuracy(metas: list[PhotoMeta], assumed: list[Assumption]) -> np.ndarray:
     h_acc = np.array([m.h_err_m if m.h_err_m is not None else np.nan for m in metas])
     dop = np.array([m.dop if m.dop is not None else np.nan for m in metas])
-    from_dop = ~np.isfinite(h_acc) & np.isfinite(dop)
-    h_acc[from_dop] = dop[from_dop] * UERE_M
-    if from_dop.any():
-        assumed.append(Assumption("accuracy_from_dop", f"{int(from_dop.sum())} photos"))
-    missing = ~np.isfinite(h_acc)
-    if missing.any():
-        h_acc[missing] = DEFAULT_H_ACC_M
-        assumed.append(Assumption("accuracy_default", f"{int(missing.sum())} photos: "
-                                  f"{DEFAULT_H_ACC_M:g} m"))
-    return h_acc
+    return horizontal_accuracy(h_acc, dop, "photos", assumed)
 
 
 def _heading(metas: list[PhotoMeta], lat: np.ndarray, lon: np.ndarray,

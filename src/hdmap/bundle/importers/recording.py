@@ -16,6 +16,9 @@ import numpy as np
 
 from hdmap.bundle.model import F64, I64, Intrinsics
 
+UERE_M = 5.0  # user equivalent range error: h_acc_m = DOP x UERE
+DEFAULT_H_ACC_M = 10.0
+
 
 @dataclass(frozen=True, slots=True)
 class Assumption:
@@ -24,6 +27,23 @@ class Assumption:
 
     code: str
     detail: str
+
+
+def horizontal_accuracy(h_acc_m: F64, dop: F64, what: str,
+                        assumed: list[Assumption]) -> F64:
+    """``h_acc_m`` where given (finite, > 0), else DOP x :data:`UERE_M`, else
+    :data:`DEFAULT_H_ACC_M`; each estimate is appended to ``assumed`` (counting ``what``)."""
+    h_acc = np.where(np.isfinite(h_acc_m) & (h_acc_m > 0), h_acc_m, np.nan)
+    from_dop = ~np.isfinite(h_acc) & np.isfinite(dop) & (dop > 0)
+    h_acc[from_dop] = dop[from_dop] * UERE_M
+    if from_dop.any():
+        assumed.append(Assumption("accuracy_from_dop", f"{int(from_dop.sum())} {what}"))
+    missing = ~np.isfinite(h_acc)
+    if missing.any():
+        h_acc[missing] = DEFAULT_H_ACC_M
+        assumed.append(Assumption("accuracy_default", f"{int(missing.sum())} {what}: "
+                                  f"{DEFAULT_H_ACC_M:g} m"))
+    return np.asarray(h_acc, dtype=np.float64)
 
 
 @dataclass(slots=True)

@@ -1,0 +1,170 @@
+"""Hand-made MP4 files for the importer tests, written from ISO/IEC 14496-12 (box = 32-bit
+size + four-character type; full boxes add version and flags; ``stbl`` tables as the standard
+lays them out), GoPro's GPMF KLV layout (gpmf-parser README: key, type, structure size,
+repeat, big-endian payload padded to 32 bits) and Google's CAMM packet layout (little-endian).
+
+:func:`add_track` appends a telemetry track to a real video (OpenCV writes ``moov`` last);
+:func:`sparse_movie` writes a movie whose ``mdat`` is a hole of any size (a long clip's
+layout without its bytes).
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+def box(kind: str, *payload: bytes) -> bytes:
+    body = b"".join(payload)
+    return struct.pack(">I4s", 8 + len(body), kind.encode("latin-1")) + body
+
+
+def full(kind: str, version: int, *payload: bytes) -> bytes:
+    return box(kind, struct.pack(">I", version << 24), *payload)
+
+
+# ---- GPMF ----------------------------------------------------------------------------------
+
+def klv(key: str, type_char: str, size: int, repeat: int, data: bytes) -> bytes:
+    assert len(data) == size * repeat, (key, len(data), size, repeat)
+    pad = (-len(data)) % 4
+    return (key.encode() + type_char.encode("latin-1") + struct.pack(">BH", size, repeat)
+            + data + b"\0" * pad)
+
+
+def nest(key: str, *items: bytes) -> bytes:
+    body = b"".join(items)
+    return klv(key, "\0", 4, len(body) // 4, body)
+
+
+def ints(key: str, fmt: str, rows: Sequence[Sequence[int]]) -> bytes:
+    """A numeric KLV of big-endian ``fmt`` values (``l``, ``s``, ``L``...), one row a sample."""
+    width = struct.calcsize(">" + fmt)
+    data = b"".join(struct.pack(">" + fmt * len(r), *r) for r in rows)
+    type_char = {"h": "s", "H": "S"}.get(fmt, fmt)  # struct's 16-bit codes -> GPMF's
+    return klv(key, type_char, width * len(rows[0]), len(rows), data)
+
+
+def chars(key: str, value: str) -> bytes:
+    return klv(key, "c", 1, len(value), value.encode())
+
+
+# ---- MP4 -----------------------------------------------------------------------------------
+
+@dataclass
+class TrackSpec:
+    handler: str  # 'meta', 'vide', 'camm'
+    entry: bytes  # the sample entry box (stsd's child)
+    timescale: int
+    durations: list[int]  # one per sample, in timescale units
+    sizes: list[int]
+    offsets: list[int] = field(default_factory=list)
+    co64: bool = False
+
+
+def sample_entry(fourcc: str, extra: bytes = b"") -> bytes:
+    return box(fourcc, b"\0" * 6, struct.pack(">H", 1), extra)
+
+
+def visual_entry(fourcc: str, width: int, height: int) -> bytes:
+    return box(fourcc, b"\0" * 6, struct.pack(">H", 1), b"\0" * 16,
+               struct.pack(">HH", width, height), b"\0" * 50)
+
+
+def stbl(t: TrackSpec) -> bytes:
+    runs: list[list[int]] = []
+    for d in t.durations:
+        if runs and runs[-1][1] == d:
+            runs[-1][0] += 1
+        else:
+            runs.append([1, d])
+    stts = full("stts", 0, struct.pack(">I", len(runs)),
+                *(struct.pack(">II", n, d) for n, d in runs))
+    stsc = full("stsc", 0, struct.pack(">I", 1), struct.pack(">III", 1, 1, 1))  # 1 per chunk
+    stsz = full("stsz", 0, struct.pack(">II", 0, len(t.sizes)),
+                *(struct.pack(">I", s) for s in t.sizes))
+    fmt = ">Q" if t.co64 else ">I"
+    stco = full("co64" if t.co64 else "stco", 0, struct.pack(">I", len(t.offsets)),
+                *(struct.pack(fmt, o) for o in t.offsets))
+    stsd = full("stsd", 0, struct.pack(">I", 1), t.entry)
+    return box("stbl", stsd, stts, stsc, stsz, stco)
+
+
+def trak(t: TrackSpec, track_id: int) -> bytes:
+    total = sum(t.durations)
+    tkhd = full("tkhd", 0, struct.pack(">IIIII", 0, 0, track_id, 0, total), b"\0" * 60)
+    mdhd = full("mdhd", 0, struct.pack(">IIII", 0, 0, t.timescale, total), b"\0" * 4)
+    hdlr = full("hdlr", 0, b"\0" * 4, t.handler.encode(), b"\0" * 12, b"telemetry\0")
+    dref = full("dref", 0, struct.pack(">I", 1), box("url ", struct.pack(">I", 1)))  # self
+    minf = box("minf", box("dinf", dref), stbl(t))
+    return box("trak", tkhd, box("mdia", mdhd, hdlr, minf))
+
+
+def top_boxes(data: bytes) -> list[tuple[str, int, int]]:
+    out, pos = [], 0
+    while pos < len(data):
+        size, kind = struct.unpack_from(">I4s", data, pos)
+        out.append((kind.decode(), pos, size))
+        pos += size
+    return out
+
+
+def add_track(video: Path, out: Path, spec: TrackSpec, samples: list[bytes],
+              udta: bytes = b"") -> Path:
+    """``video`` (moov last) plus a track of ``samples`` in a second ``mdat``."""
+    data = video.read_bytes()
+    moov = next(b for b in top_boxes(data) if b[0] == "moov")
+    assert moov[1] + moov[2] == len(data), "moov must be the last box"
+    head = data[:moov[1]]
+    mdat_start = len(head) + 8
+    spec.offsets = list(np.cumsum([0, *[len(s) for s in samples[:-1]]]) + mdat_start)
+    spec.sizes = [len(s) for s in samples]
+    children = data[moov[1] + 8:moov[1] + moov[2]]
+    new_moov = box("moov", children, trak(spec, 9), box("udta", udta) if udta else b"")
+    out.write_bytes(head + box("mdat", *samples) + new_moov)
+    return out
+
+
+def write_video(path: Path, n_frames: int, fps: float = 30.0,
+                size: tuple[int, int] = (64, 48)) -> Path:
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"mp4v"), fps, size)
+    for i in range(n_frames):
+        w.write(np.full((size[1], size[0], 3), (i * 7) % 256, np.uint8))
+    w.release()
+    return path
+
+
+def sparse_movie(out: Path, mdat_bytes: int, tracks: list[tuple[TrackSpec, list[bytes] | None]],
+                 ) -> Path:
+    """``ftyp``, one 64-bit ``mdat`` of ``mdat_bytes`` (a hole where a track has no sample
+    bytes), ``moov``. Samples given are laid out at the end of the ``mdat``."""
+    ftyp = box("ftyp", b"isom", struct.pack(">I", 512), b"isommp41")
+    start = len(ftyp) + 16
+    tail = [s for _, samples in tracks if samples for s in samples]
+    tail_at = start + mdat_bytes - sum(len(s) for s in tail)
+    cursor, hole = tail_at, start
+    for spec, samples in tracks:
+        spec.co64 = True
+        if samples:
+            spec.offsets = list(np.cumsum([0, *[len(s) for s in samples[:-1]]]) + cursor)
+            spec.sizes = [len(s) for s in samples]
+            cursor += sum(spec.sizes)
+        else:
+            spec.offsets = list(np.cumsum([0, *spec.sizes[:-1]]) + hole)
+            hole += sum(spec.sizes)
+            assert hole <= tail_at, "the hole's samples overlap the written ones"
+    moov = box("moov", full("mvhd", 0, b"\0" * 96),
+               *(trak(spec, i + 1) for i, (spec, _) in enumerate(tracks)))
+    with out.open("wb") as f:
+        f.write(ftyp)
+        f.write(struct.pack(">I4sQ", 1, b"mdat", 16 + mdat_bytes))
+        f.seek(tail_at)
+        f.write(b"".join(tail))
+        f.seek(start + mdat_bytes)
+        f.write(moov)
+    return out
