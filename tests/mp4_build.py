@@ -13,6 +13,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from datetime import datetime, timedelta
 from pathlib import Path
 
 import cv2
@@ -52,6 +53,30 @@ def ints(key: str, fmt: str, rows: Sequence[Sequence[int]]) -> bytes:
 
 def chars(key: str, value: str) -> bytes:
     return klv(key, "c", 1, len(value), value.encode())
+
+
+def gopro_second(t0: datetime, second: int, fixes: int = 10, fix: int = 3,
+                 lens: str | None = None) -> bytes:
+    """One second (from ``t0``) of a GoPro's GPMF: GPS5 driving north at 10 m/s from 48.1 N
+    11.5 E (GPSU, GPSF, GPSP 150, GPSA MSLV), 200 ACCL and 400 GYRO samples (ORIN ZXY)."""
+    lat0 = 48.1 + second * 10 / 111_200
+    rows = [[round((lat0 + i / fixes * 10 / 111_200) * 1e7), 115_000_000, 520_123, 10_000,
+             1_000] for i in range(fixes)]
+    gpsu = (t0 + timedelta(seconds=second)).strftime("%y%m%d%H%M%S") + ".000"
+    gps = nest("STRM", chars("STNM", "GPS (Lat., Long., Alt., 2D, 3D speed)"),
+               ints("GPSF", "L", [[fix]]), klv("GPSU", "U", 16, 1, gpsu.encode()),
+               ints("GPSP", "H", [[150]]), klv("GPSA", "F", 4, 1, b"MSLV"),
+               ints("SCAL", "l", [[10_000_000], [10_000_000], [1000], [1000], [100]]),
+               ints("GPS5", "l", rows))
+    # camera upright and still: ACCL channels Z,X,Y = 9.81 up, gyro turning about Z (up)
+    accl = nest("STRM", ints("SCAL", "h", [[418]]), chars("ORIN", "ZXY"),
+                ints("ACCL", "h", [[4101, 0, 0]] * 200))
+    gyro = nest("STRM", ints("SCAL", "h", [[1000]]), chars("ORIN", "ZXY"),
+                ints("GYRO", "h", [[100, 0, 0]] * 400))
+    dev = [ints("DVID", "L", [[1]]), chars("DVNM", "HERO9 Black"), gps, accl, gyro]
+    if lens:
+        dev.append(chars("VFOV", lens))
+    return nest("DEVC", *dev)
 
 
 # ---- MP4 -----------------------------------------------------------------------------------

@@ -25,6 +25,7 @@ from tests.mp4_build import (
     add_track,
     box,
     chars,
+    gopro_second,
     ints,
     klv,
     nest,
@@ -38,28 +39,6 @@ DATA = Path(__file__).resolve().parent.parent / "data" / "gpmf"
 mapillary = pytest.importorskip("mapillary_tools.gpmf.gpmf_parser",
                                 reason="pip install --no-deps mapillary-tools")
 T0 = datetime(2026, 5, 28, 9, 30, 0, tzinfo=UTC)
-
-
-def gps5_payload(second: int, fixes: int = 10, fix: int = 3, lens: str | None = None) -> bytes:
-    """One second of GPS5 (driving north at 10 m/s from 48.1 N 11.5 E), ACCL and GYRO."""
-    lat0 = 48.1 + second * 10 / 111_200
-    rows = [[round((lat0 + i / fixes * 10 / 111_200) * 1e7), 115_000_000, 520_123, 10_000,
-             1_000] for i in range(fixes)]
-    gpsu = (T0.replace(second=second)).strftime("%y%m%d%H%M%S") + ".000"
-    gps = nest("STRM", chars("STNM", "GPS (Lat., Long., Alt., 2D, 3D speed)"),
-               ints("GPSF", "L", [[fix]]), klv("GPSU", "U", 16, 1, gpsu.encode()),
-               ints("GPSP", "H", [[150]]), klv("GPSA", "F", 4, 1, b"MSLV"),
-               ints("SCAL", "l", [[10_000_000], [10_000_000], [1000], [1000], [100]]),
-               ints("GPS5", "l", rows))
-    # camera upright and still: ACCL channels Z,X,Y = 9.81 up, gyro turning about Z (up)
-    accl = nest("STRM", ints("SCAL", "h", [[418]]), chars("ORIN", "ZXY"),
-                ints("ACCL", "h", [[4101, 0, 0]] * 200))
-    gyro = nest("STRM", ints("SCAL", "h", [[1000]]), chars("ORIN", "ZXY"),
-                ints("GYRO", "h", [[100, 0, 0]] * 400))
-    dev = [ints("DVID", "L", [[1]]), chars("DVNM", "HERO9 Black"), gps, accl, gyro]
-    if lens:
-        dev.append(chars("VFOV", lens))
-    return nest("DEVC", *dev)
 
 
 def gps9_payload(second: int, fixes: int = 10) -> bytes:
@@ -176,7 +155,7 @@ def test_real_payloads_match_mapillary_tools(tmp_path: Path, raw: str) -> None:
 
 def test_hand_made_mp4_imports_and_matches_mapillary_tools(tmp_path: Path) -> None:
     udta = box("GPMF", nest("DEVC", chars("VFOV", "L")))  # GoPro's global settings box
-    mp4 = gopro_mp4(tmp_path, [gps5_payload(s) for s in range(3)], udta=udta)
+    mp4 = gopro_mp4(tmp_path, [gopro_second(T0, s) for s in range(3)], udta=udta)
     assert detect([mp4]) == "gopro"
     report = import_recording([mp4], tmp_path / "out")
     assert report.ok
@@ -233,13 +212,13 @@ def refused(sources: list[Path], out: Path) -> BundleError:
 def test_no_fix(tmp_path: Path) -> None:
     err = refused([raw_mp4(tmp_path, "hero6.raw")], tmp_path / "out")
     assert err.code == "import.no_gps_fix" and "0 of 17" in str(err)
-    err = refused([gopro_mp4(tmp_path, [gps5_payload(s, fix=0) for s in range(3)])],
+    err = refused([gopro_mp4(tmp_path, [gopro_second(T0, s, fix=0) for s in range(3)])],
                   tmp_path / "out")
     assert err.code == "import.no_gps_fix"
 
 
 def test_truncated(tmp_path: Path) -> None:
-    mp4 = gopro_mp4(tmp_path, [gps5_payload(s) for s in range(3)])
+    mp4 = gopro_mp4(tmp_path, [gopro_second(T0, s) for s in range(3)])
     data = mp4.read_bytes()
     cut = tmp_path / "cut.mp4"
     cut.write_bytes(data[: len(data) // 2])  # inside mdat: no moov
@@ -268,12 +247,12 @@ def test_not_an_mp4_and_bad_payload(tmp_path: Path) -> None:
     fake.write_text("hello, this is not a video at all\n" * 10)
     assert refused([fake], tmp_path / "out").code == "import.mp4_unreadable"
     broken = nest("DEVC", b"STRM\0\x04\0\x10" + b"\0" * 8)  # STRM: 64 bytes said, 8 given
-    mp4 = gopro_mp4(tmp_path, [broken, gps5_payload(1)])
+    mp4 = gopro_mp4(tmp_path, [broken, gopro_second(T0, 1)])
     err = refused([mp4], tmp_path / "out")
     assert err.code == "import.bad_telemetry" and "payload 0" in str(err)
 
 
 def test_unknown_lens_needs_fov(tmp_path: Path) -> None:
-    mp4 = gopro_mp4(tmp_path, [gps5_payload(s, lens="H") for s in range(3)])
+    mp4 = gopro_mp4(tmp_path, [gopro_second(T0, s, lens="H") for s in range(3)])
     err = refused([mp4], tmp_path / "out")
     assert err.code == "import.no_intrinsics" and "HyperView" in str(err)
