@@ -1,13 +1,15 @@
-"""Benchmark: read the telemetry of a 10-minute 1080p GoPro MP4 (what ``hdmap import`` reads
-before it writes the bundle), on a synthetic file whose ``mdat`` is a sparse hole.
+"""Benchmark: read the telemetry of a 10-minute 1080p GoPro (or, ``--source camm``, CAMM) MP4
+(what ``hdmap import`` reads before it writes the bundle), on a synthetic file whose ``mdat``
+is a sparse hole.
 
 The movie: an HEVC-labelled 1920x1080 video track of 18,000 samples (30 FPS, 10 minutes,
 ~222 kB each: 4 GB of ``mdat`` never written nor read), and a GPMF track of 600 one-second
-payloads (GPS5 10 Hz, ACCL 200 Hz, GYRO 400 Hz) at the end of the ``mdat``; ``co64`` offsets.
+payloads (GPS5 10 Hz, ACCL 200 Hz, GYRO 400 Hz) -- or a CAMM track of 126,000 one-packet
+samples (accel and gyro 100 Hz, type 6 GPS 10 Hz) -- at the end of the ``mdat``; ``co64``.
 Measured: :func:`detect` (finds the track), the telemetry read into a :class:`Recording`
 (``read_recording``) and the bytes of the file read. Not measured: writing and validating the
 bundle, whose frame count decodes the video (docs/benchmarks.md says what that costs).
-Usage: python scripts/bench_import.py [--minutes 10] [--json]
+Usage: python scripts/bench_import.py [--minutes 10] [--source gopro|camm] [--json]
 """
 
 from __future__ import annotations
@@ -22,7 +24,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.mp4_build
 
-from tests.mp4_build import TrackSpec, gopro_second, sample_entry, sparse_movie, visual_entry
+from tests.mp4_build import (
+    TrackSpec,
+    camm_drive,
+    camm_track,
+    gopro_second,
+    sample_entry,
+    sparse_movie,
+    visual_entry,
+)
 
 from hdmap.bundle.importers import ImportOptions, detect, read_recording
 
@@ -30,13 +40,16 @@ T0 = datetime(2026, 5, 28, 9, 30, 0, tzinfo=UTC)
 FRAME_BYTES = 222_222  # 4 GB over 10 minutes at 30 FPS: a GoPro's 60 Mbit/s
 
 
-def make(path: Path, minutes: float) -> int:
+def make(path: Path, minutes: float, source: str) -> int:
     seconds = round(minutes * 60)
     n = seconds * 30
     video = TrackSpec("vide", visual_entry("hvc1", 1920, 1080), 30_000, [1001] * n,
                       [FRAME_BYTES] * n)
-    payloads = [gopro_second(T0, s) for s in range(seconds)]
-    meta = TrackSpec("meta", sample_entry("gpmd"), 1000, [1000] * seconds, [])
+    if source == "camm":
+        meta, payloads = camm_track(camm_drive(T0.timestamp(), seconds))
+    else:
+        payloads = [gopro_second(T0, s) for s in range(seconds)]
+        meta = TrackSpec("meta", sample_entry("gpmd"), 1000, [1000] * seconds, [])
     size = n * FRAME_BYTES + sum(len(p) for p in payloads) + 1024
     sparse_movie(path, size, [(video, None), (meta, payloads)])
     return size
@@ -77,25 +90,28 @@ def grab_rate(tmp: Path, frames: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--source", choices=["gopro", "camm"], default="gopro")
     ap.add_argument("--decode-frames", type=int, default=0,
                     help="also time validation's frame count on a 1080p clip of N frames")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "GX010001.MP4"
-        size = make(path, args.minutes)
+        size = make(path, args.minutes, args.source)
         read_before = bytes_read()
         started = time.perf_counter()
         kind = detect([path])
         detect_s = time.perf_counter() - started
         started = time.perf_counter()
-        rec = read_recording(kind, [path], ImportOptions())
+        rec = read_recording(kind, [path], ImportOptions(fov_deg=118.0 if kind == "camm"
+                                                         else None))
         read_s = time.perf_counter() - started
         read_bytes = bytes_read() - read_before
         on_disk = path.stat().st_blocks * 512
         fps = grab_rate(Path(tmp), args.decode_frames) if args.decode_frames else None
-    out = {"minutes": args.minutes, "file_bytes": size, "bytes_on_disk": on_disk,
-           "bytes_read": read_bytes, "detect_s": round(detect_s, 3), "telemetry_read_s": round(read_s, 3),
+    out = {"source": kind, "minutes": args.minutes, "file_bytes": size, "bytes_on_disk": on_disk,
+           "bytes_read": read_bytes, "detect_s": round(detect_s, 3),
+           "telemetry_read_s": round(read_s, 3),
            "frames": len(rec.frames.t_ns), "gnss_fixes": len(rec.track),
            "accel_rows": 0 if rec.accel_t_ns is None else len(rec.accel_t_ns),
            "gyro_rows": 0 if rec.gyro_t_ns is None else len(rec.gyro_t_ns)}

@@ -10,6 +10,7 @@ layout without its bytes).
 
 from __future__ import annotations
 
+import itertools
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -79,6 +80,39 @@ def gopro_second(t0: datetime, second: int, fixes: int = 10, fix: int = 3,
     return nest("DEVC", *dev)
 
 
+# ---- CAMM ----------------------------------------------------------------------------------
+
+CAMM_LAYOUT = {0: "<3f", 2: "<3f", 3: "<3f", 5: "<3d", 6: "<didd7f", 7: "<3f"}
+
+
+def camm_packet(kind: int, *values: float) -> bytes:
+    """One CAMM sample: uint16 reserved 0, uint16 type, the type's fields (little-endian)."""
+    return struct.pack("<HH", 0, kind) + struct.pack(CAMM_LAYOUT[kind], *values)
+
+
+def camm_drive(t0_unix_s: float, seconds: int, time_field: str = "gps") -> list[
+        tuple[int, bytes]]:
+    """``(media ms, packet)`` of a drive east at 10 m/s from 48.1 N 11.5 E: accel and gyro at
+    100 Hz, type 6 GPS at 10 Hz (``time_gps_epoch`` as GPS time, or Unix with ``"unix"``)."""
+    out = []
+    for k in range(seconds * 100):
+        out.append((k * 10, camm_packet(3, 0.1, -9.81, 0.2)))
+        out.append((k * 10 + 3, camm_packet(2, 0.0, 0.01, 0.0)))
+        if k % 10 == 0:
+            t = t0_unix_s + k / 100
+            stamp = t if time_field == "unix" else t - 315_964_800 + 18
+            lon = 11.5 + k / 100 * 10 / 74_300
+            out.append((k * 10 + 6, camm_packet(6, stamp, 3, 48.1, lon, 520.5, 3.5, 5.0, 10.0,
+                                                0.0, 0.0, 0.5)))
+    return out
+
+
+def camm_track(timed: list[tuple[int, bytes]]) -> tuple[TrackSpec, list[bytes]]:
+    times = [t for t, _ in timed]
+    durations = [b - a for a, b in itertools.pairwise(times)] + [10]
+    return TrackSpec("meta", sample_entry("camm"), 1000, durations, []), [p for _, p in timed]
+
+
 # ---- MP4 -----------------------------------------------------------------------------------
 
 @dataclass
@@ -140,8 +174,9 @@ def top_boxes(data: bytes) -> list[tuple[str, int, int]]:
 
 
 def add_track(video: Path, out: Path, spec: TrackSpec, samples: list[bytes],
-              udta: bytes = b"") -> Path:
-    """``video`` (moov last) plus a track of ``samples`` in a second ``mdat``."""
+              udta: bytes = b"", creation_unix_s: int | None = None) -> Path:
+    """``video`` (moov last) plus a track of ``samples`` in a second ``mdat``; with
+    ``creation_unix_s``, mvhd's creation time set (seconds since 1904)."""
     data = video.read_bytes()
     moov = next(b for b in top_boxes(data) if b[0] == "moov")
     assert moov[1] + moov[2] == len(data), "moov must be the last box"
@@ -149,8 +184,12 @@ def add_track(video: Path, out: Path, spec: TrackSpec, samples: list[bytes],
     mdat_start = len(head) + 8
     spec.offsets = list(np.cumsum([0, *[len(s) for s in samples[:-1]]]) + mdat_start)
     spec.sizes = [len(s) for s in samples]
-    children = data[moov[1] + 8:moov[1] + moov[2]]
-    new_moov = box("moov", children, trak(spec, 9), box("udta", udta) if udta else b"")
+    children = bytearray(data[moov[1] + 8:moov[1] + moov[2]])
+    if creation_unix_s is not None:
+        at = children.index(b"mvhd") + 4
+        assert children[at] == 0, "version 0 mvhd"
+        struct.pack_into(">I", children, at + 4, creation_unix_s + 2_082_844_800)
+    new_moov = box("moov", bytes(children), trak(spec, 9), box("udta", udta) if udta else b"")
     out.write_bytes(head + box("mdat", *samples) + new_moov)
     return out
 

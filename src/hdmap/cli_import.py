@@ -16,7 +16,7 @@ err = Console(stderr=True)
 
 def import_command(
         sources: Annotated[list[Path], typer.Argument(
-            help="a folder of geotagged JPEG photos, or a GoPro MP4 (GPMF)")],
+            help="a folder of geotagged JPEG photos, a GoPro MP4 (GPMF) or a CAMM MP4")],
         out: Annotated[Path, typer.Option("--out", help="the bundle folder to write (new)")],
         fov_deg: Annotated[float | None, typer.Option(
             "--fov-deg", min=1.0, max=179.0,

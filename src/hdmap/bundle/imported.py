@@ -50,6 +50,10 @@ ASSUMPTIONS: dict[str, tuple[str, str, str]] = {
     "clock_offset_estimated": (
         "manifest.json", "the offset between the camera clock and the track was estimated",
         "check camera.clock_offset_ns or pass --clock-offset-s"),
+    "imu_axes_assumed": (
+        "accel.csv", "the source names its IMU axes only as the camera's: they are taken as "
+        "the camera frame (x right, y down, z forward)",
+        "check one drive's gravity (y about -9.8 m/s^2 for a level camera)"),
     "order_from_time": (
         "frames.csv", "photos are ordered by capture time; headings between photos far "
         "apart are rough", "take photos at short, regular intervals"),

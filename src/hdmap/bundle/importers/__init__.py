@@ -12,6 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from hdmap.bundle.importers.camm import import_camm
 from hdmap.bundle.importers.emit import emit
 from hdmap.bundle.importers.gopro import import_gopro
 from hdmap.bundle.importers.mp4 import MP4_SUFFIXES, mp4_error, open_movie
@@ -30,11 +31,11 @@ class ImportOptions:
 
 
 #: telemetry sample entry -> source kind
-TELEMETRY_ENTRIES = {"gpmd": "gopro"}
+TELEMETRY_ENTRIES = {"gpmd": "gopro", "camm": "camm"}
 
 
 def detect(sources: list[Path]) -> str:
-    """The kind of recording ``sources`` make (``photos``, ``gopro``), or
+    """The kind of recording ``sources`` make (``photos``, ``gopro``, ``camm``), or
     :class:`BundleError`. An MP4's kind is its telemetry track's (only ``moov`` is read)."""
     for p in sources:
         if not p.exists():
@@ -49,11 +50,11 @@ def detect(sources: list[Path]) -> str:
                 return TELEMETRY_ENTRIES[t.entry]
         raise mp4_error("no_telemetry", "the video has no telemetry track hdmap reads "
                         f"(tracks: {', '.join(t.entry or t.handler for t in movie.tracks)})",
-                        sources[0], "pass a GoPro MP4 recorded with GPS on")
+                        sources[0], "pass a GoPro MP4 recorded with GPS on, or a CAMM MP4")
     names = ", ".join(quoted(p.name) for p in sources[:5])
     raise BundleError(Problem(
         "import.unknown_source", f"not a recording hdmap import reads: {names}",
-        file=str(sources[0]), hint="pass a folder of geotagged JPEG photos or a GoPro MP4 "
+        file=str(sources[0]), hint="pass a folder of geotagged JPEG photos, a GoPro or a CAMM MP4 "
                                    "(see docs/bundle-format.md, 'Imported recordings')"))
 
 
@@ -68,6 +69,8 @@ def read_recording(kind: str, sources: list[Path], opts: ImportOptions,
         return _import_photos(sources[0], opts.fov_deg, progress)
     if kind == "gopro":
         return import_gopro(open_movie(sources[0]), opts.fov_deg)
+    if kind == "camm":
+        return import_camm(open_movie(sources[0]), opts.fov_deg)
     raise BundleError(Problem("import.unknown_source", f"no importer for {kind}",
                               file=str(sources[0])))
 

@@ -23,6 +23,7 @@ from hdmap.errors import BundleError, Problem
 CONTAINERS = {"moov", "trak", "mdia", "minf", "stbl", "udta", "edts", "dinf"}
 MAX_MOOV_BYTES = 512 * 1024 * 1024  # a 10-hour clip's index is tens of MB
 MP4_SUFFIXES = (".mp4", ".mov", ".360", ".lrv")
+MP4_EPOCH_TO_UNIX_S = 2_082_844_800  # 1904-01-01 -> 1970-01-01
 
 
 def mp4_error(code: str, message: str, path: Path, hint: str) -> BundleError:
@@ -257,6 +258,7 @@ class Movie:
     size: int
     tracks: list[Track]
     udta: dict[str, bytes]  # moov/udta children by type (GoPro's GPMF, FIRM, ...)
+    creation_unix_s: int | None = None  # mvhd creation_time (UTC by the standard), if set
 
     def track(self, entry: str) -> Track | None:
         return next((t for t in self.tracks if t.entry == entry), None)
@@ -280,7 +282,17 @@ def open_movie(path: Path) -> Movie:
     udta = {b.type: buf[b.start:b.end]
             for u in iter_boxes(buf, moov.start, moov.end, path) if u.type == "udta"
             for b in iter_boxes(buf, u.start, u.end, path)}
-    return Movie(path=path, size=size, tracks=tracks, udta=udta)
+    return Movie(path=path, size=size, tracks=tracks, udta=udta,
+                 creation_unix_s=_creation(buf, moov, path))
+
+
+def _creation(buf: bytes, moov: Box, path: Path) -> int | None:
+    mvhd = find(buf, moov, path, "mvhd")
+    if mvhd is None or mvhd.end - mvhd.start < 12:
+        return None
+    version, p = _full(buf, mvhd)
+    t = struct.unpack_from(">Q" if version == 1 else ">I", buf, p)[0]
+    return int(t) - MP4_EPOCH_TO_UNIX_S if t > MP4_EPOCH_TO_UNIX_S else None
 
 
 def read_samples(movie: Movie, track: Track) -> Iterator[tuple[int, bytes]]:
