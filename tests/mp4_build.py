@@ -93,14 +93,14 @@ def camm_packet(kind: int, *values: float) -> bytes:
 def camm_drive(t0_unix_s: float, seconds: int, time_field: str = "gps") -> list[
         tuple[int, bytes]]:
     """``(media ms, packet)`` of a drive east at 10 m/s from 48.1 N 11.5 E: accel and gyro at
-    100 Hz, type 6 GPS at 10 Hz (``time_gps_epoch`` as GPS time, or Unix with ``"unix"``)."""
+    100 Hz, type 6 GPS at 10 Hz (``time_gps_epoch`` as GPS time, ``"unix"`` or ``"unix_ms"``)."""
     out = []
     for k in range(seconds * 100):
         out.append((k * 10, camm_packet(3, 0.1, -9.81, 0.2)))
         out.append((k * 10 + 3, camm_packet(2, 0.0, 0.01, 0.0)))
         if k % 10 == 0:
             t = t0_unix_s + k / 100
-            stamp = t if time_field == "unix" else t - 315_964_800 + 18
+            stamp = {"unix": t, "unix_ms": t * 1000}.get(time_field, t - 315_964_800 + 18)
             lon = 11.5 + k / 100 * 10 / 74_300
             out.append((k * 10 + 6, camm_packet(6, stamp, 3, 48.1, lon, 520.5, 3.5, 5.0, 10.0,
                                                 0.0, 0.0, 0.5)))

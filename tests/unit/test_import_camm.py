@@ -66,7 +66,7 @@ def test_gps_time_to_utc() -> None:
     assert gps_to_unix_s(t2010 - 315_964_800 + 15) == t2010
 
 
-@pytest.mark.parametrize("time_field", ["gps", "unix"])
+@pytest.mark.parametrize("time_field", ["gps", "unix", "unix_ms"])
 def test_camm_mp4_matches_mapillary_tools(tmp_path: Path, time_field: str) -> None:
     mp4 = camm_mp4(tmp_path, camm_drive(T0.timestamp(), 3, time_field))
     assert detect([mp4]) == "camm"
@@ -96,7 +96,18 @@ def test_camm_mp4_matches_mapillary_tools(tmp_path: Path, time_field: str) -> No
             "import.intrinsics_from_fov", "import.attitude_from_track"} <= codes
     detail = next(p.message for p in report.problems if p.code == "import.clock_offset_estimated"
                   and "time_gps_epoch" in p.message)
-    assert ("Unix" in detail) == (time_field == "unix")
+    assert {"gps": "GPS seconds", "unix": "Unix seconds", "unix_ms": "Unix milli"}[
+        time_field] in detail
+
+
+def test_time_reading_closest_to_creation(tmp_path: Path) -> None:
+    # Unix seconds of 2016 read as GPS time would be 2026: the creation time (2016) decides
+    t2016 = datetime(2016, 3, 1, tzinfo=UTC).timestamp()
+    mp4 = camm_mp4(tmp_path, camm_drive(t2016, 3, "unix"), creation=int(t2016))
+    import_recording([mp4], tmp_path / "out", FOV)
+    s = read_session(tmp_path / "out")
+    assert s.gnss is not None
+    assert abs(s.gnss.t_ns[0] / 1e9 - t2016) < 1e-3
 
 
 def test_min_gps_timed_by_creation_time(tmp_path: Path) -> None:

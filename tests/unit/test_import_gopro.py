@@ -199,6 +199,26 @@ def test_gps9_mp4_matches_mapillary_tools(tmp_path: Path) -> None:
     assert "import.height_above_msl" not in {p.code for p in report.problems}  # no GPSA
 
 
+def test_grav_and_cori_are_read(tmp_path: Path) -> None:
+    def second(i: int) -> bytes:
+        base = gopro_second(T0, i)[8:]  # the DEVC's items, without its header
+        grav = nest("STRM", ints("SCAL", "h", [[32767]]), ints("GRAV", "h", [[0, 32767, 0]] * 30))
+        cori = nest("STRM", ints("SCAL", "h", [[32767]]),
+                    ints("CORI", "h", [[32767, 0, 0, 0]] * 30))
+        return nest("DEVC", base, grav, cori)
+    mp4 = gopro_mp4(tmp_path, [second(i) for i in range(2)])
+    movie = open_movie(mp4)
+    track = movie.track("gpmd")
+    assert track is not None
+    tel = read_gopro(movie, track)
+    assert tel.grav is not None and tel.cori is not None
+    assert tel.grav.values.shape == (60, 3) and tel.cori.values.shape == (60, 4)
+    np.testing.assert_allclose(tel.grav.values, [[0, 1, 0]] * 60)
+    np.testing.assert_allclose(tel.cori.values, [[1, 0, 0, 0]] * 60)
+    np.testing.assert_array_equal(tel.grav.media_ns[29:31], [29 * 10**9 // 30, 10**9])
+    assert len(tel.gps.media_ns) == 20  # the GPS stream still read beside them
+
+
 # ---- refusals --------------------------------------------------------------------------------
 
 def refused(sources: list[Path], out: Path) -> BundleError:

@@ -8,10 +8,10 @@ Each sample is one packet, little-endian: ``uint16 reserved, uint16 type``, then
 double latitude, longitude; float altitude, horizontal_accuracy, vertical_accuracy,
 velocity_east, velocity_north, velocity_up, speed_accuracy``, 7 ``float magnetic_field[3]``.
 A packet is timed by its sample's media time. ``time_gps_epoch`` is, by the spec, seconds
-since the GPS epoch (1980-01-06, GPS time: UTC + leap seconds); some writers (mapillary_tools)
-put Unix seconds there, so the reading closer to the MP4's creation time (else the one not in
-the future) is taken, and said. Type 5 has no time: the media clock is then put on UTC by
-the MP4's creation time (``mvhd``).
+since the GPS epoch (1980-01-06, GPS time: UTC + leap seconds); some writers put Unix seconds
+(mapillary_tools) or milliseconds there, so the reading closest to the MP4's creation time
+(else the first plausible one) is taken, and said (:func:`_epoch_reading`). Type 5 has no
+time: the media clock is then put on UTC by the MP4's creation time (``mvhd``).
 """
 
 from __future__ import annotations
@@ -77,18 +77,28 @@ def read_packets(movie: Movie, track: Track) -> dict[int, tuple[list[int], list[
     return out
 
 
+#: readings of ``time_gps_epoch``, in the order preferred when the MP4 has no creation time
+READINGS: list[tuple[str, Callable[[float], float]]] = [
+    ("GPS seconds (the spec), leap seconds removed", gps_to_unix_s),
+    ("Unix seconds (as mapillary_tools writes it)", lambda v: v),
+    ("Unix milliseconds", lambda v: v / 1000.0),
+    ("GPS milliseconds, leap seconds removed", lambda v: gps_to_unix_s(v / 1000.0)),
+]
+Y2000_UNIX_S = 946_684_800
+
+
 def _epoch_reading(v: np.ndarray, movie: Movie) -> tuple[Callable[[float], float], str]:
-    """How to read ``time_gps_epoch``: the spec's GPS time or (as some writers do) Unix."""
+    """How to read ``time_gps_epoch``: the reading closest to the MP4's creation time, else
+    the first (in :data:`READINGS` order) that falls between 2000 and tomorrow."""
     sample = float(np.median(v[v > 0])) if (v > 0).any() else 0.0
-    as_gps, as_unix = gps_to_unix_s(sample), sample
-    if movie.creation_unix_s is not None and movie.creation_unix_s > 946_684_800:
-        gps_wins = abs(as_gps - movie.creation_unix_s) <= abs(as_unix - movie.creation_unix_s)
-    else:
-        gps_wins = as_gps <= time.time() + 86_400
-    if gps_wins:
-        return gps_to_unix_s, "time_gps_epoch read as GPS time (the spec), leap seconds removed"
-    return (lambda s: s), "time_gps_epoch read as Unix seconds (closer to the MP4 creation " \
-        "time than the spec's GPS time)"
+    created = movie.creation_unix_s
+    if created is not None and created > Y2000_UNIX_S:
+        name, read = min(READINGS, key=lambda r: abs(r[1](sample) - created))
+        return read, f"time_gps_epoch read as {name}: the reading closest to the MP4 creation time"
+    for name, read in READINGS:
+        if Y2000_UNIX_S <= read(sample) <= time.time() + 86_400:
+            return read, f"time_gps_epoch read as {name}"
+    return gps_to_unix_s, "time_gps_epoch read as GPS seconds (the spec); no reading is plausible"
 
 
 def fixes(movie: Movie, packets: dict[int, tuple[list[int], list[tuple]]],
