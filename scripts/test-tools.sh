@@ -15,3 +15,7 @@ if ! .venv/bin/python -c "import mapillary_tools" 2>/dev/null; then
   echo "== installing mapillary_tools (no dependencies)"
   .venv/bin/python -m pip install -q --no-deps "mapillary_tools==0.14.7"
 fi
+# what its GPMF, CAMM and EXIF parsers import (its other dependencies are not needed)
+if ! .venv/bin/python -c "import mapillary_tools.gpmf.gpmf_parser, mapillary_tools.camm.camm_parser" 2>/dev/null; then
+  .venv/bin/python -m pip install -q "construct~=2.10.0" gpxpy pynmea2
+fi

@@ -13,6 +13,7 @@ from __future__ import annotations
 import re
 import struct
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -212,8 +213,32 @@ def iter_frames(frames: Frames, which: list[int]) -> Iterator[NDArray[np.uint8]]
 
 
 def video_frame_count(frames: Frames) -> int:
+    """The video's frame count: from the MP4 / MOV sample index when it has one whose every
+    sample lies inside the file (milliseconds for a 10-minute clip), else by demuxing every
+    frame (a damaged or non-MP4 file; 126 s for 10 minutes of 1080p here)."""
     assert frames.fs is not None and frames.video is not None
-    cap = cv2.VideoCapture(str(frames.fs.local_path(frames.video)))
+    path = Path(frames.fs.local_path(frames.video))
+    indexed = _indexed_frame_count(path)
+    return indexed if indexed is not None else _decoded_frame_count(path)
+
+
+def _indexed_frame_count(path: Path) -> int | None:
+    from hdmap.bundle.importers.mp4 import open_movie
+
+    if path.suffix.lower() not in (".mp4", ".mov", ".m4v"):
+        return None
+    try:
+        track = open_movie(path).video()
+    except BundleError:  # no moov, a damaged index: count by decoding, which says more
+        return None
+    if track is None or not len(track):
+        return None
+    ends = track.offsets + track.sizes
+    return len(track) if int(ends.max()) <= path.stat().st_size else None
+
+
+def _decoded_frame_count(path: Path) -> int:
+    cap = cv2.VideoCapture(str(path))
     try:
         if not cap.isOpened():
             return -1
