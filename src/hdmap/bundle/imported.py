@@ -28,10 +28,10 @@ ASSUMPTIONS: dict[str, tuple[str, str, str]] = {
         "calibrate the camera once and replace intrinsics.json"),
     "intrinsics_from_camera_mode": (
         "intrinsics.json", "intrinsics come from the table of known camera modes (nominal "
-        "lens, not a calibration of this unit)", "calibrate the camera and pass --intrinsics"),
+        "lens, not a calibration of this unit)", "calibrate the camera once and replace intrinsics.json in the bundle"),
     "intrinsics_from_fov": (
         "intrinsics.json", "intrinsics come from a field of view given on the command "
-        "line, no lens distortion", "calibrate the camera and pass --intrinsics"),
+        "line, no lens distortion", "calibrate the camera once and replace intrinsics.json in the bundle"),
     "height_above_msl": (
         "gnss.csv", "the source gives heights above mean sea level; they are written as "
         "ellipsoidal heights without a geoid correction (off by the geoid undulation, "
@@ -49,7 +49,7 @@ ASSUMPTIONS: dict[str, tuple[str, str, str]] = {
         "taken from the GPS time or assumed", "set the camera's clock and time zone"),
     "clock_offset_estimated": (
         "manifest.json", "the offset between the camera clock and the track was estimated",
-        "check camera.clock_offset_ns or pass --clock-offset-s"),
+        "check camera.clock_offset_ns in manifest.json and correct it there"),
     "imu_axes_assumed": (
         "accel.csv", "the source names its IMU axes only as the camera's: they are taken as "
         "the camera frame (x right, y down, z forward)",
