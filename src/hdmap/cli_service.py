@@ -183,7 +183,9 @@ def keys_revoke(key_id: Annotated[str, typer.Argument(help="the key id (hdm_<id>
     console.print(f"revoked {key_id}")
 
 
-def upload(bundles: Annotated[list[Path], typer.Argument(help="bundle directories or .zip")],
+def upload(bundles: Annotated[list[Path], typer.Argument(
+               help="bundle directories or .zip, or recordings hdmap import reads (a photo "
+                    "folder, a GoPro or CAMM MP4: converted first)")],
            api: Annotated[str, typer.Option(envvar="HDMAP_API", help="the API's base URL, "
                                             "e.g. http://127.0.0.1:8000")],
            key: Annotated[str, typer.Option(envvar="HDMAP_API_KEY", help="a device key")],
@@ -194,6 +196,8 @@ def upload(bundles: Annotated[list[Path], typer.Argument(help="bundle directorie
            False) -> None:
     """Upload bundles with tus (resumes after a dropped link or a restart of this command,
     retries with backoff), then follow each job to its end. Exit 1 if any failed."""
+    import tempfile
+
     from rich.progress import (
         BarColumn,
         DownloadColumn,
@@ -203,12 +207,21 @@ def upload(bundles: Annotated[list[Path], typer.Argument(help="bundle directorie
         TransferSpeedColumn,
     )
 
+    from hdmap.bundle.importers import as_bundles
+    from hdmap.cli import _fail, read_options
     from hdmap.client import ClientError, Uploader
+    from hdmap.errors import BundleError
 
     up = Uploader(api, key, chunk_bytes=int(chunk_mb * 1024 * 1024))
     results: list[dict[str, Any]] = []
     ok = True
-    with Progress(TextColumn("{task.description}"), BarColumn(), DownloadColumn(),
+    scratch = tempfile.TemporaryDirectory(prefix="hdmap-upload-")
+    try:
+        converted = dict(as_bundles(bundles, Path(scratch.name), read_options=read_options()))
+    except BundleError as exc:
+        scratch.cleanup()
+        _fail(exc, as_json)
+    with scratch, Progress(TextColumn("{task.description}"), BarColumn(), DownloadColumn(),
                   TransferSpeedColumn(), TimeRemainingColumn(), console=err,
                   disable=as_json) as bar:
         for b in bundles:
@@ -221,7 +234,8 @@ def upload(bundles: Annotated[list[Path], typer.Argument(help="bundle directorie
                 bar.update(t, description=f"{n[:14]} {job['state'][:10]}")
 
             try:
-                res = up.upload(b, sent)
+                res = up.upload(converted[b], sent)
+                res["bundle"] = str(b)
                 if follow:
                     res["job"] = up.follow(res["job_url"], timeout, state)
                     ok &= res["job"]["state"] == "succeeded"
@@ -265,8 +279,11 @@ def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_js
     """``hdmap process BUNDLE... --map URL [--dry-run]``: each bundle through the same
     application layer as the workers (validate, perceive, map), in recording order, with
     progress bars; a summary of what changed (or would change)."""
+    import tempfile
+
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
+    from hdmap.bundle.importers import as_bundles
     from hdmap.bundle.validate import read_session
     from hdmap.errors import HdmapError
     from hdmap.pipeline import map_perceived, perceive_session
@@ -284,13 +301,16 @@ def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_js
     ctx = AppContext(s)
     rows: list[dict[str, Any]] = []
     failed = 0
-    with Progress(TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(),
-                  console=err, disable=as_json) as bar:
+    with tempfile.TemporaryDirectory(prefix="hdmap-process-") as scratch, Progress(
+            TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(),
+            console=err, disable=as_json) as bar:
         total = bar.add_task("bundles", total=len(paths))
-        for path in paths:
+        for k, path in enumerate(paths):
             task = bar.add_task(f"{path.name[:22]}", total=100)
-            try:
-                session = read_session(path, ctx.read_options)
+            try:  # a recording (photos, GoPro, CAMM) is converted first, as hdmap import does
+                ((_, bundle),) = as_bundles([path], Path(scratch) / str(k), None,
+                                            ctx.read_options)
+                session = read_session(bundle, ctx.read_options)
                 bar.update(task, completed=5)
                 def moved(_stage: str, fraction: float, t: Any = task) -> None:
                     bar.update(t, completed=5 + 85 * fraction)

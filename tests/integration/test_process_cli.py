@@ -117,3 +117,51 @@ def test_a_log_that_cannot_be_processed_gets_its_code(sim: dict[str, Any], tmp_p
     doc = json.loads(out.stdout)
     assert doc["sessions"][0]["error"]["code"] == "bundle.not_processable"
     assert b"Traceback" not in out.stderr
+
+
+def test_a_photo_folder_is_imported_and_processed_with_the_bundled_models(
+        tmp_path: Path, real_data: Path) -> None:
+    """Real phone photos (OpenSfM's berlin, EXIF GPS, DOP 5: h_acc 25 m, so the accuracy
+    limit is raised) converted on the fly, perceived by the bundled detectors: the people on
+    the square are found (dynamic obstacles, never map objects); nothing is added."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("HDMAP_")}
+    env |= {"HDMAP_MAX_H_ACC_M": "100", "PYTHONPATH": str(REPO)}
+    db = tmp_path / "m.sqlite"
+    out = subprocess.run([*HDMAP, "process", str(real_data / "phone-photos"), "--map", str(db),
+                          "--json"], env=env, cwd=REPO, capture_output=True, timeout=600)
+    assert out.returncode == 0, out.stderr.decode()[-3000:]
+    (row,) = json.loads(out.stdout)["sessions"]
+    assert row["bundle"] == str(real_data / "phone-photos") and row["applied"]
+    assert row["counts"]["keyframes"] == 3 and row["counts"]["detections"] >= 1
+    assert row["adds"] == [] and row["deletes"] == []
+    # photos without GPS: the importer's code, nothing processed
+    bad = tmp_path / "nogps"
+    bad.mkdir()
+    import cv2
+    import numpy as np
+
+    cv2.imwrite(str(bad / "a.jpg"), np.zeros((48, 64, 3), np.uint8))
+    cv2.imwrite(str(bad / "b.jpg"), np.zeros((48, 64, 3), np.uint8))
+    out = subprocess.run([*HDMAP, "process", str(bad), "--map", str(db), "--json"], env=env,
+                         cwd=REPO, capture_output=True, timeout=300)
+    assert out.returncode == 1
+    assert json.loads(out.stdout)["sessions"][0]["error"]["code"] == "import.photo_no_gps"
+
+
+def test_hdmap_upload_takes_a_photo_folder(tmp_path: Path, real_data: Path) -> None:
+    """``hdmap upload`` converts a recording (the real berlin photos) before the tus upload;
+    the job runs the bundled models on them and succeeds."""
+    data = tmp_path / "data"
+    with stack(data, {"HDMAP_MAX_H_ACC_M": "100"}) as s:
+        key = s.key("device", "photo-phone")
+        done = subprocess.run([*HDMAP, "upload", str(real_data / "phone-photos"), "--api",
+                               s.url, "--key", key, "--json"],
+                              env={**s.env, "HDMAP_CLIENT_STATE": str(tmp_path / "state")},
+                              cwd=REPO, capture_output=True, timeout=600)
+        assert done.returncode == 0, (done.stdout, done.stderr[-3000:], s.logs())
+        (up,) = json.loads(done.stdout)["uploads"]
+        assert up["bundle"] == str(real_data / "phone-photos")
+        assert up["job"]["state"] == "succeeded", up
+        assert up["job"]["result"]["counts"]["keyframes"] == 3

@@ -28,10 +28,12 @@ ASSUMPTIONS: dict[str, tuple[str, str, str]] = {
         "calibrate the camera once and replace intrinsics.json"),
     "intrinsics_from_camera_mode": (
         "intrinsics.json", "intrinsics come from the table of known camera modes (nominal "
-        "lens, not a calibration of this unit)", "calibrate the camera once and replace intrinsics.json in the bundle"),
+        "lens, not a calibration of this unit)",
+        "calibrate the camera once and replace intrinsics.json in the bundle"),
     "intrinsics_from_fov": (
         "intrinsics.json", "intrinsics come from a field of view given on the command "
-        "line, no lens distortion", "calibrate the camera once and replace intrinsics.json in the bundle"),
+        "line, no lens distortion",
+        "calibrate the camera once and replace intrinsics.json in the bundle"),
     "height_above_msl": (
         "gnss.csv", "the source gives heights above mean sea level; they are written as "
         "ellipsoidal heights without a geoid correction (off by the geoid undulation, "

@@ -85,4 +85,36 @@ def import_recording(sources: list[Path], out: Path, opts: ImportOptions | None 
     return emit(rec, out, read_options)
 
 
-__all__ = ["ImportOptions", "detect", "import_recording", "read_recording", "work_items"]
+def is_bundle(path: Path) -> bool:
+    """A bundle as hdmap reads it: a folder with ``manifest.json``, or a ``.zip``."""
+    return (path.is_dir() and (path / "manifest.json").is_file()) or (
+        path.is_file() and path.suffix.lower() == ".zip")
+
+
+def is_recording(path: Path) -> bool:
+    """What ``hdmap import`` converts (not a bundle): a folder of geotagged photos, or an
+    MP4 / MOV (its telemetry decides which importer; one without is ``import.no_telemetry``)."""
+    if is_bundle(path) or not path.exists():
+        return False
+    return is_photo_folder(path) or (path.is_file() and path.suffix.lower() in MP4_SUFFIXES)
+
+
+def as_bundles(paths: list[Path], workdir: Path, opts: ImportOptions | None = None,
+               read_options: ReadOptions | None = None) -> list[tuple[Path, Path]]:
+    """Each of ``paths`` as a bundle: a bundle as it is, any other recording (a photo
+    folder, a GoPro or CAMM MP4) converted into ``workdir`` first (``hdmap process`` and
+    ``hdmap upload`` take recordings directly). Returns (given path, bundle path) pairs; a
+    recording that cannot be converted raises its ``import.*`` :class:`BundleError`."""
+    out: list[tuple[Path, Path]] = []
+    for k, p in enumerate(paths):
+        if not is_recording(p):  # a bundle, a GnssLogger log, a missing path: the reader's
+            out.append((p, p))
+            continue
+        target = workdir / f"{k:03d}-{p.stem or 'recording'}"
+        import_recording([p], target, opts, read_options)
+        out.append((p, target))
+    return out
+
+
+__all__ = ["ImportOptions", "as_bundles", "detect", "import_recording", "is_bundle",
+           "is_recording", "read_recording", "work_items"]
