@@ -61,6 +61,9 @@ class Settings(BaseSettings):
     # onnxruntime execution providers in order, comma-separated; those the installed build
     # lacks are skipped and the CPU is always last (a GPU worker with onnxruntime-gpu: CUDA)
     onnx_providers: str = "CUDAExecutionProvider,CPUExecutionProvider"
+    # the real-image detector (models/hdmap-det-coco) runs on every n-th keyframe, ours on
+    # all (1: both on every keyframe; docs/perception.md has what each stride costs)
+    real_detector_every: int = Field(3, ge=1)
     # -- uploads
     oneshot_max_bytes: int = Field(64 * 1024**2, gt=0)
     upload_expiry_s: int = Field(24 * 3600, gt=0)

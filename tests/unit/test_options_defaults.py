@@ -57,3 +57,11 @@ def test_a_setting_changes_the_options(monkeypatch: pytest.MonkeyPatch,
     changed = {f.name for f in dataclasses.fields(PipelineOptions)
                if getattr(opts, f.name) != getattr(PipelineOptions(), f.name)}
     assert changed == {"max_range_m", "params", "read"}
+
+
+def test_model_loading_defaults_equal_the_settings(defaults: Settings) -> None:
+    from hdmap.perception.onnx import load_models
+
+    sig = inspect.signature(load_models).parameters
+    assert sig["real_every"].default == defaults.real_detector_every
+    assert sig["threads"].default == defaults.perception_threads

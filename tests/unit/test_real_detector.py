@@ -241,3 +241,16 @@ def test_bundled_detectors_find_real_traffic_lights_and_vehicles() -> None:
     # the cathedral-less rocket on its pad: nothing of ours
     (b,) = dets([cv2.imread(str(REAL / "sk_rocket.jpg"))])
     assert len(b.name) == 0
+
+
+def test_a_stride_runs_a_detector_on_every_nth_keyframe_only(tmp_path: Path) -> None:
+    boxes = np.array([[10, 10, 20, 30, 0, 2]], np.float32)
+    det = Detector(load_manifest(_coco_like(tmp_path, boxes)))
+    s = DetectorSet([det], every=[3])
+    found = s([RED] * 7, positions=range(5, 12))  # keyframes 5..11: 6 and 9 are run
+    assert [len(b.name) for b in found] == [0, 1, 0, 0, 1, 0, 0]
+    assert [len(b.name) for b in s([RED] * 2)] == [1, 1]  # no positions: every image
+    with pytest.raises(ValueError):
+        DetectorSet([det], every=[0])
+    dets = load_detectors(REPO / "models", real_every=4)
+    assert dets.every == [1, 4]

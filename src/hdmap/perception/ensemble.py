@@ -51,14 +51,20 @@ def merge(parts: Sequence[Boxes], iou: float) -> Boxes:
 
 
 class DetectorSet:
-    """Detectors run on the same images; called like one :class:`Detector`."""
+    """Detectors run on the same images; called like one :class:`Detector`. ``every[k]``:
+    detector ``k`` runs only on the images whose position in the session's keyframes is a
+    multiple of it (``positions`` of :meth:`__call__`; 1: every image)."""
 
-    def __init__(self, detectors: Sequence[Detector], iou: float = 0.5) -> None:
+    def __init__(self, detectors: Sequence[Detector], iou: float = 0.5,
+                 every: Sequence[int] | None = None) -> None:
         if not detectors:
             raise ValueError("a DetectorSet needs at least one detector")
         self.detectors = list(detectors)
         self.serves = [served(d) for d in self.detectors]
         self.iou = iou
+        self.every = list(every) if every is not None else [1] * len(self.detectors)
+        if len(self.every) != len(self.detectors) or min(self.every) < 1:
+            raise ValueError(f"every {self.every} must give each detector a stride >= 1")
 
     @property
     def conf(self) -> float:
@@ -72,8 +78,24 @@ class DetectorSet:
                 out.setdefault(c, []).append(d.m.name)
         return dict(sorted(out.items(), key=lambda kv: CLASS_INDEX[kv[0]]))
 
-    def __call__(self, images: list[NDArray[np.uint8]]) -> list[Boxes]:
-        per_model = [d(images) for d in self.detectors]
+    def __call__(self, images: list[NDArray[np.uint8]],
+                 positions: Sequence[int] | None = None) -> list[Boxes]:
+        """Boxes per image in our classes; ``positions``: each image's index among the
+        session's keyframes (for ``every``; None: every detector on every image)."""
+        pos = list(positions) if positions is not None else [0] * len(images)
+        per_model = [self._run(d, n, images, pos)
+                     for d, n in zip(self.detectors, self.every, strict=True)]
         return [merge([in_our_classes(found[k], s)
                        for found, s in zip(per_model, self.serves, strict=True)], self.iou)
                 for k in range(len(images))]
+
+    @staticmethod
+    def _run(det: Detector, every: int, images: list[NDArray[np.uint8]],
+             pos: list[int]) -> list[Boxes]:
+        """``det`` on the images at its stride; the others get no boxes of it."""
+        chosen = [k for k, p in enumerate(pos) if p % every == 0]
+        found = dict(zip(chosen, det([images[k] for k in chosen]), strict=True)) \
+            if chosen else {}
+        none = Boxes(np.zeros((0, 4), np.float32), np.zeros(0, np.float32),
+                     np.zeros(0, np.int64), np.zeros(0, str))
+        return [found.get(k, none) for k in range(len(images))]

@@ -93,7 +93,8 @@ class OnnxPerception:
                       for img, a in zip(images, turns, strict=True)]
             upright += sum(a is not None for a in turns)
             t1 = time.perf_counter()
-            found = self.detector(images)
+            found = self.detector(images, range(start, start + len(chunk))) if isinstance(
+                self.detector, DetectorSet) else self.detector(images)
             clock["decode"] += t1 - t0
             clock["detect"] += time.perf_counter() - t1
             for f, img, boxes, turn in zip(chunk, images, found, turns, strict=True):
@@ -197,27 +198,33 @@ def models_dir() -> Path:
 
 
 DETECTORS = ("hdmap-det-s", "hdmap-det-coco")  # ours first, then the COCO real-image one
+REAL_DETECTOR_EVERY = 3  # the COCO model on every 3rd keyframe (docs/perception.md, speed)
 
 
 def load_detectors(d: Path, threads: int = 2, providers: tuple[str, ...] | None = None,
-                   conf: float = 0.3) -> DetectorSet:
-    """The detectors of the model folder ``d`` as one: ``hdmap-det-s`` (required) and
-    ``hdmap-det-coco`` when present (docs/perception.md, which model serves which class)."""
+                   conf: float = 0.3, real_every: int = 1) -> DetectorSet:
+    """The detectors of the model folder ``d`` as one: ``hdmap-det-s`` (required, on every
+    keyframe) and ``hdmap-det-coco`` when present, on every ``real_every``-th keyframe
+    (docs/perception.md: which model serves which class, and what the stride costs)."""
     found = [d / name / "manifest.json" for name in DETECTORS]
+    chosen = [(m, 1 if k == 0 else real_every) for k, m in enumerate(found)
+              if k == 0 or m.exists()]
     return DetectorSet([Detector(load_manifest(m), conf=conf, threads=threads,
-                                 providers=providers)
-                        for k, m in enumerate(found) if k == 0 or m.exists()])
+                                 providers=providers) for m, _ in chosen],
+                       every=[n for _, n in chosen])
 
 
 def load_models(mdir: Path | None = None, threads: int = 2,
                 ranging: RangingOptions | None = None,
-                providers: str | tuple[str, ...] | None = None) -> OnnxPerception:
+                providers: str | tuple[str, ...] | None = None,
+                real_every: int = REAL_DETECTOR_EVERY) -> OnnxPerception:
     """``OnnxPerception`` from the detectors of ``mdir`` (:func:`load_detectors`) and (when
     present) ``hdmap-depth-s``; ``providers``: onnxruntime's execution providers, in order
-    (``HDMAP_ONNX_PROVIDERS``; those this build lacks are skipped, the CPU always last)."""
+    (``HDMAP_ONNX_PROVIDERS``; those this build lacks are skipped, the CPU always last);
+    ``real_every``: the real-image detector's keyframe stride (``HDMAP_REAL_DETECTOR_EVERY``)."""
     d = mdir or models_dir()
     chosen = available_providers(providers)
     depth = d / "hdmap-depth-s" / "manifest.json"
-    return OnnxPerception(load_detectors(d, threads, chosen),
+    return OnnxPerception(load_detectors(d, threads, chosen, real_every=real_every),
                           DepthModel(load_manifest(depth), threads, chosen)
                           if depth.exists() else None, ranging)

@@ -109,7 +109,8 @@ def load_perception(s: Settings) -> Perception:
         from hdmap.perception.onnx import load_models
 
         return load_models(Path(s.models_dir) if s.models_dir else None,
-                           threads=s.perception_threads, providers=s.onnx_providers)
+                           threads=s.perception_threads, providers=s.onnx_providers,
+                           real_every=s.real_detector_every)
     module, _, name = spec.partition(":")
     try:
         factory: Any = getattr(importlib.import_module(module), name)
