@@ -14,6 +14,7 @@ Bad values are ``400`` problems with the codes ``request.bbox``, ``request.datet
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterable
 from datetime import UTC, datetime, timedelta
 from functools import lru_cache
@@ -36,6 +37,15 @@ CONFORMANCE = (
     "http://www.opengis.net/spec/ogcapi-features-1/1.0/conf/oas30",
 )
 LIMIT_DEFAULT, LIMIT_MAX = 10, 10_000
+# the query syntax, checked whole (Python's float() and int() also take ' 5', '1_0', '+5',
+# Arabic-Indic digits ...); the OpenAPI document declares the same patterns
+NUMBER = r"-?[0-9]{1,6}(\.[0-9]{1,15})?"  # degrees, or metres for heights
+BBOX_PATTERN = rf"^{NUMBER}(,{NUMBER}){{3}}(,{NUMBER},{NUMBER})?$"
+INSTANT = (r"[0-9]{4}-[0-9]{2}-[0-9]{2}([Tt][0-9]{2}:[0-9]{2}:[0-9]{2}(\.[0-9]+)?"
+           r"([Zz]|[+-][0-9]{2}:[0-9]{2}))?")
+DATETIME_PATTERN = rf"^({INSTANT}|({INSTANT}|\.\.)?/({INSTANT}|\.\.)?)$"
+INTEGER_PATTERN = r"^[0-9]{1,18}$"
+_BBOX, _INSTANT = re.compile(BBOX_PATTERN), re.compile(INSTANT)
 ITEMS_PARAMS = frozenset({"bbox", "datetime", "limit", "offset", "f"})
 _EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
 
@@ -50,12 +60,11 @@ class FastJSONResponse(JSONResponse):
 def parse_bbox(text: str | None) -> Box | None:
     if text is None or text == "":
         return None
-    try:
-        v = [float(x) for x in text.split(",")]
-    except ValueError:
-        raise ApiError(400, "request.bbox", f"bbox {text!r}: numbers separated by commas "
-                       "expected (min lon, min lat, max lon, max lat)") from None
-    if len(v) not in (4, 6) or not all(math.isfinite(x) for x in v):
+    if not _BBOX.fullmatch(text):
+        raise ApiError(400, "request.bbox", f"bbox {text[:100]!r}: 4 or 6 numbers separated by "
+                       "commas expected (min lon, min lat, max lon, max lat)")
+    v = [float(x) for x in text.split(",")]
+    if not all(math.isfinite(x) for x in v):
         raise ApiError(400, "request.bbox", f"bbox {text!r}: 4 or 6 finite numbers expected")
     if len(v) == 4:
         lon0, lat0, lon1, lat1 = v
@@ -104,16 +113,24 @@ def _instant(text: str, whole: str, end: bool = False) -> int:
         except ValueError:
             day = None
         if day is not None:
-            return ns_of(day + timedelta(days=1, microseconds=-1) if end else day)
+            return _clamped(ns_of(day + timedelta(days=1, microseconds=-1) if end else day))
     try:
-        t = datetime.fromisoformat(text.replace("z", "Z"))
+        if not _INSTANT.fullmatch(text):  # fromisoformat also takes ISO 8601's other forms
+            raise ValueError(text)
+        t = datetime.fromisoformat(text.replace("z", "Z").replace("t", "T"))
     except ValueError:
         raise ApiError(400, "request.datetime", f"datetime {whole!r}: {text!r} is not an RFC "
                        "3339 date-time (e.g. 2026-12-12T10:00:00Z)") from None
     if t.tzinfo is None:
         raise ApiError(400, "request.datetime", f"datetime {whole!r}: {text!r} has no time "
                        "zone; add Z or an offset")
-    return ns_of(t)
+    return _clamped(ns_of(t))
+
+
+def _clamped(t_ns: int) -> int:
+    """``t_ns`` within int64 (1677..2262): an instant beyond them matches what they match,
+    and the database's integers do not overflow."""
+    return min(max(t_ns, -(2**63)), 2**63 - 1)
 
 
 def parse_datetime(text: str | None) -> TimeRange | None:
@@ -135,11 +152,10 @@ def parse_datetime(text: str | None) -> TimeRange | None:
 def parse_limit(text: str | None) -> int:
     if text is None or text == "":
         return LIMIT_DEFAULT
-    try:
-        n = int(text)
-    except ValueError:
-        raise ApiError(400, "request.limit", f"limit {text!r}: an integer 1..{LIMIT_MAX} "
-                       "expected") from None
+    if not (text.isascii() and text.isdigit()) or len(text) > 18:
+        raise ApiError(400, "request.limit", f"limit {text[:30]!r}: an integer 1..{LIMIT_MAX} "
+                       "expected")
+    n = int(text)
     if n < 1:
         raise ApiError(400, "request.limit", f"limit {n}: at least 1")
     return min(n, LIMIT_MAX)
@@ -152,10 +168,7 @@ DB_INT_MAX = 2**62  # numbers (ids, revisions) in requests: past it SQLite overf
 def parse_offset(text: str | None) -> int:
     if text is None or text == "":
         return 0
-    try:
-        n = int(text)
-    except ValueError:
-        n = -1
+    n = int(text) if text.isascii() and text.isdigit() and len(text) <= 18 else -1
     if not 0 <= n <= OFFSET_MAX:  # past it the database's integers overflow
         raise ApiError(400, "request.offset", f"offset {text[:30]!r}: an integer 0.."
                        f"{OFFSET_MAX} expected")

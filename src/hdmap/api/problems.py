@@ -9,8 +9,9 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import compile_path
 
 from hdmap.errors import BundleError, ConfigError, HdmapError, InfraError, RequestError
 
@@ -30,6 +31,18 @@ def problem(status: int, code: str, detail: str, title: str | None = None,
     body = {"type": TYPE_BASE + code, "title": title or TITLES.get(status, code),
             "status": status, "detail": detail, "code": code, **extra}
     return JSONResponse(body, status_code=status, media_type=PROBLEM, headers=headers)
+
+
+def allowed_methods(app: FastAPI, path: str) -> list[str]:
+    """Every method some route of ``app`` serves at ``path``, and OPTIONS (answered for
+    every path: :func:`install`'s 405 handler), sorted."""
+    from hdmap.api.openapi import api_routes
+
+    methods = {"OPTIONS"}
+    for route in api_routes(app):
+        if compile_path(route.path)[0].match(path):
+            methods |= set(route.methods or ())
+    return sorted(methods)
 
 
 def install(app: FastAPI) -> None:
@@ -69,11 +82,15 @@ def install(app: FastAPI) -> None:
                        errors=errors)
 
     @app.exception_handler(StarletteHTTPException)
-    async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+    async def _http(request: Request, exc: StarletteHTTPException) -> Response:
+        headers = dict(exc.headers or {})
+        if exc.status_code == 405:  # Starlette names the methods of one of the path's routes
+            headers["Allow"] = ", ".join(allowed_methods(request.app, request.url.path))
+            if request.method == "OPTIONS":  # RFC 9110 9.3.7: what the resource supports
+                return Response(status_code=204, headers={"Allow": headers["Allow"]})
         code = {404: "route.not_found", 405: "route.method_not_allowed"}.get(
             exc.status_code, f"http.{exc.status_code}")
-        return problem(exc.status_code, code, str(exc.detail)[:500],
-                       headers=dict(exc.headers or {}))
+        return problem(exc.status_code, code, str(exc.detail)[:500], headers=headers)
 
     @app.exception_handler(Exception)
     async def _bug(_: Request, exc: Exception) -> JSONResponse:

@@ -43,10 +43,10 @@ class Ingested:
 
 
 def check_ids(session_id: str, sha256: str) -> None:
-    if not SESSION_ID.match(session_id or ""):
+    if not SESSION_ID.fullmatch(session_id or ""):  # match() takes a trailing newline
         raise RequestError(400, "upload.bad_session_id", "the session id must be 1-64 letters, "
                            "digits, '.', '_' or '-' (the manifest's session_id)")
-    if not SHA256.match(sha256 or ""):
+    if not SHA256.fullmatch(sha256 or ""):
         raise RequestError(400, "upload.bad_sha256", "sha256 must be the bundle's SHA-256 as "
                            "64 lowercase hex digits")
 

@@ -109,7 +109,8 @@ _EXAMPLE = {"type": "FeatureCollection", "from_revision": 0, "to_revision": 8,
                                          GPKG: {"schema": {"type": "string",
                                                            "format": "binary"}}},
                              "description": "GeoJSON FeatureCollection (or a download)"},
-                       400: {"description": "a bad parameter (problem+json)"}})
+                       400: {"description": "A bad parameter (request.diff_range, request.bbox, "
+                                            "request.format, request.parameter)"}})
 def diff(
     request: Request, ctx: CtxDep,
     from_: Annotated[str | None, Query(alias="from", description="revision number or RFC 3339 "
@@ -174,7 +175,7 @@ def revisions(ctx: CtxDep,
 
 @router.get("/objects/{object_id}/history",
             summary="Every revision that touched one object, with the sessions behind it",
-            responses={404: {"description": "no such object (problem+json)"}})
+            responses={404: {"description": "No such object (features.not_found)"}})
 def object_history(ctx: CtxDep, object_id: str) -> JSONResponse:
     h = history_of(ctx)
     current = h.object(object_id)

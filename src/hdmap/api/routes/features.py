@@ -8,6 +8,7 @@ drive's trajectory). Every route needs an analyst or admin key. The GeoJSON is w
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated, Any
@@ -109,18 +110,20 @@ class Collection:
     item: Callable[[AppContext, str], dict[str, Any] | None]
 
 
+REVISION_PATTERN = r"^(-?[0-9]{1,18}|(-?[0-9]{1,18})?\.\.(-?[0-9]{1,18})?)$"
+_REVISION = re.compile(REVISION_PATTERN)
+
+
 def _revisions_unchecked(text: str | None) -> tuple[int | None, int | None]:
     """``revision=N`` or a range ``A..B`` (an end may be left out)."""
     if not text:
         return None, None
-    try:
-        if ".." in text:
-            a, b = text.split("..", 1)
-            return (int(a) if a else None), (int(b) if b else None)
-        n = int(text)
-    except ValueError:
-        raise ApiError(400, "request.revision", f"revision {text[:40]!r}: N or A..B expected") \
-            from None
+    if not _REVISION.fullmatch(text):  # int() also takes ' 3', '+3', '3_0', Arabic digits
+        raise ApiError(400, "request.revision", f"revision {text[:40]!r}: N or A..B expected")
+    if ".." in text:
+        a, b = text.split("..", 1)
+        return (int(a) if a else None), (int(b) if b else None)
+    n = int(text)
     return n, n
 
 
@@ -287,8 +290,10 @@ _ITEMS_EXAMPLE = {"type": "FeatureCollection", "features": [_FEATURE_EXAMPLE],
 def _geojson_response(example: dict[str, Any]) -> dict[int | str, dict[str, Any]]:
     return {200: {"content": {ogc.GEOJSON: {"example": example}},
                   "description": "GeoJSON (RFC 7946), CRS84"},
-            400: {"description": "a bad query parameter (problem+json)"},
-            404: {"description": "no such collection or feature (problem+json)"}}
+            400: {"description": "A bad query parameter (request.bbox, request.datetime, "
+                                 "request.limit, request.parameter, ...)"},
+            404: {"description": "No such collection or feature (features.no_collection, "
+                                 "features.not_found)"}}
 
 
 @router.get("/", name="landing", summary="Landing page (OGC API - Features)",

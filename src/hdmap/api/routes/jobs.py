@@ -40,8 +40,13 @@ def _out(job: Job, request: Request) -> dict[str, Any]:
     return job.to_dict()
 
 
+NOT_FOUND: dict[int | str, dict[str, Any]] = {
+    404: {"description": "No such job, or another device's (job.not_found)"}}
+
+
 @router.get("/jobs/{job_id}", name="get_job", summary="One job: state, stage, progress",
-            responses={200: {"content": {"application/json": {"example": JOB_EXAMPLE}}}})
+            responses={200: {"content": {"application/json": {"example": JOB_EXAMPLE}}},
+                       **NOT_FOUND})
 async def get_job(job_id: str, request: Request, ctx: CtxDep, who: AnyRole) -> dict[str, Any]:
     """The job's state (queued, validating, perceiving, mapping, succeeded, failed,
     cancelled), stage, progress 0-1, timings per stage, attempts, and on failure its error
@@ -61,7 +66,9 @@ async def list_jobs(request: Request, ctx: CtxDep, who: AnyRole,
             "numberReturned": len(jobs)}
 
 
-@router.post("/jobs/{job_id}/cancel", summary="Cancel a queued or running job")
+@router.post("/jobs/{job_id}/cancel", summary="Cancel a queued or running job",
+             responses={**NOT_FOUND, 409: {"description": "The job has finished already "
+                                                          "(job.finished)"}})
 async def cancel_job(job_id: str, request: Request, ctx: CtxDep,
                      who: AnyRole) -> dict[str, Any]:
     if who.role == "analyst":
@@ -71,7 +78,9 @@ async def cancel_job(job_id: str, request: Request, ctx: CtxDep,
     return _out(await run_in_threadpool(ctx.jobs.cancel, job.job_id), request)
 
 
-@router.post("/jobs/{job_id}/retry", summary="Run a failed or cancelled job again (admin)")
+@router.post("/jobs/{job_id}/retry", summary="Run a failed or cancelled job again (admin)",
+             responses={**NOT_FOUND, 409: {"description": "Only a failed or cancelled job runs "
+                                                          "again (job.not_retryable)"}})
 async def retry_job(job_id: str, request: Request, ctx: CtxDep, who: Admin,
                     phase: Annotated[Literal["perception", "mapping"], Query(
                         description="mapping: reuse the stored perception output")] =
@@ -81,7 +90,9 @@ async def retry_job(job_id: str, request: Request, ctx: CtxDep, who: Admin,
     return _out(job, request)
 
 
-@router.get("/sessions/{session_id}", name="get_session", summary="One uploaded session")
+@router.get("/sessions/{session_id}", name="get_session", summary="One uploaded session",
+            responses={404: {"description": "No such session, or another device's "
+                                            "(session.not_found)"}})
 async def get_session(session_id: str, ctx: CtxDep, who: AnyRole) -> dict[str, Any]:
     s = await run_in_threadpool(ctx.sessions.get, session_id)
     if s is None or (who.role == "device" and s.device_id != device_of(who)):

@@ -32,7 +32,8 @@ async def index(ctx: CtxDep, who: Admin) -> dict[str, Any]:
                      for r in rows]}
 
 
-@router.delete("/keys/{key_id}", status_code=204, summary="Revoke an API key")
+@router.delete("/keys/{key_id}", status_code=204, summary="Revoke an API key",
+               responses={404: {"description": "No active key of that id (key.not_found)"}})
 async def revoke(key_id: str, request: Request, ctx: CtxDep, who: Admin) -> None:
     """Revoke a key: at once in this API process; other processes stop accepting it within
     the 10 s they remember a checked key."""

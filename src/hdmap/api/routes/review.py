@@ -6,6 +6,7 @@ Without ``If-Match``: ``428 review.if_match_required``."""
 
 from __future__ import annotations
 
+import re
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Header, Path, Query, Request
@@ -22,6 +23,8 @@ from hdmap.service.context import AppContext
 
 router = APIRouter(tags=["review"])
 # a proposal id within the database's integers (a larger one overflows SQLite: a 500)
+ETAG_PATTERN = r'^(W/)?"[0-9]{1,19}\.[0-9]{1,18}"$'
+ETAG = re.compile(ETAG_PATTERN)
 ProposalId = Annotated[int, Path(ge=0, le=ogc.DB_INT_MAX)]
 
 
@@ -45,6 +48,9 @@ def _version_of(if_match: str | None, proposal_id: int) -> int:
     if not if_match:
         raise ApiError(428, "review.if_match_required", "send the proposal's ETag in If-Match "
                        "(GET it first), so two reviewers cannot both win")
+    if not ETAG.fullmatch(if_match.strip()):
+        raise ApiError(400, "review.bad_if_match", f"If-Match {if_match[:40]!r} is not an ETag "
+                       '(W/)"<id>.<version>": send the ETag the proposal came with')
     tag = if_match.strip().removeprefix("W/").strip('"')
     pid, _, version = tag.partition(".")
     if pid != str(proposal_id) or not (version.isascii() and version.isdigit()) or len(
@@ -106,7 +112,7 @@ def proposals(
                 **_EXAMPLE, "decisions": []}}}, "headers": {"ETag": {
                     "description": "the proposal's id and version", "schema": {
                         "type": "string"}}}},
-                       404: {"description": "no such proposal (problem+json)"}})
+                       404: {"description": "No such proposal (review.not_found)"}})
 def proposal(ctx: CtxDep, _: Analyst, proposal_id: ProposalId) -> JSONResponse:
     p = review_of(ctx).proposal(proposal_id)
     if p is None:
@@ -121,10 +127,13 @@ def proposal(ctx: CtxDep, _: Analyst, proposal_id: ProposalId) -> JSONResponse:
                  "decisions": [{"decision_id": 1, "action": "accept", "from": "pending",
                                 "to": "accepted", "comment": "gone: checked on site",
                                 "reviewer": "a1b2c3", "time": "2026-12-12T10:05:00Z"}]}}}},
-                        404: {"description": "no such proposal"},
-                        409: {"description": "the action does not apply to its state"},
-                        412: {"description": "If-Match names a stale version"},
-                        428: {"description": "If-Match missing"}})
+                        404: {"description": "No such proposal or action (review.not_found, "
+                                             "route.not_found)"},
+                        409: {"description": "The action does not apply to its state "
+                                             "(review.bad_transition)"},
+                        412: {"description": "If-Match names another version (review.stale)"},
+                        400: {"description": "If-Match is not an ETag (review.bad_if_match)"},
+                       428: {"description": "If-Match missing (review.if_match_required)"}})
 def decide(
     ctx: CtxDep, who: Admin, proposal_id: ProposalId, action: str,
     body: Annotated[DecisionIn | None, Body()] = None,

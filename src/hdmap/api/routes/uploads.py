@@ -116,7 +116,7 @@ async def _body(request: Request) -> Any:
 @router.options("/uploads", include_in_schema=True, status_code=204,
                 summary="tus discovery: version, extensions, size limit (no key needed)")
 async def tus_options(ctx: CtxDep) -> Response:
-    return Response(status_code=204, headers=_tus_headers(ctx))
+    return Response(status_code=204, headers={**_tus_headers(ctx), "Allow": "OPTIONS, POST"})
 
 
 @router.post("/uploads", status_code=201, summary="Create a tus upload",
