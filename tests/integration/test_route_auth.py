@@ -67,7 +67,10 @@ def _app_routes() -> set[tuple[str, str]]:
     with tempfile.TemporaryDirectory() as tmp:
         app = create_app(AppContext(load_settings(data_dir=Path(tmp))))
         doc = app.openapi()
-        out = {(m.upper(), p) for p, ops in doc["paths"].items() for m in ops}
+        # /items is documented once per collection; its route is the template
+        out = {(m.upper(), re.sub(r"^/v1/collections/[a-z]+/items$",
+                                  "/v1/collections/{collection_id}/items", p))
+               for p, ops in doc["paths"].items() for m in ops}
         for r in app.routes:
             if isinstance(r, APIRoute) and not r.include_in_schema:
                 out |= {(m, r.path) for m in r.methods or ()}
