@@ -39,7 +39,7 @@ from typing import Any
 from hdmap.bench.accuracy import changes_found, explain_false_adds, false_delete_ids
 from hdmap.bundle.validate import read_session
 from hdmap.mapping.types import MapObject, Params
-from hdmap.pipeline import PerceivedSession, PipelineOptions, map_perceived, perceive_session
+from hdmap.pipeline.run import PerceivedSession, PipelineOptions, map_perceived, perceive_session
 from hdmap.sim.oracle import OraclePerception
 from hdmap.sim.session import SimOptions
 from hdmap.sim.truth import load_cameras, load_world, map_objects

@@ -97,8 +97,8 @@ def child(sim_dir: Path, n: int, keyframe_every_s: float | None = None) -> dict[
     from hdmap.bundle.validate import read_session
     from hdmap.geo.projection import locate
     from hdmap.perception.onnx import load_models
-    from hdmap.pipeline import PipelineOptions, map_perceived, perceive_session
-    from hdmap.pipeline_codec import decode_perceived, encode_perceived
+    from hdmap.pipeline.codec import decode_perceived, encode_perceived
+    from hdmap.pipeline.run import PipelineOptions, map_perceived, perceive_session
     from hdmap.sim.truth import load_world, map_objects
     from hdmap.store.sqlite import SqliteMapStore
 

@@ -1,4 +1,4 @@
-"""The plausibility gates (hdmap.mapping.gates) on simulated drives: what fraction of each
+"""The plausibility gates (hdmap.pipeline.gates) on simulated drives: what fraction of each
 class's located detections they drop, for true detections (the box centre lies in a truth box
 of the same class in that frame, grown by 3 px; truth from the simulator's noise-free oracle)
 and for false ones.
@@ -24,12 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from hdmap import pipeline as pl
 from hdmap.bundle.model import Session
 from hdmap.bundle.validate import read_session
 from hdmap.geo.geodesy import enu_from_geodetic
-from hdmap.geo.poses import frame_poses
-from hdmap.mapping.gates import GateLimits, camera_height_m, gate_located, measure
+from hdmap.pipeline import run as pl
+from hdmap.pipeline.gates import GateLimits, camera_height_m, gate_located, measure
+from hdmap.pipeline.poses import frame_poses
 from hdmap.ports import Detections, Perception
 from hdmap.sim.oracle import OracleNoise, OraclePerception
 from hdmap.sim.truth import load_cameras, load_world

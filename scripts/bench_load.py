@@ -290,7 +290,7 @@ def bench_jobs(n: int, workers: int, root: Path) -> dict[str, Any]:
 def build_changes_map(pg: str, root: Path, sessions: int) -> int:
     from hdmap.bundle.validate import read_session
     from hdmap.config import Settings
-    from hdmap.pipeline import map_perceived, perceive_session
+    from hdmap.pipeline.run import map_perceived, perceive_session
     from hdmap.service.context import AppContext
     from hdmap.sim.session import SimOptions
     from hdmap.sim.truth import map_objects

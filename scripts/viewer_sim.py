@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from hdmap.mapping.types import ADDED_PREFIX, MapObject, Observation
-from hdmap.pipeline import process_bundle
+from hdmap.pipeline.run import process_bundle
 from hdmap.sim.oracle import OraclePerception
 from hdmap.sim.truth import load_cameras, load_world, map_objects
 from hdmap.store.memory import MemoryMapStore

@@ -79,7 +79,7 @@ def poses(path: PathArg, limit: Annotated[int, typer.Option(help="frames to prin
     import numpy as np
 
     from hdmap.bundle.validate import read_session
-    from hdmap.geo.poses import frame_poses
+    from hdmap.pipeline.poses import frame_poses
 
     opts = read_options()
     try:

@@ -257,7 +257,7 @@ def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_js
 
     from hdmap.bundle.validate import read_session
     from hdmap.errors import HdmapError
-    from hdmap.pipeline import map_perceived, perceive_session
+    from hdmap.pipeline.run import map_perceived, perceive_session
     from hdmap.service.context import AppContext
 
     if map_url is None:

@@ -98,7 +98,7 @@ def process(paths: Annotated[list[Path], typer.Argument(
     perception = perception or "oracle"
     from hdmap.bench.accuracy import score
     from hdmap.perception.onnx import load_models
-    from hdmap.pipeline import process_bundle
+    from hdmap.pipeline.run import process_bundle
     from hdmap.sim.oracle import OraclePerception
     from hdmap.sim.truth import load_cameras, load_world, map_objects
     from hdmap.store.memory import MemoryMapStore

@@ -11,7 +11,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hdmap.bundle.model import Session
-from hdmap.geo.poses import FramePoses
 from hdmap.mapping.history import (
     Box,
     Change,
@@ -25,6 +24,22 @@ from hdmap.mapping.review import Decision, Proposal
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
 
 F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class FramePoses:
+    """Per frame: ``t_ns``, camera ``position_llh`` (N, 3), ``ned_from_camera`` (N, 3, 3) with
+    true-north heading, ``usable`` (N,) and ``reason`` (N,) ('' when usable)."""
+
+    t_ns: NDArray[np.int64]
+    position_llh: F64
+    ned_from_camera: F64
+    usable: NDArray[np.bool_]
+    reason: NDArray[np.str_]
+    declination_deg: float
+    # the attitude's tilt error removed by levelling (hdmap.geo.level): median north / east
+    # degrees; None when not levelled
+    tilt_deg: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -20,7 +20,7 @@ from sqlalchemy import text
 
 from hdmap.bundle.validate import read_session
 from hdmap.config import Settings
-from hdmap.pipeline import map_perceived, perceive_session
+from hdmap.pipeline.run import map_perceived, perceive_session
 from hdmap.service.context import AppContext
 from hdmap.sim.session import SimOptions
 from hdmap.sim.truth import map_objects

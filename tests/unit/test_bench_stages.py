@@ -12,10 +12,9 @@ from numpy.typing import NDArray
 from hdmap.bench.accuracy import changes_found
 from hdmap.bench.stages import CachedPerception, lost_changes
 from hdmap.bundle.model import Session
-from hdmap.geo.poses import FramePoses
 from hdmap.mapping.types import Params
-from hdmap.pipeline import PipelineOptions, process_bundle
-from hdmap.ports import Detections
+from hdmap.pipeline.run import PipelineOptions, process_bundle
+from hdmap.ports import Detections, FramePoses
 from hdmap.sim.oracle import OracleNoise, OraclePerception
 from hdmap.sim.session import SimOptions
 from hdmap.sim.truth import load_cameras, load_world, map_objects

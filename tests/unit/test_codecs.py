@@ -8,8 +8,8 @@ import io
 import numpy as np
 
 from hdmap.mapping.types import ViewTrack
-from hdmap.pipeline import PerceivedSession
-from hdmap.pipeline_codec import decode_perceived, encode_perceived
+from hdmap.pipeline.codec import decode_perceived, encode_perceived
+from hdmap.pipeline.run import PerceivedSession
 from hdmap.ports import Detections
 from hdmap.store.codec import decode_views, encode_views
 

@@ -15,7 +15,7 @@ from shapely.geometry import LineString, Point
 from hdmap.geo.geodesy import geodetic_from_ned
 from hdmap.geo.projection import locate
 from hdmap.geo.rotations import rot_x, rot_z
-from hdmap.mapping.gates import (
+from hdmap.pipeline.gates import (
     DEFAULT_CLASS_LIMITS,
     ClassLimits,
     GateLimits,
@@ -250,8 +250,8 @@ def test_gate_located_takes_the_pipelines_data_from_a_real_bundle() -> None:
     from pathlib import Path
 
     from hdmap.bundle.validate import read_session
-    from hdmap.geo.poses import frame_poses
-    from hdmap.mapping.gates import camera_height_m, gate_located
+    from hdmap.pipeline.gates import camera_height_m, gate_located
+    from hdmap.pipeline.poses import frame_poses
 
     session = read_session(Path(__file__).resolve().parents[1] / "data" / "example_bundle")
     poses = frame_poses(session)

@@ -115,7 +115,7 @@ def test_levelled_simulated_sessions_point_where_the_true_camera_points(tmp_path
     session) and 0.3 deg jitter; their accelerometer and gyro see the true motion. Levelled
     frame poses are within 0.15 degrees of the truth in pitch (median), the raw ones not."""
     from hdmap.bundle.open import load_session
-    from hdmap.geo.poses import frame_poses
+    from hdmap.pipeline.poses import frame_poses
     from hdmap.sim.session import SimOptions
     from hdmap.sim.truth import load_cameras
     from hdmap.sim.world import WorldSpec

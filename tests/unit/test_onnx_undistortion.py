@@ -8,10 +8,9 @@ import cv2
 import numpy as np
 
 from hdmap.bundle.model import Intrinsics, Session
-from hdmap.geo.poses import FramePoses
 from hdmap.perception.detector import Boxes
 from hdmap.perception.onnx import OnnxPerception
-from hdmap.ports import Detections
+from hdmap.ports import Detections, FramePoses
 
 K = np.array([[420.0, 0.0, 330.0], [0.0, 420.0, 175.0], [0.0, 0.0, 1.0]])
 DIST = (-0.38, 0.16, 0.001, -0.0015, -0.03)  # radtan k1 k2 p1 p2 k3: strong barrel

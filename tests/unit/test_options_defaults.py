@@ -13,8 +13,8 @@ import pytest
 from hdmap.bundle.fs import Limits
 from hdmap.bundle.open import ReadOptions
 from hdmap.config import Settings, load_settings
-from hdmap.geo.poses import frame_poses
-from hdmap.pipeline import PipelineOptions
+from hdmap.pipeline.poses import frame_poses
+from hdmap.pipeline.run import PipelineOptions
 from hdmap.service.options import pipeline_options, read_options
 
 

@@ -11,7 +11,7 @@ from hdmap.bench.accuracy import AccuracyOptions, run
 from hdmap.errors import BundleError
 from hdmap.geo.geodesy import enu_from_geodetic
 from hdmap.mapping.types import MapObject
-from hdmap.pipeline import PipelineOptions, process_bundle, select_keyframes
+from hdmap.pipeline.run import PipelineOptions, process_bundle, select_keyframes
 from hdmap.sim.drive import AttitudeModel, GnssModel
 from hdmap.sim.oracle import OracleNoise, OraclePerception
 from hdmap.sim.session import SimOptions

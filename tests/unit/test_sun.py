@@ -11,7 +11,7 @@ from astral import Observer
 from astral.sun import elevation
 
 from hdmap.geo.sun import light_at, sun_elevation_deg
-from hdmap.pipeline import session_light
+from hdmap.pipeline.run import session_light
 
 CALGARY = (51.045, -114.0745)
 

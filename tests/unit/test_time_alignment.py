@@ -43,7 +43,7 @@ def test_slerp_midway() -> None:
 
 
 def test_example_bundle_frame_poses(bundle: Path) -> None:
-    from hdmap.geo.poses import frame_poses
+    from hdmap.pipeline.poses import frame_poses
 
     s = load_session(bundle)
     fp = frame_poses(s)
@@ -59,7 +59,7 @@ def test_example_bundle_frame_poses(bundle: Path) -> None:
 
 
 def test_frames_in_gnss_gap_are_unusable(bundle: Path) -> None:
-    from hdmap.geo.poses import frame_poses
+    from hdmap.pipeline.poses import frame_poses
 
     drop_rows(bundle / "gnss.csv", range(10, 58))
     fp = frame_poses(load_session(bundle))
@@ -68,7 +68,7 @@ def test_frames_in_gnss_gap_are_unusable(bundle: Path) -> None:
 
 
 def test_declination_override(bundle: Path) -> None:
-    from hdmap.geo.poses import frame_poses
+    from hdmap.pipeline.poses import frame_poses
 
     fp = frame_poses(load_session(bundle), declination=0.0)
     assert fp.declination_deg == 0.0

@@ -42,7 +42,7 @@ from hdmap.geo.level import LevelOptions
 from hdmap.hashing import sha256_of
 from hdmap.mapping.types import MapDiff, MapObject, Params, SessionEvidence
 from hdmap.perception.onnx import RangingOptions, load_models, models_dir
-from hdmap.pipeline import PipelineOptions, SessionResult, process_bundle
+from hdmap.pipeline.run import PipelineOptions, SessionResult, process_bundle
 from hdmap.ports import Region
 from hdmap.sim.drive import GnssModel
 from hdmap.sim.oracle import OracleNoise, OraclePerception

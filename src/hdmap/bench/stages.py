@@ -28,9 +28,8 @@ from numpy.typing import NDArray
 
 from hdmap.bundle.model import Session
 from hdmap.geo.geodesy import enu_from_geodetic
-from hdmap.geo.poses import FramePoses
 from hdmap.mapping.types import MapObject, Observation, Params
-from hdmap.ports import Detections, Perception
+from hdmap.ports import Detections, FramePoses, Perception
 from hdmap.sim.oracle import OraclePerception
 from hdmap.sim.world import World
 

@@ -74,7 +74,7 @@ def write_example_bundle(root: Path) -> Path:
     # camera looks east: columns are image right = south, image down = down, optical axis = east
     ned_from_camera_true = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
     ned_from_body_true = ned_from_camera_true @ body_from_camera("landscape_top_left").T
-    mid = np.median(llh, axis=0)  # the place hdmap.geo.poses evaluates the model at
+    mid = np.median(llh, axis=0)  # the place hdmap.pipeline.poses evaluates the model at
     decl = declination_deg(float(mid[0]), float(mid[1]), float(mid[2]),
                            when=np.datetime64(T0_NS, "ns").astype("M8[D]").item())
     ned_from_body_mag = true_from_magnetic(decl).T @ ned_from_body_true

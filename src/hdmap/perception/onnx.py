@@ -16,7 +16,6 @@ from numpy.typing import NDArray
 from hdmap.bundle.images import iter_frames
 from hdmap.bundle.model import Session
 from hdmap.errors import BundleError, Problem
-from hdmap.geo.poses import FramePoses, frame_poses
 from hdmap.geo.projection import undistort_pixels
 from hdmap.perception.depth import DepthModel, depth_at_boxes
 from hdmap.perception.detector import Boxes, Detector
@@ -31,7 +30,8 @@ from hdmap.perception.upright import (
     level_roll,
     warp_level,
 )
-from hdmap.ports import Detections
+from hdmap.pipeline.poses import frame_poses
+from hdmap.ports import Detections, FramePoses
 
 GROUND_CLASSES = frozenset({"traffic_light_pole", "hydrant", "cone", "post", "bus_stop_sign",
                             "barrier", "dynamic_obstacle", "manhole",

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 from hdmap.bundle.open import ReadOptions
 from hdmap.config import Settings
 from hdmap.errors import ConfigError, raise_interruption
-from hdmap.pipeline import PipelineOptions
+from hdmap.pipeline.run import PipelineOptions
 from hdmap.ports import Perception
 from hdmap.service import options
 

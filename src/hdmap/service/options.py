@@ -9,7 +9,7 @@ from hdmap.bundle.open import ReadOptions
 from hdmap.config import Settings
 
 if TYPE_CHECKING:
-    from hdmap.pipeline import PipelineOptions
+    from hdmap.pipeline.run import PipelineOptions
 
 
 def read_options(s: Settings) -> ReadOptions:
@@ -22,7 +22,7 @@ def read_options(s: Settings) -> ReadOptions:
 def pipeline_options(s: Settings) -> PipelineOptions:
     from hdmap.geo.level import LevelOptions
     from hdmap.mapping.types import Params
-    from hdmap.pipeline import PipelineOptions  # heavy: only the faces that map import it
+    from hdmap.pipeline.run import PipelineOptions  # heavy: only the faces that map import it
 
     return PipelineOptions(read=read_options(s), params=Params(delete_rule=s.delete_rule),
                            keyframe_every_s=s.keyframe_every_s,

@@ -24,8 +24,8 @@ from typing import Any
 
 from hdmap.bundle.validate import read_session
 from hdmap.errors import HdmapError, InfraError, Problem, raise_interruption
-from hdmap.pipeline import SessionResult, map_perceived, perceive_session
-from hdmap.pipeline_codec import decode_perceived, encode_perceived
+from hdmap.pipeline.codec import decode_perceived, encode_perceived
+from hdmap.pipeline.run import SessionResult, map_perceived, perceive_session
 from hdmap.service.context import AppContext
 from hdmap.service.jobs import Phase
 

@@ -19,9 +19,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hdmap.bundle.model import Session
-from hdmap.geo.poses import FramePoses
 from hdmap.mapping.types import CLASSES
-from hdmap.ports import Detections
+from hdmap.ports import Detections, FramePoses
 from hdmap.sim.raycast import own_and_nearest_other, pixel_rays, project_boxes
 from hdmap.sim.world import World
 

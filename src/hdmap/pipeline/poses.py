@@ -1,10 +1,10 @@
 """Frame poses of a :class:`~hdmap.bundle.model.Session`: each frame's camera position
-(geodetic) and ``ned_from_camera``, with usability and the reason when unusable."""
+(geodetic) and ``ned_from_camera``, with usability and the reason when unusable (a
+:class:`~hdmap.ports.FramePoses`; the pose fusion of the pipeline, out of the pure ``geo``)."""
 
 from __future__ import annotations
 
 import datetime as dt
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -22,24 +22,9 @@ from hdmap.geo.level import (
     levelled,
 )
 from hdmap.geo.tracks import interpolate_positions, slerp_rotations
+from hdmap.ports import FramePoses
 
 F64 = NDArray[np.float64]
-
-
-@dataclass(frozen=True, slots=True)
-class FramePoses:
-    """Per frame: ``t_ns``, camera ``position_llh`` (N, 3), ``ned_from_camera`` (N, 3, 3) with
-    true-north heading, ``usable`` (N,) and ``reason`` (N,) ('' when usable)."""
-
-    t_ns: NDArray[np.int64]
-    position_llh: F64
-    ned_from_camera: F64
-    usable: NDArray[np.bool_]
-    reason: NDArray[np.str_]
-    declination_deg: float
-    # the attitude's tilt error removed by levelling (hdmap.geo.level): median north / east
-    # degrees; None when not levelled
-    tilt_deg: tuple[float, float] | None = None
 
 
 def frame_poses(session: Session, provider_preference: tuple[str, ...] = ("GPS", "FLP", "NLP"),

@@ -22,16 +22,16 @@ from hdmap.bundle.validate import read_session
 from hdmap.errors import BundleError, Problem
 from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
 from hdmap.geo.level import LevelOptions
-from hdmap.geo.poses import FramePoses, frame_poses
 from hdmap.geo.projection import locate, undistort_pixels
 from hdmap.geo.rotations import rot_z
 from hdmap.geo.sun import light_at
 from hdmap.mapping.align import Alignment, AlignParams, align_session
 from hdmap.mapping.cluster import cluster_session
 from hdmap.mapping.existence import stated_light
-from hdmap.mapping.gates import GateLimits, gate_located
 from hdmap.mapping.types import Observation, Params, SessionEvidence, ViewTrack
-from hdmap.ports import Detections, MapStore, Perception, Region
+from hdmap.pipeline.gates import GateLimits, gate_located
+from hdmap.pipeline.poses import frame_poses
+from hdmap.ports import Detections, FramePoses, MapStore, Perception, Region
 
 F64 = NDArray[np.float64]
 
@@ -52,7 +52,7 @@ class PipelineOptions:
     # level the attitude with the accelerometer and GNSS velocity (hdmap.geo.level); None: off
     level: LevelOptions | None = field(default_factory=LevelOptions)
     # plausibility gates (height above the road, size in metres, distance from the drive
-    # path, per class: hdmap.mapping.gates); None turns them off
+    # path, per class: hdmap.pipeline.gates); None turns them off
     gates: GateLimits | None = field(default_factory=GateLimits)
 
 
@@ -93,7 +93,7 @@ class PerceivedSession:
     """What the perception stage hands the mapping stage (stored between them, so mapping
     can be redone alone): the keyframe poses, the usable detections (``det.frame`` indexes
     the keyframes), the session's observations before the map-aided correction, and the
-    camera. Plain arrays; :mod:`hdmap.pipeline_codec` turns it into bytes and back."""
+    camera. Plain arrays; :mod:`hdmap.pipeline.codec` turns it into bytes and back."""
 
     session_id: str
     device_id: str

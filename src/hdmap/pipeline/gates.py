@@ -33,8 +33,7 @@ from scipy.spatial import cKDTree
 
 from hdmap.bundle.model import Session
 from hdmap.geo.geodesy import enu_from_geodetic, ned_from_geodetic
-from hdmap.geo.poses import FramePoses
-from hdmap.ports import Detections
+from hdmap.ports import Detections, FramePoses
 
 F64 = NDArray[np.float64]
 INF = float("inf")

@@ -10,7 +10,7 @@ import json
 import numpy as np
 
 from hdmap.errors import BundleError, Problem
-from hdmap.pipeline import PerceivedSession
+from hdmap.pipeline.run import PerceivedSession
 from hdmap.ports import Detections
 from hdmap.store.codec import observation_from, observation_payload
 
