@@ -36,15 +36,15 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from hdmap.bench.accuracy import changes_found, explain_false_adds, false_delete_ids
 from hdmap.bundle.validate import read_session
+from hdmap.lab.bench.accuracy import changes_found, explain_false_adds, false_delete_ids
+from hdmap.lab.sim.oracle import OraclePerception
+from hdmap.lab.sim.session import SimOptions
+from hdmap.lab.sim.truth import load_cameras, load_world, map_objects
+from hdmap.lab.sim.world import World, WorldSpec
+from hdmap.lab.sim.write import simulate
 from hdmap.mapping.types import MapObject, Params
 from hdmap.pipeline.run import PerceivedSession, PipelineOptions, map_perceived, perceive_session
-from hdmap.sim.oracle import OraclePerception
-from hdmap.sim.session import SimOptions
-from hdmap.sim.truth import load_cameras, load_world, map_objects
-from hdmap.sim.world import World, WorldSpec
-from hdmap.sim.write import simulate
 from hdmap.store.open import MapRepository, open_store
 
 VARIANTS: dict[str, Params] = {

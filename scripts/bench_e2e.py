@@ -43,16 +43,16 @@ REPO = Path(__file__).resolve().parents[1]
 OWNED = ("src/hdmap/perception/onnx.py", "src/hdmap/perception/detector.py",
          "src/hdmap/perception/depth.py", "src/hdmap/perception/runtime.py",
          "src/hdmap/bundle/images.py")
-#: the demo's world and drives (hdmap.demo.run_demo)
+#: the demo's world and drives (hdmap.lab.demo.run_demo)
 WORLD = {"n_avenues": 2, "n_streets": 2, "n_added": 4, "n_removed": 4, "seed": 1}
 PAPER = {"ms_per_frame": 208.0, "fps": 30.0, "gpu": "RTX 3070",
          "real_time_factor": 208.0 / (1000.0 / 30.0)}
 
 
 def simulate(out: Path, fps: float, sessions: int) -> None:
-    from hdmap.sim.session import SimOptions
-    from hdmap.sim.world import WorldSpec
-    from hdmap.sim.write import simulate as sim
+    from hdmap.lab.sim.session import SimOptions
+    from hdmap.lab.sim.world import WorldSpec
+    from hdmap.lab.sim.write import simulate as sim
 
     if (out / "truth" / "hdmap_before.geojson").exists() and len(
             list((out / "bundles").glob("*/video.mp4"))) >= sessions:
@@ -93,13 +93,13 @@ def child(sim_dir: Path, n: int, keyframe_every_s: float | None = None) -> dict[
     import numpy as np
 
     import hdmap
-    from hdmap.bench.accuracy import score
     from hdmap.bundle.validate import read_session
     from hdmap.geo.projection import locate
+    from hdmap.lab.bench.accuracy import score
+    from hdmap.lab.sim.truth import load_world, map_objects
     from hdmap.perception.onnx import load_models
     from hdmap.pipeline.codec import decode_perceived, encode_perceived
     from hdmap.pipeline.run import PipelineOptions, map_perceived, perceive_session
-    from hdmap.sim.truth import load_world, map_objects
     from hdmap.store.sqlite import SqliteMapStore
 
     w0, c0 = time.perf_counter(), time.process_time()
@@ -193,7 +193,7 @@ def run_child(src: Path | None, sim_dir: Path, n: int,
 
 def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """Best of the repeats (least CPU) for each job, then totals and the demo's stages."""
-    from hdmap.demo import REPORT_STAGES
+    from hdmap.lab.demo import REPORT_STAGES
 
     best: dict[str, dict[str, Any]] = {}
     for r in runs:

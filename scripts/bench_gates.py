@@ -7,7 +7,7 @@ Perception: the oracle (noisy: missed detections, pixel jitter, depth error, ran
 boxes; works on --no-render simulations) or the ONNX reference models (rendered simulations).
 The detections are located exactly as hdmap.pipeline does (its keyframes, usable-detection
 filter and locate; the pipeline is not changed).
-With --accuracy, the map-update scores (hdmap.bench.accuracy.score) of the pipeline with the
+With --accuracy, the map-update scores (hdmap.lab.bench.accuracy.score) of the pipeline with the
 oracle as is and with the oracle's detections gated first (GatedPerception below: the same
 keep mask the pipeline's mapping stage would compute), on the same simulated sessions.
 Usage: python scripts/bench_gates.py [--data SIM_DIR] [--perception oracle|onnx]
@@ -27,12 +27,12 @@ import numpy as np
 from hdmap.bundle.model import Session
 from hdmap.bundle.validate import read_session
 from hdmap.geo.geodesy import enu_from_geodetic
+from hdmap.lab.sim.oracle import OracleNoise, OraclePerception
+from hdmap.lab.sim.truth import load_cameras, load_world
 from hdmap.pipeline import run as pl
 from hdmap.pipeline.gates import GateLimits, camera_height_m, gate_located, measure
 from hdmap.pipeline.poses import frame_poses
 from hdmap.ports import Detections, Perception
-from hdmap.sim.oracle import OracleNoise, OraclePerception
-from hdmap.sim.truth import load_cameras, load_world
 
 GROW_PX = 3.0
 
@@ -138,8 +138,8 @@ class GatedPerception:
 
 
 def accuracy(sim_dir: Path, limits: GateLimits) -> dict[str, Any]:
-    from hdmap.bench.accuracy import score
-    from hdmap.sim.truth import map_objects
+    from hdmap.lab.bench.accuracy import score
+    from hdmap.lab.sim.truth import map_objects
     from hdmap.store.memory import MemoryMapStore
 
     world = load_world(sim_dir)
@@ -175,9 +175,9 @@ def main() -> None:
     if a.data is not None:
         out = run(a.data, GateLimits(), a.perception)
     else:
-        from hdmap.sim.session import SimOptions
-        from hdmap.sim.world import WorldSpec
-        from hdmap.sim.write import simulate
+        from hdmap.lab.sim.session import SimOptions
+        from hdmap.lab.sim.world import WorldSpec
+        from hdmap.lab.sim.write import simulate
 
         with tempfile.TemporaryDirectory(prefix="hdmap-gates-") as tmp:
             simulate(Path(tmp), SimOptions(sessions=a.sessions, seed=a.seed,

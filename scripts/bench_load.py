@@ -290,12 +290,12 @@ def bench_jobs(n: int, workers: int, root: Path) -> dict[str, Any]:
 def build_changes_map(pg: str, root: Path, sessions: int) -> int:
     from hdmap.bundle.validate import read_session
     from hdmap.config import Settings
+    from hdmap.lab.sim.session import SimOptions
+    from hdmap.lab.sim.truth import map_objects
+    from hdmap.lab.sim.world import WorldSpec
+    from hdmap.lab.sim.write import simulate
     from hdmap.pipeline.run import map_perceived, perceive_session
     from hdmap.service.context import AppContext
-    from hdmap.sim.session import SimOptions
-    from hdmap.sim.truth import map_objects
-    from hdmap.sim.world import WorldSpec
-    from hdmap.sim.write import simulate
     from hdmap.store.open import open_store
 
     res = simulate(root / "sim", SimOptions(sessions=sessions, seed=5, fps=4.0,
@@ -305,7 +305,7 @@ def build_changes_map(pg: str, root: Path, sessions: int) -> int:
     open_store(pg).import_objects(map_objects(root / "sim" / "truth" / "hdmap_before.geojson"))
     os.environ["HDMAP_SIM_DIR"] = str(root / "sim")
     ctx = AppContext(Settings.model_validate({"map_url": pg, "data_dir": root / "ctx",
-                                              "perception": "hdmap.demo:oracle_perception"}))
+                                              "perception": "hdmap.lab.demo:oracle_perception"}))
     for sess in res.sessions:
         s = read_session(res.bundle(sess), ctx.read_options)
         map_perceived(perceive_session(s, ctx.perception, ctx.pipeline_options),

@@ -16,9 +16,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 
-from hdmap.sim.drive import make_phone, plan_route, trajectory
-from hdmap.sim.render import Look, Renderer
-from hdmap.sim.world import build_world
+from hdmap.lab.sim.drive import make_phone, plan_route, trajectory
+from hdmap.lab.sim.render import Look, Renderer
+from hdmap.lab.sim.world import build_world
 
 
 def main() -> None:

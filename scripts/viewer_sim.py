@@ -21,10 +21,10 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from hdmap.lab.sim.oracle import OraclePerception
+from hdmap.lab.sim.truth import load_cameras, load_world, map_objects
 from hdmap.mapping.types import ADDED_PREFIX, MapObject, Observation
 from hdmap.pipeline.run import process_bundle
-from hdmap.sim.oracle import OraclePerception
-from hdmap.sim.truth import load_cameras, load_world, map_objects
 from hdmap.store.memory import MemoryMapStore
 from hdmap.viewer import render_standalone
 

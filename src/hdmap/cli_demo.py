@@ -35,7 +35,7 @@ def demo(out: Annotated[Path, typer.Option(help="where everything goes (created)
     changes back and score them; writes DIR/report.json, DIR/*.png and DIR/viewer.html."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from hdmap.demo import DemoOptions, run_demo
+    from hdmap.lab.demo import DemoOptions, run_demo
 
     if perception not in ("models", "oracle"):
         console.print("[red]error[/red] --perception is models or oracle")

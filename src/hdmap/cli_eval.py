@@ -36,9 +36,9 @@ def eval_models(
     mdir = models or models_dir()
     real_sets = list(real) if real else [p for p in (DEFAULT_REAL,) if (p / "index.csv").exists()]
     if data is None:
-        from hdmap.sim.session import SimOptions
-        from hdmap.sim.world import WorldSpec
-        from hdmap.sim.write import simulate
+        from hdmap.lab.sim.session import SimOptions
+        from hdmap.lab.sim.world import WorldSpec
+        from hdmap.lab.sim.write import simulate
 
         with tempfile.TemporaryDirectory(prefix="hdmap-eval-") as tmp:
             # a world and drives the reference models never saw (they train on seeds 11 and 23)

@@ -36,11 +36,15 @@ def check(
     depth map beside them. Exit 1 with each problem's code when anything is wrong."""
     import cv2
 
-    from hdmap.perception.check import check_folder, draw, read_image, synthetic_frame
+    from hdmap.perception.check import check_folder, draw, read_image
     from hdmap.perception.manifest import ModelError
 
     try:
-        img = read_image(image) if image is not None else synthetic_frame()
+        if image is not None:
+            img = read_image(image)
+        else:  # the simulator's street (the lab), loaded only without an image
+            from hdmap.lab.sim.still import synthetic_frame
+            img = synthetic_frame()
     except ModelError as exc:
         _fail_image(exc, folder, image, as_json)
     report, found = check_folder(folder, img, str(image) if image else "synthetic", conf,

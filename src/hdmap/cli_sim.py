@@ -44,10 +44,10 @@ def sim(out: Annotated[Path, typer.Option("--out", help="output directory (creat
                  "vegetation, pedestrians, exposure: training data that looks less clean)")]
         = "plain") -> None:
     """Simulate drives through downtown Calgary: bundles, ground truth and a training set."""
-    from hdmap.sim.render import STYLES
-    from hdmap.sim.session import SimOptions
-    from hdmap.sim.world import WorldSpec
-    from hdmap.sim.write import simulate
+    from hdmap.lab.sim.render import STYLES
+    from hdmap.lab.sim.session import SimOptions
+    from hdmap.lab.sim.world import WorldSpec
+    from hdmap.lab.sim.write import simulate
 
     if style not in STYLES:
         console.print(f"[red]error[/red] --style {style!r}: one of {', '.join(STYLES)}")
@@ -96,11 +96,11 @@ def process(paths: Annotated[list[Path], typer.Argument(
         return
     sim_dir = paths[0]
     perception = perception or "oracle"
-    from hdmap.bench.accuracy import score
+    from hdmap.lab.bench.accuracy import score
+    from hdmap.lab.sim.oracle import OraclePerception
+    from hdmap.lab.sim.truth import load_cameras, load_world, map_objects
     from hdmap.perception.onnx import load_models
     from hdmap.pipeline.run import process_bundle
-    from hdmap.sim.oracle import OraclePerception
-    from hdmap.sim.truth import load_cameras, load_world, map_objects
     from hdmap.store.memory import MemoryMapStore
 
     world = load_world(sim_dir)
@@ -169,7 +169,7 @@ def bench_accuracy(
     """Map-update accuracy on simulated drives with oracle perception: ADD / DELETE
     precision and recall, KEEP accuracy, position errors, for each delete rule; and how many
     sessions each change needed before it was found (k = 1 .. the largest K)."""
-    from hdmap.bench.accuracy import SCENARIOS, AccuracyOptions, run
+    from hdmap.lab.bench.accuracy import SCENARIOS, AccuracyOptions, run
 
     if scenario not in SCENARIOS:
         raise typer.BadParameter(f"one of {', '.join(SCENARIOS)}", param_hint="--scenario")

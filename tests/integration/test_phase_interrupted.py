@@ -17,14 +17,14 @@ from pathlib import Path
 import pytest
 
 from hdmap.config import load_settings
+from hdmap.lab.sim.session import SimOptions
+from hdmap.lab.sim.world import WorldSpec
+from hdmap.lab.sim.write import simulate
 from hdmap.service.context import AppContext
 from hdmap.service.db import transaction
 from hdmap.service.jobs import JobStore
 from hdmap.service.process import run_phase
 from hdmap.service.sessions import SessionStore
-from hdmap.sim.session import SimOptions
-from hdmap.sim.world import WorldSpec
-from hdmap.sim.write import simulate
 
 STOPPED = '''
 try:

@@ -15,10 +15,10 @@ from typing import Any
 import httpx
 import pytest
 
-from hdmap.sim.session import SimOptions
-from hdmap.sim.truth import map_objects
-from hdmap.sim.world import WorldSpec
-from hdmap.sim.write import simulate
+from hdmap.lab.sim.session import SimOptions
+from hdmap.lab.sim.truth import map_objects
+from hdmap.lab.sim.world import WorldSpec
+from hdmap.lab.sim.write import simulate
 from hdmap.store.open import open_store
 from tests.integration.conftest import ADMIN_URL
 from tests.integration.stack import HDMAP, REPO, fresh_pg, stack
@@ -44,7 +44,7 @@ def _env(sim: dict[str, Any]) -> dict[str, str]:
     import os
 
     base = {k: v for k, v in os.environ.items() if not k.startswith("HDMAP_")}
-    return {**base, "HDMAP_PERCEPTION": "hdmap.demo:oracle_perception",
+    return {**base, "HDMAP_PERCEPTION": "hdmap.lab.demo:oracle_perception",
             "HDMAP_SIM_DIR": str(sim["sim"]), "PYTHONPATH": str(REPO)}
 
 
@@ -65,7 +65,7 @@ def _cli(sim: dict[str, Any], paths: list[Path], url: str, *extra: str) -> dict[
 def worker_map(sim: dict[str, Any], tmp_path_factory: pytest.TempPathFactory) -> list[Any]:
     """The map the service makes from the same bundles, uploaded in recording order."""
     data = tmp_path_factory.mktemp("proc-svc")
-    env = {"HDMAP_PERCEPTION": "hdmap.demo:oracle_perception",
+    env = {"HDMAP_PERCEPTION": "hdmap.lab.demo:oracle_perception",
            "HDMAP_SIM_DIR": str(sim["sim"])}
     open_store(str(data / "map.sqlite")).import_objects(map_objects(sim["survey"]))
     with stack(data, env) as s:

@@ -25,10 +25,10 @@ import pytest
 from sqlalchemy import text
 from tusclient import client as tus_client
 
-from hdmap.sim.session import SimOptions
-from hdmap.sim.truth import map_objects
-from hdmap.sim.world import WorldSpec
-from hdmap.sim.write import simulate
+from hdmap.lab.sim.session import SimOptions
+from hdmap.lab.sim.truth import map_objects
+from hdmap.lab.sim.world import WorldSpec
+from hdmap.lab.sim.write import simulate
 from hdmap.store.open import open_store
 from hdmap.store.postgis import make_engine
 from tests.conftest import EXAMPLE

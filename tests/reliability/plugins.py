@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from hdmap.bundle.model import Session
 from hdmap.config import Settings
-from hdmap.demo import oracle_perception
+from hdmap.lab.demo import oracle_perception
 from hdmap.ports import Detections, Perception
 
 

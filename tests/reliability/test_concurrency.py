@@ -20,12 +20,12 @@ from sqlalchemy import text
 
 from hdmap.bundle.validate import read_session
 from hdmap.config import Settings
+from hdmap.lab.sim.session import SimOptions
+from hdmap.lab.sim.truth import map_objects
+from hdmap.lab.sim.world import WorldSpec
+from hdmap.lab.sim.write import simulate
 from hdmap.pipeline.run import map_perceived, perceive_session
 from hdmap.service.context import AppContext
-from hdmap.sim.session import SimOptions
-from hdmap.sim.truth import map_objects
-from hdmap.sim.world import WorldSpec
-from hdmap.sim.write import simulate
 from hdmap.store.open import open_store
 from hdmap.store.postgis import make_engine
 from tests.integration.conftest import ADMIN_URL
@@ -36,7 +36,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 
 SESSIONS = 8
 WORKERS = 4
-ORACLE = "hdmap.demo:oracle_perception"
+ORACLE = "hdmap.lab.demo:oracle_perception"
 
 
 @pytest.fixture(scope="module")

@@ -13,10 +13,10 @@ from pathlib import Path
 import httpx
 import pytest
 
-from hdmap.sim.session import SimOptions
-from hdmap.sim.truth import map_objects
-from hdmap.sim.world import WorldSpec
-from hdmap.sim.write import simulate
+from hdmap.lab.sim.session import SimOptions
+from hdmap.lab.sim.truth import map_objects
+from hdmap.lab.sim.world import WorldSpec
+from hdmap.lab.sim.write import simulate
 from hdmap.store.open import open_store
 from tests.integration.stack import stack
 

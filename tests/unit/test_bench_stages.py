@@ -9,17 +9,17 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from hdmap.bench.accuracy import changes_found
-from hdmap.bench.stages import CachedPerception, lost_changes
 from hdmap.bundle.model import Session
+from hdmap.lab.bench.accuracy import changes_found
+from hdmap.lab.bench.stages import CachedPerception, lost_changes
+from hdmap.lab.sim.oracle import OracleNoise, OraclePerception
+from hdmap.lab.sim.session import SimOptions
+from hdmap.lab.sim.truth import load_cameras, load_world, map_objects
+from hdmap.lab.sim.world import WorldSpec
+from hdmap.lab.sim.write import simulate
 from hdmap.mapping.types import Params
 from hdmap.pipeline.run import PipelineOptions, process_bundle
 from hdmap.ports import Detections, FramePoses
-from hdmap.sim.oracle import OracleNoise, OraclePerception
-from hdmap.sim.session import SimOptions
-from hdmap.sim.truth import load_cameras, load_world, map_objects
-from hdmap.sim.world import WorldSpec
-from hdmap.sim.write import simulate
 from hdmap.store.memory import MemoryMapStore
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from hdmap.bench.accuracy import AccuracyOptions, run
+from hdmap.lab.bench.accuracy import AccuracyOptions, run
 
 
 def _mtimes(d: Path) -> dict[str, int]:
@@ -39,13 +39,13 @@ def test_false_adds_are_explained_for_every_rule(tmp_path: Path) -> None:
 def test_detections_kept_on_disk_are_reused(tmp_path: Path) -> None:
     import numpy as np
 
-    from hdmap.bench.stages import CachedPerception
     from hdmap.bundle.open import load_session
-    from hdmap.sim.oracle import OraclePerception
-    from hdmap.sim.session import SimOptions
-    from hdmap.sim.truth import load_cameras, load_world
-    from hdmap.sim.world import WorldSpec
-    from hdmap.sim.write import simulate
+    from hdmap.lab.bench.stages import CachedPerception
+    from hdmap.lab.sim.oracle import OraclePerception
+    from hdmap.lab.sim.session import SimOptions
+    from hdmap.lab.sim.truth import load_cameras, load_world
+    from hdmap.lab.sim.world import WorldSpec
+    from hdmap.lab.sim.write import simulate
 
     res = simulate(tmp_path / "sim", SimOptions(sessions=1, seed=3, fps=5.0, duration_s=8.0,
                                                 render=False, train_every=0), WorldSpec(seed=3))
@@ -68,9 +68,9 @@ def test_detections_kept_on_disk_are_reused(tmp_path: Path) -> None:
 
 
 def test_false_deletes_are_the_deleted_objects_that_still_stand() -> None:
-    from hdmap.bench.accuracy import false_delete_ids
+    from hdmap.lab.bench.accuracy import false_delete_ids
+    from hdmap.lab.sim.world import WorldSpec, build_world
     from hdmap.mapping.types import MapObject
-    from hdmap.sim.world import WorldSpec, build_world
 
     world = build_world(WorldSpec(seed=1, n_removed=2))
     gone = set(world.removed)

@@ -1,11 +1,11 @@
-"""The demo service's environment (hdmap.demo.service_env): the shell's HDMAP_* never leak
+"""The demo service's environment (hdmap.lab.demo.service_env): the shell's HDMAP_* never leak
 into the demo, and ``--models`` is how a model folder gets there."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from hdmap.demo import DemoOptions, service_env
+from hdmap.lab.demo import DemoOptions, service_env
 
 
 def test_the_shell_settings_stay_out_and_models_go_in(tmp_path: Path) -> None:
@@ -20,5 +20,5 @@ def test_the_shell_settings_stay_out_and_models_go_in(tmp_path: Path) -> None:
     assert env["HDMAP_MODELS_DIR"] == str(mine)
     oracle = service_env(DemoOptions(out=tmp_path, perception="oracle", models=mine),
                          tmp_path / "d", tmp_path / "s", shell)
-    assert oracle["HDMAP_PERCEPTION"] == "hdmap.demo:oracle_perception"
+    assert oracle["HDMAP_PERCEPTION"] == "hdmap.lab.demo:oracle_perception"
     assert "HDMAP_MODELS_DIR" not in oracle

@@ -12,11 +12,11 @@ import cv2
 import numpy as np
 import pytest
 
+from hdmap.lab.sim.session import SimOptions
+from hdmap.lab.sim.world import WorldSpec
+from hdmap.lab.sim.write import simulate
 from hdmap.perception.detector import Detector, letterbox
 from hdmap.perception.manifest import load_manifest
-from hdmap.sim.session import SimOptions
-from hdmap.sim.world import WorldSpec
-from hdmap.sim.write import simulate
 
 torch = pytest.importorskip("torch", reason="the train extra (torch): scripts/test.sh")
 REPO = Path(__file__).resolve().parents[2]

@@ -115,11 +115,11 @@ def test_levelled_simulated_sessions_point_where_the_true_camera_points(tmp_path
     session) and 0.3 deg jitter; their accelerometer and gyro see the true motion. Levelled
     frame poses are within 0.15 degrees of the truth in pitch (median), the raw ones not."""
     from hdmap.bundle.open import load_session
+    from hdmap.lab.sim.session import SimOptions
+    from hdmap.lab.sim.truth import load_cameras
+    from hdmap.lab.sim.world import WorldSpec
+    from hdmap.lab.sim.write import simulate
     from hdmap.pipeline.poses import frame_poses
-    from hdmap.sim.session import SimOptions
-    from hdmap.sim.truth import load_cameras
-    from hdmap.sim.world import WorldSpec
-    from hdmap.sim.write import simulate
 
     res = simulate(tmp_path, SimOptions(sessions=3, seed=97, fps=5.0, duration_s=40.0,
                                         render=False, train_every=0), WorldSpec(seed=97))

@@ -7,17 +7,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hdmap.bench.accuracy import AccuracyOptions, run
 from hdmap.errors import BundleError
 from hdmap.geo.geodesy import enu_from_geodetic
+from hdmap.lab.bench.accuracy import AccuracyOptions, run
+from hdmap.lab.sim.drive import AttitudeModel, GnssModel
+from hdmap.lab.sim.oracle import OracleNoise, OraclePerception
+from hdmap.lab.sim.session import SimOptions
+from hdmap.lab.sim.truth import load_cameras, load_world, map_objects
+from hdmap.lab.sim.world import WorldSpec
+from hdmap.lab.sim.write import simulate
 from hdmap.mapping.types import MapObject
 from hdmap.pipeline.run import PipelineOptions, process_bundle, select_keyframes
-from hdmap.sim.drive import AttitudeModel, GnssModel
-from hdmap.sim.oracle import OracleNoise, OraclePerception
-from hdmap.sim.session import SimOptions
-from hdmap.sim.truth import load_cameras, load_world, map_objects
-from hdmap.sim.world import WorldSpec
-from hdmap.sim.write import simulate
 from hdmap.store.memory import MemoryMapStore
 
 EXACT = SimOptions(sessions=1, seed=5, fps=10.0, duration_s=25.0, render=False,

@@ -99,9 +99,9 @@ def test_repository_set_is_complete_and_licensed() -> None:
 
 
 def test_eval_models_reports_real_negatives(tmp_path: Path) -> None:
-    from hdmap.sim.session import SimOptions
-    from hdmap.sim.world import WorldSpec
-    from hdmap.sim.write import simulate
+    from hdmap.lab.sim.session import SimOptions
+    from hdmap.lab.sim.world import WorldSpec
+    from hdmap.lab.sim.write import simulate
 
     sim = tmp_path / "sim"
     simulate(sim, SimOptions(sessions=1, seed=3, fps=5.0, duration_s=2.0, train_every=5),

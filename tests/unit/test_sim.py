@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 
 from hdmap.bundle.validate import validate
+from hdmap.lab.sim.oracle import OracleNoise, OraclePerception
+from hdmap.lab.sim.raycast import pixel_rays, ray_box_t
+from hdmap.lab.sim.render import Look, Renderer
+from hdmap.lab.sim.session import SimOptions
+from hdmap.lab.sim.truth import load_cameras, load_world, map_objects
+from hdmap.lab.sim.world import Box, WorldSpec, build_world, intersects
+from hdmap.lab.sim.write import SimResult, simulate
 from hdmap.mapping.types import CLASSES, FLAT_CLASSES
-from hdmap.sim.oracle import OracleNoise, OraclePerception
-from hdmap.sim.raycast import pixel_rays, ray_box_t
-from hdmap.sim.render import Look, Renderer
-from hdmap.sim.session import SimOptions
-from hdmap.sim.truth import load_cameras, load_world, map_objects
-from hdmap.sim.world import Box, WorldSpec, build_world, intersects
-from hdmap.sim.write import SimResult, simulate
 
 SMALL = SimOptions(sessions=2, seed=3, fps=10.0, duration_s=6.0, train_every=20)
 
@@ -192,7 +192,7 @@ def test_harder_scenarios_change_only_what_they_say(tmp_path: Path) -> None:
 
 
 def test_accuracy_benchmark_refuses_an_unknown_scenario() -> None:
-    from hdmap.bench.accuracy import AccuracyOptions, run
+    from hdmap.lab.bench.accuracy import AccuracyOptions, run
 
     with pytest.raises(ValueError, match="unknown scenario 'fog'"):
         run(AccuracyOptions(ks=(1,), duration_s=5.0, scenario="fog"))

@@ -1,4 +1,4 @@
-"""The simulator's varied look (hdmap.sim.texture): same geometry and labels as the plain
+"""The simulator's varied look (hdmap.lab.sim.texture): same geometry and labels as the plain
 render, more of what real photos have, deterministic, and the plain look unchanged."""
 
 from __future__ import annotations
@@ -11,10 +11,10 @@ import pytest
 from typer.testing import CliRunner
 
 from hdmap.cli import app
-from hdmap.sim import texture
-from hdmap.sim.render import Look, Renderer
-from hdmap.sim.session import SimOptions, make_sessions
-from hdmap.sim.world import WorldSpec, build_world
+from hdmap.lab.sim import texture
+from hdmap.lab.sim.render import Look, Renderer
+from hdmap.lab.sim.session import SimOptions, make_sessions
+from hdmap.lab.sim.world import WorldSpec, build_world
 
 WORLD = build_world(WorldSpec(seed=5))
 

@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hdmap.lab.sim.session import SimOptions
+from hdmap.lab.sim.world import WorldSpec
+from hdmap.lab.sim.write import simulate
 from hdmap.perception.depth import DepthModel
 from hdmap.perception.detector import Detector
 from hdmap.perception.manifest import load_manifest
-from hdmap.sim.session import SimOptions
-from hdmap.sim.world import WorldSpec
-from hdmap.sim.write import simulate
 
 pytest.importorskip("torch", reason="the train extra (torch) is installed by scripts/test.sh")
 SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"

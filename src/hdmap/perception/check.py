@@ -83,20 +83,6 @@ def find_manifests(folder: Path) -> list[Path]:
     return ([own] if own.is_file() else []) + sorted(folder.glob("*/manifest.json"))
 
 
-def synthetic_frame(width: int = 640, height: int = 360) -> U8:
-    """A built-in test image: the simulator's street grid (seed 0) seen from a phone on the
-    dashboard approaching an intersection (traffic lights, poles, a hydrant, posts)."""
-    from hdmap.sim.render import Renderer
-    from hdmap.sim.world import WorldSpec, build_world
-
-    f = width / 2 / np.tan(np.radians(68.0) / 2)
-    K = np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1]])
-    # camera axes in ENU: x right (south), y down, z forward (east)
-    enu_from_camera = np.column_stack([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]])
-    r = Renderer(build_world(WorldSpec(seed=0)), K, width, height)
-    return r.render(np.array([-25.0, -3.5, 1.4]), enu_from_camera).bgr
-
-
 def read_image(path: Path) -> U8:
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:

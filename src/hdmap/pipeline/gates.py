@@ -52,7 +52,7 @@ class ClassLimits:
 
 
 # Defaults, metres; docs/perception.md explains each row. The true objects of the simulator
-# (hdmap.sim.world.SHAPES) sit well inside them; so do their real counterparts.
+# (hdmap.lab.sim.world.SHAPES) sit well inside them; so do their real counterparts.
 DEFAULT_CLASS_LIMITS: dict[str, ClassLimits] = {
     # on the road surface: the located point is on the road, give or take pose and depth
     "pavement_marking_white_solid": ClassLimits((-1.0, 1.0), (0.1, 20.0), (0.0, 6.0), 30.0),

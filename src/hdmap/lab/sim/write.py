@@ -15,12 +15,12 @@ from numpy.typing import NDArray
 
 from hdmap.bundle.writer import VideoSink, write_csv, write_frame_index, write_json
 from hdmap.geo.rotations import quat_from_matrix
+from hdmap.lab.sim.drive import geodetic
+from hdmap.lab.sim.oracle import OracleNoise, OraclePerception
+from hdmap.lab.sim.render import Renderer
+from hdmap.lab.sim.session import SimOptions, SimSession, make_sessions
+from hdmap.lab.sim.world import Landmark, World, WorldSpec, build_world
 from hdmap.mapping.types import CLASSES
-from hdmap.sim.drive import geodetic
-from hdmap.sim.oracle import OracleNoise, OraclePerception
-from hdmap.sim.render import Renderer
-from hdmap.sim.session import SimOptions, SimSession, make_sessions
-from hdmap.sim.world import Landmark, World, WorldSpec, build_world
 
 Progress = Callable[[str, int, int], None]
 APP = "hdmap-sim 0.1"

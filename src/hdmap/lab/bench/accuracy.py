@@ -36,20 +36,20 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from hdmap.bench.stages import CachedPerception, count_stages, lost_changes
 from hdmap.geo.geodesy import enu_from_geodetic
 from hdmap.geo.level import LevelOptions
 from hdmap.hashing import sha256_of
+from hdmap.lab.bench.stages import CachedPerception, count_stages, lost_changes
+from hdmap.lab.sim.drive import GnssModel
+from hdmap.lab.sim.oracle import OracleNoise, OraclePerception
+from hdmap.lab.sim.session import SimOptions, make_sessions
+from hdmap.lab.sim.truth import load_cameras, load_world, map_objects
+from hdmap.lab.sim.world import World, WorldSpec, build_world
+from hdmap.lab.sim.write import SimResult, simulate
 from hdmap.mapping.types import MapDiff, MapObject, Params, SessionEvidence
 from hdmap.perception.onnx import RangingOptions, load_models, models_dir
 from hdmap.pipeline.run import PipelineOptions, SessionResult, process_bundle
 from hdmap.ports import Region
-from hdmap.sim.drive import GnssModel
-from hdmap.sim.oracle import OracleNoise, OraclePerception
-from hdmap.sim.session import SimOptions, make_sessions
-from hdmap.sim.truth import load_cameras, load_world, map_objects
-from hdmap.sim.world import World, WorldSpec, build_world
-from hdmap.sim.write import SimResult, simulate
 from hdmap.store.memory import MemoryMapStore
 
 Progress = Callable[[str], None]
@@ -224,7 +224,7 @@ def changes_found(world: World, final: Sequence[MapObject], match_m: float) -> s
     added = set(world.added)
     truth_added = [lm for lm in world.after if lm.object_id in added]
     new = [o for o in final if o.object_id not in base and o.status == "active"]
-    pairs = _pairs(new, truth_added, origin, match_m)
+    pairs = match_pairs(new, truth_added, origin, match_m)
     deleted = {o.object_id for o in final if o.object_id in base and o.status == "deleted"}
     return {truth_added[j].object_id for _, j, _ in pairs} | (deleted & set(world.removed))
 
@@ -241,7 +241,7 @@ def explain_false_adds(world: World, final: Sequence[MapObject],
     added = {a for a in world.added}
     truth_added = [lm for lm in world.after if lm.object_id in added]
     new = [o for o in final if o.object_id not in base and o.status == "active"]
-    explained = {i for i, _, _ in _pairs(new, truth_added, origin, match_m)}
+    explained = {i for i, _, _ in match_pairs(new, truth_added, origin, match_m)}
     out: list[dict[str, Any]] = []
     pts = np.array([lm.box.centre[:2] for lm in world.after]) if world.after else np.empty(
         (0, 2))
@@ -285,7 +285,7 @@ def score(world: World, final: Sequence[MapObject], results: Sequence[SessionRes
     removed, added = set(world.removed), {a for a in world.added}
     truth_added = [lm for lm in world.after if lm.object_id in added]
     new = [o for o in final if o.object_id not in base and o.status == "active"]
-    err_add = [d for _, _, d in _pairs(new, truth_added, origin, match_m)]
+    err_add = [d for _, _, d in match_pairs(new, truth_added, origin, match_m)]
     tp_add = len(err_add)
     deleted = {o.object_id for o in final if o.object_id in base and o.status == "deleted"}
     unchanged = base - removed
@@ -304,8 +304,8 @@ def score(world: World, final: Sequence[MapObject], results: Sequence[SessionRes
     }
 
 
-def _pairs(pred: Sequence[MapObject], truth: Sequence[Any], origin: np.ndarray,
-           radius: float) -> list[tuple[int, int, float]]:
+def match_pairs(pred: Sequence[MapObject], truth: Sequence[Any], origin: np.ndarray,
+               radius: float) -> list[tuple[int, int, float]]:
     """Greedy one-to-one pairing, nearest first, same class, horizontal distance:
     (index in ``pred``, index in ``truth``, distance m)."""
     if not pred or not truth:

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from hdmap.sim.drive import (
+from hdmap.lab.sim.drive import (
     AttitudeModel,
     GnssModel,
     Phone,
@@ -20,9 +20,9 @@ from hdmap.sim.drive import (
     plan_route,
     trajectory,
 )
-from hdmap.sim.oracle import CameraTruth
-from hdmap.sim.render import CONDITIONS, WEATHER, Look
-from hdmap.sim.world import World
+from hdmap.lab.sim.oracle import CameraTruth
+from hdmap.lab.sim.render import CONDITIONS, WEATHER, Look
+from hdmap.lab.sim.world import World
 
 F64 = NDArray[np.float64]
 T0_NS = 1_780_000_000_000_000_000  # 2026-05-28T20:26:40Z, the first session's start
@@ -44,7 +44,7 @@ class SimOptions:
     attitude: AttitudeModel = field(default_factory=AttitudeModel)
     # harder scenarios (hdmap bench accuracy --scenario); the defaults change nothing
     look: tuple[str, str] | None = None  # (condition, weather) for every session
-    style: str = "plain"  # rendering: plain, or varied (hdmap.sim.texture; for training data)
+    style: str = "plain"  # rendering: plain, or varied (hdmap.lab.sim.texture; for training data)
     crooked_every: int = 0  # every N-th session (index % N == N - 1): a crooked mount
     crooked_deg: tuple[float, float] = (6.0, 12.0)  # its extra yaw and roll, either sign
     clock_offset_every: int = 0  # every N-th session: the camera clock runs off

@@ -19,10 +19,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from hdmap.bundle.model import Session
+from hdmap.lab.sim.raycast import own_and_nearest_other, pixel_rays, project_boxes
+from hdmap.lab.sim.world import World
 from hdmap.mapping.types import CLASSES
 from hdmap.ports import Detections, FramePoses
-from hdmap.sim.raycast import own_and_nearest_other, pixel_rays, project_boxes
-from hdmap.sim.world import World
 
 F64 = NDArray[np.float64]
 

@@ -28,10 +28,10 @@ from numpy.typing import NDArray
 
 from hdmap.bundle.model import Session
 from hdmap.geo.geodesy import enu_from_geodetic
+from hdmap.lab.sim.oracle import OraclePerception
+from hdmap.lab.sim.world import World
 from hdmap.mapping.types import MapObject, Observation, Params
 from hdmap.ports import Detections, FramePoses, Perception
-from hdmap.sim.oracle import OraclePerception
-from hdmap.sim.world import World
 
 STAGES_ADD = ("not enough sessions", "not detected", "badly ranged", "not matched")
 STAGES_DELETE = ("not enough sessions", "matched in error")

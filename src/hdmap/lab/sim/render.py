@@ -14,13 +14,13 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from hdmap.sim import texture
-from hdmap.sim.world import World
+from hdmap.lab.sim import texture
+from hdmap.lab.sim.world import World
 
 F64 = NDArray[np.float64]
 CONDITIONS = ("day", "dusk", "night")
 WEATHER = ("clear", "fog", "rain")
-STYLES = ("plain", "varied")  # varied: hdmap.sim.texture
+STYLES = ("plain", "varied")  # varied: hdmap.lab.sim.texture
 SUN_ENU = np.array([0.35, -0.5, 0.79]) / np.linalg.norm([0.35, -0.5, 0.79])
 
 
@@ -40,7 +40,7 @@ class Mesh:
 class Look:
     """How a session looks: light, weather, and ``style``: ``plain`` (flat-shaded boxes under
     a smooth sky) or ``varied`` (textures, windows, clouds, pedestrians, exposure:
-    ``hdmap.sim.texture``)."""
+    ``hdmap.lab.sim.texture``)."""
 
     condition: str = "day"
     weather: str = "clear"

@@ -19,7 +19,7 @@ from scipy.ndimage import uniform_filter1d
 from hdmap.geo.frames import NED_FROM_ENU, body_from_camera, declination_deg, true_from_magnetic
 from hdmap.geo.geodesy import ecef_from_ned_rotation, geodetic_from_enu
 from hdmap.geo.rotations import rot_x, rot_y, rot_z
-from hdmap.sim.world import ROAD_HALF_M, World
+from hdmap.lab.sim.world import ROAD_HALF_M, World
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]

@@ -10,9 +10,9 @@ from typing import Any
 import numpy as np
 
 from hdmap.bundle.csvtable import read_table
+from hdmap.lab.sim.oracle import CameraTruth
+from hdmap.lab.sim.world import World, WorldSpec, build_world
 from hdmap.mapping.types import MapObject
-from hdmap.sim.oracle import CameraTruth
-from hdmap.sim.world import World, WorldSpec, build_world
 
 
 def load_world(out: Path) -> World:

@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from hdmap.bench.accuracy import score
 from hdmap.config import Settings
+from hdmap.lab.bench.accuracy import score
 from hdmap.mapping.types import MapObject
 from hdmap.ports import Perception
 
@@ -56,10 +56,10 @@ class DemoOptions:
 
 
 def oracle_perception(settings: Settings) -> Perception:
-    """The ``HDMAP_PERCEPTION=hdmap.demo:oracle_perception`` plug-in: the simulator's oracle
+    """The ``HDMAP_PERCEPTION=hdmap.lab.demo:oracle_perception`` plug-in: the simulator's oracle
     for the simulation in ``HDMAP_SIM_DIR`` (for the fast demo and tests)."""
-    from hdmap.sim.oracle import OraclePerception
-    from hdmap.sim.truth import load_cameras, load_world
+    from hdmap.lab.sim.oracle import OraclePerception
+    from hdmap.lab.sim.truth import load_cameras, load_world
 
     sim = Path(os.environ["HDMAP_SIM_DIR"])
     return OraclePerception(load_world(sim), load_cameras(sim))
@@ -75,7 +75,7 @@ def service_env(opts: DemoOptions, data: Path, sim_dir: Path,
             "HDMAP_LOG_LEVEL": "warning", "HDMAP_DELETE_RULE": opts.delete_rule,
             "HDMAP_EMBEDDED_WORKERS": "1", "HDMAP_REAPER_INTERVAL_S": "5"}
     if opts.perception == "oracle":
-        env["HDMAP_PERCEPTION"] = "hdmap.demo:oracle_perception"
+        env["HDMAP_PERCEPTION"] = "hdmap.lab.demo:oracle_perception"
     elif opts.models is not None:
         env["HDMAP_MODELS_DIR"] = str(opts.models)
     return env
@@ -130,12 +130,12 @@ def run_demo(opts: DemoOptions, say: Any, bar: Any) -> dict[str, Any]:
     import httpx
 
     from hdmap.client import Uploader
+    from hdmap.lab.sim.session import SimOptions
+    from hdmap.lab.sim.truth import load_world, map_objects
+    from hdmap.lab.sim.world import WorldSpec
+    from hdmap.lab.sim.write import simulate
     from hdmap.service.db import open_engine
     from hdmap.service.keys import create_key
-    from hdmap.sim.session import SimOptions
-    from hdmap.sim.truth import load_world, map_objects
-    from hdmap.sim.world import WorldSpec
-    from hdmap.sim.write import simulate
     from hdmap.store.sqlite import SqliteMapStore
 
     t_start = time.perf_counter()
@@ -224,7 +224,7 @@ def run_demo(opts: DemoOptions, say: Any, bar: Any) -> dict[str, Any]:
     world = load_world(sim_dir)
     report = _report(opts, world, finished, fcs, sim_s, time.perf_counter() - t_start)
     (out / "report.json").write_text(json.dumps(report, indent=2))
-    from hdmap.demo_plots import write_plots
+    from hdmap.lab.demo_plots import write_plots
 
     report["plots"] = write_plots(out, world, fcs, report)
     from hdmap.viewer.render import render_standalone
@@ -319,9 +319,9 @@ def _report(opts: DemoOptions, world: Any, jobs: list[dict[str, Any]],
 
 
 def _add_errors(world: Any, final: list[MapObject]) -> list[float]:
-    from hdmap.bench.accuracy import _pairs
+    from hdmap.lab.bench.accuracy import match_pairs
 
     base = {lm.object_id for lm in world.before}
     new = [o for o in final if o.object_id not in base and o.status == "active"]
     truth = [lm for lm in world.after if lm.object_id in set(world.added)]
-    return [round(d, 3) for _, _, d in _pairs(new, truth, np.array(world.origin_llh), 2.0)]
+    return [round(d, 3) for _, _, d in match_pairs(new, truth, np.array(world.origin_llh), 2.0)]

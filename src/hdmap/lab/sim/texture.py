@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
 LATTICE = 64
-ROAD_HALF_M, WALK_OUTER_M = 7.0, 11.0  # hdmap.sim.world: road half-width, road + sidewalk
+ROAD_HALF_M, WALK_OUTER_M = 7.0, 11.0  # hdmap.lab.sim.world: road half-width, road + sidewalk
 
 
 def noise(lattice: F64, x: F64 | NDArray[np.floating] | float,
