@@ -30,7 +30,7 @@ from pyproj import Geod
 from tests.browser.conftest import PageLog
 
 pytest.importorskip("hdmap.api.app", reason="the API is not built yet")
-pytest.importorskip("hdmap.cli_service", reason="hdmap serve is not built yet")
+pytest.importorskip("hdmap.cli.service", reason="hdmap serve is not built yet")
 pytest.importorskip("hdmap.api.routes.features", reason="the collections are not built yet")
 
 from sqlalchemy import insert

@@ -14,12 +14,13 @@ from rich.table import Table
 from hdmap.bundle.inspect import stream_stats
 from hdmap.bundle.open import ReadOptions, load_session
 from hdmap.bundle.validate import validate as validate_bundle
-from hdmap.cli_demo import register as register_demo
-from hdmap.cli_eval import register as register_eval
-from hdmap.cli_map import register as register_map
-from hdmap.cli_service import register as register_service
-from hdmap.cli_sim import register as register_sim
-from hdmap.cli_viewer import register as register_viewer
+from hdmap.cli.demo import register as register_demo
+from hdmap.cli.eval import register as register_eval
+from hdmap.cli.map import register as register_map
+from hdmap.cli.models import register as register_models
+from hdmap.cli.service import register as register_service
+from hdmap.cli.sim import register as register_sim
+from hdmap.cli.viewer import register as register_viewer
 from hdmap.config import load_settings
 from hdmap.errors import BundleError
 
@@ -137,11 +138,14 @@ def _fail(exc: BundleError, as_json: bool) -> Any:
     raise typer.Exit(1)
 
 
+# each command group is a module of hdmap.cli with a register(app), imported above and
+# registered here (the order is the order of `hdmap --help`)
 register_sim(app)
 register_service(app)
 register_demo(app)
 register_map(app)
 register_eval(app)
+register_models(app)
 register_viewer(app)
 
 

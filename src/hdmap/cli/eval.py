@@ -81,7 +81,4 @@ def eval_models(
 
 
 def register(app: typer.Typer) -> None:
-    from hdmap.cli_models import register as register_models
-
     app.add_typer(eval_app, name="eval")
-    register_models(app)

@@ -88,7 +88,7 @@ def process(paths: Annotated[list[Path], typer.Argument(
     """Process bundles against a map (``--map``: SQLite or PostGIS; the same application
     layer as the workers; ``--dry-run`` writes nothing), or run the pipeline over a
     simulation's bundles against its HD map held in memory and score the diff."""
-    from hdmap.cli_service import process_bundles
+    from hdmap.cli.service import process_bundles
 
     sim = len(paths) == 1 and (paths[0] / "truth").is_dir() and (paths[0] / "bundles").is_dir()
     if map_url is not None or not sim:
