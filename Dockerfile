@@ -6,7 +6,6 @@ COPY pyproject.toml README.md ./
 COPY src ./src
 COPY workers ./workers
 RUN pip install --no-cache-dir ".[api]" "flower>=2.0"
-# not inside the installed package: point hdmap at them
-COPY migrations ./migrations
+# not inside the installed package: point hdmap at them (the migrations are in the wheel)
 COPY models ./models
-ENV HDMAP_MIGRATIONS_DIR=/app/migrations HDMAP_MODELS_DIR=/app/models
+ENV HDMAP_MODELS_DIR=/app/models

@@ -1,9 +1,10 @@
-"""``hdmap db upgrade``: PostGIS through Alembic (``migrations/``), SQLite through its own
-versioned schema (``hdmap.store.sqlite``)."""
+"""``hdmap db upgrade``: PostGIS through Alembic (``hdmap/migrations/``, in the package),
+SQLite through its own versioned schema (``hdmap.store.sqlite``)."""
 
 from __future__ import annotations
 
 import os
+from importlib.resources import files
 from pathlib import Path
 
 from alembic import command
@@ -14,10 +15,12 @@ from hdmap.store.postgis import make_engine
 
 
 def migrations_dir() -> Path:
+    """The Alembic script folder: ``HDMAP_MIGRATIONS_DIR``, else ``hdmap.migrations`` as
+    installed (a folder of the installed package: the wheel ships it)."""
     env = os.environ.get("HDMAP_MIGRATIONS_DIR")
     if env:
         return Path(env)
-    return Path(__file__).resolve().parents[3] / "migrations"
+    return Path(str(files("hdmap.migrations")))
 
 
 def alembic_config(url: str) -> Config:

@@ -1,5 +1,5 @@
 """The PostGIS map store: the repository contract of :class:`hdmap.ports.MapStore` over
-PostgreSQL + PostGIS (schema in ``hdmap.store.schema``, migrations in ``migrations/``).
+PostgreSQL + PostGIS (schema in ``hdmap.store.schema``, migrations in ``hdmap/migrations/``).
 
 Region queries use the GiST index (``geom && envelope``; radius queries add ``ST_DWithin`` on
 geography). ``apply`` runs in one transaction that first takes PostgreSQL advisory locks on

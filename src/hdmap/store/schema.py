@@ -1,4 +1,4 @@
-"""The PostGIS schema (SQLAlchemy 2 + GeoAlchemy2). Alembic migrations in ``migrations/``
+"""The PostGIS schema (SQLAlchemy 2 + GeoAlchemy2). Alembic migrations in ``hdmap/migrations/``
 create exactly this (a test compares them). Positions are PointZ in EPSG:4326 (lon, lat,
 ellipsoidal height m) with GiST indexes; times are Unix ns (``BIGINT``)."""
 

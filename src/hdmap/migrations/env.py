@@ -4,18 +4,14 @@
 from __future__ import annotations
 
 import os
-import sys
-from pathlib import Path
 
 from alembic import context
 from geoalchemy2 import alembic_helpers
 from sqlalchemy import Connection
 
+from hdmap.migrations.filters import include_object
 from hdmap.store.postgis import make_engine
 from hdmap.store.schema import metadata
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from filters import include_object
 
 
 def configure(conn: Connection) -> None:
