@@ -108,7 +108,7 @@ def worker(queues: Annotated[str, typer.Option(
     """A Celery worker for the job queues, with the settings of this environment (run as
     many as needed, on as many machines)."""
     s = settings_for(data_dir)
-    from workers.app import make_app
+    from hdmap.service.celery import make_app
 
     app = make_app(s)
     app.worker_main(["worker", "-Q", queues, "--concurrency", str(concurrency), "--pool", pool,

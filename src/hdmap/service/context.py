@@ -78,7 +78,7 @@ class AppContext:
 
     @cached_property
     def celery(self) -> Celery:
-        from workers.app import make_app
+        from hdmap.service.celery import make_app
 
         return make_app(self.settings)
 

@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 from sqlalchemy import inspect, select, text
-from workers.app import QUEUES
 
+from hdmap.service.celery import QUEUES
 from hdmap.service.context import AppContext
 from hdmap.service.db import as_utc, now, transaction
 from hdmap.store.schema import metadata
