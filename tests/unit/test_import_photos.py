@@ -21,7 +21,7 @@ from hdmap.bundle.importers import import_recording
 from hdmap.bundle.importers.exif import read_photo
 from hdmap.bundle.validate import read_session, validate
 from hdmap.errors import BundleError
-from hdmap.geo.poses import frame_poses
+from hdmap.pipeline.poses import frame_poses
 
 EXIFTOOL = shutil.which("exiftool")
 needs_exiftool = pytest.mark.skipif(EXIFTOOL is None, reason="exiftool not installed "

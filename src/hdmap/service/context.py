@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 from hdmap.bundle.open import ReadOptions
 from hdmap.config import Settings
 from hdmap.errors import ConfigError, raise_interruption
-from hdmap.pipeline import PipelineOptions
+from hdmap.pipeline.run import PipelineOptions
 from hdmap.ports import Perception
 from hdmap.service import options
 
@@ -78,7 +78,7 @@ class AppContext:
 
     @cached_property
     def celery(self) -> Celery:
-        from workers.app import make_app
+        from hdmap.service.celery import make_app
 
         return make_app(self.settings)
 

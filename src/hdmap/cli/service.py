@@ -114,8 +114,7 @@ def worker(queues: Annotated[str, typer.Option(
     """A Celery worker for the job queues, with the settings of this environment (run as
     many as needed, on as many machines)."""
     s = settings_for(data_dir)
-    from workers.app import make_app
-
+    from hdmap.service.celery import make_app
     from hdmap.service.lifeline import ORPHAN_GRACE_S, embedded_parent, watch_parent
 
     parent = embedded_parent()
@@ -208,7 +207,7 @@ def upload(bundles: Annotated[list[Path], typer.Argument(
     )
 
     from hdmap.bundle.importers import as_bundles
-    from hdmap.cli import _fail, read_options
+    from hdmap.cli.main import _fail, read_options
     from hdmap.client import ClientError, Uploader
     from hdmap.errors import BundleError
 
@@ -286,7 +285,7 @@ def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_js
     from hdmap.bundle.importers import as_bundles
     from hdmap.bundle.validate import read_session
     from hdmap.errors import HdmapError
-    from hdmap.pipeline import map_perceived, perceive_session
+    from hdmap.pipeline.run import map_perceived, perceive_session
     from hdmap.service.context import AppContext
 
     if map_url is None:

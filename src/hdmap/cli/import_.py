@@ -29,7 +29,7 @@ def import_command(
 
     from hdmap.bundle.importers import ImportOptions, detect, read_recording, work_items
     from hdmap.bundle.importers.emit import emit
-    from hdmap.cli import _fail, _print_report, read_options
+    from hdmap.cli.main import _fail, _print_report, read_options
     from hdmap.errors import BundleError
 
     opts = ImportOptions(fov_deg=fov_deg)
