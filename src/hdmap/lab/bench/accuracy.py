@@ -47,7 +47,7 @@ from hdmap.lab.sim.truth import load_cameras, load_world, map_objects
 from hdmap.lab.sim.world import World, WorldSpec, build_world
 from hdmap.lab.sim.write import SimResult, simulate
 from hdmap.mapping.types import MapDiff, MapObject, Params, SessionEvidence
-from hdmap.perception.onnx import RangingOptions, load_models, models_dir
+from hdmap.perception.onnx import REAL_DETECTOR_EVERY, RangingOptions, load_models, models_dir
 from hdmap.pipeline.run import PipelineOptions, SessionResult, process_bundle
 from hdmap.ports import Region
 from hdmap.store.memory import MemoryMapStore
@@ -191,7 +191,8 @@ def _perception_key(opts: AccuracyOptions, ranging: RangingOptions) -> str:
     mdir = opts.models or models_dir()
     digests = [sha256_of(p) for p in sorted(mdir.glob("*/model.onnx"))]
     doc = json.dumps({"models": digests, "ranging": dataclasses.asdict(ranging),
-                      "level": opts.level, "version": SIM_STAMP_VERSION}, sort_keys=True,
+                      "level": opts.level, "version": SIM_STAMP_VERSION,
+                      "real_every": REAL_DETECTOR_EVERY}, sort_keys=True,
                      default=lambda x: sorted(x) if isinstance(x, (set, frozenset)) else str(x))
     return hashlib.sha256(doc.encode()).hexdigest()[:16]
 
