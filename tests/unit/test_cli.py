@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tests.helpers import edit_csv
 
 HDMAP = [sys.executable, "-m", "hdmap"]
@@ -67,3 +69,26 @@ def test_poses_json(bundle: Path) -> None:
     out = json.loads(r.stdout)
     assert out["usable"] == 15 and len(out["poses"]) == 2
     assert abs(out["poses"][0]["heading_deg"] - 90.0) < 1e-6  # camera looks due east
+
+
+def test_poses_are_the_pipelines_levelled_poses(bundle: Path,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """``hdmap poses`` prints the poses perception uses (levelled, the settings' options),
+    not a second, unlevelled computation."""
+    import numpy as np
+
+    from hdmap.bundle.validate import read_session
+    from hdmap.geo.level import LevelOptions
+    from hdmap.pipeline.run import PipelineOptions, session_poses
+
+    for k in [k for k in __import__("os").environ if k.startswith("HDMAP_")]:
+        monkeypatch.delenv(k)
+    out = json.loads(run("poses", str(bundle), "--json", "--limit", "100").stdout)
+    fp = session_poses(read_session(bundle))
+    assert PipelineOptions().level == LevelOptions()  # the default levels
+    fwd = fp.ned_from_camera[:, :, 2]
+    heading = (np.degrees(np.arctan2(fwd[:, 1], fwd[:, 0])) + 360.0) % 360.0
+    np.testing.assert_allclose([p["heading_deg"] for p in out["poses"]],
+                               heading[:len(out["poses"])], atol=1e-9)
+    np.testing.assert_allclose([p["lat_deg"] for p in out["poses"]],
+                               fp.position_llh[:len(out["poses"]), 0], atol=1e-12)

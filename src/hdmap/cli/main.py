@@ -77,16 +77,18 @@ def validate(path: PathArg, as_json: JsonOpt = False) -> None:
 @app.command()
 def poses(path: PathArg, limit: Annotated[int, typer.Option(help="frames to print")] = 10,
           as_json: JsonOpt = False) -> None:
-    """Time-align GNSS and attitude to each frame: camera position and heading per frame."""
+    """Time-align GNSS and attitude to each frame: camera position and heading per frame,
+    as the pipeline computes them (levelled unless HDMAP_LEVEL_ATTITUDE=false)."""
     import numpy as np
 
     from hdmap.bundle.validate import read_session
-    from hdmap.pipeline.poses import frame_poses
+    from hdmap.pipeline.run import session_poses
+    from hdmap.service.options import pipeline_options
 
-    opts = read_options()
+    pipe = pipeline_options(load_settings())  # the poses the pipeline uses: levelled too
     try:
-        session = read_session(path, opts)
-        fp = frame_poses(session, opts.gnss_provider_preference, opts.max_gnss_gap_s)
+        session = read_session(path, pipe.read)
+        fp = session_poses(session, pipe)
     except BundleError as exc:
         _fail(exc, as_json)
     except ValueError as exc:

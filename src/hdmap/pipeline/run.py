@@ -142,6 +142,14 @@ def process_session(session: Session, perception: Perception, store: MapStore,
     return map_perceived(perceive_session(session, perception, opts), store, opts)
 
 
+def session_poses(session: Session, options: PipelineOptions | None = None) -> FramePoses:
+    """Each frame's pose as the pipeline computes it (provider preference, gap limit and
+    levelling from ``options``): what ``hdmap poses`` prints and what perception uses."""
+    opts = options or PipelineOptions()
+    return frame_poses(session, opts.read.gnss_provider_preference, opts.read.max_gnss_gap_s,
+                       level=opts.level)
+
+
 def perceive_session(session: Session, perception: Perception,
                      options: PipelineOptions | None = None,
                      progress: ProgressFn | None = None) -> PerceivedSession:
@@ -151,8 +159,7 @@ def perceive_session(session: Session, perception: Perception,
     opts = options or PipelineOptions()
     clock = _Clock()
     sid = session.session_id
-    poses = frame_poses(session, opts.read.gnss_provider_preference, opts.read.max_gnss_gap_s,
-                        level=opts.level)
+    poses = session_poses(session, opts)
     if not poses.usable.any():
         raise BundleError(Problem("frames.none_usable", "no frame could be placed: every frame "
                                   "lies outside the GNSS or orientation tracks",
