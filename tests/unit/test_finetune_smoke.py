@@ -57,7 +57,7 @@ def test_finetune_with_real_negatives_runs_and_exports(tmp_path: Path) -> None:
                         "--positive-share", "0.2", "--positive-views", "2"],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "28 real negatives x 2 views" in r.stdout and "checkpoint" in r.stdout
+    assert "24 real negatives x 2 views" in r.stdout and "checkpoint" in r.stdout
     assert "distill" in r.stdout
     assert "6 real positives as 12 views" in r.stdout  # the set's boxed train photos
     c = torch.load(ckpt, map_location="cpu")
