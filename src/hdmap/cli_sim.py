@@ -162,6 +162,10 @@ def bench_accuracy(
             help="default, night-rain, canyon (15-25 m GNSS multipath jumps), crooked-mount "
                  "(every 4th phone turned 6-12 deg), clock-offset (every 4th camera clock "
                  "off by 200-400 ms)")] = "default",
+        degraded: Annotated[str, typer.Option(
+            help="bad sessions mixed in: none, blind-N (N of the drives see nothing; N = 1, "
+                 "2, 3, 5), half-blind-N (N keep a fifth of their detections; 1, 2), "
+                 "shifted-1 (one drive's positions 15 m off)")] = "none",
         work: Annotated[Path | None, typer.Option(
             help="keep the simulated drives here and reuse them when the options match "
                  "(default: a temporary directory)")] = None,
@@ -173,6 +177,11 @@ def bench_accuracy(
 
     if scenario not in SCENARIOS:
         raise typer.BadParameter(f"one of {', '.join(SCENARIOS)}", param_hint="--scenario")
+    from hdmap.bench.degraded import DEGRADED
+
+    if degraded != "none" and degraded not in DEGRADED:
+        raise typer.BadParameter(f"none or one of {', '.join(DEGRADED)}",
+                                 param_hint="--degraded")
     onnx = perception == "onnx"
     opts = AccuracyOptions(ks=tuple(sorted(set(k or [1, 3, 10]))),
                            seed=seed if seed is not None else (97 if onnx else 0),
@@ -181,7 +190,7 @@ def bench_accuracy(
                            rules=tuple(rule or ("visible", "region", "evidence")),
                            perception=perception, models=models,
                            fps=fps if fps is not None else (10.0 if onnx else 30.0),
-                           scenario=scenario)
+                           scenario=scenario, degraded=degraded)
     err = Console(stderr=True)
     if work is not None:
         work.mkdir(parents=True, exist_ok=True)

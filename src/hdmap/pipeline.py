@@ -30,6 +30,7 @@ from hdmap.mapping.align import Alignment, AlignParams, align_session
 from hdmap.mapping.cluster import cluster_session
 from hdmap.mapping.existence import stated_light
 from hdmap.mapping.gates import GateLimits, gate_located
+from hdmap.mapping.session_check import SessionCheck
 from hdmap.mapping.types import Observation, Params, SessionEvidence, ViewTrack
 from hdmap.ports import Detections, MapStore, Perception, Region
 
@@ -66,6 +67,13 @@ class SessionResult:
     counts: dict[str, int]
     timings_s: dict[str, float]
     observations: list[Observation] = field(default_factory=list)
+    # this session's check against the surveyed objects it faced (mapping.session_check;
+    # None when none was made: another delete rule, or a session applied before)
+    check: SessionCheck | None = None
+
+    @property
+    def quarantined(self) -> bool:
+        return self.check is not None and self.check.quarantined
 
 
 def select_keyframes(t_ns: NDArray[np.int64], position_enu: F64, usable: NDArray[np.bool_],
@@ -245,7 +253,7 @@ def map_perceived(p: PerceivedSession, store: MapStore,
     return SessionResult(
         p.session_id, diff.applied, [a.object_id for a in diff.adds], diff.deletes, diff.keeps,
         {**p.counts, "survey_objects": len(survey), "candidates": len(diff.candidates)},
-        {**p.timings_s, **clock.laps}, list(obs))
+        {**p.timings_s, **clock.laps}, list(obs), diff.checks.get(p.session_id))
 
 
 def view_track(poses: FramePoses, keys: NDArray[np.int64], K: F64 | None, width: int,

@@ -36,13 +36,14 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from hdmap.bench.degraded import DegradedPerception, degraded_sessions, process_degraded
 from hdmap.bench.stages import CachedPerception, count_stages, lost_changes
 from hdmap.geo.geodesy import enu_from_geodetic
 from hdmap.geo.level import LevelOptions
 from hdmap.hashing import sha256_of
 from hdmap.mapping.types import MapDiff, MapObject, Params, SessionEvidence
 from hdmap.perception.onnx import RangingOptions, load_models, models_dir
-from hdmap.pipeline import PipelineOptions, SessionResult, process_bundle
+from hdmap.pipeline import PipelineOptions, SessionResult
 from hdmap.ports import Region
 from hdmap.sim.drive import GnssModel
 from hdmap.sim.oracle import OracleNoise, OraclePerception
@@ -81,6 +82,7 @@ class AccuracyOptions:
     perception: str = "oracle"
     models: Path | None = None
     scenario: str = "default"  # a key of SCENARIOS
+    degraded: str = "none"  # a key of hdmap.bench.degraded.DEGRADED: bad sessions mixed in
 
 
 def run(opts: AccuracyOptions, workdir: Path | None = None,
@@ -109,7 +111,10 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
                             disk=workdir / "perceived" if onnx else None,
                             key=_perception_key(opts, ranging) if onnx else "")
     lost: dict[str, dict[str, dict[str, str]]] = {}
-    bundles = [result.bundle(s) for s in sorted(result.sessions, key=lambda s: s.t0_ns)]
+    ordered = sorted(result.sessions, key=lambda s: s.t0_ns)
+    bundles = [result.bundle(s) for s in ordered]
+    kinds = degraded_sessions(opts.degraded, [s.session_id for s in ordered])
+    perceiver = DegradedPerception(port, kinds) if kinds else port
     light = {s.session_id: s.look.condition for s in result.sessions}
     rows: list[dict[str, Any]] = []
     curve: list[dict[str, Any]] = []
@@ -126,7 +131,8 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
         for i, b in enumerate(bundles, start=1):
             if progress:
                 progress(f"rule {rule}: session {i}/{k_max}")
-            done.append(process_bundle(b, port, store, pipe))
+            done.append(process_degraded(b, perceiver, store, pipe,
+                                         kinds.get(ordered[i - 1].session_id)))
             final = store.all_objects()
             found = changes_found(world, final, opts.match_m)
             for cid in found:
@@ -138,6 +144,7 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
                           "false_deletes": _false_deletes(world, final)})
             if i in opts.ks:
                 rows.append({"k": i, "delete_rule": rule, "scenario": opts.scenario,
+                             "degraded": opts.degraded,
                              **score(world, final, done, opts.match_m)})
         first_found[rule] = first
         false_adds[rule] = explain_false_adds(world, store.all_objects(), opts.match_m)
@@ -155,6 +162,7 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
     return {"rows": rows, "curve": curve, "first_found": first_found,
             "false_adds": false_adds, "false_deletes": false_deletes, **extra, "setup": {
         "perception": opts.perception, "scenario": opts.scenario,
+        "degraded": opts.degraded, "degraded_sessions": dict(sorted(kinds.items())),
         "sessions": [{"session_id": x.session_id, "light": x.look.condition,
                       "weather": x.look.weather, "mount_yaw_deg": x.phone.yaw_deg,
                       "mount_roll_deg": x.phone.roll_deg,

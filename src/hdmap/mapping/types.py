@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 
 if TYPE_CHECKING:
     from hdmap.mapping.existence import ExistenceParams, Pass
+    from hdmap.mapping.session_check import CheckParams, SessionCheck
 
 F64 = NDArray[np.float64]
 
@@ -46,6 +47,12 @@ def _existence_params() -> ExistenceParams:
     return ExistenceParams()
 
 
+def _check_params() -> CheckParams:
+    from hdmap.mapping.session_check import CheckParams  # it imports this module
+
+    return CheckParams()
+
+
 @dataclass(frozen=True, slots=True)
 class Params:
     """Every knob of the engine; docs/algorithm.md gives each default and why."""
@@ -77,6 +84,9 @@ class Params:
     # over the region (the paper); "evidence": a log-odds existence belief (mapping.existence)
     delete_rule: Literal["visible", "region", "evidence"] = "evidence"
     existence: ExistenceParams = field(default_factory=_existence_params)
+    # the check of each session against the surveyed objects it faced (evidence rule):
+    # mapping.session_check; a session far below the fleet contributes nothing
+    session_check: CheckParams = field(default_factory=_check_params)
     reset_misses_on_match: bool = True
     refine_position: bool = False
     # an object the engine added moves to the mean of every session that saw it (a
@@ -201,3 +211,5 @@ class MapDiff:
     applied: bool = True  # False when the session had already been applied
     # per observation of the session, the id of the map object it matched (None: none)
     matched: list[str | None] = field(default_factory=list)
+    # replay: each session's check against the surveyed objects (mapping.session_check)
+    checks: dict[str, SessionCheck] = field(default_factory=dict)

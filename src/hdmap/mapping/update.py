@@ -11,9 +11,10 @@ import numpy as np
 from sklearn.cluster import DBSCAN
 
 from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
-from hdmap.mapping.detection_fit import Trial, fit_detection_model
 from hdmap.mapping.existence import Pass, exists, hit_llr, miss_llr
+from hdmap.mapping.fleet import SessionPass, fitted_model, judge_sessions
 from hdmap.mapping.match import MapIndex, match
+from hdmap.mapping.session_check import SessionCheck
 from hdmap.mapping.types import (
     ADDED_PREFIX,
     FLAT_CLASSES,
@@ -284,6 +285,9 @@ def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
     session id), each session once; a session with ``views`` is judged against the map as it
     stands when its turn comes (objects added by earlier sessions can collect its misses).
     The result depends on the set of sessions only, not on the order they arrived in.
+    Under the evidence rule every session is first checked against the surveyed objects it
+    faced (:func:`hdmap.mapping.fleet.judge_sessions`); a quarantined one contributes
+    nothing (``MapDiff.checks`` says which and why).
     The diff is against ``base``: adds are new active objects,
     deletes the base objects now deleted, keeps the base objects still active and seen."""
     unique: dict[str, SessionEvidence] = {}
@@ -291,15 +295,22 @@ def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
         unique.setdefault(ev.session_id, ev)
     ordered = sorted(unique.values(), key=lambda e: (e.t_ns, e.session_id))
     ep = params.existence
-    if params.delete_rule == "evidence" and ep.fit_min_trials > 0:
-        trials: list[tuple[str, str, Pass, bool]] = []
-        first, _ = _replay_steps(base, ordered, params, trials)
+    checks: dict[str, SessionCheck] = {}
+    skip: frozenset[str] = frozenset()
+    if params.delete_rule == "evidence" and (ep.fit_min_trials > 0
+                                              or params.session_check.enabled):
+        passes: list[SessionPass] = []
+        first, _ = _replay_steps(base, ordered, params, passes)
         there = {o.object_id for o in first if o.status == "active"}
-        model = fit_detection_model(
-            [Trial(cls, p, seen, oid in there) for oid, cls, p, seen in trials], ep.model,
-            min_trials=ep.fit_min_trials)
+        model, checks = judge_sessions(base, ordered, passes, there, params)
+        skip = frozenset(s for s, c in checks.items() if c.quarantined)
+        if skip:  # what is there, and the fit, without the quarantined sessions' misses
+            passes = []
+            first, _ = _replay_steps(base, ordered, params, passes, skip)
+            model = fitted_model(passes, {o.object_id for o in first
+                                          if o.status == "active"}, params)
         params = replace(params, existence=replace(ep, model=model))
-    objects, candidates = _replay_steps(base, ordered, params, None)
+    objects, candidates = _replay_steps(base, ordered, params, None, skip)
     base_ids = {o.object_id for o in base}
     return MapDiff(
         adds=[o for o in objects if o.object_id not in base_ids and o.status == "active"],
@@ -308,14 +319,15 @@ def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
         keeps=sorted(o.object_id for o in objects
                      if o.object_id in base_ids and o.status == "active" and o.support > 0),
         objects=objects, candidates=candidates,
-        counters={o.object_id: o.misses for o in objects})
+        counters={o.object_id: o.misses for o in objects}, checks=checks)
 
 
 def _replay_steps(base: Sequence[MapObject], ordered: Sequence[SessionEvidence],
-                  params: Params, trials: list[tuple[str, str, Pass, bool]] | None
+                  params: Params, passes: list[SessionPass] | None,
+                  skip: frozenset[str] = frozenset()
                   ) -> tuple[list[MapObject], list[Candidate]]:
-    """Apply ``ordered`` evidence one session at a time; with ``trials``, record every pass
-    of the evidence rule as (object id, class, pass, observed)."""
+    """Apply ``ordered`` evidence one session at a time, leaving out the sessions in
+    ``skip`` (quarantined); with ``passes``, record every pass of the evidence rule."""
     objects: list[MapObject] = list(base)
     candidates: list[Candidate] = []
     so_far: list[SessionEvidence] = []
@@ -334,6 +346,8 @@ def _replay_steps(base: Sequence[MapObject], ordered: Sequence[SessionEvidence],
         return float(np.percentile(seen, params.add_confidence_percentile))
 
     for ev in ordered:
+        if ev.session_id in skip:
+            continue
         so_far.append(ev)
         seen = _facing(objects, ev, params)
         step = update(objects, candidates, ev.observations, seen, params,
@@ -341,10 +355,10 @@ def _replay_steps(base: Sequence[MapObject], ordered: Sequence[SessionEvidence],
         for o, m in zip(ev.observations, step.matched, strict=False):
             if m is not None and not phone_made(m):
                 confidences.setdefault(o.cls, []).append(o.mean_confidence)
-        if trials is not None and step.applied and isinstance(seen, Mapping):
+        if passes is not None and step.applied and isinstance(seen, Mapping):
             cls = {o.object_id: o.cls for o in objects}
             kept = set(step.keeps)
-            trials.extend((oid, cls[oid], p, oid in kept) for oid, p in seen.items()
-                          if isinstance(p, Pass) and oid in cls)
+            passes.extend(SessionPass(ev.session_id, oid, cls[oid], p, oid in kept)
+                          for oid, p in seen.items() if isinstance(p, Pass) and oid in cls)
         objects, candidates = step.objects, step.candidates
     return objects, candidates

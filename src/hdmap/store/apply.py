@@ -97,7 +97,8 @@ def apply_evidence(tx: EvidenceTx, evidence: SessionEvidence, region: Region,
                    Revision(sid, evidence.t_ns, applied_ns, records, len(keeps)))
     return MapDiff(adds=[after[k] for k in adds], deletes=deletes + gone, keeps=keeps,
                    objects=derived.objects, candidates=derived.candidates,
-                   counters={o.object_id: o.misses for o in derived.objects}, applied=True)
+                   counters={o.object_id: o.misses for o in derived.objects}, applied=True,
+                   checks=derived.checks)
 
 
 def survey_state(o: MapObject) -> MapObject:
