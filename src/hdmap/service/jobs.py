@@ -83,8 +83,16 @@ class Job:
                     "code": self.error_code, "message": self.error_message,
                     "problems": self.problems or []},
                 "timings": self.timings, "counts": self.counts, "result": self.result,
+                "quarantine": quarantine_of(self.result),
                 "created_at": iso(self.created_at), "updated_at": iso(self.updated_at),
                 "finished_at": iso(self.finished_at), "links": self.links}
+
+
+def quarantine_of(result: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The session check's flag in a job's result (code and message), or None: a
+    quarantined session's job succeeds, but its misses and adds do not reach the map."""
+    q = (result or {}).get("quarantine")
+    return q if isinstance(q, dict) else None
 
 
 class JobStore:

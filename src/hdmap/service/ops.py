@@ -14,11 +14,14 @@ from workers.app import QUEUES
 
 from hdmap.service.context import AppContext
 from hdmap.service.db import as_utc, now, transaction
+from hdmap.service.jobs import quarantine_of
 from hdmap.store.schema import metadata
 
 log = logging.getLogger("hdmap.ops")
 _J = metadata.tables["jobs"]
 STAGES = ("validating", "perceiving", "mapping")
+QUARANTINE_LIST = 50  # quarantined sessions /v1/ops lists ...
+QUARANTINE_SCAN = 2000  # ... among this many of the latest succeeded jobs
 
 
 class UploadCounter:
@@ -117,7 +120,30 @@ def job_stats(ctx: AppContext, hours: float = 1.0) -> dict[str, Any]:
 
 def overview(ctx: AppContext) -> dict[str, Any]:
     return {"time": _iso(now()), "queues": queue_depths(ctx), "workers": live_workers(ctx),
-            "jobs_by_state": ctx.jobs.counts_by_state(), "last_hour": job_stats(ctx, 1.0)}
+            "jobs_by_state": ctx.jobs.counts_by_state(), "last_hour": job_stats(ctx, 1.0),
+            "quarantined_sessions": quarantined_sessions(ctx)}
+
+
+def quarantined_sessions(ctx: AppContext, limit: int = QUARANTINE_LIST,
+                         scan: int = QUARANTINE_SCAN) -> dict[str, Any]:
+    """The sessions the session check quarantined (newest first, at most ``limit``), among
+    the last ``scan`` jobs that succeeded: session, job, device, code and why."""
+    rows = transaction(ctx.engine, lambda c: c.execute(select(
+        _J.c.job_id, _J.c.session_id, _J.c.device_id, _J.c.result, _J.c.finished_at).where(
+            _J.c.state == "succeeded").order_by(_J.c.finished_at.desc()).limit(scan)).all())
+    found = []
+    for r in rows:
+        q = quarantine_of(r.result)
+        if q is not None:
+            found.append({"session_id": r.session_id, "job_id": r.job_id,
+                          "device_id": r.device_id, "code": q.get("code"),
+                          "message": q.get("message"),
+                          "finished_at": _iso(as_utc(r.finished_at))})
+    by_code: dict[str, int] = {}
+    for f in found:
+        by_code[str(f["code"])] = by_code.get(str(f["code"]), 0) + 1
+    return {"count": len(found), "by_code": by_code, "sessions": found[:limit],
+            "scanned_jobs": len(rows)}
 
 
 def _iso(t: datetime | None) -> str | None:

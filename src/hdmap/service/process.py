@@ -177,8 +177,15 @@ def _mapping(ctx: AppContext, job_id: str, session_id: str, claimer: str,
 
 
 def result_dict(r: SessionResult) -> dict[str, Any]:
+    """The job's result. ``quarantine`` (code and message) is set when the session check
+    (:mod:`hdmap.mapping.session_check`) kept the session's misses and adds out of the map;
+    ``session_check`` holds the figures it judged by."""
+    check = r.check
     return {"session_id": r.session_id, "applied": r.applied, "adds": r.adds,
-            "deletes": r.deletes, "keeps": len(r.keeps), "counts": r.counts}
+            "deletes": r.deletes, "keeps": len(r.keeps), "counts": r.counts,
+            "quarantine": {"code": check.code, "message": check.message}
+            if check is not None and check.quarantined else None,
+            "session_check": None if check is None else check.to_dict()}
 
 
 def _missing(message: str) -> HdmapError:

@@ -32,6 +32,7 @@ from hdmap.mapping.history import (
 from hdmap.mapping.review import REVIEW_STATES
 from hdmap.ports import MapHistory
 from hdmap.service.context import AppContext
+from hdmap.service.jobs import quarantine_of
 from hdmap.store.schema import JobRow, SessionRow
 
 router = APIRouter(tags=["features"], dependencies=[Depends(require("analyst", "admin"))])
@@ -91,7 +92,8 @@ def session_feature(row: Any) -> dict[str, Any]:
     return {"type": "Feature", "id": row["session_id"], "geometry": geom,
             "properties": {"device_id": row["device_id"], "start": ogc.rfc3339(row["t_start_ns"]),
                            "end": ogc.rfc3339(row["t_end_ns"]), "job_id": row["job_id"],
-                           "job_state": row["job_state"]}}
+                           "job_state": row["job_state"],
+                           "quarantine": quarantine_of(row["job_result"])}}
 
 
 # -- the collections
@@ -184,7 +186,8 @@ _S, _J = SessionRow.__table__, JobRow.__table__
 def _session_rows(ctx: AppContext, session_id: str | None = None,
                   device_id: str | None = None) -> list[Any]:
     sql = (select(_S.c.session_id, _S.c.device_id, _S.c.t_start_ns, _S.c.t_end_ns, _S.c.job_id,
-                  _S.c.trajectory, _J.c.state.label("job_state"))
+                  _S.c.trajectory, _J.c.state.label("job_state"),
+                  _J.c.result.label("job_result"))
            .select_from(_S.outerjoin(_J, _J.c.job_id == _S.c.job_id))
            .order_by(_S.c.session_id))
     if session_id is not None:

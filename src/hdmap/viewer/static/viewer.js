@@ -638,7 +638,9 @@
     details([el("div", { id: "evidence", "data-kind": "session", "data-id": String(f.id) }, [table([
       ["session", String(f.id)], ["device", p.device_id], ["start", p.start], ["end", p.end],
       ["job", p.job_id], ["job state", p.job_state], ["trajectory points", coords.length],
-      ["objects it saw", seen]])])]);
+      ["objects it saw", seen],
+      ["quarantined", p.quarantine ? p.quarantine.code + ": " + p.quarantine.message
+                                   : "no"]])])]);
   }
 
   function select(layer, id) {
