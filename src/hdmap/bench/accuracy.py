@@ -144,7 +144,8 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
                           "false_deletes": _false_deletes(world, final)})
             if i in opts.ks:
                 rows.append({"k": i, "delete_rule": rule, "scenario": opts.scenario,
-                             "degraded": opts.degraded,
+                             "degraded": opts.degraded, "quarantined": {
+                                 r.session_id: r.check.code for r in done if r.quarantined},
                              **score(world, final, done, opts.match_m)})
         first_found[rule] = first
         false_adds[rule] = explain_false_adds(world, store.all_objects(), opts.match_m)

@@ -12,6 +12,7 @@ from sklearn.cluster import DBSCAN
 
 from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
 from hdmap.mapping.existence import Pass, exists, hit_llr, miss_llr
+from hdmap.mapping.feedback import NO_FEEDBACK, Feedback
 from hdmap.mapping.fleet import SessionPass, fitted_model, judge_sessions
 from hdmap.mapping.match import MapIndex, match
 from hdmap.mapping.session_check import SessionCheck
@@ -37,8 +38,10 @@ ConfidenceFloor = Callable[[str], float | None]
 def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
            observations: Sequence[Observation], visibility: Iterable[str] | Mapping[str, Pass],
            params: Params, session_id: str | None = None,
-           faced: Faced | None = None, floor: ConfidenceFloor | None = None) -> MapDiff:
-    """Apply one session. ``visibility``: ids of map objects the session could have seen
+           faced: Faced | None = None, floor: ConfidenceFloor | None = None,
+           feedback: Feedback = NO_FEEDBACK) -> MapDiff:
+    """Apply one session (``feedback``: reviewers' rejections, :mod:`hdmap.mapping.feedback`).
+    ``visibility``: ids of map objects the session could have seen
     (for ``delete_rule="evidence"`` a mapping id -> :class:`Pass`, how it saw each; plain ids
     count as passes of unknown geometry, see :func:`hdmap.mapping.existence.miss_llr`).
     ``faced``, ``floor``: what the sessions so far say about a new cluster (:func:`promote`;
@@ -68,14 +71,15 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
     if evidence:
         passes = visibility if isinstance(visibility, Mapping) else dict.fromkeys(visibility)
         gone = _existence_step(by_id, seen_ids, passes, sid, params,
-                               _twins_seen(index, seen_ids, passes, params))
+                               _twins_seen(index, seen_ids, passes, params), feedback)
         return _finish(by_id, candidates, observations, matched, keeps, gone, params, faced,
-                       floor)
+                       floor, feedback)
     region = params.delete_rule == "region"
     looked_at = set(visibility)
     deletes: list[str] = []
     for oid, obj in list(by_id.items()):
-        if obj.status != "active" or oid in seen_ids or not (region or oid in looked_at):
+        if obj.status != "active" or oid in seen_ids or not (region or oid in looked_at) \
+                or feedback.ignores_miss(oid, sid):
             continue
         misses = obj.misses + 1
         deleted = misses > params.deleting_threshold
@@ -84,17 +88,18 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
         if deleted:
             deletes.append(oid)
     return _finish(by_id, candidates, observations, matched, keeps, deletes, params, faced,
-                   floor)
+                   floor, feedback)
 
 
 def _finish(by_id: dict[str, MapObject], candidates: Sequence[Candidate],
             observations: Sequence[Observation], matched: Sequence[str | None],
             keeps: list[str], deletes: list[str], params: Params,
-            faced: Faced | None = None, floor: ConfidenceFloor | None = None) -> MapDiff:
+            faced: Faced | None = None, floor: ConfidenceFloor | None = None,
+            feedback: Feedback = NO_FEEDBACK) -> MapDiff:
     new_cands = list(candidates) + [
         Candidate(o) for o, m in zip(observations, matched, strict=True)
         if m is None and not (params.skip_dynamic and o.cls == "dynamic_obstacle")]
-    adds, remaining = promote(new_cands, params, list(by_id.values()), faced, floor)
+    adds, remaining = promote(new_cands, params, list(by_id.values()), faced, floor, feedback)
     for a in adds:
         by_id[a.object_id] = a
     final = sorted(by_id.values(), key=lambda o: o.object_id)
@@ -105,7 +110,7 @@ def _finish(by_id: dict[str, MapObject], candidates: Sequence[Candidate],
 
 def _existence_step(by_id: dict[str, MapObject], seen_ids: set[str],
                     passes: Mapping[str, Pass | None], sid: str, params: Params,
-                    ambiguous: set[str]) -> list[str]:
+                    ambiguous: set[str], feedback: Feedback = NO_FEEDBACK) -> list[str]:
     """Delete rule "evidence": every object the session observed gains its detection's
     log-likelihood ratio, every other object it faced loses its miss's (except the
     ``ambiguous`` ones, see :func:`_twins_seen`); an object is deleted while its belief is
@@ -115,7 +120,8 @@ def _existence_step(by_id: dict[str, MapObject], seen_ids: set[str],
     deletes: list[str] = []
     for oid in sorted(seen_ids | set(passes)):
         obj = by_id.get(oid)
-        if obj is None or oid in ambiguous:
+        if obj is None or oid in ambiguous or (
+                oid not in seen_ids and feedback.ignores_miss(oid, sid)):
             continue
         mf = params.min_samples.get(obj.cls, 3)
         if oid in seen_ids:
@@ -125,7 +131,8 @@ def _existence_step(by_id: dict[str, MapObject], seen_ids: set[str],
             llr = obj.existence_llr + miss_llr(obj.cls, passes[oid], ep, mf)
             obj = replace(obj, existence_llr=llr, misses=obj.misses + 1,
                           missed_by=obj.missed_by | {sid})
-        status: Literal["active", "deleted"] = "active" if exists(llr, ep) else "deleted"
+        status: Literal["active", "deleted"] = "active" if exists(
+            llr + feedback.bonus_llr(oid), ep) else "deleted"
         if status == "deleted" and obj.status == "active":
             deletes.append(oid)
         by_id[oid] = replace(obj, status=status)
@@ -181,7 +188,8 @@ def _seen(obj: MapObject, obs: Observation, sid: str, params: Params) -> MapObje
 
 def promote(candidates: Sequence[Candidate], params: Params,
             objects: Sequence[MapObject] = (), faced: Faced | None = None,
-            floor: ConfidenceFloor | None = None) -> tuple[list[MapObject], list[Candidate]]:
+            floor: ConfidenceFloor | None = None, feedback: Feedback = NO_FEEDBACK
+            ) -> tuple[list[MapObject], list[Candidate]]:
     """Cluster the candidates across sessions (per class, DBSCAN with the class's matching
     distance, one sample suffices); a cluster supported by more than ``adding_threshold``
     distinct sessions becomes a new object at the frame-count-weighted mean position.
@@ -222,7 +230,9 @@ def promote(candidates: Sequence[Candidate], params: Params,
             w = np.array([c.observation.n_frames for c in members], dtype=np.float64)
             mean = (enu[labels == k] * w[:, None]).sum(axis=0) / w.sum()
             if _duplicate(guard, cls, mean, sessions, objects, params) or _other_class(
-                    guard, cls, mean, params):
+                    guard, cls, mean, params) or feedback.suppresses(
+                    cls, mean, origin, sessions, params.match_radius(cls),
+                    params.adding_threshold):
                 keep.extend(members)
                 continue
             low = None if floor is None else floor(cls)
@@ -280,14 +290,15 @@ def _facing(objects: Sequence[MapObject], ev: SessionEvidence,
 
 
 def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
-           params: Params) -> MapDiff:
+           params: Params, feedback: Feedback = NO_FEEDBACK) -> MapDiff:
     """The map after every session's evidence, applied in recording-time order (ties by
     session id), each session once; a session with ``views`` is judged against the map as it
     stands when its turn comes (objects added by earlier sessions can collect its misses).
     The result depends on the set of sessions only, not on the order they arrived in.
     Under the evidence rule every session is first checked against the surveyed objects it
     faced (:func:`hdmap.mapping.fleet.judge_sessions`); a quarantined one contributes
-    nothing (``MapDiff.checks`` says which and why).
+    nothing (``MapDiff.checks`` says which and why). ``feedback``: the reviewers'
+    rejections (:mod:`hdmap.mapping.feedback`).
     The diff is against ``base``: adds are new active objects,
     deletes the base objects now deleted, keeps the base objects still active and seen."""
     unique: dict[str, SessionEvidence] = {}
@@ -300,17 +311,17 @@ def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
     if params.delete_rule == "evidence" and (ep.fit_min_trials > 0
                                               or params.session_check.enabled):
         passes: list[SessionPass] = []
-        first, _ = _replay_steps(base, ordered, params, passes)
+        first, _ = _replay_steps(base, ordered, params, passes, feedback=feedback)
         there = {o.object_id for o in first if o.status == "active"}
         model, checks = judge_sessions(base, ordered, passes, there, params)
         skip = frozenset(s for s, c in checks.items() if c.quarantined)
         if skip:  # what is there, and the fit, without the quarantined sessions' misses
             passes = []
-            first, _ = _replay_steps(base, ordered, params, passes, skip)
+            first, _ = _replay_steps(base, ordered, params, passes, skip, feedback)
             model = fitted_model(passes, {o.object_id for o in first
                                           if o.status == "active"}, params)
         params = replace(params, existence=replace(ep, model=model))
-    objects, candidates = _replay_steps(base, ordered, params, None, skip)
+    objects, candidates = _replay_steps(base, ordered, params, None, skip, feedback)
     base_ids = {o.object_id for o in base}
     return MapDiff(
         adds=[o for o in objects if o.object_id not in base_ids and o.status == "active"],
@@ -324,7 +335,7 @@ def replay(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
 
 def _replay_steps(base: Sequence[MapObject], ordered: Sequence[SessionEvidence],
                   params: Params, passes: list[SessionPass] | None,
-                  skip: frozenset[str] = frozenset()
+                  skip: frozenset[str] = frozenset(), feedback: Feedback = NO_FEEDBACK
                   ) -> tuple[list[MapObject], list[Candidate]]:
     """Apply ``ordered`` evidence one session at a time, leaving out the sessions in
     ``skip`` (quarantined); with ``passes``, record every pass of the evidence rule."""
@@ -351,7 +362,7 @@ def _replay_steps(base: Sequence[MapObject], ordered: Sequence[SessionEvidence],
         so_far.append(ev)
         seen = _facing(objects, ev, params)
         step = update(objects, candidates, ev.observations, seen, params,
-                      session_id=ev.session_id, faced=faced, floor=floor)
+                      session_id=ev.session_id, faced=faced, floor=floor, feedback=feedback)
         for o, m in zip(ev.observations, step.matched, strict=False):
             if m is not None and not phone_made(m):
                 confidences.setdefault(o.cls, []).append(o.mean_confidence)
