@@ -54,7 +54,7 @@ def test_a_rejected_delete_is_not_proposed_again_by_the_same_misses() -> None:
     # have without the rejection), three do
     two = evidence + [_session(f"n{i}", 1000 + 100 * i, {HIDDEN}) for i in range(2)]
     assert replay(SURVEY, two, PARAMS, feedback).deletes == []
-    three = two + [_session("n2", 1300, {HIDDEN})]
+    three = [*two, _session("n2", 1300, {HIDDEN})]
     assert replay(SURVEY, three, PARAMS, feedback).deletes == [HIDDEN]
 
 
@@ -66,7 +66,7 @@ def test_a_rejected_add_stays_pending_until_new_sessions_see_it() -> None:
     after = replay(SURVEY, evidence, PARAMS, feedback)
     assert after.adds == [] and {c.observation.cls for c in after.candidates} == {"cone"}
     # one more session that sees it is not enough: it takes as many new sessions as an add
-    one = evidence + [_session("n0", 1000, set(), cone=True)]
+    one = [*evidence, _session("n0", 1000, set(), cone=True)]
     assert replay(SURVEY, one, PARAMS, feedback).adds == []
     new = one + [_session(f"n{i}", 1000 + 100 * i, set(), cone=True) for i in (1, 2)]
     (again,) = replay(SURVEY, new, PARAMS, feedback).adds

@@ -145,7 +145,8 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
             if i in opts.ks:
                 rows.append({"k": i, "delete_rule": rule, "scenario": opts.scenario,
                              "degraded": opts.degraded, "quarantined": {
-                                 r.session_id: r.check.code for r in done if r.quarantined},
+                                 r.session_id: r.check.code for r in done
+                                 if r.check is not None and r.check.quarantined},
                              **score(world, final, done, opts.match_m)})
         first_found[rule] = first
         false_adds[rule] = explain_false_adds(world, store.all_objects(), opts.match_m)
