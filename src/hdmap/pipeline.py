@@ -70,6 +70,8 @@ class SessionResult:
     # this session's check against the surveyed objects it faced (mapping.session_check;
     # None when none was made: another delete rule, or a session applied before)
     check: SessionCheck | None = None
+    # every session's check in the area re-derived (the fleet's verdicts as they stand now)
+    checks: dict[str, SessionCheck] = field(default_factory=dict)
 
     @property
     def quarantined(self) -> bool:
@@ -253,7 +255,7 @@ def map_perceived(p: PerceivedSession, store: MapStore,
     return SessionResult(
         p.session_id, diff.applied, [a.object_id for a in diff.adds], diff.deletes, diff.keeps,
         {**p.counts, "survey_objects": len(survey), "candidates": len(diff.candidates)},
-        {**p.timings_s, **clock.laps}, list(obs), diff.checks.get(p.session_id))
+        {**p.timings_s, **clock.laps}, list(obs), diff.checks.get(p.session_id), diff.checks)
 
 
 def view_track(poses: FramePoses, keys: NDArray[np.int64], K: F64 | None, width: int,

@@ -145,8 +145,10 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
             if i in opts.ks:
                 rows.append({"k": i, "delete_rule": rule, "scenario": opts.scenario,
                              "degraded": opts.degraded, "quarantined": {
-                                 r.session_id: r.check.code for r in done
-                                 if r.check is not None and r.check.quarantined},
+                                 sid: c.code for sid, c in done[-1].checks.items()
+                                 if c.quarantined},
+                             "checks": {sid: c.to_dict() for sid, c in
+                                        sorted(done[-1].checks.items())},
                              **score(world, final, done, opts.match_m)})
         first_found[rule] = first
         false_adds[rule] = explain_false_adds(world, store.all_objects(), opts.match_m)
