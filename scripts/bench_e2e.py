@@ -19,7 +19,7 @@ the working tree), interleaved with the current code (order swapped every repeat
 detection, depth and observation, and the diff applied).
 
 Usage: python scripts/bench_e2e.py [--work DIR] [--sessions5 N] [--sessions30 N]
-       [--repeats N] [--compare REV] [--keyframe-every-s S] [--json]
+       [--repeats N] [--compare REV] [--keyframe-every-s S] [--real-every N ...] [--json]
 Each process loads the models and compiles (numba) once: that start-up is reported apart
 (``startup_s``), as a worker pays it once, not per job.
 """
@@ -89,7 +89,21 @@ def session_order(sim_dir: Path) -> list[str]:
 
 # -- the child: one process, one code variant, one scenario --------------------------------
 
-def child(sim_dir: Path, n: int, keyframe_every_s: float | None = None) -> dict[str, Any]:
+def _models(real_every: int | None) -> Any:
+    """The bundled models; ``real_every``: the real-image detector's keyframe stride (None:
+    the default, 0: without it, our detector alone as before issue 25)."""
+    from hdmap.perception.onnx import REAL_DETECTOR_EVERY, load_models, models_dir
+
+    if real_every != 0:
+        return load_models(real_every=real_every or REAL_DETECTOR_EVERY)
+    ours = Path(tempfile.mkdtemp(prefix="bench-e2e-ours-"))
+    for name in ("hdmap-det-s", "hdmap-depth-s"):
+        (ours / name).symlink_to(models_dir() / name)
+    return load_models(ours)
+
+
+def child(sim_dir: Path, n: int, keyframe_every_s: float | None = None,
+          real_every: int | None = None) -> dict[str, Any]:
     import numpy as np
 
     import hdmap
@@ -97,13 +111,12 @@ def child(sim_dir: Path, n: int, keyframe_every_s: float | None = None) -> dict[
     from hdmap.geo.projection import locate
     from hdmap.lab.bench.accuracy import score
     from hdmap.lab.sim.truth import load_world, map_objects
-    from hdmap.perception.onnx import load_models
     from hdmap.pipeline.codec import decode_perceived, encode_perceived
     from hdmap.pipeline.run import PipelineOptions, map_perceived, perceive_session
     from hdmap.store.sqlite import SqliteMapStore
 
     w0, c0 = time.perf_counter(), time.process_time()
-    perception = load_models()
+    perception = _models(real_every)
     locate(np.array([[320.0, 180.0]]), np.array([10.0]), np.array(
         [[500.0, 0, 320], [0, 500.0, 180], [0, 0, 1]]), np.eye(3)[None],
         np.array([[51.0, -114.0, 1000.0]]))  # numba: loaded once per process
@@ -179,12 +192,14 @@ def baseline_tree(rev: str, dest: Path) -> Path:
 
 
 def run_child(src: Path | None, sim_dir: Path, n: int,
-              keyframe_every_s: float | None = None) -> dict[str, Any]:
+              keyframe_every_s: float | None = None,
+              real_every: int | None = None) -> dict[str, Any]:
     env = dict(os.environ)
     env.setdefault("HDMAP_MODELS_DIR", str(REPO / "models"))
     if src is not None:
         env["PYTHONPATH"] = str(src)
     extra = [] if keyframe_every_s is None else ["--keyframe-every-s", str(keyframe_every_s)]
+    extra += [] if real_every is None else ["--real-every", str(real_every)]
     out = subprocess.run([sys.executable, __file__, "--child", str(sim_dir), "--n", str(n),
                           *extra], env=env, check=True, capture_output=True, text=True)
     doc: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
@@ -237,12 +252,16 @@ def main() -> None:
     ap.add_argument("--compare", metavar="REV", default=None)
     ap.add_argument("--keyframe-every-s", type=float, default=None,
                     help="keyframe spacing (default: PipelineOptions, 0.1 s); changes results")
+    ap.add_argument("--real-every", type=int, nargs="+", default=None, metavar="N",
+                    help="variants side by side: the real-image detector on every N-th "
+                         "keyframe (0: without it, our detector alone)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--child", type=Path, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, default=0, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child is not None:
-        print(json.dumps(child(a.child, a.n, a.keyframe_every_s)))
+        print(json.dumps(child(a.child, a.n, a.keyframe_every_s,
+                               a.real_every[0] if a.real_every else None)))
         return
     scen = {"demo 5 FPS": (a.work / "sim5", 5.0, a.sessions5),
             "30 FPS": (a.work / "sim30", 30.0, a.sessions30)}
@@ -250,10 +269,14 @@ def main() -> None:
     for sim_dir, fps, n in scen.values():
         simulate(sim_dir, fps, n)
         zipped(sim_dir)
-    variants: dict[str, Path | None] = {"current": None}
+    variants: dict[str, tuple[Path | None, int | None]] = {"current": (None, None)}
     tmp = tempfile.TemporaryDirectory(prefix="bench-e2e-base-")
     if a.compare:
-        variants = {f"at {a.compare}": baseline_tree(a.compare, Path(tmp.name)), **variants}
+        variants = {f"at {a.compare}": (baseline_tree(a.compare, Path(tmp.name)), None),
+                    **variants}
+    if a.real_every:
+        variants = {("without the real-image detector" if k == 0 else
+                     f"real-image detector every {k}"): (None, k) for k in a.real_every}
     runs: dict[str, dict[str, list[dict[str, Any]]]] = {
         s: {v: [] for v in variants} for s in scen}
     load0 = os.getloadavg()
@@ -261,7 +284,8 @@ def main() -> None:
         names = list(variants) if r % 2 == 0 else list(variants)[::-1]
         for s, (sim_dir, _, n) in scen.items():
             for v in names:
-                runs[s][v].append(run_child(variants[v], sim_dir, n, a.keyframe_every_s))
+                runs[s][v].append(run_child(variants[v][0], sim_dir, n, a.keyframe_every_s,
+                                            variants[v][1]))
                 if not a.json:
                     j = runs[s][v][-1]["jobs"]
                     print(f"  repeat {r + 1} {s} {v}: wall {sum(x['wall_s'] for x in j):.1f} s, "

@@ -40,6 +40,12 @@ T0 = datetime(2026, 5, 28, 9, 30, 0, tzinfo=UTC)
 FRAME_BYTES = 222_222  # 4 GB over 10 minutes at 30 FPS: a GoPro's 60 Mbit/s
 
 
+def _indexed_frame_count(path: Path) -> int | None:
+    from hdmap.bundle.images import _indexed_frame_count as count
+
+    return count(path)
+
+
 def make(path: Path, minutes: float, source: str) -> int:
     seconds = round(minutes * 60)
     n = seconds * 30
@@ -108,10 +114,14 @@ def main() -> None:
         read_s = time.perf_counter() - started
         read_bytes = bytes_read() - read_before
         on_disk = path.stat().st_blocks * 512
+        started = time.perf_counter()  # validation's frame count, from the MP4 index
+        indexed = _indexed_frame_count(path)
+        index_count_s = time.perf_counter() - started
         fps = grab_rate(Path(tmp), args.decode_frames) if args.decode_frames else None
     out = {"source": kind, "minutes": args.minutes, "file_bytes": size, "bytes_on_disk": on_disk,
            "bytes_read": read_bytes, "detect_s": round(detect_s, 3),
            "telemetry_read_s": round(read_s, 3),
+           "frame_count_from_index": indexed, "frame_count_from_index_s": round(index_count_s, 3),
            "frames": len(rec.frames.t_ns), "gnss_fixes": len(rec.track),
            "accel_rows": 0 if rec.accel_t_ns is None else len(rec.accel_t_ns),
            "gyro_rows": 0 if rec.gyro_t_ns is None else len(rec.gyro_t_ns)}
