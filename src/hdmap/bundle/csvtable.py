@@ -11,10 +11,20 @@ line length); values echoed in messages are escaped and cut to 200 characters. A
 required value is not a number, or is NaN or infinite, is dropped and reported; ``strict``
 makes that an error (native bundles), otherwise a warning (real phone logs, where damaged rows
 happen).
+
+A row with fewer fields than the header (a line cut short: ``t,lat,lon`` under a nine-column
+header) is ``csv.short_row``: where a required column (the time, a required or text column)
+is among the missing ones the row is dropped and reported like a damaged required value
+(error, warning in a phone log); where only optional or unread columns are missing the row is
+kept, those values read as empty, and a warning names them. Missing cells are never told from
+empty ones by the parser (it fills a short row with empty strings), so the fields of each line
+are counted: a comparison of comma and line counts answers for a file without quotes and
+without short rows, a :mod:`csv` pass over the lines (a quarter of the parse's time) otherwise.
 """
 
 from __future__ import annotations
 
+import csv
 import io
 from dataclasses import dataclass, field
 from typing import Any
@@ -75,6 +85,8 @@ def read_table(
         if missing:
             raise header_error(file, f"header lacks column(s) {', '.join(missing)}; it has "
                                      f"{shown(', '.join(map(str, head.columns))) or 'none'}")
+        reader.header = [str(c) for c in head.columns]
+        reader.short_at, reader.short_fields = short_rows(data, len(reader.header))
         for chunk in pd.read_csv(io.BytesIO(data), dtype=str, keep_default_na=False,
                                  na_filter=False, skipinitialspace=True, chunksize=CHUNK_ROWS):
             reader.add(chunk)
@@ -104,13 +116,18 @@ class _Reader:
         self.columns: dict[str, list[NDArray[np.float64]]] = {
             c: [] for c in (*required, *optional)}
         self.text: dict[str, list[NDArray[np.object_]]] = {c: [] for c in text_columns}
+        self.header: list[str] = []
+        self.short_at = np.zeros(0, dtype=np.int64)  # data rows (0-based) with too few fields
+        self.short_fields = np.zeros(0, dtype=np.int64)  # and how many fields each has
 
     def add(self, df: pd.DataFrame) -> None:
-        df = df.fillna("")  # cells missing from a short row
         n = len(df)
+        cut = self._short(n)  # rows lacking a required value: dropped, reported once
         raw_t = df[self.time]
         bad = ~integer_cells(raw_t)
-        self._report(bad, raw_t, self.time, "csv.bad_value", "is not an integer timestamp")
+        self._report(bad & ~cut, raw_t, self.time, "csv.bad_value",
+                     "is not an integer timestamp")
+        bad |= cut
         values_of: dict[str, NDArray[np.float64]] = {}
         for name in (*self.required, *self.optional):
             if name not in df.columns:
@@ -125,7 +142,7 @@ class _Reader:
             required_gap = empty if name in self.required else np.zeros(n, dtype=bool)
             as_missing = not self.strict and name not in self.required
             after = "; read as missing" if as_missing else ""
-            self._report(not_number | required_gap, raw, name, "csv.bad_value",
+            self._report((not_number | required_gap) & ~cut, raw, name, "csv.bad_value",
                          "is not a number" + after)
             self._report(non_finite, raw, name, "csv.non_finite", "is NaN or infinite" + after)
             damaged = not_number | non_finite
@@ -147,6 +164,31 @@ class _Reader:
             self.text[name].append(df[name][keep].to_numpy(dtype=object))
         self.skipped += int(bad.sum())
         self.rows += n
+
+    def _short(self, n: int) -> NDArray[np.bool_]:
+        """Report this chunk's short rows; which of them lack a required value."""
+        cut = np.zeros(n, dtype=bool)
+        lo, hi = np.searchsorted(self.short_at, (self.rows, self.rows + n))
+        needed = {self.time, *self.required, *self.text_columns}
+        for at, fields in zip(self.short_at[lo:hi].tolist(), self.short_fields[lo:hi].tolist(),
+                              strict=True):
+            absent = self.header[fields:]
+            lacking = [c for c in absent if c in needed]
+            cut[at - self.rows] = bool(lacking)
+            done = self.reported.get(("", "csv.short_row"), 0)
+            self.reported[("", "csv.short_row")] = done + 1
+            if done >= MAX_ROW_PROBLEMS:
+                continue
+            listed = quoted(", ".join(lacking or absent))
+            what = (f"lacks required {listed}; row skipped" if lacking
+                    else f"lacks optional {listed}; read as empty")
+            self.problems.append(Problem(
+                "csv.short_row", f"row has {fields} of {len(self.header)} fields: {what}",
+                file=self.file, row=at + 2, severity=self.severity if lacking else "warning",
+                hint="write every column of the header in every row (an unknown optional "
+                     "value as an empty cell: ,,); a cut-off line means the export was "
+                     "interrupted"))
+        return cut
 
     def _report(self, mask: NDArray[np.bool_], raw: pd.Series, column: str, code: str,
                 what: str) -> None:
@@ -184,6 +226,32 @@ def integer_cells(raw: pd.Series) -> NDArray[np.bool_]:
     digits = (((codes >= 48) & (codes <= 57)) | (codes == 0)).all(axis=1) & (length >= 1)
     fits = (length < 19) | (cells <= INT64_MAX)
     return np.asarray(digits & fits & (length <= 19), dtype=bool)
+
+
+def short_rows(data: bytes, n_columns: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The data rows (0-based, blank lines not counted, as the parser counts them) with fewer
+    than ``n_columns`` fields, and their field counts.
+
+    Without quotes, a file whose commas number ``n_columns - 1`` per line has no short row (a
+    row with more fields than the header is a parse error, so the totals cannot balance): a
+    few ``bytes.count`` calls. Otherwise every line's fields are counted with :mod:`csv`."""
+    ends = data.count(b"\n") + data.count(b"\r") - data.count(b"\r\n")
+    lines = ends + (0 if data.endswith((b"\n", b"\r")) else 1)
+    if b'"' not in data and data.count(b",") == (n_columns - 1) * lines:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    rows = csv.reader(io.TextIOWrapper(io.BytesIO(data), encoding="utf-8", newline=""))
+    next(rows, None)  # the header
+    at: list[int] = []
+    fields: list[int] = []
+    i = 0
+    for row in rows:
+        if not row:  # a blank line: the parser skips it too
+            continue
+        if len(row) < n_columns:
+            at.append(i)
+            fields.append(len(row))
+        i += 1
+    return np.asarray(at, dtype=np.int64), np.asarray(fields, dtype=np.int64)
 
 
 def header_error(file: str, message: str) -> BundleError:

@@ -59,11 +59,15 @@ def _load(p: Path, options: ReadOptions) -> Session:
         if sensorlogger.is_sensorlogger(fs):
             session = Session(source="sensorlogger", path=str(p))
             sensorlogger.parse(fs, "", session)
-            if session.gnss is None and not fs.exists(sensorlogger.LOCATION):
-                session.problems.append(Problem(
-                    "bundle.missing_file", f"no {sensorlogger.LOCATION} (the GNSS stream)",
-                    file=sensorlogger.LOCATION,
-                    hint="turn on Location in Sensor Logger and export again"))
+            for stream, file, what in (
+                    (session.gnss, sensorlogger.LOCATION, "the GNSS stream"),
+                    (session.attitude, sensorlogger.ORIENTATION,
+                     "the orientation stream: no frame or detection can be placed")):
+                if stream is None and not fs.exists(file):
+                    session.problems.append(Problem(
+                        "bundle.missing_file", f"no {file} ({what})", file=file,
+                        hint=f"turn on {file.removesuffix('.csv')} in Sensor Logger and "
+                             "export again"))
             return session
         raise BundleError(Problem("bundle.missing_file", f"no {MANIFEST}", file=MANIFEST,
                                   hint="see docs/bundle-format.md; every bundle starts with it"))
