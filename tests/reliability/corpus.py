@@ -197,6 +197,12 @@ def _jpeg(img: np.ndarray[Any, Any]) -> bytes:
     return bytes(buf.tobytes())
 
 
+def _scan_data_start(jpeg: bytes) -> int:
+    """Offset of the first byte of entropy-coded data (after the first SOS segment)."""
+    sos = jpeg.find(b"\xff\xda")
+    return sos + 2 + int.from_bytes(jpeg[sos + 2:sos + 4], "big")
+
+
 def _png_chunk(kind: bytes, body: bytes) -> bytes:
     return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
 
@@ -265,6 +271,26 @@ def write_sensorlogger(root: Path, platform: str = "android") -> Path:
     gyr = ["time,seconds_elapsed,z,y,x"] + [
         f"{t0 + k * 10_000_000},{k / 100},0.35,0.01,0.0" for k in range(101)]
     (root / "Gyroscope.csv").write_text("\n".join(gyr) + "\n")
+    return root
+
+
+def sensorlogger_bundle(root: Path) -> Path:
+    """A bundle whose manifest names a Sensor Logger export (``export/``), with the example's
+    intrinsics and five frames inside the export's span: what an upload of one carries."""
+    root.mkdir()
+    export = write_sensorlogger(root / "export")
+    shutil.copy(EXAMPLE / "intrinsics.json", root / "intrinsics.json")
+    manifest = json.loads((EXAMPLE / "manifest.json").read_text())
+    manifest["sensors"] = {"format": "sensorlogger", "path": "export"}
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    t0 = int(_rows(export / "Location.csv")[1][0])
+    (root / "frames").mkdir()
+    rows = ["t_ns,file"]
+    for k in range(5):
+        name = f"frames/{k:06d}.png"
+        shutil.copy(EXAMPLE / name, root / name)
+        rows.append(f"{t0 + 100_000_000 + k * 100_000_000},{name}")
+    (root / "frames.csv").write_text("\n".join(rows) + "\n")
     return root
 
 
@@ -532,6 +558,11 @@ def _csv(c: _Corpus) -> None:
     def cell(file: str, row: int, column: str, value: str) -> Callable[[Path], object]:
         return lambda b: _set_cell(b / file, row, column, value)
 
+    def short_row(b: Path) -> None:  # a line cut after its longitude: a required value lacks
+        rows = _rows(b / "gnss.csv")
+        rows[6] = rows[6][:3]
+        _write_rows(b / "gnss.csv", rows)
+    c.bundle("gnss_short_row", "csv.short_row", "csv", short_row)
     c.bundle("gnss_bad_header", "csv.bad_header", "csv",
              lambda b: (b / "gnss.csv").write_text(
                  (b / "gnss.csv").read_text().replace("lat_deg", "latitude", 1)))
@@ -636,6 +667,13 @@ def _images(c: _Corpus) -> None:
     photo = (REAL / "phone-photos" / "berlin-01.jpg").read_bytes()
     c.bundle("real_photo_truncated", "frames.unreadable_image", "images",
              lambda b: _frames_as_jpeg(b, photo[: len(photo) // 3]))
+    scan = _scan_data_start(jpg)
+    mid = (scan + len(jpg)) // 2  # 200 zero bytes inside the scan: a bad Huffman code
+    c.bundle("jpeg_damaged_scan_data", "frames.unreadable_image", "images",
+             lambda b: _frames_as_jpeg(b, jpg[:mid] + bytes(200) + jpg[mid + 200:]))
+    half = len(photo) // 2  # 4 KB of zeros in the middle of a real photo's scan data
+    c.bundle("real_photo_damaged_scan_data", "frames.unreadable_image", "images",
+             lambda b: _frames_as_jpeg(b, photo[:half] + bytes(4096) + photo[half + 4096:]))
     png = _png(img)
     c.bundle("png_truncated", "frames.unreadable_image", "images",
              lambda b: (b / "frames" / "000002.png").write_bytes(png[: len(png) // 2]))
@@ -813,6 +851,11 @@ def _sensorlogger(c: _Corpus) -> None:
 
     sl("sensorlogger_no_location", "bundle.missing_file",
        lambda r: (r / "Location.csv").unlink())
+    sl("sensorlogger_no_orientation", "bundle.missing_file",
+       lambda r: (r / "Orientation.csv").unlink())
+    b = sensorlogger_bundle(out / "sensorlogger_bundle_no_orientation")
+    (b / "export" / "Orientation.csv").unlink()
+    c.add("sensorlogger_bundle_no_orientation", b, "bundle.missing_file", "sensorlogger")
     sl("sensorlogger_header_only_location", "gnss.empty",
        lambda r: _header_only(r / "Location.csv"))
     sl("sensorlogger_zero_byte_location", "bundle.empty_file",
@@ -880,4 +923,12 @@ def make_accepted(out_dir: Path) -> list[Case]:
     _set_cell(root / "Location.csv", 2, "altitude", "-29co.199999")
     cases.append(Case("sensorlogger_damaged_optional_altitude", root, "csv.bad_value",
                       kind="sensorlogger"))
+    root = write_sensorlogger(out_dir / "sensorlogger_short_orientation_row")
+    rows = _rows(root / "Orientation.csv")  # roll, pitch, yaw (optional) cut off one line
+    rows[4] = rows[4][:6]
+    _write_rows(root / "Orientation.csv", rows)
+    cases.append(Case("sensorlogger_short_orientation_row", root, "csv.short_row",
+                      kind="sensorlogger"))
+    b = sensorlogger_bundle(out_dir / "sensorlogger_bundle")  # as uploaded: a manifest
+    cases.append(Case("sensorlogger_bundle", b, "", kind="sensorlogger"))
     return cases

@@ -41,6 +41,7 @@ MAX_RSS_MB = 1024.0
 API_CODE = {
     # Sensor Logger and GnssLogger exports have no manifest.json: an upload needs one
     **{n: "bundle.missing_file" for n in ("sensorlogger_no_location",
+                                          "sensorlogger_no_orientation",
                                           "sensorlogger_header_only_location",
                                           "sensorlogger_zero_byte_location",
                                           "sensorlogger_utf16_location",

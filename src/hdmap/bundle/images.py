@@ -5,7 +5,12 @@ An image is judged from its bytes before it is decoded: only PNG and JPEG are de
 width and height are read from the header (PNG ``IHDR``, JPEG ``SOFn``) and a frame over
 ``Limits.max_image_pixels`` is ``frames.image_too_large`` (a 30 KB PNG can claim 24000 x 24000,
 1.7 GB decoded); a JPEG without its end marker or a PNG without ``IEND`` is truncated
-(``frames.unreadable_image``). Frame indices must be integers 0 <= i < 10^8.
+(``frames.unreadable_image``). A JPEG's entropy-coded data is checked too: libjpeg-turbo
+(simplejpeg, ``strict``) decodes it to grey and every error it would only warn about -- a bad
+Huffman code, a segment that ends early, an unknown marker inside the scan -- refuses the
+frame (OpenCV's decoder prints such a warning to stderr and returns the garbage). Damage that
+still decodes to valid codes (a bit flip into another valid code) is beyond any decoder's
+sight. Frame indices must be integers 0 <= i < 10^8.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import simplejpeg
 from numpy.typing import NDArray
 
 from hdmap.bundle.csvtable import read_table
@@ -100,6 +106,8 @@ def decode_frame(frames: Frames, i: int) -> NDArray[np.uint8]:
                 hint="store frames as JPEG or PNG at the camera's video resolution"))
         data = frames.fs.read_bytes(name)
         check_image_bytes(data, name, row, limits.max_image_pixels)
+        if data.startswith(JPEG_MAGIC):
+            check_jpeg_data(data, name, row)
         try:
             img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
         except cv2.error as exc:
@@ -169,6 +177,21 @@ def check_image_bytes(data: bytes, name: str, row: int | None, max_pixels: int) 
     elif data.rfind(b"\xff\xd9") < max(data.rfind(b"\xff\xda"), 2):
         raise _unreadable(name, row, "JPEG is truncated (no end-of-image marker after its "
                                      "scan data)")
+
+
+def check_jpeg_data(data: bytes, name: str, row: int | None) -> None:
+    """Raise ``frames.unreadable_image`` where libjpeg-turbo finds the JPEG's entropy-coded
+    data damaged. The scan is decoded to grey (CMYK as it is): the whole Huffman stream is read,
+    the colour conversion skipped -- about 24 ms for a 3264 x 2448 photo, where OpenCV's decode
+    takes 37 to 63 ms."""
+    try:
+        space = simplejpeg.decode_jpeg_header(data)[2]
+        simplejpeg.decode_jpeg(data, colorspace="CMYK" if space in ("CMYK", "YCCK") else "GRAY",
+                               strict=True)
+    except ValueError as exc:
+        raise _unreadable(name, row, f"JPEG data is damaged: the decoder reports "
+                                     f"{quoted(exc, 80)} (the frame would decode to garbage)"
+                          ) from exc
 
 
 def video_frames(frames: Frames, which: list[int]) -> list[NDArray[np.uint8]]:
