@@ -279,17 +279,24 @@ def sensorlogger_bundle(root: Path) -> Path:
     intrinsics and five frames inside the export's span: what an upload of one carries."""
     root.mkdir()
     export = write_sensorlogger(root / "export")
+    t0 = int(_rows(export / "Location.csv")[1][0])
+    return _with_frames(root, {"format": "sensorlogger", "path": "export"},
+                        t0 + 100_000_000, 100_000_000)
+
+
+def _with_frames(root: Path, sensors: dict[str, str], t0: int, step: int) -> Path:
+    """``root`` given the example's manifest (with ``sensors``), its intrinsics and its first
+    five frames, at ``t0``, ``t0 + step``, ..."""
     shutil.copy(EXAMPLE / "intrinsics.json", root / "intrinsics.json")
     manifest = json.loads((EXAMPLE / "manifest.json").read_text())
-    manifest["sensors"] = {"format": "sensorlogger", "path": "export"}
+    manifest["sensors"] = sensors
     (root / "manifest.json").write_text(json.dumps(manifest))
-    t0 = int(_rows(export / "Location.csv")[1][0])
     (root / "frames").mkdir()
     rows = ["t_ns,file"]
     for k in range(5):
         name = f"frames/{k:06d}.png"
         shutil.copy(EXAMPLE / name, root / name)
-        rows.append(f"{t0 + 100_000_000 + k * 100_000_000},{name}")
+        rows.append(f"{t0 + k * step},{name}")
     (root / "frames.csv").write_text("\n".join(rows) + "\n")
     return root
 
@@ -325,18 +332,8 @@ def _gnsslogger_bundle(root: Path, log_lines: list[str] | None = None) -> Path:
     inside the log's span (FLP preferred is not needed: frames sit between GPS fixes)."""
     root.mkdir()
     _write_log(root / "gnss_log.txt", log_lines if log_lines is not None else _log_lines())
-    shutil.copy(EXAMPLE / "intrinsics.json", root / "intrinsics.json")
-    manifest = json.loads((EXAMPLE / "manifest.json").read_text())
-    manifest["sensors"] = {"format": "gnsslogger", "path": "gnss_log.txt"}
-    (root / "manifest.json").write_text(json.dumps(manifest))
-    (root / "frames").mkdir()
-    rows = ["t_ns,file"]
-    for k in range(5):
-        name = f"frames/{k:06d}.png"
-        shutil.copy(EXAMPLE / name, root / name)
-        rows.append(f"{1699400640000000000 + k * 33_333_333},{name}")
-    (root / "frames.csv").write_text("\n".join(rows) + "\n")
-    return root
+    return _with_frames(root, {"format": "gnsslogger", "path": "gnss_log.txt"},
+                        1699400640000000000, 33_333_333)
 
 
 # ---------------------------------------------------------------- the corpus
