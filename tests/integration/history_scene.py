@@ -15,9 +15,11 @@ MOVED = "post-20"
 PARAMS = Params(refine_position=True, delete_rule="visible")
 
 
-def sessions() -> list[SessionEvidence]:
+def sessions(n: int = 8) -> list[SessionEvidence]:
+    """The scene's ``n`` sessions (the first eight are the same whatever ``n``; only the
+    first five see the cone)."""
     out = []
-    for ev in scene.sessions():
+    for ev in scene.sessions(n):
         obs = tuple(dataclasses.replace(o, llh=scene.llh(200 + 2.5, -8.0))
                     if o.obs_id.endswith(":post:20") else o for o in ev.observations)
         out.append(dataclasses.replace(ev, observations=obs))

@@ -207,11 +207,41 @@ def test_a_version_1_sqlite_file_is_migrated(tmp_path: Path) -> None:
     c.commit()
     c.close()
     store = SqliteMapStore(path)
-    assert store.schema_version() == SCHEMA_VERSION == 3
+    assert store.schema_version() == SCHEMA_VERSION == 4
     (ch,), n = store.changes(ChangeFilter())
     assert n == 1 and ch.record.cls == "post" and ch.record.position == (51.0, -114.0, 1.0)
     assert ch.applied_ns == 1_797_069_600 * 10**9  # 2026-12-12T10:00:00Z
-    assert SqliteMapStore(path).schema_version() == 3  # opening again changes nothing
+    assert SqliteMapStore(path).schema_version() == 4  # opening again changes nothing
+
+
+def test_a_version_3_sqlite_file_keeps_its_decisions_and_their_reviewers(
+        tmp_path: Path) -> None:
+    """A file written before the review feedback: each proposal gets the reviewer of its last
+    decision, and no rejection feedback (it was never recorded)."""
+    from hdmap.store.sqlite import DDL, MIGRATIONS, SqliteMapStore
+
+    path = tmp_path / "v3.sqlite"
+    c = sqlite3.connect(path)
+    c.executescript(DDL)
+    for v in (2, 3):
+        for stmt in MIGRATIONS[v]:
+            c.execute(stmt)
+    c.execute("INSERT INTO meta VALUES ('schema_version', '3')")
+    c.execute("INSERT INTO change_proposals (change_id, revision, kind, object_id, status, "
+              "version, created_ns, decided_ns) VALUES (1, 1, 'delete', 'p', 'rejected', 3, 5, "
+              "7), (2, 1, 'delete', 'q', 'pending', 1, 5, NULL)")
+    c.executemany("INSERT INTO review_decisions (proposal_id, action, from_status, to_status, "
+                  "comment, reviewer, decided_ns) VALUES (1, ?, ?, ?, '', ?, ?)",
+                  [("accept", "pending", "accepted", "key-a", 6),
+                   ("reopen", "accepted", "pending", "key-b", 6),
+                   ("reject", "pending", "rejected", "key-c", 7)])
+    c.commit()
+    c.close()
+    store = SqliteMapStore(path)
+    assert store.schema_version() == 4
+    p, q = store.proposal(1), store.proposal(2)
+    assert p is not None and q is not None
+    assert (p.status, p.decided_by, q.decided_by) == ("rejected", "key-c", None)
 
 
 def test_objects_keep_their_imported_attributes(store: MapRepository) -> None:

@@ -11,6 +11,7 @@ import pytest
 
 from hdmap.errors import RequestError
 from hdmap.mapping.history import ChangeFilter, ObjectFilter
+from hdmap.mapping.review import Proposal
 from hdmap.ports import MapHistory, MapReview
 from hdmap.store.open import MapRepository
 from tests.integration import history_scene, scene
@@ -125,3 +126,54 @@ def test_a_dry_run_leaves_no_history_and_no_proposals(store: MapRepository) -> N
                        dry_run=True)
     assert diff.deletes  # the fourth session would delete the two removed posts
     assert (store.revisions(), store.changes(ChangeFilter())[1], store.proposals()) == before
+
+
+def _proposal_of(store: MapReview, object_id: str, kind: str) -> list[Proposal]:
+    return [p for p in store.proposals()[0] if p.object_id == object_id and p.kind == kind]
+
+
+def test_a_decision_sticks_on_the_object_and_the_next_replay_learns_it(
+        reviewed: MapRepository) -> None:
+    """Every backend: a rejected delete puts the object back and is not proposed again from
+    the same misses (new misses still can, past a higher bar); an accepted delete stands; a
+    rejected add takes the object off the map and the same sessions do not add it again."""
+    assert isinstance(reviewed, MapReview) and isinstance(reviewed, MapHistory)
+    kept, gone = sorted(scene.REMOVED)
+    (d_kept,) = _proposal_of(reviewed, kept, "delete")
+    (d_gone,) = _proposal_of(reviewed, gone, "delete")
+    (add,) = [p for p in reviewed.proposals()[0] if p.kind == "add"]
+    no = reviewed.decide(d_kept.proposal_id, "reject", "key-a", "still there", 1)
+    assert (no.status, no.decided_by) == ("rejected", "key-a") and no.decided_ns
+    yes = reviewed.decide(d_gone.proposal_id, "accept", "key-b", "gone", 1)
+    assert (yes.status, yes.decided_by) == ("accepted", "key-b")
+    reviewed.decide(add.proposal_id, "reopen", "key-a", "look", 1)
+    reviewed.decide(add.proposal_id, "reject", "key-a", "a parked car", 2)
+    assert reviewer_got(reviewed, add.proposal_id) == ["policy", "key-a", "key-a"]
+
+    def state() -> dict[str, tuple[str, str | None]]:
+        return {s.obj.object_id: (s.obj.status, s.review_state)
+                for s in reviewed.objects(ObjectFilter())[0]}
+
+    now = state()
+    assert now[kept] == ("active", "rejected") and now[gone] == ("deleted", "accepted")
+    assert add.object_id not in now and reviewed.object(add.object_id) is None
+    one = reviewed.object(kept)
+    assert one is not None and (one.review_state, one.review_action) == ("rejected", "delete")
+    assert reviewed.objects(ObjectFilter())[1] == len(now)
+    last = reviewed.revisions()[-1].revision
+    diff = {e.object_id: e.action for e in reviewed.diff(0, last)}
+    assert diff.get(gone) == "delete" and kept not in diff and add.object_id not in diff
+    # the ninth session misses both posts as the eight did: the same misses, no new delete
+    evs = history_scene.sessions(13)
+    reviewed.apply(evs[8], scene.region(), history_scene.PARAMS)
+    assert _proposal_of(reviewed, kept, "delete") == [reviewed.proposal(d_kept.proposal_id)]
+    after = state()
+    assert after[kept] == ("active", "rejected") and after[gone] == ("deleted", "accepted")
+    assert not any(k.startswith("add:") and v[0] == "active" for k, v in after.items())
+    assert not [p for p in reviewed.proposals(frozenset({"pending"}))[0] if p.kind != "move"]
+    # new misses: past the threshold again (four new ones), the delete is proposed again
+    for ev in evs[9:]:
+        reviewed.apply(ev, scene.region(), history_scene.PARAMS)
+    again = _proposal_of(reviewed, kept, "delete")
+    assert [p.status for p in again] == ["rejected", "pending"]
+    assert state()[kept] == ("deleted", "pending")

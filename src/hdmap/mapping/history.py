@@ -95,8 +95,9 @@ class StoredObject:
     obj: MapObject
     source: Literal["survey", "phone"]
     revision: int
-    review_state: str | None = None  # "pending" while a change of it waits for a reviewer
+    review_state: str | None = None  # its proposal that counts: pending, accepted, rejected
     attributes: dict[str, Any] = field(default_factory=dict)  # as imported (surveyed objects)
+    review_action: str | None = None  # that proposal's kind (add, delete, move)
 
 
 @dataclass(frozen=True, slots=True)

@@ -5,8 +5,11 @@ Otherwise its evidence is saved; the *closure* of its region (grown until no sto
 outside it touches it) is re-derived by :func:`hdmap.mapping.replay` from the surveyed
 objects and all evidence touching it, in recording-time order; the derived objects and
 candidates replace what the closure held, and one revision with its changes is recorded
-(each object's action, position before and after, and evidence).
-So the map is a function of the set of sessions applied, whatever their order.
+(each object's action, position before and after, and evidence). The re-derivation takes the
+reviewers' standing rejections in (:mod:`hdmap.mapping.feedback`), so a rejected delete is
+not proposed again from the same misses and a rejected add not from the same sessions.
+So the map is a function of the set of sessions applied and of the rejections, whatever
+their order.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import time
 from typing import Protocol
 
 from hdmap.errors import InternalError
+from hdmap.mapping.feedback import Feedback, Rejection
 from hdmap.mapping.history import ChangeRecord, changes_between
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
 from hdmap.mapping.update import replay
@@ -35,6 +39,8 @@ class EvidenceTx(Protocol):
     def survey_objects(self, region: Region) -> list[MapObject]: ...
 
     def current_objects(self, region: Region) -> list[MapObject]: ...
+
+    def rejections(self) -> list[Rejection]: ...
 
     def write_state(self, region: Region, objects: list[MapObject],
                     candidates: list[Candidate], revision: Revision) -> None: ...
@@ -82,7 +88,8 @@ def apply_evidence(tx: EvidenceTx, evidence: SessionEvidence, region: Region,
         return MapDiff(objects=tx.current_objects(region), applied=False)
     tx.save_evidence(evidence, region)
     area, evidences = closure(tx, region)
-    derived = replay(tx.survey_objects(area), evidences, params)
+    derived = replay(tx.survey_objects(area), evidences, params,
+                     feedback=Feedback.of(tx.rejections()))
     before = {o.object_id: o for o in tx.current_objects(area)}
     after = {o.object_id: o for o in derived.objects}
     adds = sorted(k for k, o in after.items() if o.status == "active" and (

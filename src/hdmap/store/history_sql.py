@@ -10,6 +10,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from hdmap.mapping.feedback import Rejection
 from hdmap.mapping.history import (
     ACTIONS,
     MAP_ACTIONS,
@@ -22,7 +23,7 @@ from hdmap.mapping.history import (
     ObjectFilter,
     RevisionInfo,
 )
-from hdmap.mapping.review import Decision, Proposal, initial_status
+from hdmap.mapping.review import Decision, Proposal, initial_status, rejection_from
 
 # selected columns of a change, aliased the same on both stores: c = map_changes,
 # r = map_revisions, p = change_proposals (left join); positions as lat / lon / h (the
@@ -32,9 +33,18 @@ CHANGE_KEYS = ("change_id", "revision", "session_id", "applied_ns", "object_id",
                "review_state", "proposal_id")
 CHANGE_FROM = ("map_changes c JOIN map_revisions r ON r.revision = c.revision LEFT JOIN "
                "change_proposals p ON p.change_id = c.change_id")
-# an object's review state: pending while one of its changes waits for a reviewer
-OBJECT_REVIEW = ("(SELECT 'pending' FROM change_proposals p WHERE p.object_id = "
-                 "map_objects.object_id AND p.status = 'pending' LIMIT 1) AS review_state")
+# an object's proposal that counts: a pending one, else the latest
+_REVIEW_ROW = ("FROM change_proposals p WHERE p.object_id = map_objects.object_id ORDER BY "
+               "(p.status = 'pending') DESC, p.proposal_id DESC LIMIT 1")
+# its state and kind (hdmap.mapping.review.published_status reads them)
+OBJECT_REVIEW = (f"(SELECT p.status {_REVIEW_ROW}) AS review_state, "
+                 f"(SELECT p.kind {_REVIEW_ROW}) AS review_action")
+# on the published map: every object but one whose add a reviewer rejected
+OBJECT_PUBLISHED = (f"COALESCE((SELECT p.status || ':' || p.kind {_REVIEW_ROW}), '') <> "
+                    "'rejected:add'")
+# the rejections the engine learns from (hdmap.mapping.feedback)
+REJECTIONS_SQL = ("SELECT object_id, kind, feedback FROM change_proposals WHERE status = "
+                  "'rejected' AND feedback IS NOT NULL ORDER BY proposal_id")
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,8 +154,9 @@ def change_where(f: ChangeFilter, d: Dialect) -> tuple[str, dict[str, Any]]:
 
 
 def object_where(f: ObjectFilter, d: Dialect) -> tuple[str, dict[str, Any]]:
-    """A WHERE clause over ``map_objects`` and its parameters."""
-    parts: list[str] = []
+    """A WHERE clause over ``map_objects`` and its parameters: the published map's objects
+    (a rejected add is not one)."""
+    parts: list[str] = [OBJECT_PUBLISHED]
     p: dict[str, Any] = {}
     if f.box is not None:
         parts.append(d.object_box)
@@ -189,7 +200,14 @@ def proposal_from(r: Any) -> Proposal:
     dec = r["decided_ns"]
     return Proposal(int(r["proposal_id"]), int(r["change_id"]), int(r["revision"]), r["kind"],
                     r["object_id"], r["status"], int(r["version"]), r["comment"],
-                    int(r["created_ns"] or 0), None if dec is None else int(dec))
+                    int(r["created_ns"] or 0), None if dec is None else int(dec),
+                    r["decided_by"])
+
+
+def rejection_row(r: Any) -> Rejection:
+    fb = r["feedback"]
+    return rejection_from(r["object_id"], r["kind"], json.loads(fb) if isinstance(fb, str)
+                          else dict(fb))
 
 
 def decision_from(r: Any) -> Decision:

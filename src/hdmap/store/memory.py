@@ -11,6 +11,7 @@ import time
 from collections.abc import Iterable
 from typing import Any
 
+from hdmap.mapping.feedback import Rejection
 from hdmap.mapping.history import (
     ACTIONS,
     MAP_ACTIONS,
@@ -28,10 +29,15 @@ from hdmap.mapping.review import (
     POLICY,
     Decision,
     Proposal,
+    engine_status_after,
     initial_status,
     next_status,
     not_found,
+    object_review,
     policy_comment,
+    published_changes,
+    published_status,
+    rejection,
 )
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
 from hdmap.ports import Region
@@ -51,6 +57,7 @@ class MemoryMapStore:
         self._proposals: dict[int, Proposal] = {}  # by proposal id
         self._proposal_of: dict[int, int] = {}  # change id -> proposal id
         self._decisions: list[Decision] = []
+        self._feedback: dict[int, Rejection] = {}  # proposal id -> its rejection, while rejected
         self._lock = threading.RLock()
 
     def import_objects(self, objects: Iterable[MapObject],
@@ -108,6 +115,10 @@ class MemoryMapStore:
                 self.__dict__.update(saved)  # what would change, nothing changed
 
     # -- EvidenceTx (called under the lock)
+    def rejections(self) -> list[Rejection]:
+        return [r for pid, r in sorted(self._feedback.items())
+                if self._proposals[pid].status == "rejected"]
+
     def has_session(self, session_id: str) -> bool:
         return session_id in self._evidence
 
@@ -152,7 +163,8 @@ class MemoryMapStore:
         pid = len(self._proposals) + 1
         auto = status == "auto_applied"
         self._proposals[pid] = Proposal(pid, change_id, rev, r.action, r.object_id, status, 1,
-                                        None, now, now if auto else None)
+                                        None, now, now if auto else None,
+                                        POLICY if auto else None)
         self._proposal_of[change_id] = pid
         if auto:
             self._decisions.append(Decision(len(self._decisions) + 1, pid, "auto_apply", None,
@@ -189,8 +201,19 @@ class MemoryMapStore:
             to = next_status(p, action, if_version)
             now = time.time_ns()
             new = dataclasses.replace(p, status=to, version=p.version + 1, comment=comment,
-                                      decided_ns=now)
+                                      decided_ns=now, decided_by=reviewer)
             self._proposals[proposal_id] = new
+            obj = self._objects.get(p.object_id)
+            rej = rejection(p.kind, to, obj, () if obj is None else (
+                sid for sid, (_, where) in self._evidence.items() if where.contains(obj.llh)))
+            if rej is not None:
+                self._feedback[proposal_id] = rej
+            else:
+                self._feedback.pop(proposal_id, None)
+            status = engine_status_after(p.kind, p.status, to)
+            if status is not None and obj is not None:
+                self._objects[p.object_id] = dataclasses.replace(
+                    obj, status="active" if status == "active" else "deleted")
             self._decisions.append(Decision(len(self._decisions) + 1, proposal_id, action,
                                             p.status, to, comment, reviewer, now))
             return new
@@ -220,28 +243,40 @@ class MemoryMapStore:
 
     def diff(self, rev_from: int, rev_to: int, box: Box | None = None) -> list[DiffEntry]:
         with self._lock:
-            run = [c for c in self._changes if rev_from < c.revision <= rev_to]
-        return net_diff(run, box)
+            run = [self._view(c) for c in self._changes if rev_from < c.revision <= rev_to]
+        return net_diff(published_changes(run), box)
 
     def objects(self, where: ObjectFilter, limit: int | None = None,
                 offset: int = 0) -> tuple[list[StoredObject], int]:
         with self._lock:
-            pending = self._pending()
-            found = [self._stored(o, pending) for o in sorted(self._objects.values(),
-                                                              key=lambda o: o.object_id)
-                     if where.matches(o)]
+            review = self._review()
+            found = [s for s in (self._stored(o, review) for o in sorted(
+                self._objects.values(), key=lambda o: o.object_id) if where.matches(o))
+                if _published(s)]
         return found[offset:None if limit is None else offset + limit], len(found)
 
     def object(self, object_id: str) -> StoredObject | None:
         with self._lock:
             o = self._objects.get(object_id)
-            return None if o is None else self._stored(o, self._pending())
+            s = None if o is None else self._stored(o, self._review())
+            return s if s is not None and _published(s) else None
 
-    def _stored(self, o: MapObject, pending: set[str]) -> StoredObject:
+    def _stored(self, o: MapObject, review: dict[str, Proposal]) -> StoredObject:
+        p = review.get(o.object_id)
         return StoredObject(o, "survey" if o.object_id in self._survey else "phone",
                             self._object_rev.get(o.object_id, 0),
-                            "pending" if o.object_id in pending else None,
-                            dict(self._attributes.get(o.object_id, {})))
+                            None if p is None else object_review(p.status),
+                            dict(self._attributes.get(o.object_id, {})),
+                            None if p is None else p.kind)
 
-    def _pending(self) -> set[str]:
-        return {p.object_id for p in self._proposals.values() if p.status == "pending"}
+    def _review(self) -> dict[str, Proposal]:
+        """Each object's proposal that counts: a pending one, else the latest."""
+        out: dict[str, Proposal] = {}
+        for p in sorted(self._proposals.values(),
+                        key=lambda p: (p.status == "pending", p.proposal_id)):
+            out[p.object_id] = p
+        return out
+
+
+def _published(s: StoredObject) -> bool:
+    return published_status(s.obj.status, s.review_state, s.review_action) is not None

@@ -24,6 +24,7 @@ from sqlalchemy import Connection, Engine, create_engine, text
 from sqlalchemy.exc import DBAPIError
 
 from hdmap.errors import InfraError, TransientError
+from hdmap.mapping.feedback import Rejection
 from hdmap.mapping.history import (
     ACTIONS,
     Box,
@@ -39,9 +40,14 @@ from hdmap.mapping.review import (
     POLICY,
     Decision,
     Proposal,
+    engine_status_after,
     next_status,
     not_found,
+    object_review,
     policy_comment,
+    published_changes,
+    rejection,
+    rejection_json,
     stale,
 )
 from hdmap.mapping.types import (
@@ -65,7 +71,9 @@ from hdmap.store.codec import (
 )
 from hdmap.store.history_sql import (
     CHANGE_FROM,
+    OBJECT_PUBLISHED,
     OBJECT_REVIEW,
+    REJECTIONS_SQL,
     Dialect,
     change_from,
     change_order,
@@ -79,6 +87,7 @@ from hdmap.store.history_sql import (
     proposal_from,
     proposal_rows,
     proposal_states_where,
+    rejection_row,
     revision_from,
 )
 
@@ -245,7 +254,7 @@ class PostgisMapStore:
         sql, p = diff_where(rev_from, rev_to, box, DIALECT)
         with self._conn() as c:
             rows = c.execute(text(f"{_CHANGE_SQL} WHERE {sql}"), p).mappings().all()
-        return net_diff([change_from(r) for r in rows], box)
+        return net_diff(published_changes(change_from(r) for r in rows), box)
 
     def objects(self, where: ObjectFilter, limit: int | None = None,
                 offset: int = 0) -> tuple[list[StoredObject], int]:
@@ -271,7 +280,7 @@ class PostgisMapStore:
     def object(self, object_id: str) -> StoredObject | None:
         with self._conn() as c:
             r = c.execute(text(f"SELECT {_COLS}, source, revision, attributes, {OBJECT_REVIEW} "
-                               "FROM map_objects WHERE object_id = :i"),
+                               f"FROM map_objects WHERE object_id = :i AND {OBJECT_PUBLISHED}"),
                           {"i": object_id}).mappings().first()
         return None if r is None else _stored(r)
 
@@ -310,12 +319,26 @@ class PostgisMapStore:
             p = proposal_from(r)
             to = next_status(p, action, if_version)
             now = datetime.now(UTC)
+            o = c.execute(text(f"SELECT {_COLS} FROM map_objects WHERE object_id = :i"),
+                          {"i": p.object_id}).mappings().first()
+            obj = None if o is None else _obj(o)
+            rej = rejection(p.kind, to, obj, () if obj is None else c.execute(text(
+                "SELECT session_id FROM session_evidence WHERE min_lat <= :lat AND max_lat >= "
+                ":lat AND min_lon <= :lon AND max_lon >= :lon"),
+                {"lat": obj.llh[0], "lon": obj.llh[1]}).scalars().all())
             n = c.execute(text(
                 "UPDATE change_proposals SET status = :to, version = version + 1, comment = :c, "
-                "decided_at = :now WHERE proposal_id = :i AND version = :v"),
-                {"to": to, "c": comment, "now": now, "i": proposal_id, "v": if_version}).rowcount
+                "decided_at = :now, decided_by = :who, feedback = CAST(:fb AS jsonb) WHERE "
+                "proposal_id = :i AND version = :v"),
+                {"to": to, "c": comment, "now": now, "who": reviewer, "i": proposal_id,
+                 "v": if_version,
+                 "fb": None if rej is None else json.dumps(rejection_json(rej))}).rowcount
             if n != 1:
                 raise stale(p, if_version)
+            status = engine_status_after(p.kind, p.status, to)
+            if status is not None:
+                c.execute(text("UPDATE map_objects SET status = :s WHERE object_id = :i"),
+                          {"s": status, "i": p.object_id})
             c.execute(text(
                 "INSERT INTO review_decisions (proposal_id, action, from_status, to_status, "
                 "comment, reviewer, decided_at) VALUES (:i, :a, :f, :to, :c, :who, :now)"),
@@ -375,7 +398,8 @@ def _obj(r: Any) -> MapObject:
 
 def _stored(r: Any) -> StoredObject:
     return StoredObject(_obj(r), "phone" if r["source"] == "phone" else "survey",
-                        int(r["revision"]), r["review_state"], dict(r["attributes"] or {}))
+                        int(r["revision"]), object_review(r["review_state"]),
+                        dict(r["attributes"] or {}), r["review_action"])
 
 
 class _Tx:
@@ -426,6 +450,9 @@ class _Tx:
         return [(SessionEvidence(r["session_id"], int(r["t_ns"]), tuple(obs[r["session_id"]]),
                                  frozenset(r["visible_ids"]), decode_views(r["views"])),
                  Region(r["min_lat"], r["min_lon"], r["max_lat"], r["max_lon"])) for r in rows]
+
+    def rejections(self) -> list[Rejection]:
+        return [rejection_row(r) for r in self.c.execute(text(REJECTIONS_SQL)).mappings()]
 
     def survey_objects(self, region: Region) -> list[MapObject]:
         rows = self.c.execute(text(
@@ -495,10 +522,12 @@ class _Tx:
             now = _utc(revision.applied_ns)
             self.c.execute(text(
                 "INSERT INTO change_proposals (change_id, revision, kind, object_id, status, "
-                "version, created_at, decided_at) SELECT c.change_id, c.revision, c.kind, "
-                "c.object_id, :status, 1, :now, CAST(:decided AS timestamptz) FROM map_changes c "
+                "version, created_at, decided_at, decided_by) SELECT c.change_id, c.revision, "
+                "c.kind, c.object_id, :status, 1, :now, CAST(:decided AS timestamptz), "
+                "CAST(:who AS varchar) FROM map_changes c "
                 "WHERE c.revision = :rev AND c.object_id = :object_id"),
-                [{**p, "now": now, "decided": None if p["status"] == "pending" else now}
+                [{**p, "now": now, "decided": None if p["status"] == "pending" else now,
+                  "who": None if p["status"] == "pending" else POLICY}
                  for p in proposals])
             self.c.execute(text(
                 "INSERT INTO review_decisions (proposal_id, action, from_status, to_status, "
@@ -536,7 +565,7 @@ def _ns(col: str) -> str:
 
 
 _PROPOSAL_SQL = ("SELECT proposal_id, change_id, revision, kind, object_id, status, version, "
-                 f"comment, {_ns('created_at')} AS created_ns, {_ns('decided_at')} AS decided_ns "
-                 "FROM change_proposals")
+                 f"comment, {_ns('created_at')} AS created_ns, {_ns('decided_at')} AS decided_ns, "
+                 "decided_by FROM change_proposals")
 _DECISION_SQL = ("SELECT decision_id, proposal_id, action, from_status, to_status, comment, "
                  f"reviewer, {_ns('decided_at')} AS decided_ns FROM review_decisions")

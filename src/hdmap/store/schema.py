@@ -220,7 +220,9 @@ class ChangeRow(Base):
 class ProposalRow(Base):
     """A map change put to review (one per add / delete / move): ``status`` pending ->
     accepted / rejected (a reviewer), or auto_applied (the policy); reopen sends it back to
-    pending. ``version`` grows with each decision (the ETag that ``If-Match`` must name)."""
+    pending. ``version`` grows with each decision (the ETag that ``If-Match`` must name).
+    ``decided_by``: the last decision's reviewer; ``feedback``: while an add or a delete is
+    rejected, what the engine learns from it (class, position, the sessions behind it)."""
 
     __tablename__ = "change_proposals"
     proposal_id: Mapped[int] = mapped_column(BigInteger, primary_key=True, autoincrement=True)
@@ -234,6 +236,8 @@ class ProposalRow(Base):
     comment: Mapped[str | None] = mapped_column(Text)
     created_at: Mapped[Any] = mapped_column(DateTime(timezone=True), server_default=func.now())
     decided_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=True)
+    decided_by: Mapped[str | None] = mapped_column(String(64))
+    feedback: Mapped[Any] = mapped_column(JSONB, nullable=True)
     __table_args__ = (Index("ix_change_proposals_status", "status"),
                       Index("ix_change_proposals_object_id", "object_id"))
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from hdmap.errors import InfraError, TransientError
+from hdmap.mapping.feedback import Rejection
 from hdmap.mapping.history import (
     ACTIONS,
     Box,
@@ -32,9 +33,14 @@ from hdmap.mapping.review import (
     POLICY,
     Decision,
     Proposal,
+    engine_status_after,
     next_status,
     not_found,
+    object_review,
     policy_comment,
+    published_changes,
+    rejection,
+    rejection_json,
     stale,
 )
 from hdmap.mapping.types import (
@@ -58,7 +64,9 @@ from hdmap.store.codec import (
 )
 from hdmap.store.history_sql import (
     CHANGE_FROM,
+    OBJECT_PUBLISHED,
     OBJECT_REVIEW,
+    REJECTIONS_SQL,
     Dialect,
     change_from,
     change_order,
@@ -72,10 +80,11 @@ from hdmap.store.history_sql import (
     proposal_from,
     proposal_rows,
     proposal_states_where,
+    rejection_row,
     revision_from,
 )
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 DDL = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS map_objects (
@@ -133,6 +142,11 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {2: (  # history: positions, evidence, 
     "NULL, from_status TEXT, to_status TEXT NOT NULL, comment TEXT NOT NULL, reviewer TEXT "
     "NOT NULL, decided_ns INTEGER NOT NULL)",
     "CREATE INDEX ix_review_decisions_proposal_id ON review_decisions (proposal_id)",
+), 4: (  # review feedback: the last reviewer, and what a rejection tells the engine
+    "ALTER TABLE change_proposals ADD COLUMN decided_by TEXT",
+    "ALTER TABLE change_proposals ADD COLUMN feedback TEXT",
+    "UPDATE change_proposals SET decided_by = (SELECT d.reviewer FROM review_decisions d "
+    "WHERE d.proposal_id = change_proposals.proposal_id ORDER BY d.decision_id DESC LIMIT 1)",
 )}
 _BOX = "BETWEEN :min_lat AND :max_lat AND {p}lon BETWEEN :min_lon AND :max_lon"
 DIALECT = Dialect(
@@ -143,10 +157,17 @@ _CHANGE_SQL = ("SELECT c.change_id, c.revision, r.session_id, r.applied_ns, c.ob
                "c.cls, c.kind, c.lat, c.lon, c.h, c.b_lat, c.b_lon, c.b_h, c.a_lat, c.a_lon, "
                f"c.a_h, c.evidence, p.status AS review_state, p.proposal_id FROM {CHANGE_FROM}")
 _PROPOSAL_SQL = ("SELECT proposal_id, change_id, revision, kind, object_id, status, version, "
-                 "comment, created_ns, decided_ns FROM change_proposals")
+                 "comment, created_ns, decided_ns, decided_by FROM change_proposals")
 _COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
          "missed_by, lat, lon, h")
 _IN = "lat BETWEEN :min_lat AND :max_lat AND lon BETWEEN :min_lon AND :max_lon"
+
+
+_AROUND = "min_lat <= :lat AND max_lat >= :lat AND min_lon <= :lon AND max_lon >= :lon"
+
+
+def _at(o: MapObject) -> dict[str, float]:
+    return {"lat": o.llh[0], "lon": o.llh[1]}
 
 
 def _rp(r: Region) -> dict[str, float]:
@@ -267,7 +288,7 @@ class SqliteMapStore:
         sql, p = diff_where(rev_from, rev_to, box, DIALECT)
         with self._conn() as c:
             rows = c.execute(f"{_CHANGE_SQL} WHERE {sql}", p).fetchall()
-        return net_diff([change_from(r) for r in rows], box)
+        return net_diff(published_changes(change_from(r) for r in rows), box)
 
     def objects(self, where: ObjectFilter, limit: int | None = None,
                 offset: int = 0) -> tuple[list[StoredObject], int]:
@@ -283,7 +304,8 @@ class SqliteMapStore:
     def object(self, object_id: str) -> StoredObject | None:
         with self._conn() as c:
             r = c.execute(f"SELECT {_COLS}, source, revision, attributes, {OBJECT_REVIEW} FROM "
-                          "map_objects WHERE object_id = ?", (object_id,)).fetchone()
+                          f"map_objects WHERE object_id = ? AND {OBJECT_PUBLISHED}",
+                          (object_id,)).fetchone()
         return None if r is None else _stored(r)
 
     # -- MapReview
@@ -318,11 +340,22 @@ class SqliteMapStore:
             p = proposal_from(r)
             to = next_status(p, action, if_version)
             now = time.time_ns()
+            o = c.execute(f"SELECT {_COLS} FROM map_objects WHERE object_id = ?",
+                          (p.object_id,)).fetchone()
+            obj = None if o is None else _obj(o)
+            rej = rejection(p.kind, to, obj, () if obj is None else (r[0] for r in c.execute(
+                f"SELECT session_id FROM session_evidence WHERE {_AROUND}", _at(obj))))
+            fb = None if rej is None else json.dumps(rejection_json(rej))
             n = c.execute("UPDATE change_proposals SET status = ?, version = version + 1, "
-                          "comment = ?, decided_ns = ? WHERE proposal_id = ? AND version = ?",
-                          (to, comment, now, proposal_id, if_version)).rowcount
+                          "comment = ?, decided_ns = ?, decided_by = ?, feedback = ? WHERE "
+                          "proposal_id = ? AND version = ?",
+                          (to, comment, now, reviewer, fb, proposal_id, if_version)).rowcount
             if n != 1:
                 raise stale(p, if_version)
+            status = engine_status_after(p.kind, p.status, to)
+            if status is not None:
+                c.execute("UPDATE map_objects SET status = ? WHERE object_id = ?",
+                          (status, p.object_id))
             c.execute("INSERT INTO review_decisions (proposal_id, action, from_status, "
                       "to_status, comment, reviewer, decided_ns) VALUES (?, ?, ?, ?, ?, ?, ?)",
                       (proposal_id, action, p.status, to, comment, reviewer, now))
@@ -368,8 +401,8 @@ def _obj(r: sqlite3.Row) -> MapObject:
 
 def _stored(r: sqlite3.Row) -> StoredObject:
     return StoredObject(_obj(r), "phone" if r["source"] == "phone" else "survey",
-                        int(r["revision"]), r["review_state"],
-                        json.loads(r["attributes"] or "{}"))
+                        int(r["revision"]), object_review(r["review_state"]),
+                        json.loads(r["attributes"] or "{}"), r["review_action"])
 
 
 class _Tx:
@@ -405,6 +438,9 @@ class _Tx:
                                         decode_views(r["views"])),
                         Region(r["min_lat"], r["min_lon"], r["max_lat"], r["max_lon"])))
         return out
+
+    def rejections(self) -> list[Rejection]:
+        return [rejection_row(r) for r in self.c.execute(REJECTIONS_SQL).fetchall()]
 
     def survey_objects(self, region: Region) -> list[MapObject]:
         rows = self.c.execute(
@@ -457,10 +493,11 @@ class _Tx:
         now = time.time_ns()
         self.c.executemany(
             "INSERT INTO change_proposals (change_id, revision, kind, object_id, status, "
-            "version, created_ns, decided_ns) SELECT c.change_id, c.revision, c.kind, "
-            "c.object_id, :status, 1, :now, CASE WHEN :status = 'pending' THEN NULL ELSE :now "
-            "END FROM map_changes c WHERE c.revision = :rev AND c.object_id = :object_id",
-            [{**p, "now": now} for p in proposal_rows(rev, revision.records)])
+            "version, created_ns, decided_ns, decided_by) SELECT c.change_id, c.revision, "
+            "c.kind, c.object_id, :status, 1, :now, CASE WHEN :status = 'pending' THEN NULL "
+            "ELSE :now END, CASE WHEN :status = 'pending' THEN NULL ELSE :who END FROM "
+            "map_changes c WHERE c.revision = :rev AND c.object_id = :object_id",
+            [{**p, "now": now, "who": POLICY} for p in proposal_rows(rev, revision.records)])
         self.c.execute(
             "INSERT INTO review_decisions (proposal_id, action, from_status, to_status, "
             "comment, reviewer, decided_ns) SELECT proposal_id, 'auto_apply', NULL, "

@@ -20,6 +20,7 @@ from sqlalchemy import select
 from hdmap.api import ogc
 from hdmap.api.deps import CtxDep, require
 from hdmap.api.problems import ApiError
+from hdmap.mapping import review
 from hdmap.mapping.history import (
     ACTIONS,
     MAP_ACTIONS,
@@ -49,13 +50,12 @@ def history_of(ctx: AppContext) -> MapHistory:
 
 # -- GeoJSON of our records
 
-def published_status(s: StoredObject) -> str:
-    """The map as reviewed: the engine's delete of an object waits for a reviewer (the
-    review policy auto-applies adds only), so while its proposal is pending -- or after a
-    reviewer rejected it -- the object is still on the published map."""
-    if s.obj.status == "deleted" and s.review_state in ("pending", "rejected"):
-        return "active"
-    return s.obj.status
+def published_status(s: StoredObject) -> str | None:
+    """The map as reviewed (:func:`hdmap.mapping.review.published_status`, the state
+    machine of docs/api.md "Review"): an engine delete waits for its reviewer, a rejected
+    delete is ``active`` again, a rejected add is not on the map (``None``; the stores
+    leave it out)."""
+    return review.published_status(s.obj.status, s.review_state, s.review_action)
 
 
 def object_feature(s: StoredObject) -> dict[str, Any]:
@@ -68,7 +68,8 @@ def object_feature(s: StoredObject) -> dict[str, Any]:
                 "first_seen": ogc.rfc3339(o.first_seen_ns),
                 "last_seen": ogc.rfc3339(o.last_seen_ns), "support": o.support,
                 "misses": o.misses, "revision": s.revision, "seen_by": sorted(o.seen_by),
-                "missed_by": sorted(o.missed_by), "review_state": s.review_state}}
+                "missed_by": sorted(o.missed_by), "review_state": s.review_state,
+                "review_action": s.review_action}}
 
 
 def change_feature(c: Change) -> dict[str, Any]:
@@ -83,6 +84,7 @@ def change_feature(c: Change) -> dict[str, Any]:
                              "confidence": e.confidence},
                 "revision": c.revision, "session_id": c.session_id,
                 "review_state": c.review_state, "proposal_id": c.proposal_id,
+                "in_effect": review.in_effect(r.action, c.review_state),
                 "time": ogc.rfc3339(c.applied_ns)}}
 
 
@@ -280,7 +282,7 @@ _FEATURE_EXAMPLE = {
                                 "first_seen": "2026-12-12T09:00:00Z",
                                 "last_seen": "2026-12-12T09:40:00Z", "confidence": 0.8},
                    "revision": 3, "session_id": "s3", "review_state": "auto_applied",
-                   "proposal_id": None, "time": "2026-12-12T10:00:00Z"}}
+                   "proposal_id": None, "in_effect": True, "time": "2026-12-12T10:00:00Z"}}
 _ITEMS_EXAMPLE = {"type": "FeatureCollection", "features": [_FEATURE_EXAMPLE],
                   "links": [{"href": "http://host/v1/collections/changes/items?limit=1",
                              "rel": "self", "type": ogc.GEOJSON},

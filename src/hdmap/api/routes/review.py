@@ -16,7 +16,7 @@ from pydantic import BaseModel, Field
 from hdmap.api import ogc
 from hdmap.api.deps import Admin, Analyst, CtxDep
 from hdmap.api.problems import ApiError
-from hdmap.api.routes.features import change_feature, history_of
+from hdmap.api.routes.features import change_feature, history_of, published_status
 from hdmap.mapping.review import REVIEW_STATES, TRANSITIONS, Decision, Proposal
 from hdmap.ports import MapReview
 from hdmap.service.context import AppContext
@@ -72,16 +72,24 @@ def proposal_doc(ctx: AppContext, p: Proposal, with_decisions: bool = False) -> 
         "proposal_id": p.proposal_id, "change_id": p.change_id, "revision": p.revision,
         "action": p.kind, "object_id": p.object_id, "state": p.status, "version": p.version,
         "etag": etag(p), "comment": p.comment, "created": ogc.rfc3339(p.created_ns),
-        "decided": ogc.rfc3339(p.decided_ns),
+        "decided": ogc.rfc3339(p.decided_ns), "decided_by": p.decided_by,
+        "object_status": _object_status(ctx, p.object_id),
         "change": None if change is None else change_feature(change)}
     if with_decisions:
         doc["decisions"] = [_decision(d) for d in review_of(ctx).decisions(p.proposal_id)]
     return doc
 
 
+def _object_status(ctx: AppContext, object_id: str) -> str | None:
+    """The object's status on the published map now (``None``: not on it)."""
+    s = history_of(ctx).object(object_id)
+    return None if s is None else published_status(s)
+
+
 _EXAMPLE = {"proposal_id": 2, "change_id": 41, "revision": 4, "action": "delete",
             "object_id": "post-03", "state": "pending", "version": 1, "etag": '"2.1"',
             "comment": None, "created": "2026-12-12T10:00:00Z", "decided": None,
+            "decided_by": None, "object_status": "active",
             "change": {"type": "Feature", "id": "41", "geometry": None, "properties": {}}}
 
 
