@@ -17,7 +17,7 @@ re-derivation.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from hdmap.errors import RequestError
 from hdmap.mapping.feedback import Llh, Rejection
@@ -115,7 +115,30 @@ def in_effect(action: str, state: str) -> bool:
 
 
 def published_changes(changes: Iterable[Change]) -> list[Change]:
-    return [c for c in changes if in_effect(c.record.action, c.review_state)]
+    """The changes as the published map saw them (what ``/diff`` nets): a rejected delete
+    is left out and the object's later changes keep it where it was (the engine may still
+    hold it deleted); a rejected add is left out with every later change of its object (it
+    is not on the map) until a change in effect adds or deletes it again."""
+    by_obj: dict[str, list[Change]] = {}
+    for c in changes:
+        by_obj.setdefault(c.record.object_id, []).append(c)
+    out: list[Change] = []
+    for run in by_obj.values():
+        mode: str | None = None  # "back": a rejected delete; "off": a rejected add
+        for c in sorted(run, key=lambda c: (c.revision, c.change_id)):
+            r = c.record
+            if r.action in FEEDBACK_KINDS:
+                if not in_effect(r.action, c.review_state):
+                    mode = "back" if r.action == "delete" else "off"
+                    continue
+                mode = None
+            if mode == "off":
+                continue
+            if mode == "back":
+                c = replace(c, record=replace(r, before=r.before or r.position,
+                                              after=r.after or r.position))
+            out.append(c)
+    return out
 
 
 def object_review(state: str | None) -> str | None:
