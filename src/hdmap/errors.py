@@ -75,6 +75,17 @@ class RequestError(HdmapError):
         super().__init__(f"[{code}] {detail}")
 
 
+class ReviewError(HdmapError):
+    """A review decision the rules refuse (``hdmap.mapping.review``): a stable ``code``
+    (``review.not_found``, ``review.stale``, ``review.bad_transition``,
+    ``review.bad_action``), what to do, and facts for the caller (``extra``). The faces say
+    what each code is in their protocol (the API: 404, 412, 409, 400)."""
+
+    def __init__(self, code: str, detail: str, **extra: Any) -> None:
+        self.code, self.detail, self.extra = code, detail, extra
+        super().__init__(f"[{code}] {detail}")
+
+
 class ConfigError(HdmapError):
     """A setting or a model that cannot be used: an operator must fix it; never retried."""
 

@@ -171,8 +171,8 @@ class MapReview(Protocol):
     """Review of the map's changes (``hdmap.mapping.review``): one proposal per add, delete
     and move, settled by the auto-apply policy or by a reviewer; every store implements it.
     ``decide`` is a compare-and-set on the proposal's version: it raises
-    ``RequestError`` 412 ``review.stale`` when ``if_version`` is not the current one, 409
-    ``review.bad_transition``, 404 ``review.not_found``, 400 ``review.bad_action``."""
+    ``ReviewError`` ``review.stale`` when ``if_version`` is not the current one,
+    ``review.bad_transition``, ``review.not_found``, ``review.bad_action``."""
 
     def proposals(self, states: frozenset[str] | None = None, limit: int | None = None,
                   offset: int = 0) -> tuple[list[Proposal], int]: ...

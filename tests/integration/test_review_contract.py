@@ -9,7 +9,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 
-from hdmap.errors import RequestError
+from hdmap.errors import RequestError, ReviewError
 from hdmap.mapping.history import ChangeFilter, ObjectFilter
 from hdmap.mapping.review import Proposal
 from hdmap.ports import MapHistory, MapReview
@@ -64,12 +64,12 @@ def test_decisions_check_the_version_and_are_all_recorded(reviewed: MapRepositor
     ok = reviewed.decide(p.proposal_id, "accept", "key-a", "gone: checked on site", 1)
     assert (ok.status, ok.version, ok.comment) == ("accepted", 2, "gone: checked on site")
     assert ok.decided_ns is not None and reviewer_got(reviewed, p.proposal_id) == ["key-a"]
-    with pytest.raises(RequestError) as e:
+    with pytest.raises(ReviewError) as e:
         reviewed.decide(p.proposal_id, "reject", "key-b", "no", 1)  # saw version 1
-    assert (e.value.status, e.value.code) == (412, "review.stale")
-    with pytest.raises(RequestError) as e:
+    assert e.value.code == "review.stale" and not isinstance(e.value, RequestError)
+    with pytest.raises(ReviewError) as e:
         reviewed.decide(p.proposal_id, "accept", "key-b", "again", 2)
-    assert (e.value.status, e.value.code) == (409, "review.bad_transition")
+    assert e.value.code == "review.bad_transition"
     back = reviewed.decide(p.proposal_id, "reopen", "key-b", "look again", 2)
     assert (back.status, back.version) == ("pending", 3)
     no = reviewed.decide(p.proposal_id, "reject", "key-c", "still there", 3)
@@ -81,11 +81,10 @@ def test_decisions_check_the_version_and_are_all_recorded(reviewed: MapRepositor
     assert [d.comment for d in hist] == ["gone: checked on site", "look again", "still there"]
     (ch,) = reviewed.changes(ChangeFilter(review_states=frozenset({"rejected"})))[0]
     assert ch.proposal_id == p.proposal_id and ch.change_id == p.change_id
-    for bad, code, status in ((10**6, "review.not_found", 404),):
-        with pytest.raises(RequestError) as e:
-            reviewed.decide(bad, "accept", "k", "", 1)
-        assert (e.value.code, e.value.status) == (code, status)
-    with pytest.raises(RequestError) as e:
+    with pytest.raises(ReviewError) as e:
+        reviewed.decide(10**6, "accept", "k", "", 1)
+    assert e.value.code == "review.not_found"
+    with pytest.raises(ReviewError) as e:
         reviewed.decide(p.proposal_id, "explode", "k", "", 4)
     assert e.value.code == "review.bad_action"
 
@@ -104,7 +103,7 @@ def test_two_reviewers_with_the_same_version_one_wins(reviewed: MapRepository) -
             start.wait()
             try:
                 return reviewed.decide(pid, action, who, "", 1).status
-            except RequestError as exc:
+            except ReviewError as exc:
                 return exc.code
 
         with ThreadPoolExecutor(2) as pool:

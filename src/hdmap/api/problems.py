@@ -13,11 +13,21 @@ from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import compile_path
 
-from hdmap.errors import BundleError, ConfigError, HdmapError, InfraError, RequestError
+from hdmap.errors import (
+    BundleError,
+    ConfigError,
+    HdmapError,
+    InfraError,
+    RequestError,
+    ReviewError,
+)
 
 log = logging.getLogger("hdmap.api")
 PROBLEM = "application/problem+json"
 ApiError = RequestError  # the name routes use
+# what each refusal of the review's rules (hdmap.mapping.review) is in HTTP
+REVIEW_STATUS = {"review.not_found": 404, "review.stale": 412, "review.bad_transition": 409,
+                 "review.bad_action": 400}
 TYPE_BASE = "https://hdmap.invalid/problems/"  # a stable URI per code (RFC 9457 "type")
 TITLES = {400: "Bad request", 401: "Unauthorized", 403: "Forbidden", 404: "Not found",
           405: "Method not allowed", 409: "Conflict", 410: "Gone", 412: "Precondition failed",
@@ -50,6 +60,11 @@ def install(app: FastAPI) -> None:
     async def _request(_: Request, exc: RequestError) -> JSONResponse:
         title = exc.title if exc.title != exc.code else None
         return problem(exc.status, exc.code, exc.detail, title, exc.headers, **exc.extra)
+
+    @app.exception_handler(ReviewError)
+    async def _review(_: Request, exc: ReviewError) -> JSONResponse:
+        return problem(REVIEW_STATUS.get(exc.code, 409), exc.code, exc.detail, None, None,
+                       **exc.extra)
 
     @app.exception_handler(BundleError)
     async def _bundle(_: Request, exc: BundleError) -> JSONResponse:

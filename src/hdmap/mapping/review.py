@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
 
-from hdmap.errors import RequestError
+from hdmap.errors import ReviewError
 from hdmap.mapping.feedback import Llh, Rejection
 from hdmap.mapping.history import Change, ChangeRecord
 from hdmap.mapping.types import MapObject
@@ -75,31 +75,31 @@ def policy_comment(min_sessions: int = AUTO_APPLY_MIN_SESSIONS) -> str:
 
 
 def next_status(p: Proposal, action: str, if_version: int) -> str:
-    """The state ``action`` leads ``p`` to, or a refusal: ``412 review.stale`` when the
-    reviewer saw another version, ``409 review.bad_transition`` when the action does not
-    apply to the state, ``400 review.bad_action`` for an unknown action."""
+    """The state ``action`` leads ``p`` to, or a refusal (:class:`ReviewError`):
+    ``review.stale`` when the reviewer saw another version, ``review.bad_transition`` when
+    the action does not apply to the state, ``review.bad_action`` for an unknown action."""
     if action not in TRANSITIONS:
-        raise RequestError(400, "review.bad_action", f"action {action!r}: one of "
+        raise ReviewError("review.bad_action", f"action {action!r}: one of "
                            f"{', '.join(TRANSITIONS)}")
     if if_version != p.version:
-        raise RequestError(412, "review.stale", f"proposal {p.proposal_id} is at version "
+        raise ReviewError("review.stale", f"proposal {p.proposal_id} is at version "
                            f"{p.version}, not {if_version}: someone decided since; fetch it "
                            "again", current_version=p.version, status_now=p.status)
     starts, to = TRANSITIONS[action]
     if p.status not in starts:
-        raise RequestError(409, "review.bad_transition", f"cannot {action} a proposal that is "
+        raise ReviewError("review.bad_transition", f"cannot {action} a proposal that is "
                            f"{p.status} (only one that is {' or '.join(sorted(starts))})")
     return to
 
 
-def stale(p: Proposal, if_version: int) -> RequestError:
-    return RequestError(412, "review.stale", f"proposal {p.proposal_id} changed while it was "
+def stale(p: Proposal, if_version: int) -> ReviewError:
+    return ReviewError("review.stale", f"proposal {p.proposal_id} changed while it was "
                         f"decided (version {if_version} is stale); fetch it again",
                         current_version=p.version, status_now=p.status)
 
 
-def not_found(proposal_id: int) -> RequestError:
-    return RequestError(404, "review.not_found", f"no proposal {proposal_id}")
+def not_found(proposal_id: int) -> ReviewError:
+    return ReviewError("review.not_found", f"no proposal {proposal_id}")
 
 
 # -- the published map: what each review state makes of a change and of its object
