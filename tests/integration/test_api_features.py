@@ -46,8 +46,9 @@ def test_landing_conformance_and_collections(server: Server) -> None:
     rels = {lk["rel"]: lk for lk in landing["links"]}
     assert {"self", "service-desc", "conformance", "data"} <= set(rels)
     api = httpx.get(rels["service-desc"]["href"], timeout=30).json()
-    assert api["openapi"].startswith("3.") and "/v1/collections/{collection_id}/items" in api[
-        "paths"]
+    # each collection's items path is documented with its own parameters (issue 29)
+    assert api["openapi"].startswith("3.") and all(
+        f"/v1/collections/{c}/items" in api["paths"] for c in ("objects", "changes", "sessions"))
     conf = server.json("/v1/conformance")["conformsTo"]
     for c in ("core", "geojson", "oas30"):
         assert f"http://www.opengis.net/spec/ogcapi-features-1/1.0/conf/{c}" in conf
