@@ -13,10 +13,13 @@ families are handled differently everywhere:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
 Severity = Literal["error", "warning"]
+#: warnings a job keeps in its result (the first ones; ``warnings_total`` counts them all)
+WARNINGS_CAP = 50
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,6 +42,13 @@ class Problem:
             where += f":{self.row}"
         text = f"[{self.code}] {where + ': ' if where else ''}{self.message}"
         return text + (f" -- fix: {self.hint}" if self.hint else "")
+
+
+def warnings_payload(warnings: Sequence[Problem], cap: int = WARNINGS_CAP) -> dict[str, Any]:
+    """What a job's result keeps of its warnings: the first ``cap`` (code, message, file,
+    row, hint) under ``warnings`` and how many there were under ``warnings_total``."""
+    return {"warnings": [p.to_dict() for p in warnings[:cap]],
+            "warnings_total": len(warnings)}
 
 
 class HdmapError(Exception):

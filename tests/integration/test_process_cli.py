@@ -21,7 +21,7 @@ from hdmap.lab.sim.world import WorldSpec
 from hdmap.lab.sim.write import simulate
 from hdmap.store.open import open_store
 from tests.integration.conftest import ADMIN_URL
-from tests.integration.stack import HDMAP, REPO, fresh_pg, stack
+from tests.integration.stack import HDMAP, REPO, Stack, fresh_pg, stack
 
 pytestmark = pytest.mark.integration
 
@@ -136,6 +136,18 @@ def test_a_photo_folder_is_imported_and_processed_with_the_bundled_models(
     assert row["bundle"] == str(real_data / "phone-photos") and row["applied"]
     assert row["counts"]["keyframes"] == 3 and row["counts"]["detections"] >= 1
     assert row["adds"] == [] and row["deletes"] == []
+    codes = [w["code"] for w in row["warnings"]]
+    assert "import.accuracy_from_dop" in codes and "frames.none_accurate_enough" not in codes
+    assert row["warnings_total"] == len(codes) == row["counts"]["warnings"]
+    # at the default limit (8 m) every photo is dropped: no keyframe, and the reason
+    out = subprocess.run([*HDMAP, "process", str(real_data / "phone-photos"), "--map",
+                          str(tmp_path / "m8.sqlite"), "--json"],
+                         env={**env, "HDMAP_MAX_H_ACC_M": "8"}, cwd=REPO,
+                         capture_output=True, timeout=600)
+    assert out.returncode == 0, out.stderr.decode()[-3000:]
+    (row,) = json.loads(out.stdout)["sessions"]
+    assert row["counts"]["keyframes"] == 0 and row["counts"]["inaccurate_frames"] == 3
+    assert "frames.none_accurate_enough" in [w["code"] for w in row["warnings"]]
     # photos without GPS: the importer's code, nothing processed
     bad = tmp_path / "nogps"
     bad.mkdir()
@@ -150,18 +162,55 @@ def test_a_photo_folder_is_imported_and_processed_with_the_bundled_models(
     assert json.loads(out.stdout)["sessions"][0]["error"]["code"] == "import.photo_no_gps"
 
 
+def _upload_photos(s: Stack, tmp_path: Path, real_data: Path) -> dict[str, Any]:
+    """``hdmap upload --json`` of the real berlin photos to ``s``; its one upload row."""
+    key = s.key("device", "photo-phone")
+    done = subprocess.run([*HDMAP, "upload", str(real_data / "phone-photos"), "--api", s.url,
+                           "--key", key, "--json"],
+                          env={**s.env, "HDMAP_CLIENT_STATE": str(tmp_path / "state")},
+                          cwd=REPO, capture_output=True, timeout=600)
+    assert done.returncode == 0, (done.stdout, done.stderr[-3000:], s.logs())
+    (up,) = json.loads(done.stdout)["uploads"]
+    assert isinstance(up, dict)
+    return up
+
+
 def test_hdmap_upload_takes_a_photo_folder(tmp_path: Path, real_data: Path) -> None:
     """``hdmap upload`` converts a recording (the real berlin photos) before the tus upload;
     the job runs the bundled models on them and succeeds."""
     data = tmp_path / "data"
     with stack(data, {"HDMAP_MAX_H_ACC_M": "100"}) as s:
-        key = s.key("device", "photo-phone")
-        done = subprocess.run([*HDMAP, "upload", str(real_data / "phone-photos"), "--api",
-                               s.url, "--key", key, "--json"],
-                              env={**s.env, "HDMAP_CLIENT_STATE": str(tmp_path / "state")},
-                              cwd=REPO, capture_output=True, timeout=600)
-        assert done.returncode == 0, (done.stdout, done.stderr[-3000:], s.logs())
-        (up,) = json.loads(done.stdout)["uploads"]
+        up = _upload_photos(s, tmp_path, real_data)
         assert up["bundle"] == str(real_data / "phone-photos")
         assert up["job"]["state"] == "succeeded", up
         assert up["job"]["result"]["counts"]["keyframes"] == 3
+        # the importer's assumptions are the job's warnings, as hdmap validate lists them
+        with s.client() as c:
+            job = c.get(f"/jobs/{up['job_id']}").json()
+        res = job["result"]
+        codes = {w["code"] for w in res["warnings"]}
+        assert {"import.accuracy_from_dop", "import.intrinsics_from_exif",
+                "import.level_mount"} <= codes, res["warnings"]
+        assert not {c for c in codes if c.startswith("frames.")}
+        assert res["warnings_total"] == len(res["warnings"]) == job["counts"]["warnings"]
+        dop = next(w for w in res["warnings"] if w["code"] == "import.accuracy_from_dop")
+        assert dop["file"] == "gnss.csv" and dop["hint"] and dop["message"]
+        assert up["job"]["result"]["warnings"] == res["warnings"]
+
+
+def test_an_upload_without_an_accurate_frame_succeeds_with_a_warning(
+        tmp_path: Path, real_data: Path) -> None:
+    """The same photos at the default accuracy limit (8 m; their EXIF DOP gives 25 m): every
+    frame is dropped, so the job maps nothing, and says why."""
+    with stack(tmp_path / "data") as s:
+        up = _upload_photos(s, tmp_path, real_data)
+        with s.client() as c:
+            job = c.get(f"/jobs/{up['job_id']}").json()
+    assert job["state"] == "succeeded" and job["error"] is None, job
+    assert job["counts"]["keyframes"] == 0 and job["counts"]["inaccurate_frames"] == 3
+    res = job["result"]
+    assert res["adds"] == [] and res["deletes"] == []
+    (w,) = [w for w in res["warnings"] if w["code"] == "frames.none_accurate_enough"]
+    assert "all 3 placed frames" in w["message"] and "8 m" in w["message"]
+    assert "HDMAP_MAX_H_ACC_M" in w["hint"] and w["file"] == "gnss.csv"
+    assert "import.accuracy_from_dop" in {x["code"] for x in res["warnings"]}

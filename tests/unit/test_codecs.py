@@ -47,3 +47,17 @@ def test_perceived_session_round_trips_its_light() -> None:
                          {"frames": 2}, {"perceive": 0.1}, "dusk")
     back = decode_perceived(encode_perceived(p))
     assert back.light == "dusk" and back.session_id == "s1" and back.counts == {"frames": 2}
+
+
+def test_perceived_session_round_trips_its_warnings() -> None:
+    """The bundle's warnings travel from perception to mapping in the stored output."""
+    from hdmap.errors import Problem
+
+    det = Detections(np.zeros(0, np.int64), np.array([], "<U1"), np.zeros(0),
+                     np.zeros((0, 4)), np.zeros(0), {})
+    w = [Problem("import.accuracy_from_dop", "h_acc from DOP", file="gnss.csv",
+                 hint="record h_acc", severity="warning"),
+         Problem("gnss.gap", "no fix for 9 s", row=3, severity="warning")]
+    p = PerceivedSession("s1", "d1", np.zeros(0, np.int64), np.zeros((0, 3)),
+                         np.zeros((0, 3, 3)), det, [], None, 0, 0, {"frames": 0}, {}, "day", w)
+    assert decode_perceived(encode_perceived(p)).warnings == w

@@ -76,3 +76,36 @@ def test_accuracy_benchmark_rows() -> None:
     for row in out["rows"]:
         assert keys <= set(row) and row["delete_rule"] in ("visible", "region")
         assert row["keep_accuracy"] is not None and 0.0 <= row["keep_accuracy"] <= 1.0
+
+
+def test_a_session_without_an_accurate_frame_says_so(tmp_path: Path) -> None:
+    """Every frame dropped by the accuracy limit: processed (nothing to map), with the
+    ``frames.none_accurate_enough`` warning and the dropped frames counted; with the default
+    limit the same drive has keyframes and no such warning."""
+    res = simulate(tmp_path / "s", SimOptions(sessions=1, seed=2, fps=5.0, duration_s=6.0,
+                                              render=False), WorldSpec(seed=2))
+    oracle = OraclePerception(res.world, {s.session_id: s.camera for s in res.sessions})
+    bundle = res.bundle(res.sessions[0])
+    ok = process_bundle(bundle, oracle, MemoryMapStore([]), PipelineOptions())
+    assert ok.counts["keyframes"] > 0 and ok.counts["inaccurate_frames"] == 0
+    assert not [w for w in ok.warnings if w.code.startswith("frames.")]
+    r = process_bundle(bundle, oracle, MemoryMapStore([]), PipelineOptions(max_h_acc_m=0.001))
+    assert r.counts["keyframes"] == 0 and r.adds == [] and r.deletes == []
+    assert r.counts["inaccurate_frames"] == r.counts["frames"] > 0
+    (w,) = [w for w in r.warnings if w.code == "frames.none_accurate_enough"]
+    assert w.severity == "warning" and w.file == "gnss.csv"
+    assert f"all {r.counts['frames']} placed frames" in w.message and "0.001 m" in w.message
+    assert w.hint is not None and "HDMAP_MAX_H_ACC_M" in w.hint
+    assert r.counts["warnings"] == len(r.warnings)
+
+
+def test_warnings_payload_keeps_the_first_and_counts_all() -> None:
+    from hdmap.errors import WARNINGS_CAP, Problem, warnings_payload
+
+    ws = [Problem("gnss.gap", f"gap {i}", file="gnss.csv", hint="keep GNSS on",
+                  severity="warning") for i in range(WARNINGS_CAP + 7)]
+    doc = warnings_payload(ws)
+    assert doc["warnings_total"] == WARNINGS_CAP + 7 and len(doc["warnings"]) == WARNINGS_CAP
+    assert doc["warnings"][0] == {"code": "gnss.gap", "message": "gap 0", "file": "gnss.csv",
+                                  "hint": "keep GNSS on", "severity": "warning"}
+    assert warnings_payload([]) == {"warnings": [], "warnings_total": 0}

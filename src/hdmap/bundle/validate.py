@@ -78,11 +78,19 @@ def validate(path: str | Path, options: ReadOptions | None = None) -> tuple[Repo
 
 def read_session(path: str | Path, options: ReadOptions | None = None) -> Session:
     """A valid :class:`Session`, or :class:`BundleError` listing every error found."""
+    return read_session_warned(path, options)[0]
+
+
+def read_session_warned(path: str | Path, options: ReadOptions | None = None
+                        ) -> tuple[Session, list[Problem]]:
+    """:func:`read_session` that also returns the bundle's warnings (the same single
+    validation as ``hdmap validate``: ``import.*``, ``browser.*``, ``gnss.gap`` ...), in the
+    order found, for the job to keep."""
     report, session = validate(path, options)
     errors = [p for p in report.problems if p.severity == "error"]
     if errors or session is None:
         raise BundleError(errors)
-    return session
+    return session, [p for p in report.problems if p.severity != "error"]
 
 
 def check_session(session: Session, options: ReadOptions) -> list[Problem]:

@@ -283,8 +283,8 @@ def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_js
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
     from hdmap.bundle.importers import as_bundles
-    from hdmap.bundle.validate import read_session
-    from hdmap.errors import HdmapError
+    from hdmap.bundle.validate import read_session_warned
+    from hdmap.errors import HdmapError, warnings_payload
     from hdmap.pipeline.run import map_perceived, perceive_session
     from hdmap.service.context import AppContext
 
@@ -309,20 +309,20 @@ def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_js
             try:  # a recording (photos, GoPro, CAMM) is converted first, as hdmap import does
                 ((_, bundle),) = as_bundles([path], Path(scratch) / str(k), None,
                                             ctx.read_options)
-                session = read_session(bundle, ctx.read_options)
+                session, warnings = read_session_warned(bundle, ctx.read_options)
                 bar.update(task, completed=5)
                 def moved(_stage: str, fraction: float, t: Any = task) -> None:
                     bar.update(t, completed=5 + 85 * fraction)
 
                 perceived = perceive_session(session, ctx.perception, ctx.pipeline_options,
-                                             progress=moved)
+                                             progress=moved, warnings=warnings)
                 r = map_perceived(perceived, ctx.map_store, ctx.pipeline_options,
                                   dry_run=dry_run)
                 bar.update(task, completed=100)
                 rows.append({"bundle": str(path), "session_id": r.session_id,
                              "applied": r.applied and not dry_run, "adds": r.adds,
                              "deletes": r.deletes, "keeps": len(r.keeps), "counts": r.counts,
-                             "timings_s": r.timings_s})
+                             "timings_s": r.timings_s, **warnings_payload(r.warnings)})
             except HdmapError as exc:
                 failed += 1
                 rows.append({"bundle": str(path), "error": {

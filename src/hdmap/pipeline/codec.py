@@ -20,7 +20,7 @@ FORMAT = "hdmap.perceived/1"
 def encode_perceived(p: PerceivedSession) -> bytes:
     doc = {"format": FORMAT, "session_id": p.session_id, "device_id": p.device_id,
            "width": p.width, "height": p.height, "counts": p.counts, "timings_s": p.timings_s,
-           "light": p.light,
+           "light": p.light, "warnings": [w.to_dict() for w in p.warnings],
            "observations": [observation_payload(o) for o in p.observations],
            "det_meta": {k: v for k, v in p.det.meta.items() if _jsonable(v)}}
     arrays = {"key_t_ns": p.key_t_ns, "key_position_llh": p.key_position_llh,
@@ -54,7 +54,8 @@ def decode_perceived(data: bytes) -> PerceivedSession:
         z["key_position_llh"], z["key_ned_from_camera"], det,
         [observation_from(o) for o in doc["observations"]], z.get("K", None),
         int(doc["width"]), int(doc["height"]), {k: int(v) for k, v in doc["counts"].items()},
-        {k: float(v) for k, v in doc["timings_s"].items()}, str(doc.get("light", "day")))
+        {k: float(v) for k, v in doc["timings_s"].items()}, str(doc.get("light", "day")),
+        [Problem(**w) for w in doc.get("warnings", [])])
 
 
 def _jsonable(v: object) -> bool:

@@ -9,7 +9,7 @@ against a :class:`hdmap.ports.MapStore`, with a :class:`hdmap.ports.Perception` 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from hdmap.bundle.model import Session
 from hdmap.bundle.open import ReadOptions
-from hdmap.bundle.validate import read_session
+from hdmap.bundle.validate import read_session_warned
 from hdmap.errors import BundleError, Problem
 from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
 from hdmap.geo.level import LevelOptions
@@ -72,6 +72,8 @@ class SessionResult:
     check: SessionCheck | None = None
     # every session's check in the area re-derived (the fleet's verdicts as they stand now)
     checks: dict[str, SessionCheck] = field(default_factory=dict)
+    # the bundle's warnings, then the pipeline's (PerceivedSession.warnings)
+    warnings: list[Problem] = field(default_factory=list)
 
     @property
     def quarantined(self) -> bool:
@@ -118,6 +120,9 @@ class PerceivedSession:
     counts: dict[str, int]
     timings_s: dict[str, float]
     light: str = "day"  # day, dusk or night: session_light
+    # what the job reports without failing: the bundle's warnings (read_session_warned),
+    # then the pipeline's own (frames.none_accurate_enough, frames.no_keyframe)
+    warnings: list[Problem] = field(default_factory=list)
 
     def key_poses(self) -> FramePoses:
         n = len(self.key_t_ns)
@@ -138,9 +143,10 @@ def process_bundle(path: str | Path, perception: Perception, store: MapStore,
     """Read and check ``path`` (raises :class:`BundleError`), then :func:`process_session`."""
     opts = options or PipelineOptions()
     clock = _Clock()
-    session = read_session(path, opts.read)
+    session, warnings = read_session_warned(path, opts.read)
     clock.lap("read")
-    result = process_session(session, perception, store, opts)
+    result = map_perceived(perceive_session(session, perception, opts, warnings=warnings),
+                           store, opts)
     result.timings_s = {**clock.laps, **result.timings_s}
     return result
 
@@ -162,10 +168,13 @@ def session_poses(session: Session, options: PipelineOptions | None = None) -> F
 
 def perceive_session(session: Session, perception: Perception,
                      options: PipelineOptions | None = None,
-                     progress: ProgressFn | None = None) -> PerceivedSession:
+                     progress: ProgressFn | None = None,
+                     warnings: Sequence[Problem] = ()) -> PerceivedSession:
     """Stage 1 (GPU-capable, no map needed): poses, keyframes, detections with depth,
     located detections, per-session clusters. Raises :class:`BundleError` for a session that
-    cannot be placed."""
+    cannot be placed; ``warnings`` (the bundle's, from
+    :func:`hdmap.bundle.validate.read_session_warned`) are carried on, with the pipeline's
+    own added (:func:`keyframe_warnings`)."""
     opts = options or PipelineOptions()
     clock = _Clock()
     sid = session.session_id
@@ -179,8 +188,11 @@ def perceive_session(session: Session, perception: Perception,
     cam_enu = enu_from_geodetic(np.nan_to_num(poses.position_llh), origin)
     h_acc = _frame_h_acc(session, poses, opts)
     usable = poses.usable & (h_acc <= opts.max_h_acc_m)
+    inaccurate = int((poses.usable & ~usable).sum())
     keys = select_keyframes(poses.t_ns, cam_enu, usable, opts.keyframe_every_s,
                             opts.keyframe_every_m)
+    found = [*warnings, *keyframe_warnings(inaccurate, len(keys), h_acc[poses.usable],
+                                           session.gnss.file if session.gnss else None, opts)]
     clock.lap("poses")
     det = perception.detect(session, keys, poses=poses,
                             progress=None if progress is None else
@@ -213,9 +225,27 @@ def perceive_session(session: Session, perception: Perception,
         sid, device, poses.t_ns[keys], poses.position_llh[keys], poses.ned_from_camera[keys],
         key_det, obs, None if k is None else np.asarray(k.K, np.float64),
         0 if k is None else k.width, 0 if k is None else k.height,
-        {"frames": len(poses.t_ns), "keyframes": len(keys), "detections": len(det),
-         "observations": len(obs), **gate_counts}, clock.laps,
-        session_light(session.manifest, poses.position_llh[keys], poses.t_ns[keys]))
+        {"frames": len(poses.t_ns), "keyframes": len(keys), "inaccurate_frames": inaccurate,
+         "detections": len(det), "observations": len(obs), "warnings": len(found),
+         **gate_counts}, clock.laps,
+        session_light(session.manifest, poses.position_llh[keys], poses.t_ns[keys]), found)
+
+
+def keyframe_warnings(inaccurate: int, keyframes: int, h_acc_m: F64, gnss_file: str | None,
+                      opts: PipelineOptions) -> list[Problem]:
+    """A session that yields no keyframe is processed (nothing to map), but says why:
+    ``frames.none_accurate_enough``. A keyframe is the first accurate frame and every one
+    after it that moved far enough, so no keyframe means every placed frame's GNSS accuracy
+    is worse than ``max_h_acc_m`` (``HDMAP_MAX_H_ACC_M``)."""
+    if keyframes:
+        return []
+    best = float(np.min(h_acc_m)) if h_acc_m.size else float("nan")
+    return [Problem(
+        "frames.none_accurate_enough", f"all {inaccurate} placed frames were dropped: their "
+        f"GNSS horizontal accuracy (best {best:.3g} m) is worse than the limit of "
+        f"{opts.max_h_acc_m:g} m, so no keyframe was processed", file=gnss_file,
+        severity="warning", hint="record with a better GNSS fix, or raise HDMAP_MAX_H_ACC_M "
+        f"above {best:.3g} where positions this coarse are acceptable")]
 
 
 def session_light(manifest: Mapping[str, object], position_llh: F64,
@@ -262,7 +292,8 @@ def map_perceived(p: PerceivedSession, store: MapStore,
     return SessionResult(
         p.session_id, diff.applied, [a.object_id for a in diff.adds], diff.deletes, diff.keeps,
         {**p.counts, "survey_objects": len(survey), "candidates": len(diff.candidates)},
-        {**p.timings_s, **clock.laps}, list(obs), diff.checks.get(p.session_id), diff.checks)
+        {**p.timings_s, **clock.laps}, list(obs), diff.checks.get(p.session_id), diff.checks,
+        list(p.warnings))
 
 
 def view_track(poses: FramePoses, keys: NDArray[np.int64], K: F64 | None, width: int,

@@ -22,8 +22,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from hdmap.bundle.validate import read_session
-from hdmap.errors import HdmapError, InfraError, Problem, raise_interruption
+from hdmap.bundle.validate import read_session_warned
+from hdmap.errors import (
+    HdmapError,
+    InfraError,
+    Problem,
+    raise_interruption,
+    warnings_payload,
+)
 from hdmap.pipeline.codec import decode_perceived, encode_perceived
 from hdmap.pipeline.run import SessionResult, map_perceived, perceive_session
 from hdmap.service.context import AppContext
@@ -142,13 +148,13 @@ def _perception(ctx: AppContext, job_id: str, session_id: str, claimer: str,
             raise _missing(f"the stored bundle {info.bundle_key} is gone") from None
         fetch_s = time.perf_counter() - t0
         hb.check()
-        session = read_session(local, ctx.read_options)
+        session, warnings = read_session_warned(local, ctx.read_options)
         validate_s = time.perf_counter() - t0 - fetch_s
         hb.check()
         if not ctx.jobs.enter_stage(job_id, claimer, "perceiving"):
             raise JobStoppedError("lost")
         perceived = perceive_session(session, ctx.perception, ctx.pipeline_options,
-                                     progress=hb.progress)
+                                     progress=hb.progress, warnings=warnings)
     hb.check()
     ctx.blobs.put_bytes(perceived_key(session_id), encode_perceived(perceived))
     ctx.sessions.set_track(session_id, perceived.trajectory())
@@ -179,13 +185,16 @@ def _mapping(ctx: AppContext, job_id: str, session_id: str, claimer: str,
 def result_dict(r: SessionResult) -> dict[str, Any]:
     """The job's result. ``quarantine`` (code and message) is set when the session check
     (:mod:`hdmap.mapping.session_check`) kept the session's misses and adds out of the map;
-    ``session_check`` holds the figures it judged by."""
+    ``session_check`` holds the figures it judged by; ``warnings`` the first
+    :data:`hdmap.errors.WARNINGS_CAP` of the bundle's and the pipeline's warnings (code,
+    message, file, row, hint) and ``warnings_total`` how many there were."""
     check = r.check
     return {"session_id": r.session_id, "applied": r.applied, "adds": r.adds,
             "deletes": r.deletes, "keeps": len(r.keeps), "counts": r.counts,
             "quarantine": {"code": check.code, "message": check.message}
             if check is not None and check.quarantined else None,
-            "session_check": None if check is None else check.to_dict()}
+            "session_check": None if check is None else check.to_dict(),
+            **warnings_payload(r.warnings)}
 
 
 def _missing(message: str) -> HdmapError:
