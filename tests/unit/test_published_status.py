@@ -3,7 +3,7 @@ delete waits for its reviewer, a rejected delete is back, a rejected add is gone
 
 from __future__ import annotations
 
-from hdmap.api.routes.features import object_feature, published_status
+from hdmap.api.geojson import object_feature, published_status
 from hdmap.mapping.history import Change, ChangeRecord, Evidence, StoredObject, net_diff
 from hdmap.mapping.review import engine_status_after, in_effect, published_changes
 from hdmap.mapping.types import MapObject

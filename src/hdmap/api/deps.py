@@ -12,6 +12,7 @@ from fastapi import Depends, Request
 from starlette.concurrency import run_in_threadpool
 
 from hdmap.errors import RequestError
+from hdmap.ports import MapHistory
 from hdmap.service.context import AppContext
 from hdmap.service.keys import Principal, authenticate
 
@@ -25,6 +26,14 @@ def get_ctx(request: Request) -> AppContext:
 
 
 CtxDep = Annotated[AppContext, Depends(get_ctx)]
+
+
+def history_of(ctx: AppContext) -> MapHistory:
+    """The map store's history (the features, diffs and review routes read it), or a 501."""
+    store = ctx.map_store
+    if not isinstance(store, MapHistory):
+        raise RequestError(501, "features.no_history", "this map store keeps no history")
+    return store
 
 
 def api_key(request: Request) -> str | None:

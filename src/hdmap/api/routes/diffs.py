@@ -19,9 +19,9 @@ from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse, Response
 
 from hdmap.api import ogc
-from hdmap.api.deps import CtxDep, require
+from hdmap.api.deps import CtxDep, history_of, require
+from hdmap.api.geojson import change_feature, object_feature
 from hdmap.api.problems import ApiError
-from hdmap.api.routes.features import change_feature, history_of, object_feature
 from hdmap.mapping.history import DiffEntry
 from hdmap.ports import MapHistory
 

@@ -14,9 +14,9 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
 from hdmap.api import ogc
-from hdmap.api.deps import Admin, Analyst, CtxDep
+from hdmap.api.deps import Admin, Analyst, CtxDep, history_of
+from hdmap.api.geojson import change_feature, published_status
 from hdmap.api.problems import ApiError
-from hdmap.api.routes.features import change_feature, history_of, published_status
 from hdmap.mapping.review import REVIEW_STATES, TRANSITIONS, Decision, Proposal
 from hdmap.ports import MapReview
 from hdmap.service.context import AppContext
