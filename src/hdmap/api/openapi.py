@@ -26,7 +26,7 @@ from hdmap.api.routes.review import ETAG_PATTERN
 from hdmap.mapping.history import ACTIONS
 from hdmap.mapping.review import REVIEW_STATES, TRANSITIONS
 from hdmap.service.ingest import SESSION_ID, SHA256
-from hdmap.service.uploads import TUS_VERSION
+from hdmap.service.tus import TUS_VERSION
 
 PROBLEM_SCHEMA: dict[str, Any] = {
     "type": "object", "title": "Problem", "required": ["type", "title", "status", "code"],

@@ -51,6 +51,22 @@ def check_ids(session_id: str, sha256: str) -> None:
                            "64 lowercase hex digits")
 
 
+def bundle_key(session_id: str, name: str) -> str:
+    """Where an uploaded bundle is kept in the blob store (tus and one-shot alike)."""
+    return f"bundles/{session_id}/{name}.zip"
+
+
+def checked_bundle(reader: BinaryIO, limits: Limits, session_id: str) -> None:
+    """:func:`quick_check`, its refusal as the uploader's ``422`` (what to fix, the
+    problems)."""
+    try:
+        quick_check(reader, limits, session_id)
+    except BundleError as exc:
+        raise RequestError(422, exc.code, "the bundle cannot be processed: "
+                           + "; ".join(p.message for p in exc.problems[:5]),
+                           problems=exc.problems_dict()) from exc
+
+
 def device_of(p: Principal) -> str:
     return p.device_id or f"{p.role}:{p.key_id}"
 

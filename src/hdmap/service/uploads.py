@@ -16,29 +16,32 @@ again. A finished upload is handed to :mod:`hdmap.service.ingest`.
 
 from __future__ import annotations
 
-import base64
 import contextlib
 import fcntl
 import hashlib
 import logging
-import os
-import re
 import secrets
-import threading
 import time
 from collections.abc import AsyncIterator, Iterator
-from dataclasses import dataclass
-from datetime import datetime, timedelta
+from datetime import timedelta
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from anyio import to_thread
 from sqlalchemy import insert, select, update
 
-from hdmap.errors import BundleError, RequestError
-from hdmap.service.db import as_utc, now, transaction
-from hdmap.service.ingest import Ingested, check_ids, device_of, existing_session, quick_check
+from hdmap.errors import RequestError
+from hdmap.service.db import now, transaction
+from hdmap.service.ingest import (
+    Ingested,
+    bundle_key,
+    check_ids,
+    checked_bundle,
+    device_of,
+    existing_session,
+)
 from hdmap.service.keys import Principal
+from hdmap.service.tus import RunningHashes, Upload, truncate
 from hdmap.store.schema import metadata
 
 log = logging.getLogger("hdmap.uploads")
@@ -46,99 +49,7 @@ log = logging.getLogger("hdmap.uploads")
 if TYPE_CHECKING:
     from hdmap.service.context import AppContext
 
-TUS_VERSION = "1.0.0"
-TUS_EXTENSIONS = ("creation", "creation-with-upload", "termination", "checksum", "expiration")
-CHECKSUM_ALGORITHMS = ("sha1", "sha256")
 _T = metadata.tables["uploads"]
-_META_KEY = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
-
-
-@dataclass(slots=True)
-class Upload:
-    upload_id: str
-    key_id: str | None
-    device_id: str
-    length: int
-    offset: int
-    stored: int
-    meta: dict[str, Any]
-    session_id: str
-    sha256: str
-    state: str  # uploading | completed | rejected | terminated | expired
-    blob_key: str
-    multipart_id: str | None
-    parts: list[Any]
-    job_id: str | None
-    created_at: datetime
-    updated_at: datetime
-    expires_at: datetime
-
-    @staticmethod
-    def from_row(r: Any) -> Upload:
-        m = dict(r._mapping)
-        for k in ("created_at", "updated_at", "expires_at"):
-            m[k] = as_utc(m[k])
-        return Upload(**m)
-
-
-def parse_metadata(header: str | None) -> dict[str, str]:
-    """tus ``Upload-Metadata``: comma-separated ``key base64value`` pairs."""
-    out: dict[str, str] = {}
-    if not header:
-        return out
-    if len(header) > 8192:
-        raise RequestError(400, "upload.bad_metadata", "Upload-Metadata is over 8 KiB")
-    for item in header.split(","):
-        parts = item.strip().split(" ")
-        if not parts or not parts[0] or len(parts) > 2 or not _META_KEY.match(parts[0]):
-            raise RequestError(400, "upload.bad_metadata", "Upload-Metadata must be "
-                               "comma-separated 'key base64value' pairs with plain keys")
-        try:
-            value = base64.b64decode(parts[1], validate=True).decode() if len(parts) == 2 else ""
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise RequestError(400, "upload.bad_metadata", f"the value of {parts[0]!r} is not "
-                               "base64 of UTF-8 text") from exc
-        out[parts[0]] = value
-    return out
-
-
-def parse_checksum(header: str | None) -> tuple[str, bytes] | None:
-    if not header:
-        return None
-    algo, _, digest = header.strip().partition(" ")
-    if algo not in CHECKSUM_ALGORITHMS:
-        raise RequestError(400, "upload.bad_checksum_algorithm", f"checksum algorithm "
-                           f"{algo[:20]!r} is not supported; use one of "
-                           f"{', '.join(CHECKSUM_ALGORITHMS)}")
-    try:
-        return algo, base64.b64decode(digest, validate=True)
-    except ValueError as exc:
-        raise RequestError(400, "upload.bad_checksum", "Upload-Checksum must be "
-                           "'<algorithm> <base64 digest>'") from exc
-
-
-class _Hashes:
-    """Running sha256 per upload, for the bytes ``0..offset`` (this process only)."""
-
-    def __init__(self) -> None:
-        self._h: dict[str, tuple[int, Any]] = {}
-        self._lock = threading.Lock()
-
-    def at(self, upload_id: str, offset: int) -> Any | None:
-        with self._lock:
-            got = self._h.get(upload_id)
-        if offset == 0:
-            return hashlib.sha256()
-        if got is None or got[0] != offset:
-            return None
-        return got[1]
-
-    def put(self, upload_id: str, offset: int, h: Any | None) -> None:
-        with self._lock:
-            if h is None:
-                self._h.pop(upload_id, None)
-            else:
-                self._h[upload_id] = (offset, h)
 
 
 class UploadService:
@@ -148,7 +59,7 @@ class UploadService:
         self.spool = ctx.settings.spool_dir()
         self.spool.mkdir(parents=True, exist_ok=True)
         self.part_bytes = ctx.settings.s3_multipart_mb * 1024 * 1024
-        self.hashes = _Hashes()
+        self.hashes = RunningHashes()
 
     # -- creation
     def create(self, principal: Principal, length: int | None,
@@ -176,7 +87,7 @@ class UploadService:
         if resumable is not None:  # same session, same bytes: resume it (Mapillary's way)
             return Upload.from_row(resumable)
         upload_id = secrets.token_hex(16)
-        blob_key = f"bundles/{sid}/{upload_id}.zip"
+        blob_key = bundle_key(sid, upload_id)
         multipart = self.ctx.blobs.start_multipart(blob_key)
         t = now()
         transaction(self.ctx.engine, lambda c: c.execute(insert(_T).values(
@@ -272,7 +183,7 @@ class UploadService:
             except BaseException:
                 f.close()
                 if checksum:  # a chunk that cannot be verified does not count
-                    _truncate(spool, start_size)
+                    truncate(spool, start_size)
                     self.hashes.put(upload_id, offset, saved)
                 else:
                     self.hashes.put(upload_id, offset + received, whole)
@@ -280,7 +191,7 @@ class UploadService:
             f.close()
             if chunk_hash is not None and checksum is not None and \
                     chunk_hash.digest() != checksum[1]:
-                _truncate(spool, start_size)
+                truncate(spool, start_size)
                 self.hashes.put(upload_id, offset, saved)
                 raise RequestError(460, "upload.checksum_mismatch", f"the chunk's "
                                    f"{checksum[0]} does not match Upload-Checksum; it was "
@@ -340,12 +251,10 @@ class UploadService:
                                "was damaged on the way; upload it again")
         try:
             with self.ctx.blobs.open_read(up.blob_key) as reader:
-                quick_check(reader, self.ctx.read_options.limits, up.session_id)
-        except BundleError as exc:
+                checked_bundle(reader, self.ctx.read_options.limits, up.session_id)
+        except RequestError:
             self._reject(up)
-            raise RequestError(422, exc.code, "the bundle cannot be processed: "
-                               + "; ".join(p.message for p in exc.problems[:5]),
-                               problems=exc.problems_dict()) from exc
+            raise
         principal = Principal(up.key_id or "", "device", up.device_id)
         from hdmap.service.ingest import register
 
@@ -471,10 +380,3 @@ def _finished(up: Upload, offset: int) -> Upload:
     raise RequestError(409, "upload.finished", f"upload {up.upload_id} is {up.state}; "
                        "nothing more can be appended (HEAD shows its job)",
                        headers={"Upload-Offset": str(up.offset)})
-
-
-def _truncate(path: Path, size: int) -> None:
-    if path.exists():
-        with path.open("r+b") as f:
-            f.truncate(size)
-            os.fsync(f.fileno())

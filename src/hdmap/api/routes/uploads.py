@@ -7,11 +7,8 @@ from __future__ import annotations
 
 import asyncio
 import base64
-import hashlib
-import tempfile
 from collections.abc import Callable, Coroutine
 from email.utils import format_datetime
-from pathlib import Path
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, Query, Request, Response
@@ -21,11 +18,11 @@ from starlette.concurrency import run_in_threadpool
 from starlette.requests import ClientDisconnect
 
 from hdmap.api.deps import CtxDep, Device
-from hdmap.errors import BundleError, RequestError
+from hdmap.errors import RequestError
+from hdmap.service import oneshot
 from hdmap.service.context import AppContext
-from hdmap.service.ingest import Ingested, check_ids, quick_check, register
-from hdmap.service.keys import Principal
-from hdmap.service.uploads import (
+from hdmap.service.ingest import Ingested
+from hdmap.service.tus import (
     CHECKSUM_ALGORITHMS,
     TUS_EXTENSIONS,
     TUS_VERSION,
@@ -240,53 +237,12 @@ async def oneshot_upload(
 ) -> JSONResponse:
     """The whole zip in one request body (at most ``HDMAP_ONESHOT_MAX_BYTES``, 64 MiB by
     default; use tus above that). Answers with the session and its job."""
-    limit = ctx.settings.oneshot_max_bytes
-    if content_length is not None and content_length > limit:
-        raise RequestError(413, "upload.too_large", f"{content_length} bytes is over the "
-                           f"one-shot limit of {limit}; use the tus endpoint /v1/uploads")
-    check_ids(session_id, sha256 or "0" * 64)
-    spool = ctx.settings.spool_dir()
-    spool.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile(dir=spool, prefix="oneshot-", suffix=".zip") as f:
-        h = hashlib.sha256()
-        n = 0
-        try:
-            async for chunk in _body(request):
-                n += len(chunk)
-                if n > limit:
-                    raise RequestError(413, "upload.too_large", f"the body is over the "
-                                       f"one-shot limit of {limit} bytes; use /v1/uploads")
-                h.update(chunk)
-                f.write(chunk)
-        except ClientDisconnect:
-            return JSONResponse({}, status_code=400)
-        f.flush()
-        digest = h.hexdigest()
-        if sha256 and digest != sha256.lower():
-            raise RequestError(422, "upload.sha256_mismatch", f"the body hashes to {digest}, "
-                               f"not {sha256}: it was damaged on the way; send it again")
-        done = await run_in_threadpool(_store_oneshot, ctx, who, session_id, digest, n,
-                                       Path(f.name))
-    return JSONResponse(ingest_json(done, request), status_code=201 if done.created else 200)
-
-
-def _store_oneshot(ctx: AppContext, who: Principal, session_id: str, digest: str, size: int,
-                   path: Path) -> Ingested:
-    from hdmap.service.ingest import existing_session
-
-    done = existing_session(ctx, who, session_id, digest)
-    if done is not None:
-        return done
     try:
-        with path.open("rb") as reader:
-            quick_check(reader, ctx.read_options.limits, session_id)
-    except BundleError as exc:
-        raise RequestError(422, exc.code, "the bundle cannot be processed: "
-                           + "; ".join(p.message for p in exc.problems[:5]),
-                           problems=exc.problems_dict()) from exc
-    key = f"bundles/{session_id}/oneshot-{digest[:16]}.zip"
-    ctx.blobs.put_file(key, path)
-    return register(ctx, who, session_id, digest, size, key)
+        done = await oneshot.receive(ctx, who, session_id, sha256, content_length,
+                                     _body(request))
+    except ClientDisconnect:
+        return JSONResponse({}, status_code=400)
+    return JSONResponse(ingest_json(done, request), status_code=201 if done.created else 200)
 
 
 def ingest_json(done: Ingested, request: Request) -> dict[str, Any]:
