@@ -7,12 +7,13 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import Connection, Engine, insert, select, update
+from sqlalchemy import Connection, Engine, RowMapping, insert, select, update
 
 from hdmap.service.db import as_utc, now, transaction
 from hdmap.store.schema import metadata
 
 _T = metadata.tables["sessions"]
+_J = metadata.tables["jobs"]
 
 
 @dataclass(slots=True)
@@ -49,6 +50,22 @@ class SessionStore:
     def get(self, session_id: str) -> SessionInfo | None:
         row = transaction(self.engine, lambda c: self.get_in(c, session_id))
         return row
+
+    def with_jobs(self, session_id: str | None = None,
+                  device_id: str | None = None) -> list[RowMapping]:
+        """Sessions (one, or a device's, or all; by session id) with their trajectory and
+        their job's state and result: the ``sessions`` collection's rows."""
+        sql = (select(_T.c.session_id, _T.c.device_id, _T.c.t_start_ns, _T.c.t_end_ns,
+                      _T.c.job_id, _T.c.trajectory, _J.c.state.label("job_state"),
+                      _J.c.result.label("job_result"))
+               .select_from(_T.outerjoin(_J, _J.c.job_id == _T.c.job_id))
+               .order_by(_T.c.session_id))
+        if session_id is not None:
+            sql = sql.where(_T.c.session_id == session_id)
+        if device_id is not None:
+            sql = sql.where(_T.c.device_id == device_id)
+        with self.engine.connect() as c:
+            return [r._mapping for r in c.execute(sql)]
 
     @staticmethod
     def get_in(c: Connection, session_id: str) -> SessionInfo | None:

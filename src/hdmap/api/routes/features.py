@@ -15,7 +15,6 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse
-from sqlalchemy import select
 
 from hdmap.api import ogc
 from hdmap.api.deps import CtxDep, history_of, require
@@ -31,7 +30,6 @@ from hdmap.mapping.history import (
 )
 from hdmap.mapping.review import REVIEW_STATES
 from hdmap.service.context import AppContext
-from hdmap.store.schema import JobRow, SessionRow
 
 router = APIRouter(tags=["features"], dependencies=[Depends(require("analyst", "admin"))])
 
@@ -122,38 +120,21 @@ def _change(ctx: AppContext, fid: str) -> dict[str, Any] | None:
     return None if c is None else change_feature(c)
 
 
-_S, _J = SessionRow.__table__, JobRow.__table__
-
-
-def _session_rows(ctx: AppContext, session_id: str | None = None,
-                  device_id: str | None = None) -> list[Any]:
-    sql = (select(_S.c.session_id, _S.c.device_id, _S.c.t_start_ns, _S.c.t_end_ns, _S.c.job_id,
-                  _S.c.trajectory, _J.c.state.label("job_state"),
-                  _J.c.result.label("job_result"))
-           .select_from(_S.outerjoin(_J, _J.c.job_id == _S.c.job_id))
-           .order_by(_S.c.session_id))
-    if session_id is not None:
-        sql = sql.where(_S.c.session_id == session_id)
-    if device_id is not None:
-        sql = sql.where(_S.c.device_id == device_id)
-    with ctx.engine.connect() as c:
-        return [r._mapping for r in c.execute(sql)]
-
-
 def _track_meets(track: list[Any] | None, box: Box) -> bool:
     return bool(track) and any(box.contains((p[1], p[0], p[2])) for p in track or [])
 
 
 def _sessions(ctx: AppContext, request: Request, box: Box | None, time: TimeRange | None,
               limit: int, offset: int) -> Items:
-    rows = [r for r in _session_rows(ctx, device_id=request.query_params.get("device") or None)
+    device = request.query_params.get("device") or None
+    rows = [r for r in ctx.sessions.with_jobs(device_id=device)
             if (box is None or _track_meets(r["trajectory"], box))
             and (time is None or time.overlaps(r["t_start_ns"], r["t_end_ns"]))]
     return [session_feature(r) for r in rows[offset:offset + limit]], len(rows)
 
 
 def _session(ctx: AppContext, fid: str) -> dict[str, Any] | None:
-    rows = _session_rows(ctx, session_id=fid)
+    rows = ctx.sessions.with_jobs(session_id=fid)
     return session_feature(rows[0]) if rows else None
 
 
