@@ -25,7 +25,7 @@ import orjson
 from starlette.requests import Request
 from starlette.responses import JSONResponse
 
-from hdmap.api.problems import ApiError
+from hdmap.errors import RequestError
 from hdmap.mapping.history import Box, TimeRange
 
 GEOJSON = "application/geo+json"
@@ -61,11 +61,11 @@ def parse_bbox(text: str | None) -> Box | None:
     if text is None or text == "":
         return None
     if not _BBOX.fullmatch(text):
-        raise ApiError(400, "request.bbox", f"bbox {text[:100]!r}: 4 or 6 numbers separated by "
-                       "commas expected (min lon, min lat, max lon, max lat)")
+        raise RequestError(400, "request.bbox", f"bbox {text[:100]!r}: 4 or 6 numbers separated by "
+                           "commas expected (min lon, min lat, max lon, max lat)")
     v = [float(x) for x in text.split(",")]
     if not all(math.isfinite(x) for x in v):
-        raise ApiError(400, "request.bbox", f"bbox {text!r}: 4 or 6 finite numbers expected")
+        raise RequestError(400, "request.bbox", f"bbox {text!r}: 4 or 6 finite numbers expected")
     if len(v) == 4:
         lon0, lat0, lon1, lat1 = v
         h0: float | None = None
@@ -73,15 +73,15 @@ def parse_bbox(text: str | None) -> Box | None:
     else:
         lon0, lat0, h0, lon1, lat1, h1 = v
         if h0 > h1:
-            raise ApiError(400, "request.bbox", f"bbox {text!r}: min height above max height")
+            raise RequestError(400, "request.bbox", f"bbox {text!r}: min height above max height")
     if not (-90 <= lat0 <= lat1 <= 90):
-        raise ApiError(400, "request.bbox", f"bbox {text!r}: latitudes must lie in -90..90 "
-                       "with the southern one first")
+        raise RequestError(400, "request.bbox", f"bbox {text!r}: latitudes must lie in -90..90 "
+                           "with the southern one first")
     if not (-180 <= lon0 <= 180 and -180 <= lon1 <= 180):
-        raise ApiError(400, "request.bbox", f"bbox {text!r}: longitudes must lie in -180..180")
+        raise RequestError(400, "request.bbox", f"bbox {text!r}: longitudes must lie in -180..180")
     if lon0 > lon1:
-        raise ApiError(400, "request.bbox", f"bbox {text!r}: a box across the antimeridian is "
-                       "not supported; ask for its two halves")
+        raise RequestError(400, "request.bbox", f"bbox {text!r}: a box across the antimeridian is "
+                           "not supported; ask for its two halves")
     return Box(lat0, lon0, lat1, lon1, h0, h1)
 
 
@@ -119,11 +119,11 @@ def _instant(text: str, whole: str, end: bool = False) -> int:
             raise ValueError(text)
         t = datetime.fromisoformat(text.replace("z", "Z").replace("t", "T"))
     except ValueError:
-        raise ApiError(400, "request.datetime", f"datetime {whole!r}: {text!r} is not an RFC "
-                       "3339 date-time (e.g. 2026-12-12T10:00:00Z)") from None
+        raise RequestError(400, "request.datetime", f"datetime {whole!r}: {text!r} is not an RFC "
+                           "3339 date-time (e.g. 2026-12-12T10:00:00Z)") from None
     if t.tzinfo is None:
-        raise ApiError(400, "request.datetime", f"datetime {whole!r}: {text!r} has no time "
-                       "zone; add Z or an offset")
+        raise RequestError(400, "request.datetime", f"datetime {whole!r}: {text!r} has no time "
+                           "zone; add Z or an offset")
     return _clamped(ns_of(t))
 
 
@@ -140,12 +140,13 @@ def parse_datetime(text: str | None) -> TimeRange | None:
         return TimeRange(_instant(text, text), _instant(text, text, end=True))
     parts = text.split("/")
     if len(parts) != 2 or all(p in ("", "..") for p in parts):
-        raise ApiError(400, "request.datetime", f"datetime {text!r}: an instant or start/end "
-                       "(one end may be '..') expected")
+        raise RequestError(400, "request.datetime", f"datetime {text!r}: an instant or start/end "
+                           "(one end may be '..') expected")
     start = None if parts[0] in ("", "..") else _instant(parts[0], text)
     end = None if parts[1] in ("", "..") else _instant(parts[1], text, end=True)
     if start is not None and end is not None and start > end:
-        raise ApiError(400, "request.datetime", f"datetime {text!r}: the start is after the end")
+        raise RequestError(400, "request.datetime",
+                           f"datetime {text!r}: the start is after the end")
     return TimeRange(start, end)
 
 
@@ -153,11 +154,11 @@ def parse_limit(text: str | None) -> int:
     if text is None or text == "":
         return LIMIT_DEFAULT
     if not (text.isascii() and text.isdigit()) or len(text) > 18:
-        raise ApiError(400, "request.limit", f"limit {text[:30]!r}: an integer 1..{LIMIT_MAX} "
-                       "expected")
+        raise RequestError(400, "request.limit", f"limit {text[:30]!r}: an integer 1..{LIMIT_MAX} "
+                           "expected")
     n = int(text)
     if n < 1:
-        raise ApiError(400, "request.limit", f"limit {n}: at least 1")
+        raise RequestError(400, "request.limit", f"limit {n}: at least 1")
     return min(n, LIMIT_MAX)
 
 
@@ -170,8 +171,8 @@ def parse_offset(text: str | None) -> int:
         return 0
     n = int(text) if text.isascii() and text.isdigit() and len(text) <= 18 else -1
     if not 0 <= n <= OFFSET_MAX:  # past it the database's integers overflow
-        raise ApiError(400, "request.offset", f"offset {text[:30]!r}: an integer 0.."
-                       f"{OFFSET_MAX} expected")
+        raise RequestError(400, "request.offset", f"offset {text[:30]!r}: an integer 0.."
+                           f"{OFFSET_MAX} expected")
     return n
 
 
@@ -179,9 +180,9 @@ def check_params(request: Request, allowed: Iterable[str]) -> None:
     """400 for a query parameter the API does not define (OGC API - Features, Core)."""
     unknown = sorted(set(request.query_params) - set(allowed))
     if unknown:
-        raise ApiError(400, "request.parameter", f"unknown query parameter(s): "
-                       f"{', '.join(unknown)}; this endpoint takes {', '.join(sorted(allowed))}",
-                       unknown=unknown)
+        raise RequestError(400, "request.parameter", f"unknown query parameter(s): "
+                           f"{', '.join(unknown)}; this endpoint takes "
+                           f"{', '.join(sorted(allowed))}", unknown=unknown)
 
 
 def split_list(text: str | None) -> frozenset[str] | None:

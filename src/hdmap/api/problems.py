@@ -24,7 +24,6 @@ from hdmap.errors import (
 
 log = logging.getLogger("hdmap.api")
 PROBLEM = "application/problem+json"
-ApiError = RequestError  # the name routes use
 # what each refusal of the review's rules (hdmap.mapping.review) is in HTTP
 REVIEW_STATUS = {"review.not_found": 404, "review.stale": 412, "review.bad_transition": 409,
                  "review.bad_action": 400}

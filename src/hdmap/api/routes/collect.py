@@ -16,8 +16,8 @@ from functools import cache
 from fastapi import APIRouter, Response
 from fastapi.responses import HTMLResponse
 
-from hdmap.api.problems import ApiError
 from hdmap.collect import STATIC_FILES, VERSION, static_bytes, static_text
+from hdmap.errors import RequestError
 
 router = APIRouter(tags=["collect"])
 
@@ -72,6 +72,6 @@ def collect_static(path: str) -> Response:
     """One of the files in :data:`STATIC_FILES` (nothing else under the package is reachable)."""
     media_type = STATIC_FILES.get(path)
     if media_type is None:
-        raise ApiError(404, "collect.no_such_file", f"no collector file {path!r}")
+        raise RequestError(404, "collect.no_such_file", f"no collector file {path!r}")
     return Response(static_bytes(path), media_type=media_type,
                     headers={**HEADERS, "Cache-Control": "no-cache"})

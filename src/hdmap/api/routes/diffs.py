@@ -21,7 +21,7 @@ from fastapi.responses import JSONResponse, Response
 from hdmap.api import ogc
 from hdmap.api.deps import CtxDep, history_of, require
 from hdmap.api.geojson import change_feature, object_feature
-from hdmap.api.problems import ApiError
+from hdmap.errors import RequestError
 from hdmap.mapping.history import DiffEntry
 from hdmap.ports import MapHistory
 
@@ -50,13 +50,13 @@ def _revision(h: MapHistory, text: str | None, default: int, name: str) -> int:
         return default
     if text.isascii() and text.isdigit():  # '²'.isdigit() is True, int('²') fails
         if int(text) > ogc.DB_INT_MAX:
-            raise ApiError(400, "request.diff_range", f"{name}={text[:40]!r}: revision "
-                           f"numbers go up to {ogc.DB_INT_MAX}")
+            raise RequestError(400, "request.diff_range", f"{name}={text[:40]!r}: revision "
+                               f"numbers go up to {ogc.DB_INT_MAX}")
         return int(text)
     span = ogc.parse_datetime(text)
     if span is None or span.start_ns is None or span.start_ns != span.end_ns:
-        raise ApiError(400, "request.diff_range", f"{name}={text!r}: a revision number or an "
-                       "RFC 3339 instant expected")
+        raise RequestError(400, "request.diff_range", f"{name}={text!r}: a revision number or an "
+                           "RFC 3339 instant expected")
     return h.revision_at(span.start_ns)
 
 
@@ -131,7 +131,7 @@ def diff(
     a = _revision(h, from_, 0, "from")
     b = _revision(h, to, latest, "to")
     if a > b:
-        raise ApiError(400, "request.diff_range", f"from={a} is after to={b}")
+        raise RequestError(400, "request.diff_range", f"from={a} is after to={b}")
     entries = h.diff(a, b, box) if a < b else []
     name = f"hdmap-diff-{a}-{b}"
     if f == "gpkg":
@@ -142,7 +142,7 @@ def diff(
         return Response(body, media_type=GPKG,
                         headers={"Content-Disposition": f'attachment; filename="{name}.gpkg"'})
     if f not in (None, "", "json", "geojson"):
-        raise ApiError(400, "request.format", f"f={f!r}: geojson or gpkg")
+        raise RequestError(400, "request.format", f"f={f!r}: geojson or gpkg")
     doc = {"type": "FeatureCollection", "from_revision": a, "to_revision": b,
            "features": [diff_feature(e) for e in entries], "numberReturned": len(entries),
            "timeStamp": ogc.now_rfc3339(),
@@ -181,7 +181,7 @@ def object_history(ctx: CtxDep, object_id: str) -> JSONResponse:
     current = h.object(object_id)
     changes = h.object_history(object_id)
     if current is None and not changes:
-        raise ApiError(404, "features.not_found", f"no object {object_id!r} in the map")
+        raise RequestError(404, "features.not_found", f"no object {object_id!r} in the map")
     doc: dict[str, Any] = {"object_id": object_id,
                            "object": None if current is None else object_feature(current),
                            "changes": {"type": "FeatureCollection",

@@ -19,7 +19,7 @@ from fastapi.responses import JSONResponse
 from hdmap.api import ogc
 from hdmap.api.deps import CtxDep, history_of, require
 from hdmap.api.geojson import change_feature, object_feature, session_feature
-from hdmap.api.problems import ApiError
+from hdmap.errors import RequestError
 from hdmap.mapping.history import (
     ACTIONS,
     MAP_ACTIONS,
@@ -58,7 +58,7 @@ def _revisions_unchecked(text: str | None) -> tuple[int | None, int | None]:
     if not text:
         return None, None
     if not _REVISION.fullmatch(text):  # int() also takes ' 3', '+3', '3_0', Arabic digits
-        raise ApiError(400, "request.revision", f"revision {text[:40]!r}: N or A..B expected")
+        raise RequestError(400, "request.revision", f"revision {text[:40]!r}: N or A..B expected")
     if ".." in text:
         a, b = text.split("..", 1)
         return (int(a) if a else None), (int(b) if b else None)
@@ -72,8 +72,8 @@ def _revisions(text: str | None) -> tuple[int | None, int | None]:
     lo, hi = _revisions_unchecked(text)
     for n in (lo, hi):
         if n is not None and abs(n) > ogc.DB_INT_MAX:
-            raise ApiError(400, "request.revision", f"revision {(text or '')[:40]!r}: "
-                           f"numbers up to {ogc.DB_INT_MAX}")
+            raise RequestError(400, "request.revision", f"revision {(text or '')[:40]!r}: "
+                               f"numbers up to {ogc.DB_INT_MAX}")
     return lo, hi
 
 
@@ -82,7 +82,7 @@ def _objects(ctx: AppContext, request: Request, box: Box | None, time: TimeRange
     q = request.query_params
     status = q.get("status") or None
     if status not in (None, "active", "deleted"):
-        raise ApiError(400, "request.status", f"status {status!r}: active or deleted")
+        raise RequestError(400, "request.status", f"status {status!r}: active or deleted")
     where = ObjectFilter(box=box, time=time, classes=ogc.split_list(q.get("class")),
                          status=status)
     found, n = history_of(ctx).objects(where, limit, offset)
@@ -99,12 +99,12 @@ def _changes(ctx: AppContext, request: Request, box: Box | None, time: TimeRange
     q = request.query_params
     actions = ogc.split_list(q.get("action")) or MAP_ACTIONS
     if not actions <= set(ACTIONS):
-        raise ApiError(400, "request.action", f"action {q.get('action')!r}: one or more of "
-                       f"{', '.join(ACTIONS)}")
+        raise RequestError(400, "request.action", f"action {q.get('action')!r}: one or more of "
+                           f"{', '.join(ACTIONS)}")
     states = ogc.split_list(q.get("review_state"))
     if states is not None and not states <= set(REVIEW_STATES):
-        raise ApiError(400, "request.review_state", f"review_state {q.get('review_state')!r}: "
-                       f"one or more of {', '.join(REVIEW_STATES)}")
+        raise RequestError(400, "request.review_state", f"review_state {q.get('review_state')!r}: "
+                           f"one or more of {', '.join(REVIEW_STATES)}")
     rev_min, rev_max = _revisions(q.get("revision"))
     where = ChangeFilter(box=box, time=time, classes=ogc.split_list(q.get("class")),
                          actions=actions, session_id=q.get("session") or None,
@@ -165,8 +165,8 @@ COLLECTIONS: dict[str, Collection] = {c.id: c for c in (
 def _collection(cid: str) -> Collection:
     c = COLLECTIONS.get(cid)
     if c is None:
-        raise ApiError(404, "features.no_collection", f"no collection {cid!r}; the collections "
-                       f"are {', '.join(COLLECTIONS)}")
+        raise RequestError(404, "features.no_collection", f"no collection {cid!r}; the collections "
+                           f"are {', '.join(COLLECTIONS)}")
     return c
 
 
@@ -293,7 +293,7 @@ def items(
     c = _collection(collection_id)
     ogc.check_params(request, ogc.ITEMS_PARAMS | c.params)
     if f not in (None, "", "json", "geojson"):
-        raise ApiError(400, "request.format", f"f={f!r}: only json / geojson")
+        raise RequestError(400, "request.format", f"f={f!r}: only json / geojson")
     lim, off = ogc.parse_limit(limit), ogc.parse_offset(offset)
     feats, matched = c.items(ctx, request, ogc.parse_bbox(bbox), ogc.parse_datetime(datetime),
                              lim, off)
@@ -307,7 +307,7 @@ def item(request: Request, ctx: CtxDep, collection_id: str, feature_id: str) -> 
     ogc.check_params(request, {"f"})
     feat = c.item(ctx, feature_id)
     if feat is None:
-        raise ApiError(404, "features.not_found", f"no feature {feature_id!r} in {c.id}")
+        raise RequestError(404, "features.not_found", f"no feature {feature_id!r} in {c.id}")
     base = _base(request)
     feat["links"] = [ogc.link(str(request.url), "self"),
                      ogc.link(f"{base}/collections/{c.id}", "collection", "application/json")]

@@ -16,7 +16,7 @@ from pydantic import BaseModel, Field
 from hdmap.api import ogc
 from hdmap.api.deps import Admin, Analyst, CtxDep, history_of
 from hdmap.api.geojson import change_feature, published_status
-from hdmap.api.problems import ApiError
+from hdmap.errors import RequestError
 from hdmap.mapping.review import REVIEW_STATES, TRANSITIONS, Decision, Proposal
 from hdmap.ports import MapReview
 from hdmap.service.context import AppContext
@@ -36,7 +36,7 @@ class DecisionIn(BaseModel):
 def review_of(ctx: AppContext) -> MapReview:
     store = ctx.map_store
     if not isinstance(store, MapReview):
-        raise ApiError(501, "review.unsupported", "this map store keeps no review")
+        raise RequestError(501, "review.unsupported", "this map store keeps no review")
     return store
 
 
@@ -46,17 +46,17 @@ def etag(p: Proposal) -> str:
 
 def _version_of(if_match: str | None, proposal_id: int) -> int:
     if not if_match:
-        raise ApiError(428, "review.if_match_required", "send the proposal's ETag in If-Match "
-                       "(GET it first), so two reviewers cannot both win")
+        raise RequestError(428, "review.if_match_required", "send the proposal's ETag in If-Match "
+                           "(GET it first), so two reviewers cannot both win")
     if not ETAG.fullmatch(if_match.strip()):
-        raise ApiError(400, "review.bad_if_match", f"If-Match {if_match[:40]!r} is not an ETag "
-                       '(W/)"<id>.<version>": send the ETag the proposal came with')
+        raise RequestError(400, "review.bad_if_match", f"If-Match {if_match[:40]!r} is not an ETag "
+                           '(W/)"<id>.<version>": send the ETag the proposal came with')
     tag = if_match.strip().removeprefix("W/").strip('"')
     pid, _, version = tag.partition(".")
     if pid != str(proposal_id) or not (version.isascii() and version.isdigit()) or len(
             version) > 18:
-        raise ApiError(412, "review.stale", f"If-Match {if_match!r} is not an ETag of "
-                       f"proposal {proposal_id}; fetch it again")
+        raise RequestError(412, "review.stale", f"If-Match {if_match!r} is not an ETag of "
+                           f"proposal {proposal_id}; fetch it again")
     return int(version)
 
 
@@ -106,8 +106,8 @@ def proposals(
 ) -> JSONResponse:
     states = ogc.split_list(state)
     if states is not None and not states <= set(REVIEW_STATES):
-        raise ApiError(400, "request.state", f"state {state!r}: one or more of "
-                       f"{', '.join(REVIEW_STATES)}")
+        raise RequestError(400, "request.state", f"state {state!r}: one or more of "
+                           f"{', '.join(REVIEW_STATES)}")
     found, n = review_of(ctx).proposals(states, limit, offset)
     return JSONResponse({"proposals": [proposal_doc(ctx, p) for p in found],
                          "numberMatched": n, "numberReturned": len(found),
@@ -124,7 +124,7 @@ def proposals(
 def proposal(ctx: CtxDep, _: Analyst, proposal_id: ProposalId) -> JSONResponse:
     p = review_of(ctx).proposal(proposal_id)
     if p is None:
-        raise ApiError(404, "review.not_found", f"no proposal {proposal_id}")
+        raise RequestError(404, "review.not_found", f"no proposal {proposal_id}")
     return JSONResponse(proposal_doc(ctx, p, True), headers={"ETag": etag(p)})
 
 
@@ -149,8 +149,8 @@ def decide(
                                            examples=['"2.1"'])] = None,
 ) -> JSONResponse:
     if action not in TRANSITIONS:
-        raise ApiError(404, "route.not_found", f"no review action {action!r}; the actions are "
-                       f"{', '.join(TRANSITIONS)}")
+        raise RequestError(404, "route.not_found", f"no review action {action!r}; the actions are "
+                           f"{', '.join(TRANSITIONS)}")
     version = _version_of(if_match, proposal_id)
     p = review_of(ctx).decide(proposal_id, action, who.key_id,
                               body.comment if body else "", version)

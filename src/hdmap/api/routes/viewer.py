@@ -18,7 +18,7 @@ from fastapi import APIRouter, Response
 from fastapi.responses import HTMLResponse
 
 from hdmap.api.deps import AnyRole, CtxDep
-from hdmap.api.problems import ApiError
+from hdmap.errors import RequestError
 from hdmap.viewer.render import render_served, static_bytes
 
 router = APIRouter(tags=["viewer"])
@@ -80,7 +80,7 @@ def viewer_static(path: str) -> Response:
     """One of the files in :data:`STATIC_FILES` (nothing else under the package is reachable)."""
     media_type = STATIC_FILES.get(path)
     if media_type is None:
-        raise ApiError(404, "viewer.no_such_file", f"no viewer file {path!r}")
+        raise RequestError(404, "viewer.no_such_file", f"no viewer file {path!r}")
     return Response(static_bytes(path), media_type=media_type,
                     headers={"Cache-Control": "public, max-age=3600",
                              "X-Content-Type-Options": "nosniff"})
