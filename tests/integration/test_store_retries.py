@@ -19,7 +19,8 @@ from sqlalchemy.exc import DBAPIError
 
 from hdmap.errors import InfraError, TransientError
 from hdmap.mapping.types import Params
-from hdmap.store.postgis import PostgisMapStore, classify_db_error, make_engine, tiles
+from hdmap.store.postgis import PostgisMapStore, classify_db_error, make_engine
+from hdmap.store.postgis_tx import tiles
 from hdmap.store.sqlite import SqliteMapStore
 from tests.integration import scene
 from tests.integration.conftest import empty_pg

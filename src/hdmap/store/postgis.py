@@ -11,7 +11,6 @@ concurrent workers on one area are serialised and lose no update; a session alre
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 import weakref
@@ -24,7 +23,6 @@ from sqlalchemy import Connection, Engine, create_engine, text
 from sqlalchemy.exc import DBAPIError
 
 from hdmap.errors import InfraError, TransientError
-from hdmap.mapping.feedback import Rejection
 from hdmap.mapping.history import (
     ACTIONS,
     Box,
@@ -37,14 +35,11 @@ from hdmap.mapping.history import (
     net_diff,
 )
 from hdmap.mapping.review import (
-    POLICY,
     Decision,
     Proposal,
     engine_status_after,
     next_status,
     not_found,
-    object_review,
-    policy_comment,
     published_changes,
     rejection,
     rejection_json,
@@ -56,28 +51,19 @@ from hdmap.mapping.types import (
     MapObject,
     Params,
     SessionEvidence,
-    phone_made,
 )
 from hdmap.ports import Region
-from hdmap.store.apply import DryRun, Revision, apply_evidence, closure, survey_state
+from hdmap.store.apply import DryRun, apply_evidence, closure
 from hdmap.store.codec import (
     candidate_from,
-    decode_views,
-    encode_views,
-    object_from,
-    object_row,
-    observation_from,
-    observation_payload,
 )
 from hdmap.store.history_sql import (
     CHANGE_FROM,
     OBJECT_PUBLISHED,
     OBJECT_REVIEW,
-    REJECTIONS_SQL,
     Dialect,
     change_from,
     change_order,
-    change_params,
     change_where,
     count_from,
     decision_from,
@@ -85,18 +71,18 @@ from hdmap.store.history_sql import (
     object_order,
     object_where,
     proposal_from,
-    proposal_rows,
     proposal_states_where,
-    rejection_row,
     revision_from,
 )
-
-TILE_DEG = 0.01  # advisory-lock tile: about 1.1 km north-south, 0.7 km east-west at 51 N
-_COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
-         "missed_by, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h")
-_ENV = "ST_MakeEnvelope(:min_lon, :min_lat, :max_lon, :max_lat, 4326)"
-_POINT = "ST_SetSRID(ST_MakePoint(:lon, :lat, :h), 4326)"
-
+from hdmap.store.postgis_tx import (
+    COLS,
+    ENV,
+    PostgisTx,
+    region_params,
+    row_object,
+    stored_object,
+    utc,
+)
 
 TRANSIENT_SQLSTATES = frozenset({"40001", "40P01", "55P03"})  # serialisation, deadlock, lock
 
@@ -138,19 +124,6 @@ def detach_after_fork(engine: Engine) -> Engine:
     return engine
 
 
-def _region_params(r: Region) -> dict[str, float]:
-    return {"min_lat": r.min_lat, "min_lon": r.min_lon, "max_lat": r.max_lat,
-            "max_lon": r.max_lon}
-
-
-def tiles(r: Region) -> list[int]:
-    """Advisory-lock keys of the tiles a region covers, sorted."""
-    i0, i1 = math.floor(r.min_lat / TILE_DEG), math.floor(r.max_lat / TILE_DEG)
-    j0, j1 = math.floor(r.min_lon / TILE_DEG), math.floor(r.max_lon / TILE_DEG)
-    return sorted((i + 9000) * 100_000 + (j + 18000)
-                  for i in range(i0, i1 + 1) for j in range(j0, j1 + 1))
-
-
 class PostgisMapStore:
     def __init__(self, url_or_engine: str | Engine, retries: int = 5) -> None:
         self.engine = make_engine(url_or_engine) if isinstance(url_or_engine, str) \
@@ -171,39 +144,39 @@ class PostgisMapStore:
     # -- queries
     def objects_in(self, region: Region) -> list[MapObject]:
         with self._conn() as c:
-            return _Tx(c).current_objects(region)
+            return PostgisTx(c).current_objects(region)
 
     def objects_near(self, lat: float, lon: float, radius_m: float) -> list[MapObject]:
         """Objects within ``radius_m`` (geodesic) of a point, using the spatial index."""
         with self._conn() as c:
             rows = c.execute(text(
-                f"SELECT {_COLS} FROM map_objects WHERE geom && {_ENV} AND ST_DWithin("
+                f"SELECT {COLS} FROM map_objects WHERE geom && {ENV} AND ST_DWithin("
                 "geom::geography, ST_SetSRID(ST_MakePoint(:lon, :lat), 4326)::geography, :r)"),
-                {**_region_params(Region.around(lat, lon, radius_m)), "lat": lat, "lon": lon,
+                {**region_params(Region.around(lat, lon, radius_m)), "lat": lat, "lon": lon,
                  "r": radius_m}).mappings().all()
-        return [_obj(r) for r in rows]
+        return [row_object(r) for r in rows]
 
     def objects_in_polygon(self, wkt: str) -> list[MapObject]:
         """Objects inside a polygon given as WKT in lon/lat (EPSG:4326)."""
         with self._conn() as c:
-            rows = c.execute(text(f"SELECT {_COLS} FROM map_objects WHERE ST_Intersects("
+            rows = c.execute(text(f"SELECT {COLS} FROM map_objects WHERE ST_Intersects("
                                   "geom, ST_GeomFromText(:wkt, 4326))"), {"wkt": wkt})
-            return [_obj(r) for r in rows.mappings().all()]
+            return [row_object(r) for r in rows.mappings().all()]
 
     def survey_objects_in(self, region: Region) -> list[MapObject]:
         with self._conn() as c:
-            return _Tx(c).survey_objects(region)
+            return PostgisTx(c).survey_objects(region)
 
     def candidates_in(self, region: Region) -> list[Candidate]:
         with self._conn() as c:
-            rows = c.execute(text(f"SELECT payload FROM candidates WHERE geom && {_ENV} "
-                                  "ORDER BY obs_id"), _region_params(region)).scalars().all()
+            rows = c.execute(text(f"SELECT payload FROM candidates WHERE geom && {ENV} "
+                                  "ORDER BY obs_id"), region_params(region)).scalars().all()
         return [candidate_from(p) for p in rows]
 
     def all_objects(self) -> list[MapObject]:
         with self._conn() as c:
-            rows = c.execute(text(f"SELECT {_COLS} FROM map_objects ORDER BY object_id"))
-            return [_obj(r) for r in rows.mappings().all()]
+            rows = c.execute(text(f"SELECT {COLS} FROM map_objects ORDER BY object_id"))
+            return [row_object(r) for r in rows.mappings().all()]
 
     def count(self) -> int:
         with self._conn() as c:
@@ -219,7 +192,7 @@ class PostgisMapStore:
     def revision_at(self, t_ns: int) -> int:
         with self._conn() as c:
             v = c.execute(text("SELECT max(revision) FROM map_revisions WHERE applied_at <= :t"),
-                          {"t": _utc(t_ns)}).scalar()
+                          {"t": utc(t_ns)}).scalar()
         return int(v or 0)
 
     def changes(self, where: ChangeFilter, limit: int | None = None,
@@ -260,7 +233,7 @@ class PostgisMapStore:
                 offset: int = 0) -> tuple[list[StoredObject], int]:
         sql, p = object_where(where, DIALECT)
         page = {**p, "lim": limit, "off": offset}
-        cols = f"{_COLS}, source, revision, attributes, {OBJECT_REVIEW}"
+        cols = f"{COLS}, source, revision, attributes, {OBJECT_REVIEW}"
         with self._conn() as c:
             if where.box is not None:  # one query: the page and (a window) the count
                 rows = c.execute(text(
@@ -269,20 +242,20 @@ class PostgisMapStore:
                     f"{object_order(where)} LIMIT :lim OFFSET :off) k USING (object_id) "
                     "ORDER BY object_id"), page).mappings().all()
                 if rows:
-                    return [_stored(r) for r in rows], int(rows[0]["n_matched"])
+                    return [stored_object(r) for r in rows], int(rows[0]["n_matched"])
             n = int(c.execute(text(f"SELECT count(*) FROM map_objects WHERE {sql}"),
                               p).scalar_one())
             rows = c.execute(text(f"SELECT {cols} FROM map_objects WHERE {sql} ORDER BY "
                                   f"{object_order(where)} LIMIT :lim OFFSET :off"),
                              page).mappings().all()
-            return [_stored(r) for r in rows], n
+            return [stored_object(r) for r in rows], n
 
     def object(self, object_id: str) -> StoredObject | None:
         with self._conn() as c:
-            r = c.execute(text(f"SELECT {_COLS}, source, revision, attributes, {OBJECT_REVIEW} "
+            r = c.execute(text(f"SELECT {COLS}, source, revision, attributes, {OBJECT_REVIEW} "
                                f"FROM map_objects WHERE object_id = :i AND {OBJECT_PUBLISHED}"),
                           {"i": object_id}).mappings().first()
-        return None if r is None else _stored(r)
+        return None if r is None else stored_object(r)
 
     # -- MapReview
     def proposals(self, states: frozenset[str] | None = None, limit: int | None = None,
@@ -319,9 +292,9 @@ class PostgisMapStore:
             p = proposal_from(r)
             to = next_status(p, action, if_version)
             now = datetime.now(UTC)
-            o = c.execute(text(f"SELECT {_COLS} FROM map_objects WHERE object_id = :i"),
+            o = c.execute(text(f"SELECT {COLS} FROM map_objects WHERE object_id = :i"),
                           {"i": p.object_id}).mappings().first()
-            obj = None if o is None else _obj(o)
+            obj = None if o is None else row_object(o)
             rej = rejection(p.kind, to, obj, () if obj is None else c.execute(text(
                 "SELECT session_id FROM session_evidence WHERE min_lat <= :lat AND max_lat >= "
                 ":lat AND min_lon <= :lon AND max_lon >= :lon"),
@@ -374,7 +347,7 @@ class PostgisMapStore:
         for attempt in range(self.retries):
             try:
                 with self._conn() as c:
-                    tx = _Tx(c)
+                    tx = PostgisTx(c)
                     tx.lock(region)
                     area, _ = closure(tx, region)
                     tx.lock(area)  # more tiles when earlier sessions reach further
@@ -392,165 +365,10 @@ class PostgisMapStore:
         raise AssertionError("unreachable")
 
 
-def _obj(r: Any) -> MapObject:
-    return object_from(dict(r), (float(r["lat"]), float(r["lon"]), float(r["h"])))
-
-
-def _stored(r: Any) -> StoredObject:
-    return StoredObject(_obj(r), "phone" if r["source"] == "phone" else "survey",
-                        int(r["revision"]), object_review(r["review_state"]),
-                        dict(r["attributes"] or {}), r["review_action"])
-
-
-class _Tx:
-    """:class:`hdmap.store.apply.EvidenceTx` over one connection in a transaction."""
-
-    def __init__(self, conn: Connection) -> None:
-        self.c = conn
-        self.locked: set[int] = set()
-
-    def lock(self, region: Region) -> None:
-        for key in tiles(region):
-            if key not in self.locked:
-                self.c.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": key})
-                self.locked.add(key)
-
-    def has_session(self, session_id: str) -> bool:
-        return self.c.execute(text("SELECT 1 FROM session_evidence WHERE session_id = :s"),
-                              {"s": session_id}).first() is not None
-
-    def save_evidence(self, evidence: SessionEvidence, region: Region) -> None:
-        self.c.execute(text(
-            "INSERT INTO session_evidence (session_id, t_ns, min_lat, min_lon, max_lat, "
-            "max_lon, views, visible_ids) VALUES (:s, :t, :min_lat, :min_lon, :max_lat, "
-            ":max_lon, :v, CAST(:vis AS jsonb))"),
-            {"s": evidence.session_id, "t": evidence.t_ns, **_region_params(region),
-             "v": encode_views(evidence.views), "vis": json.dumps(sorted(evidence.visible_ids))})
-        if evidence.observations:
-            self.c.execute(text(
-                f"INSERT INTO observations (obs_id, session_id, cls, geom, t_ns, payload) VALUES "
-                f"(:id, :s, :cls, {_POINT}, :t, CAST(:p AS jsonb))"),
-                [{"id": o.obs_id, "s": o.session_id, "cls": o.cls, "lat": o.llh[0],
-                  "lon": o.llh[1], "h": o.llh[2], "t": o.t_ns,
-                  "p": json.dumps(observation_payload(o))} for o in evidence.observations])
-
-    def evidence_touching(self, region: Region) -> list[tuple[SessionEvidence, Region]]:
-        rows = self.c.execute(text(
-            "SELECT session_id, t_ns, min_lat, min_lon, max_lat, max_lon, views, visible_ids "
-            "FROM session_evidence WHERE min_lat <= :max_lat AND max_lat >= :min_lat AND "
-            "min_lon <= :max_lon AND max_lon >= :min_lon ORDER BY t_ns, session_id"),
-            _region_params(region)).mappings().all()
-        if not rows:
-            return []
-        obs: dict[str, list[Any]] = {r["session_id"]: [] for r in rows}
-        for sid, p in self.c.execute(text(
-                "SELECT session_id, payload FROM observations WHERE session_id = ANY(:ids) "
-                "ORDER BY obs_id"), {"ids": list(obs)}):
-            obs[sid].append(observation_from(p))
-        return [(SessionEvidence(r["session_id"], int(r["t_ns"]), tuple(obs[r["session_id"]]),
-                                 frozenset(r["visible_ids"]), decode_views(r["views"])),
-                 Region(r["min_lat"], r["min_lon"], r["max_lat"], r["max_lon"])) for r in rows]
-
-    def rejections(self) -> list[Rejection]:
-        return [rejection_row(r) for r in self.c.execute(text(REJECTIONS_SQL)).mappings()]
-
-    def survey_objects(self, region: Region) -> list[MapObject]:
-        rows = self.c.execute(text(
-            "SELECT object_id, cls, ST_Y(survey_geom) AS lat, ST_X(survey_geom) AS lon, "
-            f"ST_Z(survey_geom) AS h FROM map_objects WHERE source = 'survey' AND "
-            f"survey_geom && {_ENV} ORDER BY object_id"), _region_params(region)).mappings()
-        return [survey_state(MapObject(r["object_id"], r["cls"], (r["lat"], r["lon"], r["h"])))
-                for r in rows]
-
-    def current_objects(self, region: Region) -> list[MapObject]:
-        rows = self.c.execute(text(f"SELECT {_COLS} FROM map_objects WHERE geom && {_ENV} "
-                                   "ORDER BY object_id"), _region_params(region))
-        return [_obj(r) for r in rows.mappings().all()]
-
-    def write_state(self, region: Region, objects: list[MapObject],
-                    candidates: list[Candidate], revision: Revision) -> None:
-        rp = _region_params(region)
-        rev = int(self.c.execute(text(
-            "INSERT INTO map_revisions (session_id, t_ns, applied_at, n_adds, n_deletes, "
-            "n_moves, n_keeps) VALUES (:s, :t, :at, :a, :d, :m, :k) RETURNING revision"),
-            {"s": revision.session_id, "t": revision.t_ns, "at": _utc(revision.applied_ns),
-             "a": revision.count("add"), "d": revision.count("delete"),
-             "m": revision.count("move"), "k": revision.n_keeps}).scalar_one())
-        touched = {r.object_id for r in revision.records}
-        old_rev: dict[str, int] = {
-            str(k): int(v) for k, v in self.c.execute(text(
-                f"SELECT object_id, revision FROM map_objects WHERE geom && {_ENV}"), rp)}
-        self.c.execute(text(f"DELETE FROM map_objects WHERE source = 'phone' AND geom && {_ENV}"),
-                       rp)
-        self.c.execute(text(f"DELETE FROM candidates WHERE geom && {_ENV}"), rp)
-
-        def row(o: MapObject) -> dict[str, Any]:
-            return object_row(o, rev if o.object_id in touched else old_rev.get(o.object_id, rev))
-
-        survey = [row(o) for o in objects if not phone_made(o.object_id)]
-        phone = [row(o) for o in objects if phone_made(o.object_id)]
-        if survey:
-            self.c.execute(text(
-                "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
-                "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
-                "seen_by = CAST(:seen_by AS jsonb), missed_by = CAST(:missed_by AS jsonb), "
-                f"geom = {_POINT}, revision = :rev WHERE object_id = :object_id"), survey)
-        if phone:
-            self.c.execute(text(
-                "INSERT INTO map_objects (object_id, cls, geom, source, attributes, status, "
-                "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by) "
-                f"VALUES (:object_id, :cls, {_POINT}, 'phone', '{{}}', :status, "
-                ":first_seen_ns, :last_seen_ns, :support, :misses, :rev, "
-                "CAST(:seen_by AS jsonb), CAST(:missed_by AS jsonb))"), phone)
-        if candidates:
-            self.c.execute(text(
-                "INSERT INTO candidates (obs_id, session_id, cls, geom, payload) VALUES "
-                f"(:id, :s, :cls, {_POINT}, CAST(:p AS jsonb))"),
-                [{"id": c.observation.obs_id, "s": c.observation.session_id,
-                  "cls": c.observation.cls, "lat": c.observation.llh[0],
-                  "lon": c.observation.llh[1], "h": c.observation.llh[2],
-                  "p": json.dumps(observation_payload(c.observation))} for c in candidates])
-        if revision.records:
-            self.c.execute(text(
-                "INSERT INTO map_changes (revision, object_id, kind, cls, geom, before_geom, "
-                "after_geom, evidence) VALUES (:rev, :object_id, :kind, :cls, "
-                f"{_POINT}, {_maybe_point('b_')}, {_maybe_point('a_')}, "
-                "CAST(:evidence AS jsonb))"),
-                [change_params(rev, r) for r in revision.records])
-        proposals = proposal_rows(rev, revision.records)
-        if proposals:
-            now = _utc(revision.applied_ns)
-            self.c.execute(text(
-                "INSERT INTO change_proposals (change_id, revision, kind, object_id, status, "
-                "version, created_at, decided_at, decided_by) SELECT c.change_id, c.revision, "
-                "c.kind, c.object_id, :status, 1, :now, CAST(:decided AS timestamptz), "
-                "CAST(:who AS varchar) FROM map_changes c "
-                "WHERE c.revision = :rev AND c.object_id = :object_id"),
-                [{**p, "now": now, "decided": None if p["status"] == "pending" else now,
-                  "who": None if p["status"] == "pending" else POLICY}
-                 for p in proposals])
-            self.c.execute(text(
-                "INSERT INTO review_decisions (proposal_id, action, from_status, to_status, "
-                "comment, reviewer, decided_at) SELECT proposal_id, 'auto_apply', NULL, "
-                "'auto_applied', :c, :who, :now FROM change_proposals WHERE revision = :rev "
-                "AND status = 'auto_applied'"),
-                {"c": policy_comment(), "who": POLICY, "now": now, "rev": rev})
-
-
-def _maybe_point(p: str) -> str:
-    return (f"CASE WHEN CAST(:{p}lat AS float8) IS NULL THEN NULL ELSE ST_SetSRID(ST_MakePoint("
-            f":{p}lon, :{p}lat, :{p}h), 4326) END")
-
-
-def _utc(t_ns: int) -> datetime:
-    return datetime.fromtimestamp(t_ns // 1000 / 1e6, tz=UTC).replace(
-        microsecond=(t_ns // 1000) % 1_000_000)
-
-
 DIALECT = Dialect(
-    change_box=f"c.geom && {_ENV}", change_before_box=f"c.before_geom && {_ENV}",
-    change_h="ST_Z(c.geom)", object_box=f"geom && {_ENV}", object_h="ST_Z(geom)",
-    applied="r.applied_at", time_param=_utc)
+    change_box=f"c.geom && {ENV}", change_before_box=f"c.before_geom && {ENV}",
+    change_h="ST_Z(c.geom)", object_box=f"geom && {ENV}", object_h="ST_Z(geom)",
+    applied="r.applied_at", time_param=utc)
 _APPLIED_NS = "(EXTRACT(EPOCH FROM r.applied_at) * 1000000)::bigint * 1000 AS applied_ns"
 _CHANGE_SQL = (
     f"SELECT c.change_id, c.revision, r.session_id, {_APPLIED_NS}, c.object_id, c.cls, c.kind, "

@@ -1,0 +1,218 @@
+"""The transaction a PostGIS map update runs in (:class:`hdmap.store.apply.EvidenceTx` over
+one connection: tile advisory locks, the evidence kept, the objects written) and the
+rows it reads, for :mod:`hdmap.store.postgis`."""
+
+from __future__ import annotations
+
+import json
+import math
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import Connection, text
+
+from hdmap.mapping.feedback import Rejection
+from hdmap.mapping.history import (
+    StoredObject,
+)
+from hdmap.mapping.review import (
+    POLICY,
+    object_review,
+    policy_comment,
+)
+from hdmap.mapping.types import (
+    Candidate,
+    MapObject,
+    SessionEvidence,
+    phone_made,
+)
+from hdmap.ports import Region
+from hdmap.store.apply import Revision, survey_state
+from hdmap.store.codec import (
+    decode_views,
+    encode_views,
+    object_from,
+    object_row,
+    observation_from,
+    observation_payload,
+)
+from hdmap.store.history_sql import (
+    REJECTIONS_SQL,
+    change_params,
+    proposal_rows,
+    rejection_row,
+)
+
+TILE_DEG = 0.01  # advisory-lock tile: about 1.1 km north-south, 0.7 km east-west at 51 N
+COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
+         "missed_by, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h")
+ENV = "ST_MakeEnvelope(:min_lon, :min_lat, :max_lon, :max_lat, 4326)"
+POINT = "ST_SetSRID(ST_MakePoint(:lon, :lat, :h), 4326)"
+
+
+def region_params(r: Region) -> dict[str, float]:
+    return {"min_lat": r.min_lat, "min_lon": r.min_lon, "max_lat": r.max_lat,
+            "max_lon": r.max_lon}
+
+
+def tiles(r: Region) -> list[int]:
+    """Advisory-lock keys of the tiles a region covers, sorted."""
+    i0, i1 = math.floor(r.min_lat / TILE_DEG), math.floor(r.max_lat / TILE_DEG)
+    j0, j1 = math.floor(r.min_lon / TILE_DEG), math.floor(r.max_lon / TILE_DEG)
+    return sorted((i + 9000) * 100_000 + (j + 18000)
+                  for i in range(i0, i1 + 1) for j in range(j0, j1 + 1))
+
+
+def row_object(r: Any) -> MapObject:
+    return object_from(dict(r), (float(r["lat"]), float(r["lon"]), float(r["h"])))
+
+
+def stored_object(r: Any) -> StoredObject:
+    return StoredObject(row_object(r), "phone" if r["source"] == "phone" else "survey",
+                        int(r["revision"]), object_review(r["review_state"]),
+                        dict(r["attributes"] or {}), r["review_action"])
+
+
+class PostgisTx:
+    """:class:`hdmap.store.apply.EvidenceTx` over one connection in a transaction."""
+
+    def __init__(self, conn: Connection) -> None:
+        self.c = conn
+        self.locked: set[int] = set()
+
+    def lock(self, region: Region) -> None:
+        for key in tiles(region):
+            if key not in self.locked:
+                self.c.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": key})
+                self.locked.add(key)
+
+    def has_session(self, session_id: str) -> bool:
+        return self.c.execute(text("SELECT 1 FROM session_evidence WHERE session_id = :s"),
+                              {"s": session_id}).first() is not None
+
+    def save_evidence(self, evidence: SessionEvidence, region: Region) -> None:
+        self.c.execute(text(
+            "INSERT INTO session_evidence (session_id, t_ns, min_lat, min_lon, max_lat, "
+            "max_lon, views, visible_ids) VALUES (:s, :t, :min_lat, :min_lon, :max_lat, "
+            ":max_lon, :v, CAST(:vis AS jsonb))"),
+            {"s": evidence.session_id, "t": evidence.t_ns, **region_params(region),
+             "v": encode_views(evidence.views), "vis": json.dumps(sorted(evidence.visible_ids))})
+        if evidence.observations:
+            self.c.execute(text(
+                f"INSERT INTO observations (obs_id, session_id, cls, geom, t_ns, payload) VALUES "
+                f"(:id, :s, :cls, {POINT}, :t, CAST(:p AS jsonb))"),
+                [{"id": o.obs_id, "s": o.session_id, "cls": o.cls, "lat": o.llh[0],
+                  "lon": o.llh[1], "h": o.llh[2], "t": o.t_ns,
+                  "p": json.dumps(observation_payload(o))} for o in evidence.observations])
+
+    def evidence_touching(self, region: Region) -> list[tuple[SessionEvidence, Region]]:
+        rows = self.c.execute(text(
+            "SELECT session_id, t_ns, min_lat, min_lon, max_lat, max_lon, views, visible_ids "
+            "FROM session_evidence WHERE min_lat <= :max_lat AND max_lat >= :min_lat AND "
+            "min_lon <= :max_lon AND max_lon >= :min_lon ORDER BY t_ns, session_id"),
+            region_params(region)).mappings().all()
+        if not rows:
+            return []
+        obs: dict[str, list[Any]] = {r["session_id"]: [] for r in rows}
+        for sid, p in self.c.execute(text(
+                "SELECT session_id, payload FROM observations WHERE session_id = ANY(:ids) "
+                "ORDER BY obs_id"), {"ids": list(obs)}):
+            obs[sid].append(observation_from(p))
+        return [(SessionEvidence(r["session_id"], int(r["t_ns"]), tuple(obs[r["session_id"]]),
+                                 frozenset(r["visible_ids"]), decode_views(r["views"])),
+                 Region(r["min_lat"], r["min_lon"], r["max_lat"], r["max_lon"])) for r in rows]
+
+    def rejections(self) -> list[Rejection]:
+        return [rejection_row(r) for r in self.c.execute(text(REJECTIONS_SQL)).mappings()]
+
+    def survey_objects(self, region: Region) -> list[MapObject]:
+        rows = self.c.execute(text(
+            "SELECT object_id, cls, ST_Y(survey_geom) AS lat, ST_X(survey_geom) AS lon, "
+            f"ST_Z(survey_geom) AS h FROM map_objects WHERE source = 'survey' AND "
+            f"survey_geom && {ENV} ORDER BY object_id"), region_params(region)).mappings()
+        return [survey_state(MapObject(r["object_id"], r["cls"], (r["lat"], r["lon"], r["h"])))
+                for r in rows]
+
+    def current_objects(self, region: Region) -> list[MapObject]:
+        rows = self.c.execute(text(f"SELECT {COLS} FROM map_objects WHERE geom && {ENV} "
+                                   "ORDER BY object_id"), region_params(region))
+        return [row_object(r) for r in rows.mappings().all()]
+
+    def write_state(self, region: Region, objects: list[MapObject],
+                    candidates: list[Candidate], revision: Revision) -> None:
+        rp = region_params(region)
+        rev = int(self.c.execute(text(
+            "INSERT INTO map_revisions (session_id, t_ns, applied_at, n_adds, n_deletes, "
+            "n_moves, n_keeps) VALUES (:s, :t, :at, :a, :d, :m, :k) RETURNING revision"),
+            {"s": revision.session_id, "t": revision.t_ns, "at": utc(revision.applied_ns),
+             "a": revision.count("add"), "d": revision.count("delete"),
+             "m": revision.count("move"), "k": revision.n_keeps}).scalar_one())
+        touched = {r.object_id for r in revision.records}
+        old_rev: dict[str, int] = {
+            str(k): int(v) for k, v in self.c.execute(text(
+                f"SELECT object_id, revision FROM map_objects WHERE geom && {ENV}"), rp)}
+        self.c.execute(text(f"DELETE FROM map_objects WHERE source = 'phone' AND geom && {ENV}"),
+                       rp)
+        self.c.execute(text(f"DELETE FROM candidates WHERE geom && {ENV}"), rp)
+
+        def row(o: MapObject) -> dict[str, Any]:
+            return object_row(o, rev if o.object_id in touched else old_rev.get(o.object_id, rev))
+
+        survey = [row(o) for o in objects if not phone_made(o.object_id)]
+        phone = [row(o) for o in objects if phone_made(o.object_id)]
+        if survey:
+            self.c.execute(text(
+                "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
+                "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
+                "seen_by = CAST(:seen_by AS jsonb), missed_by = CAST(:missed_by AS jsonb), "
+                f"geom = {POINT}, revision = :rev WHERE object_id = :object_id"), survey)
+        if phone:
+            self.c.execute(text(
+                "INSERT INTO map_objects (object_id, cls, geom, source, attributes, status, "
+                "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by) "
+                f"VALUES (:object_id, :cls, {POINT}, 'phone', '{{}}', :status, "
+                ":first_seen_ns, :last_seen_ns, :support, :misses, :rev, "
+                "CAST(:seen_by AS jsonb), CAST(:missed_by AS jsonb))"), phone)
+        if candidates:
+            self.c.execute(text(
+                "INSERT INTO candidates (obs_id, session_id, cls, geom, payload) VALUES "
+                f"(:id, :s, :cls, {POINT}, CAST(:p AS jsonb))"),
+                [{"id": c.observation.obs_id, "s": c.observation.session_id,
+                  "cls": c.observation.cls, "lat": c.observation.llh[0],
+                  "lon": c.observation.llh[1], "h": c.observation.llh[2],
+                  "p": json.dumps(observation_payload(c.observation))} for c in candidates])
+        if revision.records:
+            self.c.execute(text(
+                "INSERT INTO map_changes (revision, object_id, kind, cls, geom, before_geom, "
+                "after_geom, evidence) VALUES (:rev, :object_id, :kind, :cls, "
+                f"{POINT}, {_maybe_point('b_')}, {_maybe_point('a_')}, "
+                "CAST(:evidence AS jsonb))"),
+                [change_params(rev, r) for r in revision.records])
+        proposals = proposal_rows(rev, revision.records)
+        if proposals:
+            now = utc(revision.applied_ns)
+            self.c.execute(text(
+                "INSERT INTO change_proposals (change_id, revision, kind, object_id, status, "
+                "version, created_at, decided_at, decided_by) SELECT c.change_id, c.revision, "
+                "c.kind, c.object_id, :status, 1, :now, CAST(:decided AS timestamptz), "
+                "CAST(:who AS varchar) FROM map_changes c "
+                "WHERE c.revision = :rev AND c.object_id = :object_id"),
+                [{**p, "now": now, "decided": None if p["status"] == "pending" else now,
+                  "who": None if p["status"] == "pending" else POLICY}
+                 for p in proposals])
+            self.c.execute(text(
+                "INSERT INTO review_decisions (proposal_id, action, from_status, to_status, "
+                "comment, reviewer, decided_at) SELECT proposal_id, 'auto_apply', NULL, "
+                "'auto_applied', :c, :who, :now FROM change_proposals WHERE revision = :rev "
+                "AND status = 'auto_applied'"),
+                {"c": policy_comment(), "who": POLICY, "now": now, "rev": rev})
+
+
+def _maybe_point(p: str) -> str:
+    return (f"CASE WHEN CAST(:{p}lat AS float8) IS NULL THEN NULL ELSE ST_SetSRID(ST_MakePoint("
+            f":{p}lon, :{p}lat, :{p}h), 4326) END")
+
+
+def utc(t_ns: int) -> datetime:
+    return datetime.fromtimestamp(t_ns // 1000 / 1e6, tz=UTC).replace(
+        microsecond=(t_ns // 1000) % 1_000_000)
