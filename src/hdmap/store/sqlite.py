@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 from hdmap.errors import InfraError, TransientError
-from hdmap.mapping.feedback import Rejection
 from hdmap.mapping.history import (
     ACTIONS,
     Box,
@@ -30,14 +29,11 @@ from hdmap.mapping.history import (
     net_diff,
 )
 from hdmap.mapping.review import (
-    POLICY,
     Decision,
     Proposal,
     engine_status_after,
     next_status,
     not_found,
-    object_review,
-    policy_comment,
     published_changes,
     rejection,
     rejection_json,
@@ -49,28 +45,19 @@ from hdmap.mapping.types import (
     MapObject,
     Params,
     SessionEvidence,
-    phone_made,
 )
 from hdmap.ports import Region
-from hdmap.store.apply import DryRun, Revision, apply_evidence, survey_state
+from hdmap.store.apply import DryRun, apply_evidence
 from hdmap.store.codec import (
     candidate_from,
-    decode_views,
-    encode_views,
-    object_from,
-    object_row,
-    observation_from,
-    observation_payload,
 )
 from hdmap.store.history_sql import (
     CHANGE_FROM,
     OBJECT_PUBLISHED,
     OBJECT_REVIEW,
-    REJECTIONS_SQL,
     Dialect,
     change_from,
     change_order,
-    change_params,
     change_where,
     count_from,
     decision_from,
@@ -78,10 +65,18 @@ from hdmap.store.history_sql import (
     object_order,
     object_where,
     proposal_from,
-    proposal_rows,
     proposal_states_where,
-    rejection_row,
     revision_from,
+)
+from hdmap.store.sqlite_tx import (
+    AROUND,
+    COLS,
+    IN_REGION,
+    SqliteTx,
+    at_point,
+    region_params,
+    row_object,
+    stored_object,
 )
 
 SCHEMA_VERSION = 4
@@ -158,23 +153,6 @@ _CHANGE_SQL = ("SELECT c.change_id, c.revision, r.session_id, r.applied_ns, c.ob
                f"c.a_h, c.evidence, p.status AS review_state, p.proposal_id FROM {CHANGE_FROM}")
 _PROPOSAL_SQL = ("SELECT proposal_id, change_id, revision, kind, object_id, status, version, "
                  "comment, created_ns, decided_ns, decided_by FROM change_proposals")
-_COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
-         "missed_by, lat, lon, h")
-_IN = "lat BETWEEN :min_lat AND :max_lat AND lon BETWEEN :min_lon AND :max_lon"
-
-
-_AROUND = "min_lat <= :lat AND max_lat >= :lat AND min_lon <= :lon AND max_lon >= :lon"
-
-
-def _at(o: MapObject) -> dict[str, float]:
-    return {"lat": o.llh[0], "lon": o.llh[1]}
-
-
-def _rp(r: Region) -> dict[str, float]:
-    return {"min_lat": r.min_lat, "min_lon": r.min_lon, "max_lat": r.max_lat,
-            "max_lon": r.max_lon}
-
-
 class SqliteMapStore:
     def __init__(self, path: str | Path, timeout_s: float = 60.0) -> None:
         self.path = str(path).removeprefix("sqlite:///")
@@ -231,22 +209,22 @@ class SqliteMapStore:
     # -- queries
     def objects_in(self, region: Region) -> list[MapObject]:
         with self._conn() as c:
-            return _Tx(c).current_objects(region)
+            return SqliteTx(c).current_objects(region)
 
     def survey_objects_in(self, region: Region) -> list[MapObject]:
         with self._conn() as c:
-            return _Tx(c).survey_objects(region)
+            return SqliteTx(c).survey_objects(region)
 
     def candidates_in(self, region: Region) -> list[Candidate]:
         with self._conn() as c:
-            rows = c.execute(f"SELECT payload FROM candidates WHERE {_IN} ORDER BY obs_id",
-                             _rp(region)).fetchall()
+            rows = c.execute(f"SELECT payload FROM candidates WHERE {IN_REGION} ORDER BY obs_id",
+                             region_params(region)).fetchall()
         return [candidate_from(json.loads(r[0])) for r in rows]
 
     def all_objects(self) -> list[MapObject]:
         with self._conn() as c:
-            rows = c.execute(f"SELECT {_COLS} FROM map_objects ORDER BY object_id").fetchall()
-        return [_obj(r) for r in rows]
+            rows = c.execute(f"SELECT {COLS} FROM map_objects ORDER BY object_id").fetchall()
+        return [row_object(r) for r in rows]
 
     def count(self) -> int:
         with self._conn() as c:
@@ -295,18 +273,18 @@ class SqliteMapStore:
         sql, p = object_where(where, DIALECT)
         with self._conn() as c:
             n = int(c.execute(f"SELECT count(*) FROM map_objects WHERE {sql}", p).fetchone()[0])
-            rows = c.execute(f"SELECT {_COLS}, source, revision, attributes, {OBJECT_REVIEW} FROM "
+            rows = c.execute(f"SELECT {COLS}, source, revision, attributes, {OBJECT_REVIEW} FROM "
                              f"map_objects WHERE {sql} "
                              f"ORDER BY {object_order(where)} LIMIT :lim OFFSET :off",
                              {**p, "lim": -1 if limit is None else limit, "off": offset})
-            return [_stored(r) for r in rows.fetchall()], n
+            return [stored_object(r) for r in rows.fetchall()], n
 
     def object(self, object_id: str) -> StoredObject | None:
         with self._conn() as c:
-            r = c.execute(f"SELECT {_COLS}, source, revision, attributes, {OBJECT_REVIEW} FROM "
+            r = c.execute(f"SELECT {COLS}, source, revision, attributes, {OBJECT_REVIEW} FROM "
                           f"map_objects WHERE object_id = ? AND {OBJECT_PUBLISHED}",
                           (object_id,)).fetchone()
-        return None if r is None else _stored(r)
+        return None if r is None else stored_object(r)
 
     # -- MapReview
     def proposals(self, states: frozenset[str] | None = None, limit: int | None = None,
@@ -340,11 +318,11 @@ class SqliteMapStore:
             p = proposal_from(r)
             to = next_status(p, action, if_version)
             now = time.time_ns()
-            o = c.execute(f"SELECT {_COLS} FROM map_objects WHERE object_id = ?",
+            o = c.execute(f"SELECT {COLS} FROM map_objects WHERE object_id = ?",
                           (p.object_id,)).fetchone()
-            obj = None if o is None else _obj(o)
+            obj = None if o is None else row_object(o)
             rej = rejection(p.kind, to, obj, () if obj is None else (r[0] for r in c.execute(
-                f"SELECT session_id FROM session_evidence WHERE {_AROUND}", _at(obj))))
+                f"SELECT session_id FROM session_evidence WHERE {AROUND}", at_point(obj))))
             fb = None if rej is None else json.dumps(rejection_json(rej))
             n = c.execute("UPDATE change_proposals SET status = ?, version = version + 1, "
                           "comment = ?, decided_ns = ?, decided_by = ?, feedback = ? WHERE "
@@ -381,7 +359,7 @@ class SqliteMapStore:
         for attempt in range(retries):
             try:
                 with self._conn(write=True) as c:
-                    diff = apply_evidence(_Tx(c), evidence, region, params)
+                    diff = apply_evidence(SqliteTx(c), evidence, region, params)
                     if dry_run:
                         raise DryRun(diff)  # rolls the transaction back
                     return diff
@@ -391,115 +369,3 @@ class SqliteMapStore:
                 if attempt == retries - 1:
                     raise
         raise AssertionError("unreachable")
-
-
-def _obj(r: sqlite3.Row) -> MapObject:
-    d = dict(r)
-    d["seen_by"], d["missed_by"] = json.loads(d["seen_by"]), json.loads(d["missed_by"])
-    return object_from(d, (float(r["lat"]), float(r["lon"]), float(r["h"])))
-
-
-def _stored(r: sqlite3.Row) -> StoredObject:
-    return StoredObject(_obj(r), "phone" if r["source"] == "phone" else "survey",
-                        int(r["revision"]), object_review(r["review_state"]),
-                        json.loads(r["attributes"] or "{}"), r["review_action"])
-
-
-class _Tx:
-    def __init__(self, conn: sqlite3.Connection) -> None:
-        self.c = conn
-
-    def has_session(self, session_id: str) -> bool:
-        return self.c.execute("SELECT 1 FROM session_evidence WHERE session_id = ?",
-                              (session_id,)).fetchone() is not None
-
-    def save_evidence(self, evidence: SessionEvidence, region: Region) -> None:
-        self.c.execute(
-            "INSERT INTO session_evidence VALUES (:s, :t, :min_lat, :min_lon, :max_lat, "
-            ":max_lon, :v, :vis)",
-            {"s": evidence.session_id, "t": evidence.t_ns, **_rp(region),
-             "v": encode_views(evidence.views), "vis": json.dumps(sorted(evidence.visible_ids))})
-        self.c.executemany("INSERT INTO observations VALUES (?, ?, ?)", [
-            (o.obs_id, o.session_id, json.dumps(observation_payload(o)))
-            for o in evidence.observations])
-
-    def evidence_touching(self, region: Region) -> list[tuple[SessionEvidence, Region]]:
-        rows = self.c.execute(
-            "SELECT * FROM session_evidence WHERE min_lat <= :max_lat AND max_lat >= :min_lat "
-            "AND min_lon <= :max_lon AND max_lon >= :min_lon ORDER BY t_ns, session_id",
-            _rp(region)).fetchall()
-        out = []
-        for r in rows:
-            obs = tuple(observation_from(json.loads(p[0])) for p in self.c.execute(
-                "SELECT payload FROM observations WHERE session_id = ? ORDER BY obs_id",
-                (r["session_id"],)))
-            out.append((SessionEvidence(r["session_id"], int(r["t_ns"]), obs,
-                                        frozenset(json.loads(r["visible_ids"])),
-                                        decode_views(r["views"])),
-                        Region(r["min_lat"], r["min_lon"], r["max_lat"], r["max_lon"])))
-        return out
-
-    def rejections(self) -> list[Rejection]:
-        return [rejection_row(r) for r in self.c.execute(REJECTIONS_SQL).fetchall()]
-
-    def survey_objects(self, region: Region) -> list[MapObject]:
-        rows = self.c.execute(
-            "SELECT object_id, cls, survey_lat, survey_lon, survey_h FROM map_objects WHERE "
-            "source = 'survey' AND survey_lat BETWEEN :min_lat AND :max_lat AND survey_lon "
-            "BETWEEN :min_lon AND :max_lon ORDER BY object_id", _rp(region)).fetchall()
-        return [survey_state(MapObject(r[0], r[1], (r[2], r[3], r[4]))) for r in rows]
-
-    def current_objects(self, region: Region) -> list[MapObject]:
-        rows = self.c.execute(f"SELECT {_COLS} FROM map_objects WHERE {_IN} ORDER BY object_id",
-                              _rp(region)).fetchall()
-        return [_obj(r) for r in rows]
-
-    def write_state(self, region: Region, objects: list[MapObject],
-                    candidates: list[Candidate], revision: Revision) -> None:
-        cur = self.c.execute(
-            "INSERT INTO map_revisions (session_id, t_ns, applied_ns, n_adds, n_deletes, "
-            "n_moves, n_keeps) VALUES (?, ?, ?, ?, ?, ?, ?)",
-            (revision.session_id, revision.t_ns, revision.applied_ns, revision.count("add"),
-             revision.count("delete"), revision.count("move"), revision.n_keeps))
-        rev = int(cur.lastrowid or 0)
-        touched = {r.object_id for r in revision.records}
-        old_rev = dict(self.c.execute(
-            f"SELECT object_id, revision FROM map_objects WHERE {_IN}", _rp(region)).fetchall())
-        self.c.execute(f"DELETE FROM map_objects WHERE source = 'phone' AND {_IN}", _rp(region))
-        self.c.execute(f"DELETE FROM candidates WHERE {_IN}", _rp(region))
-        rows = [object_row(o, rev if o.object_id in touched else old_rev.get(o.object_id, rev))
-                for o in objects]
-        self.c.executemany(
-            "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
-            "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
-            "seen_by = :seen_by, missed_by = :missed_by, lat = :lat, lon = :lon, h = :h, "
-            "revision = :rev WHERE object_id = :object_id AND source = 'survey'",
-            [r for r in rows if not phone_made(r["object_id"])])
-        self.c.executemany(
-            "INSERT INTO map_objects (object_id, cls, lat, lon, h, source, status, "
-            "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by) "
-            "VALUES (:object_id, :cls, :lat, :lon, :h, 'phone', :status, :first_seen_ns, "
-            ":last_seen_ns, :support, :misses, :rev, :seen_by, :missed_by)",
-            [r for r in rows if phone_made(r["object_id"])])
-        self.c.executemany("INSERT INTO candidates VALUES (?, ?, ?, ?, ?, ?)", [
-            (c.observation.obs_id, c.observation.session_id, c.observation.cls,
-             c.observation.llh[0], c.observation.llh[1],
-             json.dumps(observation_payload(c.observation))) for c in candidates])
-        self.c.executemany(
-            "INSERT INTO map_changes (revision, object_id, kind, cls, lat, lon, h, b_lat, "
-            "b_lon, b_h, a_lat, a_lon, a_h, evidence) VALUES (:rev, :object_id, :kind, :cls, "
-            ":lat, :lon, :h, :b_lat, :b_lon, :b_h, :a_lat, :a_lon, :a_h, :evidence)",
-            [change_params(rev, r) for r in revision.records])
-        now = time.time_ns()
-        self.c.executemany(
-            "INSERT INTO change_proposals (change_id, revision, kind, object_id, status, "
-            "version, created_ns, decided_ns, decided_by) SELECT c.change_id, c.revision, "
-            "c.kind, c.object_id, :status, 1, :now, CASE WHEN :status = 'pending' THEN NULL "
-            "ELSE :now END, CASE WHEN :status = 'pending' THEN NULL ELSE :who END FROM "
-            "map_changes c WHERE c.revision = :rev AND c.object_id = :object_id",
-            [{**p, "now": now, "who": POLICY} for p in proposal_rows(rev, revision.records)])
-        self.c.execute(
-            "INSERT INTO review_decisions (proposal_id, action, from_status, to_status, "
-            "comment, reviewer, decided_ns) SELECT proposal_id, 'auto_apply', NULL, "
-            "'auto_applied', ?, ?, ? FROM change_proposals WHERE revision = ? AND status = "
-            "'auto_applied'", (policy_comment(), POLICY, now, rev))

@@ -1,0 +1,171 @@
+"""The transaction a SQLite map update runs in (:class:`hdmap.store.apply.EvidenceTx` over
+one connection: the evidence kept, the objects written) and the rows it reads, for
+:mod:`hdmap.store.sqlite`."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+
+from hdmap.mapping.feedback import Rejection
+from hdmap.mapping.history import (
+    StoredObject,
+)
+from hdmap.mapping.review import (
+    POLICY,
+    object_review,
+    policy_comment,
+)
+from hdmap.mapping.types import (
+    Candidate,
+    MapObject,
+    SessionEvidence,
+    phone_made,
+)
+from hdmap.ports import Region
+from hdmap.store.apply import Revision, survey_state
+from hdmap.store.codec import (
+    decode_views,
+    encode_views,
+    object_from,
+    object_row,
+    observation_from,
+    observation_payload,
+)
+from hdmap.store.history_sql import (
+    REJECTIONS_SQL,
+    change_params,
+    proposal_rows,
+    rejection_row,
+)
+
+COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
+         "missed_by, lat, lon, h")
+IN_REGION = "lat BETWEEN :min_lat AND :max_lat AND lon BETWEEN :min_lon AND :max_lon"
+
+
+AROUND = "min_lat <= :lat AND max_lat >= :lat AND min_lon <= :lon AND max_lon >= :lon"
+
+
+def at_point(o: MapObject) -> dict[str, float]:
+    return {"lat": o.llh[0], "lon": o.llh[1]}
+
+
+def region_params(r: Region) -> dict[str, float]:
+    return {"min_lat": r.min_lat, "min_lon": r.min_lon, "max_lat": r.max_lat,
+            "max_lon": r.max_lon}
+
+
+def row_object(r: sqlite3.Row) -> MapObject:
+    d = dict(r)
+    d["seen_by"], d["missed_by"] = json.loads(d["seen_by"]), json.loads(d["missed_by"])
+    return object_from(d, (float(r["lat"]), float(r["lon"]), float(r["h"])))
+
+
+def stored_object(r: sqlite3.Row) -> StoredObject:
+    return StoredObject(row_object(r), "phone" if r["source"] == "phone" else "survey",
+                        int(r["revision"]), object_review(r["review_state"]),
+                        json.loads(r["attributes"] or "{}"), r["review_action"])
+
+
+class SqliteTx:
+    def __init__(self, conn: sqlite3.Connection) -> None:
+        self.c = conn
+
+    def has_session(self, session_id: str) -> bool:
+        return self.c.execute("SELECT 1 FROM session_evidence WHERE session_id = ?",
+                              (session_id,)).fetchone() is not None
+
+    def save_evidence(self, evidence: SessionEvidence, region: Region) -> None:
+        self.c.execute(
+            "INSERT INTO session_evidence VALUES (:s, :t, :min_lat, :min_lon, :max_lat, "
+            ":max_lon, :v, :vis)",
+            {"s": evidence.session_id, "t": evidence.t_ns, **region_params(region),
+             "v": encode_views(evidence.views), "vis": json.dumps(sorted(evidence.visible_ids))})
+        self.c.executemany("INSERT INTO observations VALUES (?, ?, ?)", [
+            (o.obs_id, o.session_id, json.dumps(observation_payload(o)))
+            for o in evidence.observations])
+
+    def evidence_touching(self, region: Region) -> list[tuple[SessionEvidence, Region]]:
+        rows = self.c.execute(
+            "SELECT * FROM session_evidence WHERE min_lat <= :max_lat AND max_lat >= :min_lat "
+            "AND min_lon <= :max_lon AND max_lon >= :min_lon ORDER BY t_ns, session_id",
+            region_params(region)).fetchall()
+        out = []
+        for r in rows:
+            obs = tuple(observation_from(json.loads(p[0])) for p in self.c.execute(
+                "SELECT payload FROM observations WHERE session_id = ? ORDER BY obs_id",
+                (r["session_id"],)))
+            out.append((SessionEvidence(r["session_id"], int(r["t_ns"]), obs,
+                                        frozenset(json.loads(r["visible_ids"])),
+                                        decode_views(r["views"])),
+                        Region(r["min_lat"], r["min_lon"], r["max_lat"], r["max_lon"])))
+        return out
+
+    def rejections(self) -> list[Rejection]:
+        return [rejection_row(r) for r in self.c.execute(REJECTIONS_SQL).fetchall()]
+
+    def survey_objects(self, region: Region) -> list[MapObject]:
+        rows = self.c.execute(
+            "SELECT object_id, cls, survey_lat, survey_lon, survey_h FROM map_objects WHERE "
+            "source = 'survey' AND survey_lat BETWEEN :min_lat AND :max_lat AND survey_lon "
+            "BETWEEN :min_lon AND :max_lon ORDER BY object_id", region_params(region)).fetchall()
+        return [survey_state(MapObject(r[0], r[1], (r[2], r[3], r[4]))) for r in rows]
+
+    def current_objects(self, region: Region) -> list[MapObject]:
+        rows = self.c.execute(
+            f"SELECT {COLS} FROM map_objects WHERE {IN_REGION} ORDER BY object_id",
+            region_params(region)).fetchall()
+        return [row_object(r) for r in rows]
+
+    def write_state(self, region: Region, objects: list[MapObject],
+                    candidates: list[Candidate], revision: Revision) -> None:
+        cur = self.c.execute(
+            "INSERT INTO map_revisions (session_id, t_ns, applied_ns, n_adds, n_deletes, "
+            "n_moves, n_keeps) VALUES (?, ?, ?, ?, ?, ?, ?)",
+            (revision.session_id, revision.t_ns, revision.applied_ns, revision.count("add"),
+             revision.count("delete"), revision.count("move"), revision.n_keeps))
+        rev = int(cur.lastrowid or 0)
+        touched = {r.object_id for r in revision.records}
+        rp = region_params(region)
+        old_rev = dict(self.c.execute(
+            f"SELECT object_id, revision FROM map_objects WHERE {IN_REGION}", rp).fetchall())
+        self.c.execute(f"DELETE FROM map_objects WHERE source = 'phone' AND {IN_REGION}", rp)
+        self.c.execute(f"DELETE FROM candidates WHERE {IN_REGION}", rp)
+        rows = [object_row(o, rev if o.object_id in touched else old_rev.get(o.object_id, rev))
+                for o in objects]
+        self.c.executemany(
+            "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
+            "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
+            "seen_by = :seen_by, missed_by = :missed_by, lat = :lat, lon = :lon, h = :h, "
+            "revision = :rev WHERE object_id = :object_id AND source = 'survey'",
+            [r for r in rows if not phone_made(r["object_id"])])
+        self.c.executemany(
+            "INSERT INTO map_objects (object_id, cls, lat, lon, h, source, status, "
+            "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by) "
+            "VALUES (:object_id, :cls, :lat, :lon, :h, 'phone', :status, :first_seen_ns, "
+            ":last_seen_ns, :support, :misses, :rev, :seen_by, :missed_by)",
+            [r for r in rows if phone_made(r["object_id"])])
+        self.c.executemany("INSERT INTO candidates VALUES (?, ?, ?, ?, ?, ?)", [
+            (c.observation.obs_id, c.observation.session_id, c.observation.cls,
+             c.observation.llh[0], c.observation.llh[1],
+             json.dumps(observation_payload(c.observation))) for c in candidates])
+        self.c.executemany(
+            "INSERT INTO map_changes (revision, object_id, kind, cls, lat, lon, h, b_lat, "
+            "b_lon, b_h, a_lat, a_lon, a_h, evidence) VALUES (:rev, :object_id, :kind, :cls, "
+            ":lat, :lon, :h, :b_lat, :b_lon, :b_h, :a_lat, :a_lon, :a_h, :evidence)",
+            [change_params(rev, r) for r in revision.records])
+        now = time.time_ns()
+        self.c.executemany(
+            "INSERT INTO change_proposals (change_id, revision, kind, object_id, status, "
+            "version, created_ns, decided_ns, decided_by) SELECT c.change_id, c.revision, "
+            "c.kind, c.object_id, :status, 1, :now, CASE WHEN :status = 'pending' THEN NULL "
+            "ELSE :now END, CASE WHEN :status = 'pending' THEN NULL ELSE :who END FROM "
+            "map_changes c WHERE c.revision = :rev AND c.object_id = :object_id",
+            [{**p, "now": now, "who": POLICY} for p in proposal_rows(rev, revision.records)])
+        self.c.execute(
+            "INSERT INTO review_decisions (proposal_id, action, from_status, to_status, "
+            "comment, reviewer, decided_ns) SELECT proposal_id, 'auto_apply', NULL, "
+            "'auto_applied', ?, ?, ? FROM change_proposals WHERE revision = ? AND status = "
+            "'auto_applied'", (policy_comment(), POLICY, now, rev))
