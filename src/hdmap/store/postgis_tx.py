@@ -12,20 +12,9 @@ from typing import Any
 from sqlalchemy import Connection, text
 
 from hdmap.mapping.feedback import Rejection
-from hdmap.mapping.history import (
-    StoredObject,
-)
-from hdmap.mapping.review import (
-    POLICY,
-    object_review,
-    policy_comment,
-)
-from hdmap.mapping.types import (
-    Candidate,
-    MapObject,
-    SessionEvidence,
-    phone_made,
-)
+from hdmap.mapping.history import StoredObject
+from hdmap.mapping.review import POLICY, object_review, policy_comment
+from hdmap.mapping.types import Candidate, MapObject, SessionEvidence, phone_made
 from hdmap.ports import Region
 from hdmap.store.apply import Revision, survey_state
 from hdmap.store.codec import (
@@ -36,16 +25,11 @@ from hdmap.store.codec import (
     observation_from,
     observation_payload,
 )
-from hdmap.store.history_sql import (
-    REJECTIONS_SQL,
-    change_params,
-    proposal_rows,
-    rejection_row,
-)
+from hdmap.store.history_sql import REJECTIONS_SQL, change_params, proposal_rows, rejection_row
 
 TILE_DEG = 0.01  # advisory-lock tile: about 1.1 km north-south, 0.7 km east-west at 51 N
 COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
-         "missed_by, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h")
+        "missed_by, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h")
 ENV = "ST_MakeEnvelope(:min_lon, :min_lat, :max_lon, :max_lat, 4326)"
 POINT = "ST_SetSRID(ST_MakePoint(:lon, :lat, :h), 4326)"
 

@@ -39,18 +39,10 @@ from hdmap.mapping.review import (
     rejection_json,
     stale,
 )
-from hdmap.mapping.types import (
-    Candidate,
-    MapDiff,
-    MapObject,
-    Params,
-    SessionEvidence,
-)
+from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
 from hdmap.ports import Region
 from hdmap.store.apply import DryRun, apply_evidence
-from hdmap.store.codec import (
-    candidate_from,
-)
+from hdmap.store.codec import candidate_from
 from hdmap.store.history_sql import (
     CHANGE_FROM,
     OBJECT_PUBLISHED,

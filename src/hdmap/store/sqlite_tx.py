@@ -9,20 +9,9 @@ import sqlite3
 import time
 
 from hdmap.mapping.feedback import Rejection
-from hdmap.mapping.history import (
-    StoredObject,
-)
-from hdmap.mapping.review import (
-    POLICY,
-    object_review,
-    policy_comment,
-)
-from hdmap.mapping.types import (
-    Candidate,
-    MapObject,
-    SessionEvidence,
-    phone_made,
-)
+from hdmap.mapping.history import StoredObject
+from hdmap.mapping.review import POLICY, object_review, policy_comment
+from hdmap.mapping.types import Candidate, MapObject, SessionEvidence, phone_made
 from hdmap.ports import Region
 from hdmap.store.apply import Revision, survey_state
 from hdmap.store.codec import (
@@ -33,15 +22,10 @@ from hdmap.store.codec import (
     observation_from,
     observation_payload,
 )
-from hdmap.store.history_sql import (
-    REJECTIONS_SQL,
-    change_params,
-    proposal_rows,
-    rejection_row,
-)
+from hdmap.store.history_sql import REJECTIONS_SQL, change_params, proposal_rows, rejection_row
 
 COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
-         "missed_by, lat, lon, h")
+        "missed_by, lat, lon, h")
 IN_REGION = "lat BETWEEN :min_lat AND :max_lat AND lon BETWEEN :min_lon AND :max_lon"
 
 
