@@ -15,88 +15,23 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import JSONResponse
-from sqlalchemy import select
 
 from hdmap.api import ogc
-from hdmap.api.deps import CtxDep, require
-from hdmap.api.problems import ApiError
-from hdmap.mapping import review
+from hdmap.api.deps import CtxDep, history_of, require
+from hdmap.api.geojson import change_feature, object_feature, session_feature
+from hdmap.errors import RequestError
 from hdmap.mapping.history import (
     ACTIONS,
     MAP_ACTIONS,
     Box,
-    Change,
     ChangeFilter,
     ObjectFilter,
-    StoredObject,
     TimeRange,
 )
 from hdmap.mapping.review import REVIEW_STATES
-from hdmap.ports import MapHistory
 from hdmap.service.context import AppContext
-from hdmap.service.jobs import quarantine_of
-from hdmap.store.schema import JobRow, SessionRow
 
 router = APIRouter(tags=["features"], dependencies=[Depends(require("analyst", "admin"))])
-
-
-
-def history_of(ctx: AppContext) -> MapHistory:
-    store = ctx.map_store
-    if not isinstance(store, MapHistory):
-        raise ApiError(501, "features.no_history", "this map store keeps no history")
-    return store
-
-
-# -- GeoJSON of our records
-
-def published_status(s: StoredObject) -> str | None:
-    """The map as reviewed (:func:`hdmap.mapping.review.published_status`, the state
-    machine of docs/api.md "Review"): an engine delete waits for its reviewer, a rejected
-    delete is ``active`` again, a rejected add is not on the map (``None``; the stores
-    leave it out)."""
-    return review.published_status(s.obj.status, s.review_state, s.review_action)
-
-
-def object_feature(s: StoredObject) -> dict[str, Any]:
-    o = s.obj
-    return {"type": "Feature", "id": o.object_id, "geometry": ogc.point(o.llh),
-            "properties": {
-                "class": o.cls, "status": published_status(s), "engine_status": o.status,
-                "source": s.source,
-                "attributes": s.attributes,
-                "first_seen": ogc.rfc3339(o.first_seen_ns),
-                "last_seen": ogc.rfc3339(o.last_seen_ns), "support": o.support,
-                "misses": o.misses, "revision": s.revision, "seen_by": sorted(o.seen_by),
-                "missed_by": sorted(o.missed_by), "review_state": s.review_state,
-                "review_action": s.review_action}}
-
-
-def change_feature(c: Change) -> dict[str, Any]:
-    r, e = c.record, c.record.evidence
-    return {"type": "Feature", "id": str(c.change_id), "geometry": ogc.point(r.position),
-            "properties": {
-                "action": r.action, "object_id": r.object_id, "class": r.cls,
-                "before": ogc.position(r.before), "after": ogc.position(r.after),
-                "evidence": {"sessions": list(e.sessions), "support": e.support,
-                             "misses": e.misses, "first_seen": ogc.rfc3339(e.first_seen_ns),
-                             "last_seen": ogc.rfc3339(e.last_seen_ns),
-                             "confidence": e.confidence},
-                "revision": c.revision, "session_id": c.session_id,
-                "review_state": c.review_state, "proposal_id": c.proposal_id,
-                "in_effect": review.in_effect(r.action, c.review_state),
-                "time": ogc.rfc3339(c.applied_ns)}}
-
-
-def session_feature(row: Any) -> dict[str, Any]:
-    track = row["trajectory"] or []
-    geom = ({"type": "LineString", "coordinates": [[p[0], p[1], p[2]] for p in track]}
-            if len(track) >= 2 else None)
-    return {"type": "Feature", "id": row["session_id"], "geometry": geom,
-            "properties": {"device_id": row["device_id"], "start": ogc.rfc3339(row["t_start_ns"]),
-                           "end": ogc.rfc3339(row["t_end_ns"]), "job_id": row["job_id"],
-                           "job_state": row["job_state"],
-                           "quarantine": quarantine_of(row["job_result"])}}
 
 
 # -- the collections
@@ -123,7 +58,7 @@ def _revisions_unchecked(text: str | None) -> tuple[int | None, int | None]:
     if not text:
         return None, None
     if not _REVISION.fullmatch(text):  # int() also takes ' 3', '+3', '3_0', Arabic digits
-        raise ApiError(400, "request.revision", f"revision {text[:40]!r}: N or A..B expected")
+        raise RequestError(400, "request.revision", f"revision {text[:40]!r}: N or A..B expected")
     if ".." in text:
         a, b = text.split("..", 1)
         return (int(a) if a else None), (int(b) if b else None)
@@ -137,8 +72,8 @@ def _revisions(text: str | None) -> tuple[int | None, int | None]:
     lo, hi = _revisions_unchecked(text)
     for n in (lo, hi):
         if n is not None and abs(n) > ogc.DB_INT_MAX:
-            raise ApiError(400, "request.revision", f"revision {(text or '')[:40]!r}: "
-                           f"numbers up to {ogc.DB_INT_MAX}")
+            raise RequestError(400, "request.revision", f"revision {(text or '')[:40]!r}: "
+                               f"numbers up to {ogc.DB_INT_MAX}")
     return lo, hi
 
 
@@ -147,7 +82,7 @@ def _objects(ctx: AppContext, request: Request, box: Box | None, time: TimeRange
     q = request.query_params
     status = q.get("status") or None
     if status not in (None, "active", "deleted"):
-        raise ApiError(400, "request.status", f"status {status!r}: active or deleted")
+        raise RequestError(400, "request.status", f"status {status!r}: active or deleted")
     where = ObjectFilter(box=box, time=time, classes=ogc.split_list(q.get("class")),
                          status=status)
     found, n = history_of(ctx).objects(where, limit, offset)
@@ -164,12 +99,12 @@ def _changes(ctx: AppContext, request: Request, box: Box | None, time: TimeRange
     q = request.query_params
     actions = ogc.split_list(q.get("action")) or MAP_ACTIONS
     if not actions <= set(ACTIONS):
-        raise ApiError(400, "request.action", f"action {q.get('action')!r}: one or more of "
-                       f"{', '.join(ACTIONS)}")
+        raise RequestError(400, "request.action", f"action {q.get('action')!r}: one or more of "
+                           f"{', '.join(ACTIONS)}")
     states = ogc.split_list(q.get("review_state"))
     if states is not None and not states <= set(REVIEW_STATES):
-        raise ApiError(400, "request.review_state", f"review_state {q.get('review_state')!r}: "
-                       f"one or more of {', '.join(REVIEW_STATES)}")
+        raise RequestError(400, "request.review_state", f"review_state {q.get('review_state')!r}: "
+                           f"one or more of {', '.join(REVIEW_STATES)}")
     rev_min, rev_max = _revisions(q.get("revision"))
     where = ChangeFilter(box=box, time=time, classes=ogc.split_list(q.get("class")),
                          actions=actions, session_id=q.get("session") or None,
@@ -185,38 +120,21 @@ def _change(ctx: AppContext, fid: str) -> dict[str, Any] | None:
     return None if c is None else change_feature(c)
 
 
-_S, _J = SessionRow.__table__, JobRow.__table__
-
-
-def _session_rows(ctx: AppContext, session_id: str | None = None,
-                  device_id: str | None = None) -> list[Any]:
-    sql = (select(_S.c.session_id, _S.c.device_id, _S.c.t_start_ns, _S.c.t_end_ns, _S.c.job_id,
-                  _S.c.trajectory, _J.c.state.label("job_state"),
-                  _J.c.result.label("job_result"))
-           .select_from(_S.outerjoin(_J, _J.c.job_id == _S.c.job_id))
-           .order_by(_S.c.session_id))
-    if session_id is not None:
-        sql = sql.where(_S.c.session_id == session_id)
-    if device_id is not None:
-        sql = sql.where(_S.c.device_id == device_id)
-    with ctx.engine.connect() as c:
-        return [r._mapping for r in c.execute(sql)]
-
-
 def _track_meets(track: list[Any] | None, box: Box) -> bool:
     return bool(track) and any(box.contains((p[1], p[0], p[2])) for p in track or [])
 
 
 def _sessions(ctx: AppContext, request: Request, box: Box | None, time: TimeRange | None,
               limit: int, offset: int) -> Items:
-    rows = [r for r in _session_rows(ctx, device_id=request.query_params.get("device") or None)
+    device = request.query_params.get("device") or None
+    rows = [r for r in ctx.sessions.with_jobs(device_id=device)
             if (box is None or _track_meets(r["trajectory"], box))
             and (time is None or time.overlaps(r["t_start_ns"], r["t_end_ns"]))]
     return [session_feature(r) for r in rows[offset:offset + limit]], len(rows)
 
 
 def _session(ctx: AppContext, fid: str) -> dict[str, Any] | None:
-    rows = _session_rows(ctx, session_id=fid)
+    rows = ctx.sessions.with_jobs(session_id=fid)
     return session_feature(rows[0]) if rows else None
 
 
@@ -247,8 +165,8 @@ COLLECTIONS: dict[str, Collection] = {c.id: c for c in (
 def _collection(cid: str) -> Collection:
     c = COLLECTIONS.get(cid)
     if c is None:
-        raise ApiError(404, "features.no_collection", f"no collection {cid!r}; the collections "
-                       f"are {', '.join(COLLECTIONS)}")
+        raise RequestError(404, "features.no_collection", f"no collection {cid!r}; the collections "
+                           f"are {', '.join(COLLECTIONS)}")
     return c
 
 
@@ -375,7 +293,7 @@ def items(
     c = _collection(collection_id)
     ogc.check_params(request, ogc.ITEMS_PARAMS | c.params)
     if f not in (None, "", "json", "geojson"):
-        raise ApiError(400, "request.format", f"f={f!r}: only json / geojson")
+        raise RequestError(400, "request.format", f"f={f!r}: only json / geojson")
     lim, off = ogc.parse_limit(limit), ogc.parse_offset(offset)
     feats, matched = c.items(ctx, request, ogc.parse_bbox(bbox), ogc.parse_datetime(datetime),
                              lim, off)
@@ -389,7 +307,7 @@ def item(request: Request, ctx: CtxDep, collection_id: str, feature_id: str) -> 
     ogc.check_params(request, {"f"})
     feat = c.item(ctx, feature_id)
     if feat is None:
-        raise ApiError(404, "features.not_found", f"no feature {feature_id!r} in {c.id}")
+        raise RequestError(404, "features.not_found", f"no feature {feature_id!r} in {c.id}")
     base = _base(request)
     feat["links"] = [ogc.link(str(request.url), "self"),
                      ogc.link(f"{base}/collections/{c.id}", "collection", "application/json")]
