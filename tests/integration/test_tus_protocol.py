@@ -256,17 +256,21 @@ def test_ended_uploads_refuse_every_patch_and_leave_no_empty_folder(tus: Stack,
     it); and no ended upload leaves a folder in the blob store."""
     h = _auth(tus, "ended-phone")
     bundles = tus.data_dir / "blobs" / "bundles"
-    # finished: the last PATCH again, at the end offset, is 409 (was 204)
+    # finished: a PATCH with bytes, at the end offset or any other, is 409 (was 204 at the
+    # end); an empty PATCH at the end appends nothing and is 204 (tus-py-client's recovery
+    # after a creation answered with a finished upload: test_service's "the same bundle again")
     sid = "e4d00000-0000-4000-8000-000000000001"
     z = _bundle(tmp_path, sid)
     r = _create(tus, h, sid, _sha256(z), len(z), body=z)
     assert r.status_code == 201 and r.headers["Upload-Offset"] == str(len(z)), r.text
     url = r.headers["Location"]
-    for offset, body in ((len(z), b""), (len(z), b"x"), (0, z[:10])):
+    for offset, body in ((len(z), b"x"), (0, z[:10]), (0, b"")):
         r = _patch(url, h, offset, body)
         assert r.status_code == 409, (offset, r.status_code, r.text)
         assert r.json()["code"] == "upload.finished"
         assert r.headers["Upload-Offset"] == str(len(z))
+    r = _patch(url, h, len(z), b"")
+    assert r.status_code == 204 and r.headers["Upload-Offset"] == str(len(z)), r.text
     assert _head(url, h).headers["Hdmap-Job-Id"]  # what a client learns after the 409
     # refused by the quick checks (not a zip): 422, then 409 at its end, no folder left
     sid = "e4d00000-0000-4000-8000-000000000002"

@@ -142,14 +142,16 @@ class UploadService:
 
     # -- PATCH
     async def append(self, upload_id: str, principal: Principal, offset: int,
-                     body: AsyncIterator[bytes], checksum: tuple[str, bytes] | None) -> Upload:
+                     body: AsyncIterator[bytes], checksum: tuple[str, bytes] | None,
+                     sent_bytes: int | None = None) -> Upload:
+        """Append ``body`` at ``offset``; ``sent_bytes``: the request's Content-Length."""
         up = await to_thread.run_sync(self.get, upload_id, principal)
         if up.state != "uploading":  # no lock (its file went with the upload's end)
-            return _finished(up, offset)
+            return _finished(up, offset, sent_bytes)
         with self._locked(up):
             up = await to_thread.run_sync(self.get, upload_id, principal)
             if up.state != "uploading":
-                return _finished(up, offset)
+                return _finished(up, offset, sent_bytes)
             if offset != up.offset:
                 raise RequestError(409, "upload.offset_mismatch", f"Upload-Offset {offset} "
                                    f"does not match the {up.offset} bytes received; send HEAD "
@@ -373,10 +375,16 @@ class UploadService:
             lock.close()
 
 
-def _finished(up: Upload, offset: int) -> Upload:
-    """A PATCH to an upload that is no longer uploading is refused, at any offset (tus: a
-    PATCH to a finished upload is 409; the last PATCH sent again, its answer lost, learns the
-    job from the ``HEAD`` that follows)."""
+def _finished(up: Upload, offset: int, sent_bytes: int | None) -> Upload:
+    """A PATCH to an upload that is no longer uploading is refused (409), with one exception:
+    an empty PATCH at the end offset of a completed upload appends nothing and gets the
+    finished upload (204). That is how tus-py-client, a client we do not write, recovers
+    after its creation request was answered with a finished upload (the same bytes sent
+    again): it PATCHes from 0, is told 409 with the offset, HEADs, and PATCHes nothing at the
+    end. A PATCH carrying bytes, at any offset, and any PATCH to a refused, terminated or
+    expired upload stay 409."""
+    if up.state == "completed" and offset == up.length and sent_bytes == 0:
+        return up
     raise RequestError(409, "upload.finished", f"upload {up.upload_id} is {up.state}; "
                        "nothing more can be appended (HEAD shows its job)",
                        headers={"Upload-Offset": str(up.offset)})

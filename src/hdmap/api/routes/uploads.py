@@ -197,8 +197,10 @@ async def patch_upload(
     if upload_offset is None or upload_offset < 0:
         raise RequestError(400, "tus.offset_required", "send Upload-Offset (from HEAD)")
     try:
+        length = request.headers.get("content-length")
         up = await ctx.uploads.append(upload_id, who, upload_offset, _body(request),
-                                      parse_checksum(upload_checksum))
+                                      parse_checksum(upload_checksum),
+                                      int(length) if length and length.isdigit() else None)
     except ClientDisconnect:
         return Response(status_code=400)  # nobody is listening; the bytes that came are kept
     return Response(status_code=204, headers=_upload_headers(up, request))
