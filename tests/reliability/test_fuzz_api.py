@@ -12,15 +12,13 @@ output is shown on a failure.
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
-import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from tests.integration.stack import Stack, stack
+from tests.integration.stack import Stack
+from tests.reliability.conftest import schemathesis_exe
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
 CHECKS = ("not_a_server_error,status_code_conformance,content_type_conformance,"
@@ -29,15 +27,9 @@ UPLOADS = r"^/v1/(uploads|bundles)"
 MAX_EXAMPLES = 15
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
-    with stack(tmp_path_factory.mktemp("fuzz"), workers=0) as s:
-        yield s
-
-
 def _schemathesis(s: Stack, key: str, select: list[str],
                   out: Path) -> subprocess.CompletedProcess[str]:
-    exe = shutil.which("schemathesis", path=str(Path(sys.executable).parent)) or "schemathesis"
+    exe = schemathesis_exe()
     cmd = [exe, "run", f"{s.url}/v1/openapi.json", "--url", s.url,
            "-H", f"Authorization: Bearer {key}", "--checks", CHECKS,
            "--phases", "examples,coverage,fuzzing", "--mode", "all",

@@ -15,16 +15,14 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
 import subprocess
-import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
 import pytest
 
-from tests.integration.stack import Stack, stack
+from tests.integration.stack import Stack
+from tests.reliability.conftest import schemathesis_exe
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 HERE = Path(__file__).resolve().parent
@@ -33,14 +31,8 @@ UPLOADS = r"^/v1/(uploads|bundles)"
 MAX_EXAMPLES = 10
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
-    with stack(tmp_path_factory.mktemp("openapi"), workers=0) as s:
-        yield s
-
-
 def schemathesis_command(s: Stack, key: str, select: list[str], out: Path) -> list[str]:
-    exe = shutil.which("schemathesis", path=str(Path(sys.executable).parent)) or "schemathesis"
+    exe = schemathesis_exe()
     return [exe, "--config-file", str(CONFIG), "run", f"{s.url}/v1/openapi.json",
             "--url", s.url, "-H", f"Authorization: Bearer {key}", "--checks", "all",
             "--mode", "all", "--max-examples", str(MAX_EXAMPLES), "--seed", "29",
