@@ -242,6 +242,9 @@ def test_record_upload_cut_reload_and_the_job_succeeds(
     page.evaluate("window.hdmapCollect.ready")
     page.fill("#key", key)
     page.click("#key-save")
+    # checked with the server before it is kept
+    page.wait_for_function("() => document.getElementById('key-state').textContent"
+                           ".includes('accepted by the server (device, device phone-1)')")
     assert "key saved" in page.locator("#key-state").inner_text()
     page.select_option("#mount", "landscape_top_left")
     mark("start")
@@ -585,3 +588,90 @@ def test_deviceorientationabsolute_and_a_tab_closed_while_recording(
     for q in Rotation.from_quat(got):
         # the event's angles come rounded to 0.1 degree
         assert np.degrees((inj * q.inv()).magnitude()).min() < 0.3
+
+
+def test_what_the_server_would_refuse_is_held_and_a_fixed_key_uploads(
+        served: Stack, chromium: Any, artifacts: Path) -> None:
+    """The page tells the truth before uploading (issue 28, item 5): a recording without an
+    absolute heading or a GNSS fix is held on the phone with what is wrong and what to do
+    (codes.json's texts, the server's codes) and sent only on "upload anyway"; a key is
+    checked with the server when it is saved (a refused one is not kept); a recording
+    refused for its key (revoked meanwhile) uploads once a working key is saved, and its
+    finished job links to the viewer at that session."""
+    from hdmap.collect import problem_texts
+
+    texts = problem_texts()
+    with open_phone(chromium, served.url) as phone:
+        page = phone.page
+        # no AbsoluteOrientationSensor, no orientation readings and no location override:
+        # the page falls back to relative orientation and gets no fix
+        page.add_init_script("delete self.AbsoluteOrientationSensor;")
+        page.goto("/collect")
+        page.evaluate("window.hdmapCollect.ready")
+        page.fill("#key", "hdm_nobody_knows_this")
+        page.click("#key-save")
+        page.wait_for_function("() => document.getElementById('key-state').dataset.code")
+        state = page.locator("#key-state")
+        assert state.get_attribute("data-code") == "auth.invalid_key"
+        assert "Key not saved." in state.inner_text()
+        assert texts["auth.invalid_key"]["fix"] in state.inner_text()
+        assert page.evaluate("localStorage.getItem('hdmap.collect.key')") is None
+        key = served.key("device", "phone-3")
+        page.fill("#key", key)
+        page.click("#key-save")
+        page.wait_for_function("() => document.getElementById('key-state').textContent"
+                               ".includes('accepted by the server')")
+        page.click("#start")
+        page.wait_for_function("() => window.hdmapCollect.recording() !== null")
+        page.wait_for_timeout(3000)
+        assert page.evaluate("window.hdmapCollect.recording().orientation") == \
+            "deviceorientation-relative"
+        page.click("#stop")
+        page.wait_for_selector('li[data-state="held"]', timeout=30_000)
+        held = page.locator('li[data-state="held"]')
+        for code in ("browser.orientation_not_absolute", "gnss.empty"):
+            p = held.locator(f'.problems p[data-code="{code}"]')
+            assert p.inner_text() == texts[code]["message"] + " " + texts[code]["fix"]
+        assert "Not uploaded" in page.locator("#status").inner_text()
+        page.screenshot(path=str(artifacts / "collect-held.png"))
+        page.wait_for_timeout(1000)
+        assert not any("/v1/uploads" in r for r in phone.log.requests), phone.log.requests
+        held.locator("button.upload-anyway").click()  # the person's choice: sent, refused
+        wait_for("the upload anyway", lambda: any(
+            r.startswith("POST") and "/v1/uploads" in r for r in phone.log.requests), 30, page)
+
+    with open_phone(chromium, served.url) as phone:
+        page, cdp = phone.page, phone.cdp
+        drive = Drive()
+        drive.step(cdp)
+        page.goto("/collect")
+        page.evaluate("window.hdmapCollect.ready")
+        old = served.key("device", "phone-4")
+        page.fill("#key", old)
+        page.click("#key-save")
+        page.wait_for_function("() => document.getElementById('key-state').textContent"
+                               ".includes('accepted by the server')")
+        who = httpx.get(served.url + "/viewer/whoami",
+                        headers={"Authorization": f"Bearer {old}"}).json()
+        with served.client("admin") as c:
+            assert c.delete(f"/keys/{who['key_id']}").status_code == 204
+        page.click("#start")
+        page.wait_for_function("() => window.hdmapCollect.recording() !== null")
+        drive.run(page, cdp, 8.0)
+        page.click("#stop")
+        page.wait_for_selector('li[data-state="needs_key"]', timeout=60_000)
+        li = page.locator('li[data-state="needs_key"]')
+        assert li.locator('.problems p[data-code="auth.invalid_key"]').inner_text() == (
+            texts["auth.invalid_key"]["message"] + " " + texts["auth.invalid_key"]["fix"])
+        sid = sessions(page)[0]["id"]
+        new = served.key("device", "phone-5")
+        page.fill("#key", new)
+        page.click("#key-save")
+        wait_for("the upload with the new key", lambda: sessions(page)[0]["job_id"], 60, page)
+        wait_for("the job to end", lambda: sessions(page)[0]["job_state"] in (
+            "succeeded", "failed", "cancelled"), 240, page)
+        assert sessions(page)[0]["job_state"] == "succeeded"
+        link = page.locator(f'li[data-session="{sid}"] a.viewer-link')
+        link.wait_for(state="visible")
+        assert link.get_attribute("href") == f"/viewer?session={sid}"
+        page.screenshot(path=str(artifacts / "collect-key-fixed.png"))

@@ -10,6 +10,7 @@ See docs/collect.md.
 
 from __future__ import annotations
 
+import json
 from importlib import resources
 
 STATIC_PACKAGE = "hdmap.collect"
@@ -20,6 +21,7 @@ STATIC_FILES: dict[str, str] = {
     "collect.js": "text/javascript; charset=utf-8",
     "orientation.js": "text/javascript; charset=utf-8",
     "collect.css": "text/css; charset=utf-8",
+    "codes.json": "application/json",  # what the page says per problem code (docs/collect.md)
     "tus/tus.min.js": "text/javascript; charset=utf-8",
     "tus/LICENSE": "text/plain; charset=utf-8",
     "tus/THIRD-PARTY-NOTICES": "text/plain; charset=utf-8",  # what tus.min.js bundles
@@ -37,3 +39,10 @@ def static_bytes(name: str) -> bytes:
 
 def static_text(name: str) -> str:
     return static_bytes(name).decode("utf-8")
+
+
+def problem_texts() -> dict[str, dict[str, str]]:
+    """What the page tells a person per problem code: ``{code: {message, fix}}`` (the one
+    source; docs/collect.md's table repeats it, checked by a test)."""
+    texts: dict[str, dict[str, str]] = json.loads(static_text("codes.json"))
+    return texts

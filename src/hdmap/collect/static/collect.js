@@ -16,6 +16,8 @@
   const CHUNK_BYTES = (self.hdmapCollectChunkBytes || 256 * 1024);
   const FLUSH_MS = 1000;
   const TERMINAL = ["succeeded", "failed", "cancelled"];
+  const STATIC = "/collect/static";
+  let texts = {};  // problem code -> {message, fix} (codes.json, shared with docs/collect.md)
   const $ = (id) => document.getElementById(id);
   const nowMs = () => performance.timeOrigin + performance.now();
 
@@ -115,6 +117,52 @@
     showKey();
     return true;
   }
+  // What the page says about a problem code: the message and what to do (codes.json)
+  function explain(code) {
+    const t = texts[code];
+    return t ? t.message + " " + t.fix : "The server answered " + code + ".";
+  }
+  // Ask the server whether a key works before keeping it: a key it refuses (unknown,
+  // revoked) or one that cannot upload is not saved; offline, it is saved unchecked.
+  // Resolves true when the key was saved.
+  async function checkAndSaveKey(k) {
+    if (!k) return false;
+    let r = null;
+    try {
+      r = await fetch(location.origin + "/viewer/whoami",
+                      {headers: {Authorization: "Bearer " + k}, cache: "no-store"});
+    } catch (e) {
+      console.warn("key check: network", e);
+    }
+    const state = $("key-state");
+    if (r === null) {
+      saveKey(k);
+      state.textContent += " - not checked: the server cannot be reached now";
+      return true;
+    }
+    if (r.status === 401 || r.status === 403) {
+      const code = problemCode(await r.text()) || (r.status === 401 ? "auth.invalid_key" : "auth.forbidden");
+      state.textContent = "Key not saved. " + explain(code);
+      state.className = "hint error";
+      state.dataset.code = code;
+      return false;
+    }
+    const who = r.ok ? await r.json() : {};
+    if (who.role && who.role !== "device" && who.role !== "admin") {
+      state.textContent = "Key not saved. " + explain("auth.forbidden");
+      state.className = "hint error";
+      state.dataset.code = "auth.forbidden";
+      return false;
+    }
+    saveKey(k);
+    state.className = "hint";
+    delete state.dataset.code;
+    if (who.role) {
+      state.textContent += " - accepted by the server (" + who.role +
+        (who.device_id ? ", device " + who.device_id : "") + ")";
+    }
+    return true;
+  }
   // /collect#key=KEY (a QR code of that URL, scanned with the camera app) sets the key: the
   // fragment never leaves the phone (browsers do not send it to the server), and it is taken
   // out of the address at once, so the key is not left in the history or a bookmark
@@ -130,6 +178,10 @@
     if (!k) return false;
     saveKey(k);
     setStatus("Device key set from the link.");
+    // then asked of the server: a key it refuses is not kept
+    checkAndSaveKey(k).then((ok) => {
+      if (!ok && key() === k) localStorage.removeItem(KEY_STORAGE);
+    });
     return true;  // init's resumeAll (or the hashchange handler's) then uploads with it
   }
 
@@ -188,9 +240,8 @@
         const k = keyFromText(c.rawValue);
         if (k.startsWith("hdm_")) {  // a key (they all read hdm_...), not any QR code about
           stopScan("");
-          saveKey(k);
           setStatus("Device key scanned.");
-          resumeAll();
+          if (await checkAndSaveKey(k)) resumeAll();
           return;
         }
       }
@@ -613,8 +664,9 @@
     const zipped = fflate.zipSync(files);
     const digest = new Uint8Array(await crypto.subtle.digest("SHA-256", zipped));
     const sha256 = Array.from(digest, (b) => b.toString(16).padStart(2, "0")).join("");
+    const fixes = text.gnss.join("").split("\n").filter(Boolean).length;
     return {blob: new Blob([zipped], {type: "application/zip"}), sha256: sha256,
-            frames: named.size};
+            frames: named.size, fixes: fixes, orientationSource: (s.browser || {}).orientation_source};
   }
 
   const finishing = {};
@@ -626,16 +678,36 @@
       const z = await buildZip(id);
       const zipMs = performance.now() - t;
       await put("zips", {session: id, blob: z.blob});
-      await patchSession(id, {state: "zipped", sha256: z.sha256, zip_bytes: z.blob.size,
-                              frames: z.frames, zip_ms: Math.round(zipMs)});
+      const problems = precheck(z);
+      await patchSession(id, {state: problems.length ? "held" : "zipped", sha256: z.sha256,
+                              zip_bytes: z.blob.size, frames: z.frames, fixes: z.fixes,
+                              problems: problems, zip_ms: Math.round(zipMs)});
       // the zip holds everything now: the rows and frames go
       await del("chunks", sessionRange(id));
       await del("frames", sessionRange(id));
+      if (problems.length) {
+        setStatus("Not uploaded: the server would refuse this recording. " +
+                  problems.map(explain).join(" "), true);
+        return;
+      }
       setStatus("Bundle ready (" + (z.blob.size / 1e6).toFixed(1) + " MB).");
     } finally {
       delete finishing[id];
     }
     await upload(id);
+  }
+
+  // What the server's validation would refuse, known on the phone before any byte is sent
+  // (the same codes as hdmap validate: docs/bundle-format.md)
+  function precheck(z) {
+    const out = [];
+    if (!["AbsoluteOrientationSensor", "deviceorientationabsolute", "deviceorientation-absolute",
+          "webkitCompassHeading"].includes(z.orientationSource)) {
+      out.push("browser.orientation_not_absolute");
+    }
+    if (z.fixes === 0) out.push("gnss.empty");
+    else if (z.fixes === 1) out.push("gnss.too_few_fixes");
+    return out;
   }
 
   // ---------------------------------------------------------------- upload
@@ -650,6 +722,7 @@
     const s = await get("sessions", id);
     const z = await get("zips", id);
     if (!s || !z) return;
+    if (s.state === "held" && !s.force) return;  // the person decides (upload anyway)
     const up = new tus.Upload(z.blob, {
       endpoint: location.origin + "/v1/uploads",
       chunkSize: CHUNK_BYTES,
@@ -674,6 +747,13 @@
         delete active[id];
         const status = err.originalResponse ? err.originalResponse.getStatus() : 0;
         const body = err.originalResponse ? err.originalResponse.getBody() : "";
+        if (status === 401 || status === 403) {
+          // the key, not the recording: it uploads once a working key is saved
+          const code = problemCode(body) || (status === 401 ? "auth.invalid_key" : "auth.forbidden");
+          patchSession(id, {state: "needs_key", error: status + " " + code, key_tried: key()});
+          setStatus("Upload refused for the key. " + explain(code), true);
+          return;
+        }
         if (status >= 400 && status < 500 && status !== 409 && status !== 423 && status !== 429) {
           patchSession(id, {state: "refused", error: status + " " + problemCode(body)});
           setStatus("The server refused the upload: " + status + " " + problemCode(body), true);
@@ -752,8 +832,11 @@
       } else if (s.state === "recording" || s.state === "stopped") {
         // a tab closed while recording (or before packing): what was stored is the bundle
         await finishSession(s.id);
-      } else if (["zipped", "uploading", "waiting"].includes(s.state)) {
+      } else if (["zipped", "uploading", "waiting"].includes(s.state)
+                 || (s.state === "held" && s.force)) {
         await upload(s.id);
+      } else if (s.state === "needs_key" && key() && key() !== s.key_tried) {
+        await upload(s.id);  // a new key was saved since the refusal
       } else if (s.state === "uploaded" && s.job_id) {
         followJob(s.id, s.job_id);
       }
@@ -794,7 +877,31 @@
           if (!prog) prog = document.createElement("progress");
           li.append(prog);
         }
-        if (["zipped", "uploading", "waiting", "refused"].includes(s.state)) {
+        if ((s.problems || []).length || s.state === "needs_key") {
+          const why = document.createElement("div");
+          why.className = "problems error";
+          const codes = s.state === "needs_key" ? [(s.error || "").split(" ")[1] || "auth.invalid_key"]
+            : s.problems;
+          for (const code of codes) {
+            const p = document.createElement("p");
+            p.dataset.code = code;
+            p.textContent = explain(code);
+            why.append(p);
+          }
+          li.append(why);
+        }
+        if (s.state === "held") {
+          const force = document.createElement("button");
+          force.type = "button";
+          force.className = "upload-anyway";
+          force.textContent = "upload anyway";
+          force.addEventListener("click", async () => {
+            await patchSession(s.id, {force: true});
+            await upload(s.id);
+          });
+          li.append(force);
+        }
+        if (["zipped", "uploading", "waiting", "refused", "held", "needs_key"].includes(s.state)) {
           // the bundle stays on the phone until uploaded: it can be saved as a file too
           const save = document.createElement("button");
           save.type = "button";
@@ -812,6 +919,13 @@
             (r && typeof r === "object" ? " - adds " + count(r.adds) + ", deletes " +
               count(r.deletes) + ", keeps " + count(r.keeps) : "");
           li.append(job);
+          if (s.job_state === "succeeded") {
+            const a = document.createElement("a");
+            a.className = "viewer-link";
+            a.href = "/viewer?session=" + encodeURIComponent(s.id);
+            a.textContent = "open in the map viewer";
+            li.append(a);
+          }
         }
         ul.append(li);
       }
@@ -838,16 +952,26 @@
   }
 
   // ---------------------------------------------------------------- start-up
+  async function loadTexts() {
+    try {
+      const r = await fetch(STATIC + "/codes.json");
+      if (r.ok) texts = await r.json();
+    } catch (e) {
+      console.warn("codes.json not loaded: codes are shown bare", e);
+    }
+  }
+
   async function init() {
+    await loadTexts();
     loadSettings();
     keyFromFragment();
     showKey();
     showNet();
-    $("key-save").addEventListener("click", () => {
+    $("key-save").addEventListener("click", async () => {
       const k = keyFromText($("key").value);  // the key, or the QR code's URL pasted
       $("key").value = "";
-      if (saveKey(k)) resumeAll();
-      else showKey();
+      if (await checkAndSaveKey(k)) resumeAll();
+      else if (!k) showKey();
     });
     // the link opened again in a tab already showing the page
     addEventListener("hashchange", () => { if (keyFromFragment()) resumeAll(); });
