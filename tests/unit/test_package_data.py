@@ -26,3 +26,21 @@ def test_migrations_are_package_data() -> None:
     data = tomllib.loads((REPO / "pyproject.toml").read_text())
     listed = data["tool"]["setuptools"]["package-data"]["hdmap"]
     assert {"migrations/script.py.mako", "migrations/versions/*.py"} <= set(listed)
+
+
+def test_every_served_page_file_is_package_data() -> None:
+    """A file the collector or the viewer serves but the wheel leaves out answers 500 once
+    installed from the wheel (the editable install hides it)."""
+    from fnmatch import fnmatchcase
+
+    from hdmap.collect import STATIC_FILES as COLLECT_FILES
+
+    data = tomllib.loads((REPO / "pyproject.toml").read_text())
+    listed = data["tool"]["setuptools"]["package-data"]["hdmap"]
+    served = [f"collect/static/{n}" for n in [*COLLECT_FILES, "collect.html", "sw.js",
+                                             "manifest.webmanifest"]]
+    viewer = REPO / "src" / "hdmap" / "viewer" / "static"
+    served += [f"viewer/{p.relative_to(viewer.parent)}" for p in viewer.rglob("*")
+               if p.is_file()]
+    missing = [f for f in served if not any(fnmatchcase(f, g) for g in listed)]
+    assert not missing, missing
