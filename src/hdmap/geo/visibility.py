@@ -103,7 +103,9 @@ def in_view(objects_llh: ArrayLike, camera_llh: ArrayLike, ned_from_camera: Arra
              for a in range(0, len(cams), FRAMES_PER_BLOCK)]
     o, f, z, off = (np.concatenate([b[i] for b in found]) for i in range(4))
     order = np.lexsort((f, o))
-    return InView(o[order], f[order], z[order], off[order])
+    return InView(o[order].astype(np.int64, copy=False), f[order].astype(np.int64, copy=False),
+                  z[order].astype(np.float64, copy=False),
+                  off[order].astype(np.float64, copy=False))
 
 
 FRAMES_PER_BLOCK = 2048  # in_view pairs this many frames at a time: memory stays bounded
