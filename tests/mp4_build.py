@@ -186,12 +186,114 @@ def add_track(video: Path, out: Path, spec: TrackSpec, samples: list[bytes],
     spec.sizes = [len(s) for s in samples]
     children = bytearray(data[moov[1] + 8:moov[1] + moov[2]])
     if creation_unix_s is not None:
-        at = children.index(b"mvhd") + 4
-        assert children[at] == 0, "version 0 mvhd"
-        struct.pack_into(">I", children, at + 4, creation_unix_s + 2_082_844_800)
+        set_creation(children, creation_unix_s)
     new_moov = box("moov", bytes(children), trak(spec, 9), box("udta", udta) if udta else b"")
     out.write_bytes(head + box("mdat", *samples) + new_moov)
     return out
+
+
+def set_creation(moov_children: bytearray, creation_unix_s: int) -> None:
+    """Set a version 0 ``mvhd``'s creation time (seconds since 1904) in ``moov``'s bytes."""
+    at = moov_children.index(b"mvhd") + 4
+    assert moov_children[at] == 0, "version 0 mvhd"
+    struct.pack_into(">I", moov_children, at + 4, creation_unix_s + 2_082_844_800)
+
+
+def with_creation(video: Path, out: Path, creation_unix_s: int) -> Path:
+    """``video`` (moov last) with its ``mvhd`` creation time set."""
+    data = bytearray(video.read_bytes())
+    moov = next(b for b in top_boxes(bytes(data)) if b[0] == "moov")
+    children = data[moov[1]:]
+    set_creation(children, creation_unix_s)
+    out.write_bytes(bytes(data[:moov[1]]) + bytes(children))
+    return out
+
+
+def insert_top_box(video: Path, out: Path, extra: bytes) -> Path:
+    """``video`` with the box ``extra`` inserted right after ``ftyp`` (where BlackVue keeps
+    its ``free`` box), every ``stco`` chunk offset moved by its size."""
+    data = video.read_bytes()
+    boxes = top_boxes(data)
+    ftyp = next(b for b in boxes if b[0] == "ftyp")
+    moov = next(b for b in boxes if b[0] == "moov")
+    at = ftyp[1] + ftyp[2]
+    assert moov[1] > at, "moov must follow ftyp"
+    body = bytearray(data[moov[1]:moov[1] + moov[2]])
+    assert b"co64" not in body
+    pos = body.find(b"stco")
+    while pos >= 0:
+        count = struct.unpack_from(">I", body, pos + 8)[0]
+        for k in range(count):
+            off = pos + 12 + 4 * k
+            struct.pack_into(">I", body, off, struct.unpack_from(">I", body, off)[0] + len(extra))
+        pos = body.find(b"stco", pos + 12 + 4 * count)
+    out.write_bytes(data[:at] + extra + data[at:moov[1]] + bytes(body) + data[moov[1] + moov[2]:])
+    return out
+
+
+# ---- NMEA and GPX --------------------------------------------------------------------------
+
+def nmea(body: str) -> str:
+    """``$body*hh`` with its checksum (the XOR of the body's characters)."""
+    x = 0
+    for ch in body.encode():
+        x ^= ch
+    return f"${body}*{x:02X}"
+
+
+def _dm(deg: float, width: int, hemis: str) -> tuple[str, str]:
+    a = abs(deg)
+    d = int(a)
+    return f"{d:0{width}d}{(a - d) * 60:09.6f}", hemis[0] if deg >= 0 else hemis[1]
+
+
+def rmc(t: datetime, lat: float, lon: float, speed_kn: float = 19.438, course: float = 0.0,
+        status: str = "A", talker: str = "GP") -> str:
+    la, ns_ = _dm(lat, 2, "NS")
+    lo, ew = _dm(lon, 3, "EW")
+    return nmea(f"{talker}RMC,{t:%H%M%S}.{t.microsecond // 10_000:02d},{status},{la},{ns_},"
+                f"{lo},{ew},{speed_kn:.3f},{course:.1f},{t:%d%m%y},,,A")
+
+
+def gga(t: datetime, lat: float, lon: float, alt_msl: float = 520.0, sep: float = 47.5,
+        hdop: float = 0.9, quality: int = 1, talker: str = "GP") -> str:
+    la, ns_ = _dm(lat, 2, "NS")
+    lo, ew = _dm(lon, 3, "EW")
+    return nmea(f"{talker}GGA,{t:%H%M%S}.{t.microsecond // 10_000:02d},{la},{ns_},{lo},{ew},"
+                f"{quality},09,{hdop:.1f},{alt_msl:.1f},M,{sep:.1f},M,,")
+
+
+def drive_north(t0: datetime, seconds: float, hz: float = 1.0, start_s: float = 0.0,
+                ) -> list[tuple[datetime, float, float]]:
+    """``(UTC time, lat, lon)`` of a drive north at 10 m/s from 48.1 N 11.5 E."""
+    n = round(seconds * hz) + 1
+    return [(t0 + timedelta(seconds=start_s + k / hz),
+             48.1 + (start_s + k / hz) * 10 / 111_200, 11.5) for k in range(n)]
+
+
+def gpx(points: list[tuple[datetime, float, float]], ele: float = 520.0, zone: str = "Z",
+        ) -> str:
+    """A GPX 1.1 track of ``points`` (times written in UTC, or shifted to ``zone`` +hh:mm)."""
+    shift = timedelta(0)
+    if zone != "Z":
+        sign = -1 if zone[0] == "-" else 1
+        shift = sign * timedelta(hours=int(zone[1:3]), minutes=int(zone[4:6]))
+    rows = "\n".join(
+        f'<trkpt lat="{lat:.9f}" lon="{lon:.9f}"><ele>{ele:.2f}</ele>'
+        f"<time>{(t + shift).strftime('%Y-%m-%dT%H:%M:%S.%f')[:-3]}{zone}</time>"
+        "<hdop>0.8</hdop></trkpt>" for t, lat, lon in points)
+    return ('<?xml version="1.0" encoding="UTF-8"?>\n<gpx version="1.1" creator="hdmap tests" '
+            'xmlns="http://www.topografix.com/GPX/1/1"><trk><name>drive</name><trkseg>\n'
+            f"{rows}\n</trkseg></trk></gpx>\n")
+
+
+def blackvue_free(lines: list[str], model: str = "DR900X Plus") -> bytes:
+    """BlackVue's top-level ``free`` box: ``cprt`` (the model as JSON) and ``gps `` (the
+    ``[camera ms]$...`` lines)."""
+    cprt = (' {"model":"' + model + '","ver":0.918,"lang":"English","direct":1,"GPS":1}'
+            ).encode()
+    gps = "".join(line + "\r\n" for line in lines).encode() + b"\0" * 16
+    return box("free", box("cprt", cprt), box("gps ", gps))
 
 
 def write_video(path: Path, n_frames: int, fps: float = 30.0,

@@ -52,6 +52,24 @@ ASSUMPTIONS: dict[str, tuple[str, str, str]] = {
     "clock_offset_estimated": (
         "manifest.json", "the offset between the camera clock and the track was estimated",
         "check camera.clock_offset_ns in manifest.json and correct it there"),
+    "clock_offset_assumed": (
+        "frames.csv", "the video's start on UTC was taken from its creation time (mvhd: 1 s "
+        "resolution, often local time), the start of its GPS log or the track, not measured",
+        "check that the frames match the track; set the offset with hdmap import "
+        "--clock-offset-s"),
+    "frames_outside_track": (
+        "frames.csv", "video frames before the first or after the last fix of the track are "
+        "left out (they cannot be placed)", "record the track for the whole video"),
+    "nmea_lines_skipped": (
+        "gnss.csv", "NMEA lines with a missing or wrong checksum or unreadable fields were "
+        "skipped", "check the track file (a damaged copy, or a converter that writes no "
+        "checksums)"),
+    "gpx_points_skipped": (
+        "gnss.csv", "GPX track points without a time or with <fix>none</fix> were skipped",
+        "export the track with times"),
+    "height_assumed": (
+        "gnss.csv", "fixes without a height are written at 0 m",
+        "record GGA sentences or GPX <ele> for heights"),
     "imu_axes_assumed": (
         "accel.csv", "the source names its IMU axes only as the camera's: they are taken as "
         "the camera frame (x right, y down, z forward)",

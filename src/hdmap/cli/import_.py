@@ -1,4 +1,5 @@
-"""``hdmap import``: turn real recordings (geotagged photos, ...) into a bundle."""
+"""``hdmap import``: turn real recordings (geotagged photos, GoPro / CAMM / BlackVue MP4s,
+a video with a GPX or NMEA track) into a bundle."""
 
 from __future__ import annotations
 
@@ -16,11 +17,20 @@ err = Console(stderr=True)
 
 def import_command(
         sources: Annotated[list[Path], typer.Argument(
-            help="a folder of geotagged JPEG photos, a GoPro MP4 (GPMF) or a CAMM MP4")],
+            help="a folder of geotagged JPEG photos, a GoPro MP4 (GPMF), a CAMM or a "
+                 "BlackVue MP4, or a video (with --track, or clip.gpx / clip.nmea beside it)")],
         out: Annotated[Path, typer.Option("--out", help="the bundle folder to write (new)")],
         fov_deg: Annotated[float | None, typer.Option(
             "--fov-deg", min=1.0, max=179.0,
             help="horizontal field of view, when the source gives no focal length")] = None,
+        track: Annotated[Path | None, typer.Option(
+            "--track", help="the video's GPX or NMEA track (default: clip.gpx / clip.nmea "
+                            "beside clip.mp4)")] = None,
+        clock_offset_s: Annotated[float | None, typer.Option(
+            "--clock-offset-s", help="seconds to add to the video's creation time (mvhd) to "
+                                     "get UTC, e.g. -7200 for a camera clock on UTC+2 (no "
+                                     "creation time: to the track's first fix); default: "
+                                     "estimated from the overlap")] = None,
         as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
 ) -> None:
     """Convert a recording into a bundle (format v1), validated, all or nothing; what the
@@ -32,9 +42,9 @@ def import_command(
     from hdmap.cli.main import _fail, _print_report, read_options
     from hdmap.errors import BundleError
 
-    opts = ImportOptions(fov_deg=fov_deg)
+    opts = ImportOptions(fov_deg=fov_deg, track=track, clock_offset_s=clock_offset_s)
     try:
-        kind = detect(sources)
+        kind = detect(sources, opts)
         with Progress(TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(),
                       console=err, disable=as_json) as bar:
             task = bar.add_task(f"reading {kind}", total=work_items(kind, sources))

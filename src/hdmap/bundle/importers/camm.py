@@ -24,7 +24,7 @@ from datetime import UTC, datetime
 import numpy as np
 
 from hdmap.bundle.importers.camera import from_fov
-from hdmap.bundle.importers.mp4 import Movie, Track, mp4_error, read_samples
+from hdmap.bundle.importers.mp4 import Movie, Track, movie_model, mp4_error, read_samples
 from hdmap.bundle.importers.mp4_recording import Fixes, Samples, Telemetry, to_recording
 from hdmap.bundle.importers.recording import Assumption, Recording
 
@@ -160,14 +160,7 @@ def import_camm(movie: Movie, fov_deg: float | None = None) -> Recording:
                         "give the camera's horizontal field of view with --fov-deg")
     width, height = (video.width, video.height) if video is not None else (0, 0)
     k, why = from_fov(width, height, fov_deg)
-    tel = Telemetry(source="camm", model=_model(movie), fixes=f, accel=accel, gyro=gyro,
-                    assumed=assumed)
+    tel = Telemetry(source="camm", model=movie_model(movie, "CAMM camera"), fixes=f,
+                    accel=accel, gyro=gyro, assumed=assumed)
     return to_recording(movie, tel, k, why)
 
-
-def _model(movie: Movie) -> str:
-    for key in ("\xa9mod", "\xa9mak"):
-        raw = movie.udta.get(key, b"")
-        if len(raw) > 4:  # QuickTime text: uint16 size, uint16 language, text
-            return raw[4:].decode("utf-8", "replace").strip("\0 ") or "CAMM camera"
-    return "CAMM camera"

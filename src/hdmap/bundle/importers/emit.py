@@ -92,7 +92,9 @@ def write_bundle(rec: Recording, root: Path) -> None:
     elif isinstance(frames, VideoFrames):
         link_or_copy(frames.video, root / "video.mp4")
         write_csv(root / "frames.csv", {"t_ns": (frames.t_ns - rec.clock_offset_ns).tolist(),
-                                        "frame_index": list(range(len(frames.t_ns)))})
+                                        "frame_index": list(range(len(frames.t_ns)))
+                                        if frames.frame_index is None
+                                        else frames.frame_index.tolist()})
 
 
 def emit(rec: Recording, out: Path, options: ReadOptions | None = None) -> Report:

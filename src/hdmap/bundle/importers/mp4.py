@@ -77,8 +77,9 @@ def find(buf: bytes, box: Box, path: Path, *names: str) -> Box | None:
     return cur
 
 
-def read_moov(f: BinaryIO, path: Path) -> tuple[bytes, Box]:
-    """The ``moov`` box's bytes, seeking over every other top-level box."""
+def top_level(f: BinaryIO, path: Path) -> Iterator[tuple[str, int, int, int]]:
+    """``(type, offset, header size, size)`` of each top-level box, seeking over payloads;
+    :class:`BundleError` where the file is no MP4 or a box runs past its end."""
     f.seek(0, 2)
     file_size = f.tell()
     pos, first = 0, True
@@ -102,6 +103,13 @@ def read_moov(f: BinaryIO, path: Path) -> tuple[bytes, Box]:
         if pos + size > file_size:
             raise truncated(path, f"inside the '{name}' box at byte {pos} ({pos + size} bytes "
                             f"declared, {file_size} present) before the moov index")
+        yield name, pos, header, size
+        pos += size
+
+
+def read_moov(f: BinaryIO, path: Path) -> tuple[bytes, Box]:
+    """The ``moov`` box's bytes, seeking over every other top-level box."""
+    for name, pos, header, size in top_level(f, path):
         if name == "moov":
             if size > MAX_MOOV_BYTES:
                 raise mp4_error("mp4_unreadable", f"moov box of {size} bytes", path,
@@ -109,8 +117,23 @@ def read_moov(f: BinaryIO, path: Path) -> tuple[bytes, Box]:
             f.seek(pos)
             buf = f.read(size)
             return buf, Box("moov", header, size)
-        pos += size
     raise truncated(path, "without a moov index (the recording was not closed)")
+
+
+def read_top_level(path: Path, name: str, max_bytes: int) -> list[bytes]:
+    """The payloads of every top-level box ``name`` no larger than ``max_bytes`` (BlackVue's
+    ``free`` box with the GPS log, not a padding ``free`` of GBs)."""
+    out: list[bytes] = []
+    try:
+        with path.open("rb") as f:
+            for kind, pos, header, size in list(top_level(f, path)):
+                if kind == name and size <= max_bytes:
+                    f.seek(pos + header)
+                    out.append(f.read(size - header))
+    except OSError as exc:
+        raise mp4_error("unreadable", f"cannot read the file ({exc.strerror})", path,
+                        "check the file and its permissions") from exc
+    return out
 
 
 @dataclass(slots=True)
@@ -284,6 +307,20 @@ def open_movie(path: Path) -> Movie:
             for b in iter_boxes(buf, u.start, u.end, path)}
     return Movie(path=path, size=size, tracks=tracks, udta=udta,
                  creation_unix_s=_creation(buf, moov, path))
+
+
+def movie_model(movie: Movie, default: str) -> str:
+    """The camera model in ``moov/udta`` (``\xa9mod``, else ``\xa9mak``), else ``default``."""
+    for key in ("\xa9mod", "\xa9mak"):
+        raw = movie.udta.get(key, b"")
+        if len(raw) > 4:  # QuickTime text: uint16 size, uint16 language, text
+            return raw[4:].decode("utf-8", "replace").strip("\0 ") or default
+    return default
+
+
+def duration_ns(track: Track) -> int:
+    """From the first sample's start to the last sample's end."""
+    return int(track.duration.sum() * 10**9 // track.timescale) if len(track) else 0
 
 
 def _creation(buf: bytes, moov: Box, path: Path) -> int | None:

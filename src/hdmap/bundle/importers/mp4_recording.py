@@ -10,6 +10,7 @@ The video is referenced as it is (``video.mp4`` + ``frames.csv`` with frame indi
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -86,9 +87,12 @@ def _accuracy(f: Fixes, keep: np.ndarray, assumed: list[Assumption]) -> F64:
 
 
 def to_recording(movie: Movie, tel: Telemetry, intrinsics: Intrinsics,
-                 intrinsics_why: Assumption) -> Recording:
+                 intrinsics_why: Assumption,
+                 clock: tuple[int, Assumption] | None = None) -> Recording:
     """Join ``tel`` with ``movie``'s video track; :class:`BundleError` (``import.no_gps_fix``,
-    ``import.no_video_track``, ``import.no_motion``) where they cannot make a bundle."""
+    ``import.no_video_track``, ``import.no_motion``) where they cannot make a bundle.
+    ``clock`` (the media clock's offset to Unix time in ns, and how it was found) replaces
+    the estimate from the fixes' UTC times (:func:`media_to_utc_ns`)."""
     f, path = tel.fixes, movie.path
     keep = f.fixed & np.isfinite(f.lat_deg) & np.isfinite(f.lon_deg)
     if int(keep.sum()) < 2:
@@ -99,8 +103,8 @@ def to_recording(movie: Movie, tel: Telemetry, intrinsics: Intrinsics,
     if video is None:
         raise mp4_error("no_video_track", "the file has telemetry but no video track", path,
                         "pass the camera's original video file, not an extracted track")
-    offset, clock = media_to_utc_ns(f, path)
-    assumed = [*tel.assumed, clock, intrinsics_why]
+    offset, how = clock if clock is not None else media_to_utc_ns(f, path)
+    assumed = [*tel.assumed, how, intrinsics_why]
     t_ns = f.media_ns[keep] + offset
     order = np.argsort(t_ns, kind="stable")
     lat, lon = f.lat_deg[keep][order], f.lon_deg[keep][order]
@@ -127,3 +131,32 @@ def to_recording(movie: Movie, tel: Telemetry, intrinsics: Intrinsics,
             setattr(rec, f"{name}_t_ns", s.media_ns[o] + offset)
             setattr(rec, "accel_mps2" if name == "accel" else "gyro_radps", s.values[o, :3])
     return rec
+
+
+def frames_within_track(rec: Recording, path: Path) -> Recording:
+    """``rec`` with only the video frames inside the track's time span listed (the video stays
+    whole; ``frames_outside_track`` says how many were left out); ``import.track_outside_video``
+    when none is inside."""
+    frames = rec.frames
+    assert isinstance(frames, VideoFrames)
+    lo, hi = int(rec.track.t_ns.min()), int(rec.track.t_ns.max())
+    inside = (frames.t_ns >= lo) & (frames.t_ns <= hi)
+    if not inside.any():
+        raise mp4_error("track_outside_video", f"no video frame lies within the track's time "
+                        f"span ({utc_text(lo)} to {utc_text(hi)} UTC; the frames: "
+                        f"{utc_text(int(frames.t_ns[0]))} to {utc_text(int(frames.t_ns[-1]))})",
+                        path, "check that the track belongs to this video, and its clock "
+                        "offset (--clock-offset-s)")
+    if not inside.all():
+        index = np.flatnonzero(inside)
+        rec.frames = VideoFrames(t_ns=frames.t_ns[index], video=frames.video,
+                                 frame_index=index.astype(np.int64))
+        rec.assumed.append(Assumption("frames_outside_track", f"{int((~inside).sum())} of "
+                                      f"{len(inside)} frames (before the first or after the "
+                                      "last fix) left out of frames.csv"))
+    return rec
+
+
+def utc_text(t_ns: int) -> str:
+    """``t_ns`` as ``YYYY-MM-DD HH:MM:SS.mmm`` (UTC)."""
+    return datetime.fromtimestamp(t_ns / 1e9, tz=UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]

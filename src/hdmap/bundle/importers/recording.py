@@ -73,10 +73,12 @@ class ImageFrames:
 
 @dataclass(slots=True)
 class VideoFrames:
-    """A video referenced as it is: frame ``i`` of ``video`` was captured at ``t_ns[i]``."""
+    """A video referenced as it is: frame ``frame_index[i]`` (``i`` where None) of ``video``
+    was captured at ``t_ns[i]``."""
 
     t_ns: I64
     video: Path
+    frame_index: I64 | None = None
 
 
 @dataclass(slots=True)

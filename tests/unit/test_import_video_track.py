@@ -1,0 +1,291 @@
+"""``hdmap import clip.mp4 --track clip.gpx|clip.nmea``: a video with a separate track.
+
+Hand-made videos (OpenCV) with a set ``mvhd`` creation time and tracks written from a known
+drive (north at 10 m/s from 48.1 N 11.5 E); GPX checked against gpxpy and NMEA against
+pynmea2 (the independent parsers ``scripts/test-tools.sh`` installs); the time alignment
+(creation time as UTC, as local time, an explicit offset, none), and the refusals."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hdmap.bundle.importers import ImportOptions, detect, import_recording
+from hdmap.bundle.importers.gpx import parse_time_ns
+from hdmap.bundle.importers.nmea import checksum, parse_lines
+from hdmap.bundle.validate import read_session, validate
+from hdmap.errors import BundleError
+from tests.mp4_build import drive_north, gga, gpx, rmc, with_creation, write_video
+
+gpxpy = pytest.importorskip("gpxpy", reason="bash scripts/test-tools.sh")
+pynmea2 = pytest.importorskip("pynmea2", reason="bash scripts/test-tools.sh")
+
+T0 = datetime(2026, 5, 28, 9, 30, 0, tzinfo=UTC)
+FPS = 30.0
+SECONDS = 3
+
+
+def video(tmp: Path, creation: datetime | None, name: str = "clip.mp4") -> Path:
+    plain = write_video(tmp / f"plain-{name}", int(FPS * SECONDS), FPS)
+    if creation is None:
+        return plain.rename(tmp / name)
+    return with_creation(plain, tmp / name, int(creation.timestamp()))
+
+
+def opts(track: Path | None = None, offset: float | None = None) -> ImportOptions:
+    return ImportOptions(fov_deg=90.0, track=track, clock_offset_s=offset)
+
+
+def refused(sources: list[Path], out: Path, o: ImportOptions) -> BundleError:
+    with pytest.raises(BundleError) as exc:
+        import_recording(sources, out, o)
+    assert not out.exists()
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.partial")]
+    return exc.value
+
+
+def warning(report_problems: list, code: str) -> str:  # type: ignore[type-arg]
+    return next(p.message for p in report_problems if p.code == code)
+
+
+def frame_times_s(out: Path) -> np.ndarray:
+    s = read_session(out)
+    assert s.frames is not None
+    return np.asarray(s.frames.t_ns, dtype=np.int64)
+
+
+def test_known_answers() -> None:
+    # the doctest sentence of mapillary_tools' BlackVue parser (its checksum 0x61)
+    body = "GPGGA,202530.00,5109.0262,N,11401.8407,W,5,40,0.5,1097.36,M,-17.00,M,18,TSTR"
+    assert checksum(body) == 0x61
+    log = parse_lines([f"${body}*61", f"${body}*62", f"${body}"])
+    assert log.bad_checksum == 2 and len(log.sentences) == 1
+    s = log.sentences[0]
+    assert s.kind == "GGA" and s.tod_ms == (20 * 3600 + 25 * 60 + 30) * 1000
+    assert s.lat_deg == pytest.approx(51 + 9.0262 / 60, abs=1e-12)
+    assert s.lon_deg == pytest.approx(-(114 + 1.8407 / 60), abs=1e-12)
+    assert s.alt_msl_m == 1097.36 and s.geoid_sep_m == -17.0 and s.hdop == 0.5
+    base = int(datetime(2026, 5, 28, 9, 30, tzinfo=UTC).timestamp()) * 10**9
+    assert parse_time_ns("2026-05-28T09:30:00Z") == base
+    assert parse_time_ns("2026-05-28T11:30:00.25+02:00") == base + 250_000_000
+    assert parse_time_ns("2026-05-28T09:30:00.123456789") == base + 123_456_789  # no zone: UTC
+    with pytest.raises(ValueError, match="ISO 8601"):
+        parse_time_ns("28.05.2026 09:30")
+
+
+def test_gpx_matches_gpxpy_and_known_track(tmp_path: Path) -> None:
+    mp4 = video(tmp_path, T0)
+    points = drive_north(T0, 6, hz=1.0, start_s=-1.0)
+    track = tmp_path / "clip.gpx"
+    track.write_text(gpx(points, zone="+02:00"))
+    assert detect([mp4], opts()) == "video_track"  # clip.gpx beside clip.mp4
+    report = import_recording([mp4], tmp_path / "out", opts())
+    assert report.ok, report.problems
+    s = read_session(tmp_path / "out")
+    assert s.gnss is not None and s.frames is not None
+    theirs = [p for t in gpxpy.parse(track.read_text()).tracks for seg in t.segments
+              for p in seg.points]
+    assert len(s.gnss) == len(theirs) == 7
+    np.testing.assert_allclose(s.gnss.lat_deg, [p.latitude for p in theirs], atol=1e-7, rtol=0)
+    np.testing.assert_allclose(s.gnss.lon_deg, [p.longitude for p in theirs], atol=1e-7,
+                               rtol=0)
+    np.testing.assert_allclose(s.gnss.height_m, [p.elevation for p in theirs], atol=1e-3)
+    np.testing.assert_allclose(s.gnss.t_ns / 1e9, [p.time.timestamp() for p in theirs],
+                               atol=1e-3, rtol=0)
+    np.testing.assert_allclose(s.gnss.lat_deg, [lat for _, lat, _ in points], atol=1e-7, rtol=0)
+    np.testing.assert_allclose(s.gnss.h_acc_m, 0.8 * 5.0)  # hdop x 5 m
+    # the creation time is UTC here: frame k at T0 + k / 30 s
+    t = frame_times_s(tmp_path / "out")
+    assert len(t) == FPS * SECONDS
+    np.testing.assert_array_equal(t - int(T0.timestamp()) * 10**9,
+                                  np.arange(len(t)) * 10**9 // int(FPS))  # ticks -> ns, truncated
+    assert "read as UTC" in warning(report.problems, "import.clock_offset_assumed")
+    assert {"import.height_above_msl", "import.accuracy_from_dop",
+            "import.attitude_from_track", "import.intrinsics_from_fov"} <= {
+                p.code for p in report.problems}
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    assert manifest["import"]["source"] == "video_track"
+    assert manifest["import"]["files"] == ["clip.mp4", "clip.gpx"]
+
+
+def test_creation_time_in_local_time_is_found(tmp_path: Path) -> None:
+    """A camera whose clock is on UTC+2 writes 11:30 for a 09:30 UTC start: only the -2 h
+    shift makes the track (09:29..09:34 UTC) cover the video."""
+    mp4 = video(tmp_path, T0 + timedelta(hours=2))
+    track = tmp_path / "other-name.gpx"
+    track.write_text(gpx(drive_north(T0, 6, start_s=-1.0)))
+    report = import_recording([mp4], tmp_path / "out", opts(track))
+    t = frame_times_s(tmp_path / "out")
+    assert t[0] == int(T0.timestamp()) * 10**9
+    msg = warning(report.problems, "import.clock_offset_assumed")
+    assert "UTC+2 h" in msg and "-7200 s" in msg
+
+
+def test_explicit_offset_and_a_wrong_one(tmp_path: Path) -> None:
+    mp4 = video(tmp_path, T0 + timedelta(hours=1))
+    track = tmp_path / "t.gpx"
+    track.write_text(gpx(drive_north(T0, 4, hz=10.0, start_s=-0.5)))
+    report = import_recording([mp4], tmp_path / "out", opts(track, offset=-3600.5))
+    t = frame_times_s(tmp_path / "out")
+    assert t[0] == int(T0.timestamp()) * 10**9 - 500_000_000
+    assert "--clock-offset-s" in warning(report.problems, "import.clock_offset_assumed")
+    err = refused([mp4], tmp_path / "o2", opts(track, offset=120.0))
+    assert err.code == "import.track_outside_video"
+    assert "--clock-offset-s -3600 " in str(err)  # what lines up the starts
+    err = refused([mp4], tmp_path / "o3", opts(track, offset=float("nan")))
+    assert err.code == "import.clock_offset_invalid"
+
+
+def test_track_of_another_day_refused(tmp_path: Path) -> None:
+    mp4 = video(tmp_path, T0)
+    track = tmp_path / "t.gpx"
+    track.write_text(gpx(drive_north(T0 + timedelta(days=2), 60)))
+    err = refused([mp4], tmp_path / "out", opts(track))
+    assert err.code == "import.track_outside_video"
+    assert "2026-05-30 09:30:00.000" in str(err) and "nor shifted by any time zone" in str(err)
+
+
+def test_no_creation_time_starts_at_the_track(tmp_path: Path) -> None:
+    mp4 = video(tmp_path, None)
+    track = tmp_path / "t.gpx"
+    track.write_text(gpx(drive_north(T0, 5)))
+    report = import_recording([mp4], tmp_path / "out", opts(track))
+    assert frame_times_s(tmp_path / "out")[0] == int(T0.timestamp()) * 10**9
+    assert "no creation time" in warning(report.problems, "import.clock_offset_assumed")
+
+
+def test_frames_outside_the_track_are_left_out(tmp_path: Path) -> None:
+    mp4 = video(tmp_path, T0)
+    track = tmp_path / "t.gpx"
+    track.write_text(gpx(drive_north(T0, 4, hz=10.0, start_s=1.0)))  # from 1 s into the video
+    report = import_recording([mp4], tmp_path / "out", opts(track))
+    assert report.ok
+    s = read_session(tmp_path / "out")
+    assert s.frames is not None and s.frames.frame_index is not None
+    assert int(s.frames.frame_index[0]) == 30 and len(s.frames) == 60
+    assert s.frames.t_ns[0] == int(T0.timestamp()) * 10**9 + 10**9
+    assert "30 of 90 frames" in warning(report.problems, "import.frames_outside_track")
+
+
+def nmea_log(points: list[tuple[datetime, float, float]], broken: int = 0,
+             gga_only: bool = False) -> str:
+    lines = ["$GPGSV,3,1,11,10,63,137,17,07,61,098,15,05,59,290,20,08,54,157,30*70"]
+    for t, lat, lon in points:
+        if not gga_only:
+            lines.append(rmc(t, lat, lon))
+        lines.append(gga(t, lat, lon))
+    for k in range(broken):  # a flipped character: the checksum no longer matches
+        i = 1 + 2 * k
+        lines[i] = lines[i].replace(",N,", ",S,", 1)
+    return "\r\n".join(lines) + "\r\n"
+
+
+def test_nmea_matches_pynmea2_with_bad_lines_counted(tmp_path: Path) -> None:
+    mp4 = video(tmp_path, T0)
+    track = tmp_path / "clip.nmea"
+    track.write_text(nmea_log(drive_north(T0, 4, hz=2.0, start_s=-0.5), broken=2))
+    report = import_recording([mp4], tmp_path / "out", opts())
+    assert report.ok, report.problems
+    s = read_session(tmp_path / "out")
+    assert s.gnss is not None
+    theirs: dict[str, list] = {"RMC": [], "GGA": []}  # type: ignore[type-arg]
+    for line in track.read_text().splitlines():
+        try:
+            msg = pynmea2.parse(line, check=True)
+        except pynmea2.ParseError:
+            continue  # pynmea2 refuses the same two lines
+        if msg.sentence_type in theirs:
+            theirs[msg.sentence_type].append(msg)
+    # the two broken RMC lines are skipped; their epochs keep the GGA
+    assert len(theirs["RMC"]) == 7 and len(theirs["GGA"]) == 9 == len(s.gnss)
+    np.testing.assert_allclose(s.gnss.lat_deg, [m.latitude for m in theirs["GGA"]], atol=1e-9)
+    np.testing.assert_allclose(s.gnss.lon_deg, [m.longitude for m in theirs["GGA"]], atol=1e-9)
+    np.testing.assert_allclose(s.gnss.height_m, [float(m.altitude) + float(m.geo_sep)
+                                                 for m in theirs["GGA"]], atol=1e-3)
+    stamps = [datetime.combine(theirs["RMC"][0].datestamp, m.timestamp).replace(
+        tzinfo=UTC).timestamp() for m in theirs["GGA"]]
+    np.testing.assert_allclose(s.gnss.t_ns / 1e9, stamps, atol=1e-3, rtol=0)
+    rmc_speed = {m.timestamp: m.spd_over_grnd * 1852 / 3600 for m in theirs["RMC"]}
+    assert np.nanmax(np.abs(s.gnss.speed_mps - 10.0)) < 1e-3
+    assert np.isnan(s.gnss.speed_mps).sum() == 2 and len(rmc_speed) == 7
+    assert "2 lines with a missing or wrong checksum" in warning(
+        report.problems, "import.nmea_lines_skipped")
+    assert "import.height_above_msl" not in {p.code for p in report.problems}  # GGA geoid
+
+
+def test_nmea_gga_only_dated_by_the_creation_time(tmp_path: Path) -> None:
+    mp4 = video(tmp_path, T0)
+    track = tmp_path / "t.nmea"
+    track.write_text(nmea_log(drive_north(T0, 4), gga_only=True))
+    import_recording([mp4], tmp_path / "out", opts(track))
+    s = read_session(tmp_path / "out")
+    assert s.gnss is not None
+    assert s.gnss.t_ns[0] == int(T0.timestamp()) * 10**9
+    no_time = video(tmp_path, None, "bare.mp4")
+    err = refused([no_time], tmp_path / "o2", opts(track))
+    assert err.code == "import.track_no_time" and "RMC" in str(err)
+
+
+def test_track_refusals(tmp_path: Path) -> None:
+    mp4 = video(tmp_path, T0)
+    no_fix = tmp_path / "nofix.nmea"
+    no_fix.write_text("\r\n".join(rmc(t, la, lo, status="V") for t, la, lo in
+                                  drive_north(T0, 3)))
+    err = refused([mp4], tmp_path / "o1", opts(no_fix))
+    assert err.code == "import.no_gps_fix" and "0 fixes" in str(err)
+    garbled = tmp_path / "garbled.nmea"
+    garbled.write_text("\r\n".join(line[:-2] + "00" for line in
+                                   nmea_log(drive_north(T0, 3)).splitlines()[1:]))
+    err = refused([mp4], tmp_path / "o2", opts(garbled))
+    assert err.code == "import.no_gps_fix" and "8 lines with a missing or wrong checksum" in str(
+        err)
+    not_gpx = tmp_path / "x.gpx"
+    not_gpx.write_text("<kml><Document/></kml>")
+    assert refused([mp4], tmp_path / "o3", opts(not_gpx)).code == "import.track_unreadable"
+    bomb = tmp_path / "bomb.gpx"
+    bomb.write_text('<?xml version="1.0"?><!DOCTYPE gpx [<!ENTITY a "aaaa">]><gpx>&a;</gpx>')
+    assert refused([mp4], tmp_path / "o4", opts(bomb)).code == "import.track_unreadable"
+    untimed = tmp_path / "route.gpx"
+    untimed.write_text(gpx(drive_north(T0, 3)).replace("<time>", "<desc>").replace(
+        "</time>", "</desc>"))
+    assert refused([mp4], tmp_path / "o5", opts(untimed)).code == "import.track_no_time"
+    assert refused([mp4], tmp_path / "o6", opts(tmp_path / "missing.gpx")).code == \
+        "import.track_unreadable"
+    assert refused([mp4], tmp_path / "o7", ImportOptions(track=no_fix)).code in (
+        "import.no_intrinsics",)
+    with pytest.raises(BundleError) as exc:
+        detect([mp4])  # no track beside it
+    assert exc.value.code == "import.no_telemetry" and "--track" in str(exc.value)
+
+
+def test_cli_import_then_validate(tmp_path: Path) -> None:
+    mp4 = video(tmp_path, T0 + timedelta(hours=2))
+    track = tmp_path / "drive.gpx"
+    track.write_text(gpx(drive_north(T0, 5, start_s=-1.0)))
+    out = tmp_path / "b"
+    r = subprocess.run([sys.executable, "-m", "hdmap", "import", str(mp4), "--track",
+                        str(track), "--clock-offset-s", "-7200", "--fov-deg", "90", "--out",
+                        str(out), "--json"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["ok"] and doc["source"] == "video_track" and doc["summary"]["frames"] == 90
+    r = subprocess.run([sys.executable, "-m", "hdmap", "validate", str(out), "--json"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    codes = {p["code"] for p in json.loads(r.stdout)["problems"]}
+    assert "import.clock_offset_assumed" in codes
+    report, _ = validate(out)
+    assert report.ok
+    r = subprocess.run([sys.executable, "-m", "hdmap", "import", str(mp4), "--track",
+                        str(track), "--clock-offset-s", "3600", "--fov-deg", "90", "--out",
+                        str(tmp_path / "b2"), "--json"], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 1
+    assert json.loads(r.stdout)["problems"][0]["code"] == "import.track_outside_video"
+    assert not (tmp_path / "b2").exists()
