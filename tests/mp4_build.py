@@ -288,12 +288,14 @@ def gpx(points: list[tuple[datetime, float, float]], ele: float = 520.0, zone: s
 
 
 def blackvue_free(lines: list[str], model: str = "DR900X Plus") -> bytes:
-    """BlackVue's top-level ``free`` box: ``cprt`` (the model as JSON) and ``gps `` (the
-    ``[camera ms]$...`` lines)."""
+    """BlackVue's top-level ``free`` box: ``gps `` (the ``[camera ms]$...`` lines), ``3gf ``
+    (accelerometer records: uint32 ms, 3 x int16; not read by hdmap) and ``cprt`` (the model
+    as JSON)."""
     cprt = (' {"model":"' + model + '","ver":0.918,"lang":"English","direct":1,"GPS":1}'
             ).encode()
     gps = "".join(line + "\r\n" for line in lines).encode() + b"\0" * 16
-    return box("free", box("cprt", cprt), box("gps ", gps))
+    acc = b"".join(struct.pack(">I3h", k * 100, 0, 0, 100) for k in range(10))
+    return box("free", box("gps ", gps), box("3gf ", acc), box("cprt", cprt))
 
 
 def write_video(path: Path, n_frames: int, fps: float = 30.0,

@@ -122,7 +122,7 @@ def import_blackvue(movie: Movie, fov_deg: float | None = None) -> Recording:
     sub = fx.subset(ok)
     sub.utc_ns = camera_ns + offset
     start_ns = bv.first_camera_ms * 10**6
-    fixes = fixes_from_nmea(sub, camera_ns - start_ns, f"BlackVue NMEA {fx.kinds}", assumed)
+    fixes = fixes_from_nmea(sub, camera_ns - start_ns, f"BlackVue {fx.kinds}", assumed)
     assumed.append(Assumption("clock_offset_estimated", f"camera clock -> UTC from "
                               f"{int(dated.sum())} {source}s, median {offset / 1e9:+.3f} s; 95% "
                               f"within {spread_ms:.0f} ms"))
