@@ -1,6 +1,7 @@
-"""Benchmark: read the telemetry of a 10-minute 1080p GoPro (or, ``--source camm``, CAMM) MP4
-(what ``hdmap import`` reads before it writes the bundle), on a synthetic file whose ``mdat``
-is a sparse hole.
+"""Benchmark: read the telemetry of a 10-minute 1080p GoPro (or, ``--source camm``, CAMM;
+``blackvue``: BlackVue's ``free/gps `` NMEA log; ``gpx`` / ``nmea``: a video with a separate
+track file) MP4 (what ``hdmap import`` reads before it writes the bundle), on a synthetic file
+whose ``mdat`` is a sparse hole. The NMEA logs and the GPX track are 10 Hz (RMC + GGA).
 
 The movie: an HEVC-labelled 1920x1080 video track of 18,000 samples (30 FPS, 10 minutes,
 ~222 kB each: 4 GB of ``mdat`` never written nor read), and a GPMF track of 600 one-second
@@ -9,7 +10,8 @@ samples (accel and gyro 100 Hz, type 6 GPS 10 Hz) -- at the end of the ``mdat``;
 Measured: :func:`detect` (finds the track), the telemetry read into a :class:`Recording`
 (``read_recording``) and the bytes of the file read. Not measured: writing and validating the
 bundle, whose frame count decodes the video (docs/benchmarks.md says what that costs).
-Usage: python scripts/bench_import.py [--minutes 10] [--source gopro|camm] [--json]
+Usage: python scripts/bench_import.py [--minutes 10] [--source gopro|camm|blackvue|gpx|nmea]
+[--json]
 """
 
 from __future__ import annotations
@@ -26,9 +28,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.mp4_build
 
 from tests.mp4_build import (
     TrackSpec,
+    blackvue_free,
     camm_drive,
     camm_track,
+    drive_north,
+    gga,
     gopro_second,
+    gpx,
+    rmc,
     sample_entry,
     sparse_movie,
     visual_entry,
@@ -51,6 +58,22 @@ def make(path: Path, minutes: float, source: str) -> int:
     n = seconds * 30
     video = TrackSpec("vide", visual_entry("hvc1", 1920, 1080), 30_000, [1001] * n,
                       [FRAME_BYTES] * n)
+    points = drive_north(T0, seconds, hz=10.0)
+    if source in ("blackvue", "gpx", "nmea"):
+        lines = [line for t, lat, lon in points for line in (rmc(t, lat, lon), gga(t, lat, lon))]
+        extra = b""
+        if source == "blackvue":
+            extra = blackvue_free([f"[{int(t.timestamp() * 1000)}]{line}"
+                                   for (t, _, _), pair in zip(points, zip(
+                                       lines[::2], lines[1::2], strict=True), strict=True)
+                                   for line in pair])
+        elif source == "gpx":
+            path.with_suffix(".gpx").write_text(gpx(points))
+        else:
+            path.with_suffix(".nmea").write_text("\r\n".join(lines))
+        sparse_movie(path, n * FRAME_BYTES + 1024, [(video, None)], extra=extra,
+                     creation_unix_s=int(T0.timestamp()))
+        return n * FRAME_BYTES + 1024
     if source == "camm":
         meta, payloads = camm_track(camm_drive(T0.timestamp(), seconds))
     else:
@@ -96,7 +119,8 @@ def grab_rate(tmp: Path, frames: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--minutes", type=float, default=10.0)
-    ap.add_argument("--source", choices=["gopro", "camm"], default="gopro")
+    ap.add_argument("--source", choices=["gopro", "camm", "blackvue", "gpx", "nmea"],
+                    default="gopro")
     ap.add_argument("--decode-frames", type=int, default=0,
                     help="also time validation's frame count on a 1080p clip of N frames")
     ap.add_argument("--json", action="store_true")
@@ -109,8 +133,8 @@ def main() -> None:
         kind = detect([path])
         detect_s = time.perf_counter() - started
         started = time.perf_counter()
-        rec = read_recording(kind, [path], ImportOptions(fov_deg=118.0 if kind == "camm"
-                                                         else None))
+        rec = read_recording(kind, [path], ImportOptions(fov_deg=None if kind == "gopro"
+                                                         else 118.0))
         read_s = time.perf_counter() - started
         read_bytes = bytes_read() - read_before
         on_disk = path.stat().st_blocks * 512
@@ -118,7 +142,8 @@ def main() -> None:
         indexed = _indexed_frame_count(path)
         index_count_s = time.perf_counter() - started
         fps = grab_rate(Path(tmp), args.decode_frames) if args.decode_frames else None
-    out = {"source": kind, "minutes": args.minutes, "file_bytes": size, "bytes_on_disk": on_disk,
+    out = {"input": args.source, "source": kind, "minutes": args.minutes, "file_bytes": size,
+           "bytes_on_disk": on_disk,
            "bytes_read": read_bytes, "detect_s": round(detect_s, 3),
            "telemetry_read_s": round(read_s, 3),
            "frame_count_from_index": indexed, "frame_count_from_index_s": round(index_count_s, 3),

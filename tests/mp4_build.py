@@ -308,10 +308,11 @@ def write_video(path: Path, n_frames: int, fps: float = 30.0,
 
 
 def sparse_movie(out: Path, mdat_bytes: int, tracks: list[tuple[TrackSpec, list[bytes] | None]],
-                 ) -> Path:
-    """``ftyp``, one 64-bit ``mdat`` of ``mdat_bytes`` (a hole where a track has no sample
-    bytes), ``moov``. Samples given are laid out at the end of the ``mdat``."""
-    ftyp = box("ftyp", b"isom", struct.pack(">I", 512), b"isommp41")
+                 extra: bytes = b"", creation_unix_s: int = 0) -> Path:
+    """``ftyp`` (+ the top-level boxes ``extra``), one 64-bit ``mdat`` of ``mdat_bytes`` (a hole
+    where a track has no sample bytes), ``moov`` (``mvhd`` with ``creation_unix_s`` if not 0).
+    Samples given are laid out at the end of the ``mdat``."""
+    ftyp = box("ftyp", b"isom", struct.pack(">I", 512), b"isommp41") + extra
     start = len(ftyp) + 16
     tail = [s for _, samples in tracks if samples for s in samples]
     tail_at = start + mdat_bytes - sum(len(s) for s in tail)
@@ -326,7 +327,8 @@ def sparse_movie(out: Path, mdat_bytes: int, tracks: list[tuple[TrackSpec, list[
             spec.offsets = list(np.cumsum([0, *spec.sizes[:-1]]) + hole)
             hole += sum(spec.sizes)
             assert hole <= tail_at, "the hole's samples overlap the written ones"
-    moov = box("moov", full("mvhd", 0, b"\0" * 96),
+    created = creation_unix_s + 2_082_844_800 if creation_unix_s else 0
+    moov = box("moov", full("mvhd", 0, struct.pack(">I", created), b"\0" * 92),
                *(trak(spec, i + 1) for i, (spec, _) in enumerate(tracks)))
     with out.open("wb") as f:
         f.write(ftyp)

@@ -21,6 +21,8 @@ SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
     ("bench_delete_rule.py", ["--sessions", "8"], {"rows"}),
     ("bench_apply.py", ["--sessions", "3", "--duration", "10"], {"rows", "setup"}),
     ("bench_import.py", ["--minutes", "0.5"], {"telemetry_read_s", "bytes_read", "frames"}),
+    ("bench_import.py", ["--minutes", "0.5", "--source", "blackvue"], {"telemetry_read_s"}),
+    ("bench_import.py", ["--minutes", "0.5", "--source", "nmea"], {"telemetry_read_s"}),
     ("bench_render.py", ["--frames", "5", "--width", "160", "--height", "90"],
      {"fps_min", "fps_day_clear", "fps_night_rain"}),
 ])

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hdmap.bundle.importers import ImportOptions, detect, import_recording
+from hdmap.bundle.importers import ImportOptions, as_bundles, detect, import_recording
 from hdmap.bundle.importers.gpx import parse_time_ns
 from hdmap.bundle.importers.nmea import checksum, parse_lines
 from hdmap.bundle.validate import read_session, validate
@@ -289,3 +289,18 @@ def test_cli_import_then_validate(tmp_path: Path) -> None:
     assert r.returncode == 1
     assert json.loads(r.stdout)["problems"][0]["code"] == "import.track_outside_video"
     assert not (tmp_path / "b2").exists()
+
+
+def test_process_and_upload_find_the_track_beside_the_video(tmp_path: Path) -> None:
+    """``hdmap process`` / ``upload`` convert with :func:`as_bundles`: clip.gpx beside
+    clip.mp4 is the track; without it the video is refused (no telemetry)."""
+    mp4 = video(tmp_path, T0)
+    (tmp_path / "clip.GPX").write_text(gpx(drive_north(T0, 5)))
+    ((given, bundle),) = as_bundles([mp4], tmp_path / "work", ImportOptions(fov_deg=90.0))
+    assert given == mp4 and (bundle / "manifest.json").is_file()
+    s = read_session(bundle)
+    assert s.gnss is not None and len(s.gnss) == 6
+    (tmp_path / "clip.GPX").unlink()
+    with pytest.raises(BundleError) as exc:
+        as_bundles([mp4], tmp_path / "work2", ImportOptions(fov_deg=90.0))
+    assert exc.value.code == "import.no_telemetry"

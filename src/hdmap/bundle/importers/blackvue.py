@@ -69,27 +69,33 @@ def model_from_cprt(raw: bytes) -> str:
     return fields[1].strip() if len(fields) >= 2 else ""
 
 
-def read_blackvue(movie: Movie) -> BlackVueLog | None:
-    """The GPS log of a BlackVue MP4, or None where the file has no ``free/gps `` box."""
+def _log_boxes(movie: Movie) -> dict[str, bytes] | None:
+    """The boxes of the first top-level ``free`` box that holds a ``gps `` box."""
     for payload in read_top_level(movie.path, "free", MAX_FREE_BYTES):
         boxes = _children(payload, movie)
-        if "gps " not in boxes:
-            continue
-        gps = boxes["gps "]
-        stamps = [int(m) for m in CAMERA_MS.findall(gps)]
-        if not stamps:
-            raise mp4_error("no_gps_time", "the BlackVue GPS log has no [camera time] lines",
-                            movie.path, "pass the camera's original file")
-        model = model_from_cprt(boxes.get("cprt", b"")) or "BlackVue"
-        log = parse_lines(gps.decode("ascii", "replace").splitlines())
-        return BlackVueLog(log=log, first_camera_ms=min(stamps),
-                           model=model if model.lower().startswith("blackvue")
-                           else f"BlackVue {model}")
+        if "gps " in boxes:
+            return boxes
     return None
 
 
+def read_blackvue(movie: Movie) -> BlackVueLog | None:
+    """The GPS log of a BlackVue MP4, or None where the file has no ``free/gps `` box."""
+    boxes = _log_boxes(movie)
+    if boxes is None:
+        return None
+    gps = boxes["gps "]
+    stamps = [int(m) for m in CAMERA_MS.findall(gps)]
+    if not stamps:
+        raise mp4_error("no_gps_time", "the BlackVue GPS log has no [camera time] lines",
+                        movie.path, "pass the camera's original file")
+    model = model_from_cprt(boxes.get("cprt", b"")) or "BlackVue"
+    log = parse_lines(gps.decode("ascii", "replace").splitlines())
+    return BlackVueLog(log=log, first_camera_ms=min(stamps),
+                       model=model if model.lower().startswith("blackvue") else f"BlackVue {model}")
+
+
 def is_blackvue(movie: Movie) -> bool:
-    return read_blackvue(movie) is not None
+    return _log_boxes(movie) is not None
 
 
 def import_blackvue(movie: Movie, fov_deg: float | None = None) -> Recording:
