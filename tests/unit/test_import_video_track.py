@@ -109,6 +109,8 @@ def test_gpx_matches_gpxpy_and_known_track(tmp_path: Path) -> None:
     assert {"import.height_above_msl", "import.accuracy_from_dop",
             "import.attitude_from_track", "import.intrinsics_from_fov"} <= {
                 p.code for p in report.problems}
+    assert [p.code for p in report.problems].count("import.height_above_msl") == 1
+    assert "GPX <ele>" in warning(report.problems, "import.height_above_msl")
     manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
     assert manifest["import"]["source"] == "video_track"
     assert manifest["import"]["files"] == ["clip.mp4", "clip.gpx"]

@@ -75,7 +75,8 @@ class NmeaLog:
         return self.bad_checksum + self.unreadable
 
     def skipped_detail(self) -> str:
-        return (f"{self.bad_checksum} lines with a missing or wrong checksum, "
+        lines = "line" if self.bad_checksum == 1 else "lines"
+        return (f"{self.bad_checksum} {lines} with a missing or wrong checksum, "
                 f"{self.unreadable} with unreadable fields (first at line {self.first_bad_line})")
 
 

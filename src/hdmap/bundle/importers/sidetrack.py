@@ -106,8 +106,7 @@ def read_gpx_fixes(path: Path, assumed: list[Assumption]) -> Fixes:
                  lon_deg=pts.lon_deg[keep], alt_m=heights(ele, "GPX points", assumed),
                  speed_mps=pts.speed_mps[keep], fixed=np.ones(len(keep), bool),
                  utc_ns=pts.utc_ns[keep], h_acc_m=np.full(len(keep), np.nan),
-                 dop=pts.hdop[keep], above_msl=bool(np.isfinite(ele).any()),
-                 provider="GPX track")
+                 dop=pts.hdop[keep], provider="GPX track")  # height_above_msl said above
 
 
 def read_track_file(path: Path, reference_ms: int | None) -> tuple[Fixes, list[Assumption]]:
