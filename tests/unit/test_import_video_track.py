@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 
 from hdmap.bundle.importers import ImportOptions, as_bundles, detect, import_recording
-from hdmap.bundle.importers.gpx import parse_time_ns
+from hdmap.bundle.importers.gpx import parse_time_ns, read_gpx
 from hdmap.bundle.importers.nmea import checksum, parse_lines
+from hdmap.bundle.importers.nmea import fixes as nmea_fixes
 from hdmap.bundle.validate import read_session, validate
 from hdmap.errors import BundleError
 from tests.mp4_build import drive_north, gga, gpx, rmc, with_creation, write_video
@@ -77,6 +78,41 @@ def test_known_answers() -> None:
     assert parse_time_ns("2026-05-28T09:30:00.123456789") == base + 123_456_789  # no zone: UTC
     with pytest.raises(ValueError, match="ISO 8601"):
         parse_time_ns("28.05.2026 09:30")
+
+
+def test_gpx_1_0_speed_fix_and_untimed_points(tmp_path: Path) -> None:
+    doc = tmp_path / "t.gpx"
+    doc.write_text(
+        '<gpx version="1.0" xmlns="http://www.topografix.com/GPX/1/0"><trk><trkseg>'
+        '<trkpt lat="-33.5" lon="-70.25"><ele>600</ele><time>2026-05-28T09:30:00Z</time>'
+        "<speed>12.5</speed></trkpt>"
+        '<trkpt lat="-33.5001" lon="-70.25"><time>2026-05-28T09:30:01Z</time><fix>none</fix>'
+        "</trkpt>"
+        '<trkpt lat="-33.5002" lon="-70.25"><ele>601</ele></trkpt>'
+        '<trkpt lat="-33.5003" lon="-70.25"><time>2026-05-28T09:30:03.5Z</time><extensions>'
+        '<gpxtpx:TrackPointExtension xmlns:gpxtpx="http://www.garmin.com/xmlschemas/'
+        'TrackPointExtension/v2"><gpxtpx:speed>11</gpxtpx:speed></gpxtpx:TrackPointExtension>'
+        "</extensions></trkpt></trkseg></trk></gpx>")
+    pts = read_gpx(doc)
+    assert (pts.without_time, pts.no_fix, len(pts)) == (1, 1, 2)
+    np.testing.assert_array_equal(pts.lat_deg, [-33.5, -33.5003])
+    np.testing.assert_array_equal(pts.speed_mps, [12.5, 11.0])
+    assert np.isnan(pts.ele_m[1]) and pts.ele_m[0] == 600.0
+    theirs = [p for t in gpxpy.parse(doc.read_text()).tracks for seg in t.segments
+              for p in seg.points if p.time is not None and p.type_of_gpx_fix != "none"]
+    assert [p.time.timestamp() for p in theirs] == list(pts.utc_ns / 1e9)
+    assert theirs[0].speed == 12.5
+
+
+def test_nmea_date_rolls_over_midnight() -> None:
+    day = datetime(2026, 5, 28, 23, 59, 59, tzinfo=UTC)
+    nxt = day + timedelta(seconds=1)
+    lines = [rmc(day, 48.1, 11.5), gga(day, 48.1, 11.5), gga(nxt, 48.1001, 11.5)]
+    fx = nmea_fixes(parse_lines(lines))
+    assert list(fx.utc_ns // 10**9) == [int(day.timestamp()), int(nxt.timestamp())]
+    # GGA before any RMC: dated by the first RMC (the nearest day)
+    fx = nmea_fixes(parse_lines([gga(day, 48.1, 11.5), rmc(nxt, 48.1, 11.5)]))
+    assert list(fx.utc_ns // 10**9) == [int(day.timestamp()), int(nxt.timestamp())]
 
 
 def test_gpx_matches_gpxpy_and_known_track(tmp_path: Path) -> None:
