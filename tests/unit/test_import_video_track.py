@@ -342,3 +342,50 @@ def test_process_and_upload_find_the_track_beside_the_video(tmp_path: Path) -> N
     with pytest.raises(BundleError) as exc:
         as_bundles([mp4], tmp_path / "work2", ImportOptions(fov_deg=90.0))
     assert exc.value.code == "import.no_telemetry"
+
+
+def speed_mps(tau_s: np.ndarray) -> np.ndarray:
+    """A drive whose speed changes (no period within +-10 s): 1..11 m/s."""
+    return 6.0 + 3.0 * np.sin(2 * np.pi * tau_s / 7.0) + 2.0 * np.sin(2 * np.pi * tau_s / 3.1)
+
+
+def test_offset_refined_by_optical_flow(tmp_path: Path) -> None:
+    """The video truly starts at T0 but its clock says T0 + 2 s: the image of a texture that
+    slides by the speed (0.5 px per frame per m/s) correlates with the track's speed at -2 s."""
+    import cv2
+
+    fps, n = 10.0, 150
+    tau = np.arange(n) / fps
+    px = np.concatenate([[0.0], np.cumsum(0.5 * speed_mps(tau[1:]))])
+    rng = np.random.default_rng(7)
+    texture = cv2.GaussianBlur(rng.integers(0, 255, (120, int(px[-1]) + 400, 3), np.uint8),
+                               (0, 0), 2.0)
+    plain = tmp_path / "plain.mp4"
+    w = cv2.VideoWriter(str(plain), cv2.VideoWriter.fourcc(*"mp4v"), fps, (160, 120))
+    for x in px:
+        w.write(np.ascontiguousarray(texture[:, round(x):round(x) + 160]))
+    w.release()
+    mp4 = with_creation(plain, tmp_path / "clip.mp4", int(T0.timestamp()) + 2)
+    fine = np.arange(-12.0, 27.0, 0.01)
+    dist = np.concatenate([[0.0], np.cumsum(speed_mps(fine[1:]) * 0.01)])
+    points = [(T0 + timedelta(seconds=float(t)), 48.1 + d / 111_200, 11.5)
+              for t, d in zip(fine[::20], dist[::20], strict=True)]  # 5 Hz
+    (tmp_path / "clip.gpx").write_text(gpx(points))
+    first = int(T0.timestamp()) * 10**9
+    plain_report = import_recording([mp4], tmp_path / "o1", opts())
+    assert frame_times_s(tmp_path / "o1")[0] == first + 2 * 10**9  # the creation time's word
+    o = ImportOptions(fov_deg=90.0, refine_offset=True)
+    report = import_recording([mp4], tmp_path / "o2", o)
+    assert abs(int(frame_times_s(tmp_path / "o2")[0]) - first) <= 200_000_000  # one sample
+    msg = warning(report.problems, "import.clock_offset_assumed")
+    assert "refined by optical flow" in msg and "-2.0 s" in msg
+    assert "refined" not in warning(plain_report.problems, "import.clock_offset_assumed")
+    # a constant speed says nothing about the offset: the start stays, and that is said
+    const = video(tmp_path, T0, "const.mp4")
+    track = tmp_path / "const.gpx"
+    track.write_text(gpx(drive_north(T0, 8, start_s=-2.0)))
+    report = import_recording([const], tmp_path / "o3", ImportOptions(
+        fov_deg=90.0, track=track, refine_offset=True))
+    assert frame_times_s(tmp_path / "o3")[0] == first
+    assert "not refined by optical flow" in warning(report.problems,
+                                                     "import.clock_offset_assumed")

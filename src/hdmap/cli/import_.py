@@ -31,6 +31,10 @@ def import_command(
                                      "get UTC, e.g. -7200 for a camera clock on UTC+2 (no "
                                      "creation time: to the track's first fix); default: "
                                      "estimated from the overlap")] = None,
+        refine_offset: Annotated[bool, typer.Option(
+            "--refine-offset", help="refine the video's start by the track's speed against "
+                                    "the video's optical flow (decodes 5 frame pairs a "
+                                    "second; needs a drive whose speed changes)")] = False,
         as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] = False,
 ) -> None:
     """Convert a recording into a bundle (format v1), validated, all or nothing; what the
@@ -42,7 +46,8 @@ def import_command(
     from hdmap.cli.main import _fail, _print_report, read_options
     from hdmap.errors import BundleError
 
-    opts = ImportOptions(fov_deg=fov_deg, track=track, clock_offset_s=clock_offset_s)
+    opts = ImportOptions(fov_deg=fov_deg, track=track, clock_offset_s=clock_offset_s,
+                         refine_offset=refine_offset)
     try:
         kind = detect(sources, opts)
         with Progress(TextColumn("{task.description:<24}"), BarColumn(), MofNCompleteColumn(),

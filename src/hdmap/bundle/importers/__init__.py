@@ -33,6 +33,7 @@ class ImportOptions:
     fov_deg: float | None = None  # horizontal field of view when the source has no focal length
     track: Path | None = None  # a GPX / NMEA track for a video (else clip.gpx beside clip.mp4)
     clock_offset_s: float | None = None  # video start = mvhd creation time + this (UTC)
+    refine_offset: bool = False  # refine the start by optical flow against the track's speed
 
 
 #: telemetry sample entry -> source kind
@@ -104,7 +105,7 @@ def read_recording(kind: str, sources: list[Path], opts: ImportOptions,
     track = track_for(sources, opts)
     if kind == "video_track" and track is not None:
         return import_video_track(open_movie(sources[0]), track, opts.clock_offset_s,
-                                  opts.fov_deg)
+                                  opts.fov_deg, opts.refine_offset)
     raise BundleError(Problem("import.unknown_source", f"no importer for {kind}",
                               file=str(sources[0])))
 

@@ -12,7 +12,9 @@ standard, but often the camera's local time, and of 1 s resolution. Where the st
   a tie goes to the smallest shift (UTC first);
 - else (no creation time): the track's first fix.
 
-Either way ``clock_offset_assumed`` says what was taken; a start under which the track does not
+With ``--refine-offset`` that start is then corrected by the track's speed against the
+video's optical flow (:mod:`.flow_offset`). Either way ``clock_offset_assumed`` says what was
+taken; a start under which the track does not
 overlap the video at all is ``import.track_outside_video`` (the message gives both spans and
 the offset that would line up their starts). Frames outside the track's span are left out of
 ``frames.csv`` (``frames_outside_track``), fixes more than :data:`MARGIN_NS` outside the
@@ -27,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from hdmap.bundle.importers.camera import from_fov
+from hdmap.bundle.importers.flow_offset import estimate_shift, flow_rate, track_speed
 from hdmap.bundle.importers.mp4 import (
     MP4_SUFFIXES,
     Movie,
@@ -118,8 +121,23 @@ def video_start_ns(movie: Movie, video: MediaTrack, track_utc_ns: np.ndarray,
     return created_ns - best * 10**9, Assumption("clock_offset_assumed", detail)
 
 
+def refine_start(movie: Movie, video: MediaTrack, start_ns: int, how: Assumption,
+                 fixes: Fixes) -> tuple[int, Assumption]:
+    """``start_ns`` corrected by the track's speed against the video's optical flow
+    (:mod:`.flow_offset`), and ``how`` with what that found."""
+    flow_t, flow = flow_rate(movie.path, video.start_ns())
+    speed_t, speed = track_speed(fixes.utc_ns, fixes.lat_deg, fixes.lon_deg)
+    got = estimate_shift(flow_t, flow, start_ns, speed_t, speed)
+    if got.shift_ns is None:
+        return start_ns, Assumption(how.code, f"{how.detail}; not refined by optical flow "
+                                    f"({got.why})")
+    return start_ns + got.shift_ns, Assumption(how.code, (
+        f"{how.detail}; refined by optical flow against the track's speed: "
+        f"{got.shift_ns / 1e9:+.1f} s (r = {got.r:.2f} over {got.samples} samples)"))
+
+
 def import_video_track(movie: Movie, track_path: Path, clock_offset_s: float | None,
-                       fov_deg: float | None) -> Recording:
+                       fov_deg: float | None, refine: bool = False) -> Recording:
     video = movie.video()
     if video is None:
         raise mp4_error("no_video_track", "the file has no video track", movie.path,
@@ -137,6 +155,8 @@ def import_video_track(movie: Movie, track_path: Path, clock_offset_s: float | N
                         track_path, "pass the track recorded with this video (with a GPS "
                         "fix: NMEA status A / GGA quality >= 1)")
     start, how = video_start_ns(movie, video, fixes.utc_ns, clock_offset_s, track_path)
+    if refine:
+        start, how = refine_start(movie, video, start, how, fixes)
     near = ((fixes.utc_ns >= start - MARGIN_NS)
             & (fixes.utc_ns <= start + duration_ns(video) + MARGIN_NS))
     if not near.any():  # a gap in the track across the whole video: the fixes around it
