@@ -116,6 +116,30 @@ def grab_rate(tmp: Path, frames: int) -> float:
     return n / (time.perf_counter() - started)
 
 
+def flow_fps(tmp: Path, frames: int) -> tuple[float, int]:
+    """Video frames per second that ``--refine-offset``'s optical flow gets through
+    (:func:`flow_rate`: every frame grabbed, 5 pairs a second decoded and compared) on a 1080p
+    MPEG-4 part 2 clip of ``frames`` sliding noise frames at 30 FPS; and the pairs it made."""
+    import cv2
+    import numpy as np
+
+    from hdmap.bundle.importers.flow_offset import flow_rate
+    from hdmap.bundle.importers.mp4 import open_movie
+
+    path = tmp / "flow.mp4"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"mp4v"), 30.0, (1920, 1080))
+    rng = np.random.default_rng(0)
+    base = cv2.GaussianBlur(rng.integers(0, 255, (1080, 1920, 3), dtype=np.uint8), (0, 0), 3)
+    for i in range(frames):
+        w.write(np.roll(base, i * 8, axis=1))
+    w.release()
+    video = open_movie(path).video()
+    assert video is not None
+    started = time.perf_counter()
+    t, _ = flow_rate(path, video.start_ns())
+    return frames / (time.perf_counter() - started), len(t)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--minutes", type=float, default=10.0)
@@ -123,6 +147,8 @@ def main() -> None:
                     default="gopro")
     ap.add_argument("--decode-frames", type=int, default=0,
                     help="also time validation's frame count on a 1080p clip of N frames")
+    ap.add_argument("--flow-frames", type=int, default=0,
+                    help="also time --refine-offset's optical flow on a 1080p clip of N frames")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -142,6 +168,7 @@ def main() -> None:
         indexed = _indexed_frame_count(path)
         index_count_s = time.perf_counter() - started
         fps = grab_rate(Path(tmp), args.decode_frames) if args.decode_frames else None
+        flow = flow_fps(Path(tmp), args.flow_frames) if args.flow_frames else None
     out = {"input": args.source, "source": kind, "minutes": args.minutes, "file_bytes": size,
            "bytes_on_disk": on_disk,
            "bytes_read": read_bytes, "detect_s": round(detect_s, 3),
@@ -153,6 +180,10 @@ def main() -> None:
     if fps is not None:
         out["validate_grab_fps_1080p"] = round(fps, 1)
         out["validate_frame_count_s_estimate"] = round(len(rec.frames.t_ns) / fps, 1)
+    if flow is not None:
+        out["refine_flow_fps_1080p"] = round(flow[0], 1)
+        out["refine_flow_pairs"] = flow[1]
+        out["refine_10_minutes_s_estimate"] = round(18_000 / flow[0], 1)
     if args.json:
         print(json.dumps(out))
         return
