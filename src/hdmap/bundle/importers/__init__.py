@@ -128,7 +128,8 @@ def is_bundle(path: Path) -> bool:
 
 def is_recording(path: Path) -> bool:
     """What ``hdmap import`` converts (not a bundle): a folder of geotagged photos, or an
-    MP4 / MOV (its telemetry decides which importer; one without is ``import.no_telemetry``)."""
+    MP4 / MOV (its telemetry, a BlackVue GPS log or a track file beside it decides which
+    importer; one with none of these is ``import.no_telemetry``)."""
     if is_bundle(path) or not path.exists():
         return False
     return is_photo_folder(path) or (path.is_file() and path.suffix.lower() in MP4_SUFFIXES)
@@ -137,7 +138,8 @@ def is_recording(path: Path) -> bool:
 def as_bundles(paths: list[Path], workdir: Path, opts: ImportOptions | None = None,
                read_options: ReadOptions | None = None) -> list[tuple[Path, Path]]:
     """Each of ``paths`` as a bundle: a bundle as it is, any other recording (a photo
-    folder, a GoPro or CAMM MP4) converted into ``workdir`` first (``hdmap process`` and
+    folder, a GoPro, CAMM or BlackVue MP4, a video with clip.gpx beside it) converted into
+    ``workdir`` first (``hdmap process`` and
     ``hdmap upload`` take recordings directly). Returns (given path, bundle path) pairs; a
     recording that cannot be converted raises its ``import.*`` :class:`BundleError`."""
     out: list[tuple[Path, Path]] = []
