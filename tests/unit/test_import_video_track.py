@@ -389,3 +389,18 @@ def test_offset_refined_by_optical_flow(tmp_path: Path) -> None:
     assert frame_times_s(tmp_path / "o3")[0] == first
     assert "not refined by optical flow" in warning(report.problems,
                                                      "import.clock_offset_assumed")
+
+
+def test_track_given_overrides_the_cameras_own_gps(tmp_path: Path) -> None:
+    from tests.mp4_build import add_track, camm_drive, camm_track
+
+    spec, samples = camm_track(camm_drive(T0.timestamp(), 3))
+    mp4 = add_track(write_video(tmp_path / "v.mp4", 90, FPS), tmp_path / "camm.mp4", spec,
+                    samples, creation_unix_s=int(T0.timestamp()))
+    (tmp_path / "camm.gpx").write_text(gpx(drive_north(T0, 5)))
+    assert detect([mp4], opts()) == "camm"  # a track beside it does not replace CAMM's GPS
+    track = tmp_path / "camm.gpx"
+    assert detect([mp4], opts(track)) == "video_track"
+    import_recording([mp4], tmp_path / "out", opts(track))
+    s = read_session(tmp_path / "out")
+    assert s.gnss is not None and set(s.gnss.provider) == {"GPX track"}
