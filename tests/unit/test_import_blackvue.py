@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hdmap.bundle.images import video_frames
 from hdmap.bundle.importers import ImportOptions, detect, import_recording
 from hdmap.bundle.validate import read_session, validate
 from hdmap.errors import BundleError
@@ -78,6 +79,8 @@ def test_blackvue_matches_mapillary_tools(tmp_path: Path) -> None:
     first = int(T0.timestamp()) * 10**9
     assert s.frames.t_ns[0] == first and len(s.frames) == 90
     assert s.frames.t_ns[30] - first == 10**9
+    grey = [float(np.median(im)) for im in video_frames(s.frames, [0, 30, 89])]
+    np.testing.assert_allclose(grey, [0, (30 * 7) % 256, (89 * 7) % 256], atol=3.4)
     codes = {p.code for p in report.problems}
     assert {"import.clock_offset_estimated", "import.clock_offset_assumed",
             "import.accuracy_from_dop", "import.intrinsics_from_fov"} <= codes

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hdmap.bundle.images import video_frames
 from hdmap.bundle.importers import ImportOptions, as_bundles, detect, import_recording
 from hdmap.bundle.importers.gpx import parse_time_ns, read_gpx
 from hdmap.bundle.importers.nmea import checksum, parse_lines
@@ -209,6 +210,10 @@ def test_frames_outside_the_track_are_left_out(tmp_path: Path) -> None:
     assert int(s.frames.frame_index[0]) == 30 and len(s.frames) == 60
     assert s.frames.t_ns[0] == int(T0.timestamp()) * 10**9 + 10**9
     assert "30 of 90 frames" in warning(report.problems, "import.frames_outside_track")
+    # the frames the bundle lists decode to the video's frames 30.. (write_video: grey i * 7)
+    grey = [float(np.median(im)) for im in video_frames(s.frames, [0, 1, 59])]
+    np.testing.assert_allclose(grey, [(30 * 7) % 256, (31 * 7) % 256, (89 * 7) % 256],
+                               atol=3.4)  # MPEG-4 rounding; neighbours are 7 apart
 
 
 def nmea_log(points: list[tuple[datetime, float, float]], broken: int = 0,
