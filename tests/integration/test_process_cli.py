@@ -162,6 +162,34 @@ def test_a_photo_folder_is_imported_and_processed_with_the_bundled_models(
     assert json.loads(out.stdout)["sessions"][0]["error"]["code"] == "import.photo_no_gps"
 
 
+def test_a_video_with_a_gpx_beside_it_is_processed(tmp_path: Path) -> None:
+    """``hdmap process clip.mp4 --fov-deg F`` finds clip.gpx beside it, imports and processes
+    the pair with the bundled models; without --fov-deg it gets the importer's code."""
+    import os
+    from datetime import UTC, datetime
+
+    from tests.mp4_build import drive_north, gpx, with_creation, write_video
+
+    t0 = datetime(2026, 5, 28, 9, 30, tzinfo=UTC)
+    clip = with_creation(write_video(tmp_path / "plain.mp4", 90, 30.0, (320, 240)),
+                         tmp_path / "clip.mp4", int(t0.timestamp()))
+    (tmp_path / "clip.gpx").write_text(gpx(drive_north(t0, 5, start_s=-1.0)))
+    env = {k: v for k, v in os.environ.items() if not k.startswith("HDMAP_")}
+    env |= {"PYTHONPATH": f"{REPO / 'src'}{os.pathsep}{REPO}"}  # this checkout's hdmap
+    db = tmp_path / "m.sqlite"
+    out = subprocess.run([*HDMAP, "process", str(clip), "--map", str(db), "--fov-deg", "90",
+                          "--json"], env=env, cwd=REPO, capture_output=True, timeout=600)
+    assert out.returncode == 0, out.stderr.decode()[-3000:]
+    (row,) = json.loads(out.stdout)["sessions"]
+    assert row["bundle"] == str(clip) and row["applied"] and row["counts"]["keyframes"] >= 1
+    codes = [w["code"] for w in row["warnings"]]
+    assert "import.clock_offset_assumed" in codes and "import.intrinsics_from_fov" in codes
+    out = subprocess.run([*HDMAP, "process", str(clip), "--map", str(db), "--json"], env=env,
+                         cwd=REPO, capture_output=True, timeout=300)
+    assert out.returncode == 1
+    assert json.loads(out.stdout)["sessions"][0]["error"]["code"] == "import.no_intrinsics"
+
+
 def _upload_photos(s: Stack, tmp_path: Path, real_data: Path) -> dict[str, Any]:
     """``hdmap upload --json`` of the real berlin photos to ``s``; its one upload row."""
     key = s.key("device", "photo-phone")

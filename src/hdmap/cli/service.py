@@ -184,7 +184,8 @@ def keys_revoke(key_id: Annotated[str, typer.Argument(help="the key id (hdm_<id>
 
 def upload(bundles: Annotated[list[Path], typer.Argument(
                help="bundle directories or .zip, or recordings hdmap import reads (a photo "
-                    "folder, a GoPro or CAMM MP4: converted first)")],
+                    "folder, a GoPro, CAMM or BlackVue MP4, a video with clip.gpx beside it: "
+                    "converted first)")],
            api: Annotated[str, typer.Option(envvar="HDMAP_API", help="the API's base URL, "
                                             "e.g. http://127.0.0.1:8000")],
            key: Annotated[str, typer.Option(envvar="HDMAP_API_KEY", help="a device key")],
@@ -192,7 +193,11 @@ def upload(bundles: Annotated[list[Path], typer.Argument(
            follow: Annotated[bool, typer.Option(help="follow each job to its end")] = True,
            timeout: Annotated[float, typer.Option(help="seconds to follow a job")] = 3600.0,
            as_json: Annotated[bool, typer.Option("--json", help="print one JSON object")] =
-           False) -> None:
+           False,
+           fov_deg: Annotated[float | None, typer.Option(
+               "--fov-deg", min=1.0, max=179.0, help="a recording's horizontal field of view "
+               "where it gives no focal length (CAMM, BlackVue, a video + GPX)")] = None,
+           ) -> None:
     """Upload bundles with tus (resumes after a dropped link or a restart of this command,
     retries with backoff), then follow each job to its end. Exit 1 if any failed."""
     import tempfile
@@ -206,7 +211,7 @@ def upload(bundles: Annotated[list[Path], typer.Argument(
         TransferSpeedColumn,
     )
 
-    from hdmap.bundle.importers import as_bundles
+    from hdmap.bundle.importers import ImportOptions, as_bundles
     from hdmap.cli.main import _fail, read_options
     from hdmap.client import ClientError, Uploader
     from hdmap.errors import BundleError
@@ -216,7 +221,8 @@ def upload(bundles: Annotated[list[Path], typer.Argument(
     ok = True
     scratch = tempfile.TemporaryDirectory(prefix="hdmap-upload-")
     try:
-        converted = dict(as_bundles(bundles, Path(scratch.name), read_options=read_options()))
+        converted = dict(as_bundles(bundles, Path(scratch.name), ImportOptions(fov_deg=fov_deg),
+                                    read_options=read_options()))
     except BundleError as exc:
         scratch.cleanup()
         _fail(exc, as_json)
@@ -274,7 +280,8 @@ def register(app: typer.Typer) -> None:
 
 
 def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_json: bool,
-                    perception: str, models: Path | None) -> None:
+                    perception: str, models: Path | None,
+                    fov_deg: float | None = None) -> None:
     """``hdmap process BUNDLE... --map URL [--dry-run]``: each bundle through the same
     application layer as the workers (validate, perceive, map), in recording order, with
     progress bars; a summary of what changed (or would change)."""
@@ -282,7 +289,7 @@ def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_js
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-    from hdmap.bundle.importers import as_bundles
+    from hdmap.bundle.importers import ImportOptions, as_bundles
     from hdmap.bundle.validate import read_session_warned
     from hdmap.errors import HdmapError, warnings_payload
     from hdmap.pipeline.run import map_perceived, perceive_session
@@ -306,9 +313,9 @@ def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_js
         total = bar.add_task("bundles", total=len(paths))
         for k, path in enumerate(paths):
             task = bar.add_task(f"{path.name[:22]}", total=100)
-            try:  # a recording (photos, GoPro, CAMM) is converted first, as hdmap import does
-                ((_, bundle),) = as_bundles([path], Path(scratch) / str(k), None,
-                                            ctx.read_options)
+            try:  # a recording (photos, an MP4, a video + track) is converted first, as import
+                ((_, bundle),) = as_bundles([path], Path(scratch) / str(k),
+                                            ImportOptions(fov_deg=fov_deg), ctx.read_options)
                 session, warnings = read_session_warned(bundle, ctx.read_options)
                 bar.update(task, completed=5)
                 def moved(_stage: str, fraction: float, t: Any = task) -> None:

@@ -84,6 +84,10 @@ def process(paths: Annotated[list[Path], typer.Argument(
                 help="oracle (a simulation's truth) or onnx (the models); default: oracle for "
                      "a simulation, onnx for bundles")] = None,
             models: Annotated[Path | None, typer.Option(help="model folders for onnx")] = None,
+            fov_deg: Annotated[float | None, typer.Option(
+                "--fov-deg", min=1.0, max=179.0, help="a recording's horizontal field of "
+                "view where it gives no focal length (CAMM, BlackVue, a video + GPX), as "
+                "hdmap import")] = None,
             ) -> None:
     """Process bundles against a map (``--map``: SQLite or PostGIS; the same application
     layer as the workers; ``--dry-run`` writes nothing), or run the pipeline over a
@@ -92,7 +96,8 @@ def process(paths: Annotated[list[Path], typer.Argument(
 
     sim = len(paths) == 1 and (paths[0] / "truth").is_dir() and (paths[0] / "bundles").is_dir()
     if map_url is not None or not sim:
-        process_bundles(paths, map_url, dry_run, as_json, perception or "onnx", models)
+        process_bundles(paths, map_url, dry_run, as_json, perception or "onnx", models,
+                        fov_deg)
         return
     sim_dir = paths[0]
     perception = perception or "oracle"
