@@ -264,8 +264,8 @@ def test_nmea_matches_pynmea2_with_bad_lines_counted(tmp_path: Path) -> None:
 
 def test_nmea_gga_only_dated_by_the_creation_time(tmp_path: Path) -> None:
     mp4 = video(tmp_path, T0)
-    track = tmp_path / "t.nmea"
-    track.write_text(nmea_log(drive_north(T0, 4), gga_only=True))
+    track = tmp_path / "t.txt"  # a logger's header first: told NMEA by its sentences
+    track.write_text("# GPS logger v1.2\r\n" + nmea_log(drive_north(T0, 4), gga_only=True))
     import_recording([mp4], tmp_path / "out", opts(track))
     s = read_session(tmp_path / "out")
     assert s.gnss is not None

@@ -1,7 +1,8 @@
 """A track file beside a video (GPX or NMEA) -> :class:`.mp4_recording.Fixes` on UTC.
 
 GPX: :mod:`.gpx`; NMEA: :mod:`.nmea` (also what BlackVue keeps in its ``gps `` box). The kind
-is told by the content (``<`` starts GPX, ``$`` or ``[`` NMEA), not the name. Every fix of a
+is told by the content (``<`` starts GPX; ``$`` or ``[`` starts NMEA, or an RMC / GGA
+sentence within the first 4 kB), not the name. Every fix of a
 track file has a fix (GPX ``fix`` none and NMEA status V / quality 0 are dropped); what was
 skipped is an :class:`Assumption` (``gpx_points_skipped``, ``nmea_lines_skipped``). Fixes with
 the same time are kept once (the first).
@@ -9,6 +10,7 @@ the same time are kept once (the first).
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +24,7 @@ from hdmap.bundle.importers.recording import Assumption
 from hdmap.bundle.model import F64, I64
 
 MAX_TRACK_BYTES = 256 * 1024 * 1024
+NMEA_ADDRESS = re.compile(rb"\$[A-Z]{2}(RMC|GGA),")  # a logger's header lines may come first
 
 
 def track_kind(head: bytes) -> str | None:
@@ -29,7 +32,7 @@ def track_kind(head: bytes) -> str | None:
     text = head.lstrip(b"\xef\xbb\xbf \t\r\n")
     if text.startswith(b"<"):
         return "gpx"
-    if text.startswith((b"$", b"[")):
+    if text.startswith((b"$", b"[")) or NMEA_ADDRESS.search(head):
         return "nmea"
     return None
 
