@@ -7,6 +7,7 @@ Screenshots go to $HDMAP_ARTIFACTS (default tests/artifacts/, git-ignored).
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +30,22 @@ class PageLog:
 
     errors: list[str] = field(default_factory=list)
     requests: list[str] = field(default_factory=list)
+    failed: list[tuple[int, str]] = field(default_factory=list)  # (status, url), 4xx and 5xx
+
+    def errors_but_no_evidence(self) -> list[str]:
+        """The errors, less one "status of 404" console line per 404 the page got from
+        ``/v1/changes/{id}/evidence`` (a change without evidence, or a server without the
+        route: the page says "no evidence stored" and goes on; Chromium logs every failed
+        load whatever the page does with it)."""
+        n = sum(1 for status, url in self.failed
+                if status == 404 and re.search(r"/v1/changes/[^/?]+/evidence$", url))
+        out = []
+        for e in self.errors:
+            if n and "status of 404" in e:
+                n -= 1
+                continue
+            out.append(e)
+        return out
 
 
 @pytest.fixture(scope="session")
@@ -57,6 +74,8 @@ def page_and_log(browser: Any) -> Iterator[tuple[Any, PageLog]]:
             if m.type == "error" else None)
     page.on("pageerror", lambda e: log.errors.append(f"pageerror: {e}"))
     page.on("request", lambda r: log.requests.append(r.url))
+    page.on("response", lambda r: log.failed.append((r.status, r.url))
+            if r.status >= 400 else None)
     try:
         yield page, log
     finally:

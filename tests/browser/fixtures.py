@@ -55,8 +55,10 @@ def _change(cid: str, action: str, oid: str, cls: str, before: list[float] | Non
     def pos(c: list[float] | None) -> dict[str, float] | None:
         return None if c is None else {"lon": c[0], "lat": c[1], "h": c[2]}
 
-    evidence = {"sessions": [session], "support": 3, "misses": 0, "first_seen": time,
-                "last_seen": time, "confidence": 0.8}
+    # two clocks: the evidence's first and last seen are the drive's (May), ``time`` is when
+    # the server applied the revision (December); the viewer's time filter is drive time
+    evidence = {"sessions": [session], "support": 3, "misses": 0, "first_seen": None,
+                "last_seen": None, "confidence": 0.8}
     evidence.update(ev)
     return {"type": "Feature", "id": cid, "geometry": {"type": "Point", "coordinates": at},
             "properties": {"action": action, "object_id": oid, "class": cls,
@@ -67,14 +69,18 @@ def _change(cid: str, action: str, oid: str, cls: str, before: list[float] | Non
 
 def changes_fc() -> dict[str, Any]:
     return {"type": "FeatureCollection", "features": [
-        _change("1", "add", "obj-3", "post", None, _at(40, 10), "s1", "2026-05-01T10:05:00Z",
-                "pending", 11),
-        _change("2", "delete", "obj-4", "post", _at(60, -8), None, "s2", "2026-05-02T10:05:00Z",
+        _change("1", "add", "obj-3", "post", None, _at(40, 10), "s1", "2026-12-12T10:05:00Z",
+                "pending", 11, first_seen="2026-05-01T10:00:20Z",
+                last_seen="2026-05-01T10:00:21Z"),
+        # a delete has no sightings: its drive time is the session's that made it
+        _change("2", "delete", "obj-4", "post", _at(60, -8), None, "s2", "2026-12-12T10:06:00Z",
                 "auto_applied", None, support=0, misses=2, sessions=["s1", "s2"]),
         _change("3", "move", "obj-5", "bus_stop_sign", _at(78, 7), _at(80, 9), "s2",
-                "2026-05-02T10:05:00Z", "accepted", 12),
-        _change("4", "add", "obj-7", "cone", None, _at(120, 2), "s2", "2026-05-02T10:05:00Z",
-                "rejected", 13),
+                "2026-12-12T10:06:00Z", "accepted", 12, first_seen="2026-05-02T10:00:09Z",
+                last_seen="2026-05-02T10:00:10Z"),
+        _change("4", "add", "obj-7", "cone", None, _at(120, 2), "s2", "2026-12-12T10:06:00Z",
+                "rejected", 13, first_seen="2026-05-02T10:00:15Z",
+                last_seen="2026-05-02T10:00:15Z"),
     ]}
 
 

@@ -53,8 +53,9 @@ def test_standalone_loads_offline_and_draws_every_layer(
     counts = page.evaluate("window.hdmapViewer.counts()")
     assert counts["objects"] == 6 and counts["changes"] == 4 and counts["sessions"] == 2
     assert counts["byAction"] == {"add": 2, "delete": 1, "move": 1, "keep": 2}
-    # the move is drawn as its line, its old position and its ring
-    assert page.locator('[data-layer="changes"][data-id="3"]').count() == 3
+    # the move is drawn as its line, its old position, its ring and the ring's hit area
+    assert page.locator('[data-layer="changes"][data-id="3"]').count() == 4
+    assert page.locator('path.hdmap-change-hit[data-layer="changes"]').count() == 4
     assert page.locator('[data-layer="objects"][data-status="deleted"]').count() == 1
     assert page.title() == "Calgary test map"
     page.screenshot(path=str(artifacts / "viewer-standalone.png"))
@@ -95,7 +96,8 @@ def test_action_filter_hides_one_kind_of_change(standalone: tuple[Any, PageLog])
 
 def test_time_slider_keeps_what_overlaps_the_window(standalone: tuple[Any, PageLog]) -> None:
     page, log = standalone
-    # the data span 2026-04-01T09:00Z .. 2026-05-02T10:05Z; halfway is mid-April
+    # the drives span 2026-04-01T09:00Z .. 2026-05-02T10:00:30Z (halfway is mid-April); the
+    # changes' decision times (December, the server's clock) are not on the slider
     def slide(which: str, value: int) -> None:
         page.evaluate("""([id, v]) => { const s = document.getElementById(id);
             s.value = String(v); s.dispatchEvent(new Event('input')); }""", [which, value])
@@ -103,7 +105,7 @@ def test_time_slider_keeps_what_overlaps_the_window(standalone: tuple[Any, PageL
     slide("t-from", 500)
     assert page.locator("#t-from-label").inner_text().startswith("2026-04-16T")
     assert dom_ids(page, "objects") == fc_ids(objects_fc()) - {"obj-4"}  # last seen 1 April
-    assert dom_ids(page, "changes") == fc_ids(changes_fc())  # all applied in May
+    assert dom_ids(page, "changes") == fc_ids(changes_fc())  # all seen in May
     assert dom_ids(page, "sessions") == {"s1", "s2"}
     slide("t-from", 0)
     slide("t-to", 400)  # up to 13 April: only April's object and the never-seen one
@@ -117,6 +119,16 @@ def test_time_slider_keeps_what_overlaps_the_window(standalone: tuple[Any, PageL
     assert dom_ids(page, "sessions") == {"s1"}
     assert dom_ids(page, "changes") == {"1"}
     assert dom_ids(page, "objects") == {"obj-1", "obj-2", "obj-3"}
+    slide("t-from", 0)
+    slide("t-to", 1000)
+    assert page.locator("#t-to-label").inner_text() == "2026-05-02T10:00:30Z"  # s2's end
+    # the day the server applied them holds no drive: nothing, not empty change rings
+    page.evaluate("window.hdmapViewer.setTimeRange('2026-12-12T00:00:00Z', null)")
+    assert dom_ids(page, "changes") == set() and dom_ids(page, "sessions") == set()
+    # the delete (no sightings) goes with the drive of the session that made it, s2
+    page.evaluate("window.hdmapViewer.setTimeRange('2026-05-02T00:00:00Z', "
+                  "'2026-05-02T23:59:59Z')")
+    assert dom_ids(page, "changes") == {"2", "3", "4"} and dom_ids(page, "sessions") == {"s2"}
     assert log.errors == []
 
 

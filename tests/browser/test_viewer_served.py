@@ -215,7 +215,7 @@ def test_the_key_is_kept_and_a_class_filter_and_a_click_work(
     shown = re.search(r"moved\t([\d.]+) m", change)
     assert shown is not None and "action\tmove" in change
     assert float(shown.group(1)) == pytest.approx(dist_m, rel=0.005)  # the page's haversine
-    assert log.errors == []
+    assert log.errors_but_no_evidence() == []
 
 
 def test_a_wrong_key_and_a_device_key_show_the_problem(
@@ -293,7 +293,8 @@ def test_accept_and_reject_go_through_the_review_api(
     assert page.locator("#review-result").get_attribute("data-status") == "412"
     assert "412 review.stale" in page.locator("#review-result").inner_text()
     assert _proposal(served, pid2)["state"] == "rejected"  # the other reviewer's decision
-    assert all("status of 412" in e for e in log.errors), log.errors
+    errors = log.errors_but_no_evidence()
+    assert all("status of 412" in e for e in errors), errors
 
 
 @needs_review
@@ -311,7 +312,8 @@ def test_an_analyst_sees_the_buttons_and_the_403(
     assert page.locator("#review-result").get_attribute("data-status") == "403"
     assert "403 auth.forbidden" in page.locator("#review-result").inner_text()
     assert _proposal(served, move["properties"]["proposal_id"])["state"] == "pending"
-    assert all("status of 403" in e for e in log.errors), log.errors
+    errors = log.errors_but_no_evidence()
+    assert all("status of 403" in e for e in errors), errors
 
 
 def test_hdmap_viewer_export_writes_the_service_into_one_offline_file(

@@ -109,7 +109,7 @@ def test_the_served_csp_allows_exactly_the_inline_config() -> None:
     (inline,) = parse(page).inline
     digest = base64.b64encode(hashlib.sha256(inline.encode()).digest()).decode()
     assert f"script-src 'self' 'sha256-{digest}';" in csp
-    assert "img-src 'self' data: https://*.tile.example.org;" in csp
+    assert "img-src 'self' blob: data: https://*.tile.example.org;" in csp
     assert _tile_origin(None) == ""
     assert _tile_origin("https://tile.openstreetmap.org/{z}/{x}/{y}.png") == (
         " https://tile.openstreetmap.org")

@@ -59,7 +59,7 @@ def _page(tile_url: str | None, tile_attribution: str | None) -> tuple[str, str]
         f"'sha256-{base64.b64encode(hashlib.sha256(s.encode()).digest()).decode()}'"
         for s in inline)
     csp = (f"default-src 'self'; script-src 'self' {hashes}; style-src 'self'; "
-           f"img-src 'self' data:{_tile_origin(tile_url)}; connect-src 'self'; "
+           f"img-src 'self' blob: data:{_tile_origin(tile_url)}; connect-src 'self'; "
            "frame-ancestors 'none'; base-uri 'none'; form-action 'none'")
     return page, csp
 

@@ -21,6 +21,8 @@
   var PAGE_LIMIT = Math.max(1, Math.min(10000, Math.floor(
     Number(new URLSearchParams(window.location.search).get("limit")) || cfg.pageLimit || 10000)));
   var MAX_PAGES = 1000;
+  var COARSE = !!(window.matchMedia && window.matchMedia("(pointer: coarse)").matches);
+  var HIT_RADIUS_PX = COARSE ? 24 : 16;
 
   var CLASS_COLORS = {
     pavement_marking_white_solid: "#7f7f7f",
@@ -125,11 +127,30 @@
     return state.classOn[p["class"]] !== false &&
       inTime(parseTime(p.first_seen), parseTime(p.last_seen));
   }
+  // Two clocks, never mixed: the drive's time (when the phone saw it: sessions' start and
+  // end, observations' first and last seen) and the decision time (when the server applied
+  // the revision that made a change, when a reviewer decided). The time filter is drive time;
+  // a change's drive time is its evidence's first to last sighting, widened to the drive of
+  // the session that made it (a delete has no sightings: that drive is when it was missed).
+  function driveSpan(f) {
+    var p = props(f), ev = p.evidence || {}, ts = [];
+    [ev.first_seen, ev.last_seen].forEach(function (s) {
+      var t = parseTime(s); if (t !== null) { ts.push(t); }
+    });
+    var s = p.session_id === null || p.session_id === undefined ? null :
+      find("sessions", p.session_id);
+    if (s) {
+      [props(s).start, props(s).end].forEach(function (x) {
+        var t = parseTime(x); if (t !== null) { ts.push(t); }
+      });
+    }
+    if (!ts.length) { return [null, null]; }
+    return [Math.min.apply(null, ts), Math.max.apply(null, ts)];
+  }
   function changeVisible(f) {
-    var p = props(f);
-    var t = parseTime(p.time);
+    var p = props(f), span = driveSpan(f);
     return state.classOn[p["class"]] !== false && state.actionOn[p.action] !== false &&
-      state.reviewOn[String(p.review_state)] !== false && inTime(t, t);
+      state.reviewOn[String(p.review_state)] !== false && inTime(span[0], span[1]);
   }
   function sessionVisible(f) {
     var p = props(f);
@@ -296,6 +317,10 @@
         color: st.color, weight: 1.5, fill: true, fillColor: "#fff", fillOpacity: 0.8,
         className: "hdmap-change" }));
     }
+    // the whole disc answers a click, and a transparent one around it widens the target
+    // (a finger needs more than a 10 px ring): HIT_RADIUS_PX, larger on a touch screen
+    parts.push(L.circleMarker(latLngOf(at), { pane: "changesPane", radius: HIT_RADIUS_PX,
+      stroke: false, fill: true, fillColor: st.color, fillOpacity: 0, className: "hdmap-change-hit" }));
     var ring = L.circleMarker(latLngOf(at), { pane: "changesPane", radius: pending ? 11 : 10,
       color: st.color, weight: pending ? 4 : 2.5, opacity: rejected ? 0.45 : 1,
       dashArray: rejected ? "1 3" : (st.dashArray || null),
@@ -426,7 +451,9 @@
     var ts = [];
     function add(s) { var t = parseTime(s); if (t !== null) { ts.push(t); } }
     state.objects.forEach(function (f) { add(props(f).first_seen); add(props(f).last_seen); });
-    state.changes.forEach(function (f) { add(props(f).time); });
+    state.changes.forEach(function (f) {  // drive time only: not when the server applied it
+      var ev = props(f).evidence || {}; add(ev.first_seen); add(ev.last_seen);
+    });
     state.sessions.forEach(function (f) { add(props(f).start); add(props(f).end); });
     var box = $("time-filter");
     if (ts.length === 0) {
@@ -572,6 +599,7 @@
   }
 
   function details(children) {
+    revokeBlobs();
     var body = $("details-body");
     body.textContent = "";
     children.forEach(function (c) { body.appendChild(c); });
@@ -616,15 +644,23 @@
       rows = rows.concat([["object seen by", idList(props(obj).seen_by)],
         ["object missed by", idList(props(obj).missed_by)]]);
     }
+    var span = driveSpan(f);
     rows = rows.concat([["revision", p.revision], ["made by session", p.session_id],
-      ["applied", p.time], ["review", el("span", { "class": "state", id: "review-state",
-        text: fmtVal(p.review_state) })], ["proposal", p.proposal_id]]);
+      ["drive time", span[0] === null ? "-" : isoOf(span[0]) +
+        (span[1] !== span[0] ? " .. " + isoOf(span[1]) : "")],
+      ["decision time (server)", p.time], ["review", el("span", { "class": "state",
+        id: "review-state", text: fmtVal(p.review_state) })], ["proposal", p.proposal_id]]);
     if (n.detections || n.frames) { rows.push(["evidence drawn", n.detections + " detections, " +
       n.frames + " frames"]); }
     var out = [el("div", { id: "evidence", "data-kind": "change", "data-id": String(f.id) }, [table(rows)])];
-    if (canReview(p)) { out.push(reviewBox(f)); }
-    if (MODE === "api" && p.proposal_id !== null && p.proposal_id !== undefined) {
-      out.push(reviewResult(p));
+    var hasProposal = p.proposal_id !== null && p.proposal_id !== undefined;
+    if (MODE === "api" && hasProposal && (state.role === "analyst" || state.role === "admin")) {
+      out.push(reviewBox(f));
+    }
+    if (MODE === "api" && hasProposal) { out.push(reviewResult(p)); }
+    if (MODE === "api") {
+      out.push(evidenceStrip(f));
+      out.push(objectHistory(p.object_id));
     }
     details(out);
   }
@@ -739,6 +775,7 @@
     if (!cfg.whoamiUrl) { state.role = null; return Promise.resolve(null); }
     return getJson(cfg.whoamiUrl).then(function (me) {
       state.role = me && me.role ? String(me.role) : null;
+      $("queue").hidden = !(state.role === "analyst" || state.role === "admin");
       $("whoami").textContent = "key " + String(me.key_id || "?") + ", role " + String(state.role);
       return state.role;
     }, function (err) {
@@ -746,10 +783,6 @@
       $("whoami").textContent = err.message;
       return null;
     });
-  }
-  function canReview(p) {
-    return MODE === "api" && p.proposal_id !== null && p.proposal_id !== undefined &&
-      p.review_state === "pending" && (state.role === "analyst" || state.role === "admin");
   }
   // The proposal's ETag is read when its change is opened, and sent back in If-Match: if
   // someone decides it in between, the API answers 412 and the page says so.
@@ -771,14 +804,21 @@
     if (old) { old.replaceWith(reviewResult(p)); }
   }
 
+  // The review box: Accept / Reject while the proposal is pending, Restore once it is
+  // decided (the API's reopen: docs/api.md's state machine puts it back to pending, the
+  // object as the engine derived it); and the review history, every decision with its time
+  // and comment. The verbs the buttons offer follow the proposal's state as read from the API.
+  var VERBS = { accept: "Accept", reject: "Reject", reopen: "Restore (reopen)" };
   function reviewBox(f) {
     var p = props(f), url = PROPOSALS_URL + "/" + encodeURIComponent(String(p.proposal_id));
     var comment = el("textarea", { id: "review-comment", placeholder: "comment (optional)" });
     var info = el("div", { id: "review-proposal", text: "Proposal " + String(p.proposal_id) + ": reading..." });
+    var hist = el("ol", { id: "review-history", "class": "history" });
     var box = el("div", { "class": "review", "data-proposal": String(p.proposal_id) });
-    var buttons = ["accept", "reject"].map(function (verb) {
-      var b = el("button", { type: "button", id: "review-" + verb,
-        text: verb === "accept" ? "Accept" : "Reject",
+    var verbs = p.review_state === "pending" ? ["accept", "reject"] : ["reopen"];
+    var buttons = verbs.map(function (verb) {
+      var b = el("button", { type: "button", id: "review-" + (verb === "reopen" ? "restore" : verb),
+        text: VERBS[verb], "data-verb": verb,
         onclick: function () { review(f, url, verb, comment.value, box.getAttribute("data-etag"), buttons); } });
       b.disabled = true;
       return b;
@@ -787,9 +827,14 @@
       var doc = got.body || {};
       var etag = got.etag || doc.etag || "";
       box.setAttribute("data-etag", etag);
+      box.setAttribute("data-state", String(doc.state));
       info.textContent = "Proposal " + String(p.proposal_id) + ": " + String(doc.state) +
         (doc.version !== undefined ? " (version " + String(doc.version) + ")" : "");
-      buttons.forEach(function (b) { b.disabled = !etag || doc.state !== "pending"; });
+      buttons.forEach(function (b) {
+        var verb = b.getAttribute("data-verb");
+        b.disabled = !etag || (verb === "reopen" ? doc.state === "pending" : doc.state !== "pending");
+      });
+      fillReviewHistory(hist, doc);
     }, function (err) {
       info.textContent = "Proposal " + String(p.proposal_id) + ": " + err.message;
       info.className = "review-result error";
@@ -797,6 +842,128 @@
     box.appendChild(info);
     box.appendChild(comment);
     box.appendChild(el("div", { "class": "buttons" }, buttons));
+    box.appendChild(el("h2", { text: "Review history (decision time)" }));
+    box.appendChild(hist);
+    return box;
+  }
+  function fillReviewHistory(list, doc) {
+    var ds = Array.isArray(doc.decisions) ? doc.decisions : [];
+    list.textContent = "";
+    list.setAttribute("data-count", String(ds.length));
+    if (!ds.length) {
+      list.appendChild(el("li", { "class": "hint", text: "proposed " + fmtVal(doc.created) +
+        "; no decision yet" }));
+      return;
+    }
+    ds.forEach(function (d) {
+      list.appendChild(el("li", { "data-action": String(d.action) }, [
+        el("span", { "class": "when", text: fmtVal(d.time) }), " ",
+        el("b", { text: String(d.action) }), " " + String(d.from) + " \u2192 " + String(d.to) +
+        " by " + fmtVal(d.reviewer),
+        d.comment ? el("div", { "class": "comment", text: String(d.comment) }) : ""]));
+    });
+  }
+
+  // ---------------------------------------------------------------- evidence images
+  // GET /v1/changes/{id}/evidence: the images behind a change (an add's sightings, the views
+  // that missed a delete). They need the API key like every call, so each is fetched with it
+  // and shown from a blob: URL; the page revokes them when the panel changes. No evidence
+  // (404, or no items) is said so, and the rest of the panel stands.
+  var blobUrls = [];
+  function revokeBlobs() {
+    blobUrls.forEach(function (u) { URL.revokeObjectURL(u); });
+    blobUrls = [];
+  }
+  function tNsIso(t) {
+    var n = typeof t === "string" ? Number(t) : t;
+    return typeof n === "number" && isFinite(n) ? isoOf(Math.round(n / 1e6)) : "-";
+  }
+  function whyText(w) {
+    if (!w || typeof w !== "object") { return ""; }
+    return ["in_range", "in_view", "occluded"].filter(function (k) { return k in w; })
+      .map(function (k) { return k.replace("_", " ") + (w[k] ? " yes" : " no"); }).join(", ");
+  }
+  function evidenceStrip(f) {
+    var p = props(f);
+    var title = p.action === "delete" ? "Evidence: the views that should have seen it" :
+      "Evidence: the sightings";
+    var strip = el("div", { id: "evidence-strip", "class": "strip", "data-state": "loading",
+      text: "reading evidence..." });
+    var box = el("section", { "class": "panel-part" }, [el("h2", { text: title }), strip]);
+    function none(text, st) {
+      strip.textContent = text;
+      strip.setAttribute("data-state", st);
+    }
+    getJson(API_BASE + "/changes/" + encodeURIComponent(String(f.id)) + "/evidence").then(function (doc) {
+      var items = (doc && Array.isArray(doc.items)) ? doc.items : [];
+      if (!items.length) { none("no evidence stored for this change", "none"); return null; }
+      strip.textContent = "";
+      return Promise.all(items.map(function (it) {
+        var img = el("img", { alt: String(it.kind) + " " + String(it.session_id),
+          width: String(num(it.width) || 128), height: String(num(it.height) || 96) });
+        var cap = el("figcaption", {}, [
+          el("b", { text: String(it.kind).replace("_", " ") }), " ",
+          find("sessions", it.session_id) ? link(String(it.session_id), "sessions", it.session_id) :
+            String(it.session_id),
+          el("div", { text: "drive time " + tNsIso(it.t_ns) }),
+          el("div", { text: "range " + (num(it.range_m) === null ? "-" : it.range_m.toFixed(1) + " m") +
+            ", confidence " + fmtVal(it.confidence) }),
+          it.why ? el("div", { "class": "why", text: whyText(it.why) }) : ""]);
+        var fig = el("figure", { "data-kind": String(it.kind), "data-session": String(it.session_id),
+          "data-t-ns": String(it.t_ns) }, [img, cap]);
+        strip.appendChild(fig);
+        return fetch(new URL(String(it.url), window.location.href).href, { headers: authHeaders() })
+          .then(function (r) { return r.ok ? r.blob() : readProblem(r); })
+          .then(function (b) {
+            var u = URL.createObjectURL(b);
+            blobUrls.push(u);
+            return new Promise(function (res) {
+              img.onload = function () { fig.setAttribute("data-loaded", "1"); res(true); };
+              img.onerror = function () { fig.setAttribute("data-loaded", "0"); res(false); };
+              img.src = u;
+            });
+          }, function (err) {
+            fig.setAttribute("data-loaded", "0");
+            fig.appendChild(el("div", { "class": "review-result error", text: err.message }));
+            return false;
+          });
+      })).then(function () { strip.setAttribute("data-state", "shown"); });
+    }, function (err) {
+      if (err.status === 404) { none("no evidence stored for this change", "none"); return; }
+      none(err.message, "error");
+      strip.className = "strip review-result error";
+    });
+    return box;
+  }
+
+  // ---------------------------------------------------------------- the object's history
+  function objectHistory(objectId) {
+    var list = el("ol", { id: "object-history", "class": "history", "data-state": "loading" },
+      [el("li", { "class": "hint", text: "reading..." })]);
+    var box = el("section", { "class": "panel-part" }, [
+      el("h2", { text: "Object history (decision time)" }), list]);
+    if (objectId === null || objectId === undefined) { list.textContent = "-"; return box; }
+    getJson(API_BASE + "/objects/" + encodeURIComponent(String(objectId)) + "/history").then(function (doc) {
+      var fs = (doc && doc.changes && Array.isArray(doc.changes.features)) ? doc.changes.features : [];
+      list.textContent = "";
+      fs.forEach(function (c) {
+        var q = props(c);
+        list.appendChild(el("li", { "data-action": String(q.action), "data-revision": String(q.revision) }, [
+          el("span", { "class": "when", text: fmtVal(q.time) }), " ",
+          find("changes", c.id) ? link(String(q.action), "changes", c.id) : el("b", { text: String(q.action) }),
+          " revision " + fmtVal(q.revision) + ", session " + fmtVal(q.session_id) +
+          (q.review_state ? ", " + String(q.review_state).replace("_", " ") : "")]));
+      });
+      var now = doc && doc.object ? props(doc.object) : null;
+      list.appendChild(el("li", { "class": "hint", text: now ? "now: " + fmtVal(now.status) +
+        (now.engine_status && now.engine_status !== now.status ? " (engine: " + now.engine_status + ")" : "")
+        : "now: not on the map" }));
+      list.setAttribute("data-state", "shown");
+      list.setAttribute("data-count", String(fs.length));
+    }, function (err) {
+      list.textContent = err.message;
+      list.setAttribute("data-state", "error");
+    });
     return box;
   }
   function getJsonWithEtag(url) {
@@ -819,6 +986,7 @@
     }).then(function (body) {
       var st = String((body && (body.state || body.review_state)) || "?");
       p.review_state = st;
+      if (body) { queueDecided(body); }
       showReviewOutcome(p, { text: "proposal " + String(p.proposal_id) + " is now " + st, state: st });
       return loadFromApi(null, false).then(function () {
         if (state.selected) { select(state.selected.layer, state.selected.id); }
@@ -828,6 +996,223 @@
       buttons.forEach(function (b) { b.disabled = false; });
     });
   }
+
+  // ---------------------------------------------------------------- the review queue
+  // The pending proposals as read when the queue is opened (every page of
+  // GET /v1/review/proposals?state=pending), oldest first, walked one by one. A decided
+  // proposal stays in the queue with its new state (so Restore can undo it) until the queue
+  // is opened again. Filters: class, action, session (the one that made the change or one
+  // of its evidence sessions) and drive time; export writes the rows shown.
+  var queue = { open: false, items: [], shown: [], index: -1 };
+  var QUEUE_FILTERS = ["q-class", "q-action", "q-session", "q-from", "q-to"];
+
+  function fetchProposals(st) {
+    var out = [];
+    function page(offset) {
+      return getJson(PROPOSALS_URL + "?state=" + st + "&limit=1000&offset=" + offset).then(function (d) {
+        var ps = (d && Array.isArray(d.proposals)) ? d.proposals : [];
+        out = out.concat(ps);
+        if (ps.length && out.length < Number(d.numberMatched) && offset / 1000 < MAX_PAGES) {
+          return page(offset + ps.length);
+        }
+        return out;
+      });
+    }
+    return page(0);
+  }
+  function queueChange(it) {  // the loaded change when it is on the map, else the proposal's
+    return find("changes", it.change_id) || it.change;
+  }
+  function sessionsOf(change) {
+    var p = props(change), s = [];
+    if (p.session_id !== null && p.session_id !== undefined) { s.push(String(p.session_id)); }
+    ((p.evidence && p.evidence.sessions) || []).forEach(function (x) {
+      if (s.indexOf(String(x)) < 0) { s.push(String(x)); }
+    });
+    return s;
+  }
+  function utcInput(id) {  // a datetime-local input read as UTC
+    var v = $(id).value;
+    return v ? parseTime(v.length === 16 ? v + ":00Z" : v + "Z") : null;
+  }
+  function queueFilter() {
+    return { cls: $("q-class").value, action: $("q-action").value,
+      session: $("q-session").value, from: utcInput("q-from"), to: utcInput("q-to") };
+  }
+  function queueKeeps(it, q) {
+    var c = queueChange(it), p = props(c);
+    if (!c) { return false; }
+    if (q.cls && String(p["class"]) !== q.cls) { return false; }
+    if (q.action && String(p.action) !== q.action) { return false; }
+    if (q.session && sessionsOf(c).indexOf(q.session) < 0) { return false; }
+    var span = driveSpan(c);
+    if (q.from !== null && span[1] !== null && span[1] < q.from) { return false; }
+    if (q.to !== null && span[0] !== null && span[0] > q.to) { return false; }
+    if ((q.from !== null || q.to !== null) && span[0] === null) { return false; }
+    return true;
+  }
+  function fillSelect(id, values) {
+    var sel = $(id), keep = sel.value;
+    sel.textContent = "";
+    sel.appendChild(el("option", { value: "", text: "any" }));
+    values.sort().forEach(function (v) { sel.appendChild(el("option", { value: v, text: v })); });
+    sel.value = values.indexOf(keep) >= 0 ? keep : "";
+  }
+  function buildQueueFilters() {
+    var cls = {}, act = {}, ses = {};
+    queue.items.forEach(function (it) {
+      var c = queueChange(it), p = props(c);
+      if (!c) { return; }
+      cls[String(p["class"])] = 1; act[String(p.action)] = 1;
+      sessionsOf(c).forEach(function (s) { ses[s] = 1; });
+    });
+    fillSelect("q-class", Object.keys(cls));
+    fillSelect("q-action", Object.keys(act));
+    fillSelect("q-session", Object.keys(ses));
+  }
+  function applyQueueFilter() {
+    var current = queue.shown[queue.index];
+    var q = queueFilter();
+    queue.shown = queue.items.filter(function (it) { return queueKeeps(it, q); });
+    var i = current ? queue.shown.indexOf(current) : -1;
+    queue.index = i >= 0 ? i : (queue.shown.length ? 0 : -1);
+    renderQueue();
+    if (queue.index >= 0 && queue.shown[queue.index] !== current) { queueGo(queue.index); }
+  }
+  function queueRow(it) {
+    var c = queueChange(it), p = props(c), span = driveSpan(c);
+    var ll = pointOf(c) || posOf(p.after) || posOf(p.before) || [null, null];
+    return { proposal_id: it.proposal_id, change_id: String(it.change_id), action: p.action,
+      "class": p["class"], object_id: p.object_id, session_id: p.session_id,
+      evidence_sessions: ((p.evidence && p.evidence.sessions) || []).join(" "),
+      review_state: it.state, lon: ll[0], lat: ll[1],
+      drive_start: span[0] === null ? null : isoOf(span[0]),
+      drive_end: span[1] === null ? null : isoOf(span[1]),
+      decision_time: p.time || null,
+      confidence: p.evidence ? p.evidence.confidence : null };
+  }
+  var QUEUE_COLUMNS = ["proposal_id", "change_id", "action", "class", "object_id", "session_id",
+    "evidence_sessions", "review_state", "lon", "lat", "drive_start", "drive_end",
+    "decision_time", "confidence"];
+  function renderQueue() {
+    var n = queue.shown.length;
+    $("queue-pos").textContent = !queue.open ? "" : (n ? (queue.index + 1) + " / " + n + " shown" : "none shown") +
+      " (" + queue.items.length + " in the queue, " + queue.items.filter(function (it) {
+        return it.state === "pending"; }).length + " pending)";
+    $("queue-pos").setAttribute("data-index", String(queue.index));
+    $("queue-pos").setAttribute("data-shown", String(n));
+    $("queue-prev").disabled = !queue.open || queue.index <= 0;
+    $("queue-next").disabled = !queue.open || queue.index < 0 || queue.index >= n - 1;
+    $("queue-export-geojson").disabled = $("queue-export-csv").disabled = !queue.open;
+    var t = $("queue-list");
+    t.textContent = "";
+    if (!queue.open) { return; }
+    t.appendChild(el("tr", {}, ["#", "action", "class", "drive time", "state"].map(function (h) {
+      return el("th", { text: h }); })));
+    queue.shown.forEach(function (it, i) {
+      var r = queueRow(it);
+      var tr = el("tr", { "data-proposal": String(it.proposal_id), "data-change": r.change_id,
+        "data-state": String(it.state), "class": i === queue.index ? "current" : "" },
+        [String(it.proposal_id), String(r.action), String(r["class"]),
+          r.drive_start ? r.drive_start.slice(0, 16).replace("T", " ") : "-",
+          String(it.state).replace("_", " ")].map(function (v) { return el("td", { text: v }); }));
+      tr.addEventListener("click", function () { queueGo(i); });
+      t.appendChild(tr);
+    });
+  }
+  function queueGo(i) {
+    if (i < 0 || i >= queue.shown.length) { return false; }
+    queue.index = i;
+    renderQueue();
+    var c = queueChange(queue.shown[i]);
+    if (!c) { return false; }
+    if (!select("changes", c.id)) {  // not in the loaded view: shown from the proposal
+      state.selected = { layer: "changes", id: String(c.id) };
+      showChange(c);
+      highlightSelection();
+    }
+    var at = pointOf(c);
+    if (at) { map.panTo(latLngOf(at)); }
+    return true;
+  }
+  function queueMove(step) { return queue.open && queueGo(queue.index + step); }
+  function openQueue() {
+    $("queue-pos").textContent = "reading the pending proposals...";
+    return fetchProposals("pending").then(function (ps) {
+      queue.items = ps;
+      queue.open = true;
+      queue.index = -1;
+      queue.shown = [];
+      buildQueueFilters();
+      applyQueueFilter();
+      return queue.shown.length;
+    }, function (err) {
+      $("queue-pos").textContent = err.message;
+      return 0;
+    });
+  }
+  function queueDecided(doc) {  // a decision's answer: the proposal's new state in the queue
+    queue.items.forEach(function (it) {
+      if (String(it.proposal_id) === String(doc.proposal_id)) {
+        it.state = doc.state;
+        it.version = doc.version;
+        if (doc.change) { it.change = doc.change; }
+      }
+    });
+    if (queue.open) { renderQueue(); }
+  }
+
+  function download(name, type, text) {
+    var u = URL.createObjectURL(new Blob([text], { type: type }));
+    var a = el("a", { href: u, download: name });
+    document.body.appendChild(a);
+    a.click();
+    a.remove();
+    setTimeout(function () { URL.revokeObjectURL(u); }, 0);
+  }
+  function queueGeoJson() {
+    return { type: "FeatureCollection", features: queue.shown.map(function (it) {
+      var c = queueChange(it) || {}, r = queueRow(it);
+      return { type: "Feature", id: c.id === undefined ? r.change_id : c.id,
+        geometry: c.geometry || null, properties: Object.assign({}, props(c), {
+          proposal_id: it.proposal_id, review_state: it.state, drive_start: r.drive_start,
+          drive_end: r.drive_end, decision_time: r.decision_time }) };
+    }) };
+  }
+  function csvCell(v) {
+    if (v === null || v === undefined) { return ""; }
+    var s = String(v);
+    if (typeof v === "string" && /^[=+\-@\t\r]/.test(s)) { s = "'" + s; }  // no spreadsheet formulas
+    return /[",\r\n]/.test(s) ? '"' + s.replace(/"/g, '""') + '"' : s;
+  }
+  function queueCsv() {
+    return [QUEUE_COLUMNS.join(",")].concat(queue.shown.map(function (it) {
+      var r = queueRow(it);
+      return QUEUE_COLUMNS.map(function (k) { return csvCell(r[k]); }).join(",");
+    })).join("\r\n") + "\r\n";
+  }
+  function setQueueFilter(name, value) {
+    var e = $("q-" + name);
+    if (!e) { return false; }
+    e.value = value === null || value === undefined ? "" : String(value);
+    applyQueueFilter();
+    return true;
+  }
+
+  // the keys: a accept, r reject, u restore, n next, p previous (never while typing)
+  document.addEventListener("keydown", function (ev) {
+    var t = ev.target, tagName = t && t.tagName ? t.tagName.toLowerCase() : "";
+    if (ev.ctrlKey || ev.metaKey || ev.altKey || tagName === "input" || tagName === "textarea" ||
+        tagName === "select" || (t && t.isContentEditable)) { return; }
+    var k = ev.key;
+    var button = { a: "review-accept", r: "review-reject", u: "review-restore" }[k];
+    if (button) {
+      var b = $(button);
+      if (b && !b.disabled) { ev.preventDefault(); b.click(); }
+    } else if (k === "n" || k === "p") {
+      if (queueMove(k === "n" ? 1 : -1)) { ev.preventDefault(); }
+    }
+  });
 
   // ---------------------------------------------------------------- data in
   function fitAll() {
@@ -867,7 +1252,19 @@
     select: select,
     clearSelection: clearSelection,
     reload: function () { return MODE === "api" ? loadFromApi(null) : Promise.resolve(); },
-    role: function () { return state.role; }
+    role: function () { return state.role; },
+    openQueue: openQueue,
+    queueNext: function () { return queueMove(1); },
+    queuePrev: function () { return queueMove(-1); },
+    setQueueFilter: setQueueFilter,
+    queue: function () {
+      return { open: queue.open, index: queue.index,
+        shown: queue.shown.map(function (it) { return it.proposal_id; }),
+        states: queue.shown.map(function (it) { return it.state; }),
+        rows: queue.shown.map(queueRow) };
+    },
+    queueGeoJson: queueGeoJson,
+    queueCsv: queueCsv
   };
 
   if (MODE === "api") {
@@ -886,6 +1283,20 @@
       $("api-key").value = "";
       state.role = null;
       $("whoami").textContent = "";
+      $("queue").hidden = true;
+    });
+    $("queue-open").addEventListener("click", openQueue);
+    $("queue-prev").addEventListener("click", function () { queueMove(-1); });
+    $("queue-next").addEventListener("click", function () { queueMove(1); });
+    QUEUE_FILTERS.forEach(function (id) {
+      $(id).addEventListener(id === "q-from" || id === "q-to" ? "input" : "change", applyQueueFilter);
+    });
+    $("queue-export-geojson").addEventListener("click", function () {
+      download("hdmap-review-queue.geojson", "application/geo+json",
+        JSON.stringify(queueGeoJson(), null, 1));
+    });
+    $("queue-export-csv").addEventListener("click", function () {
+      download("hdmap-review-queue.csv", "text/csv", queueCsv());
     });
     $("reload-view").addEventListener("click", function () {
       var b = map.getBounds();
