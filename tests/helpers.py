@@ -1,10 +1,52 @@
-"""Small helpers shared by tests: editing CSV cells of a bundle."""
+"""Small helpers shared by tests: editing CSV cells of a bundle; a real ``hdmap serve``."""
 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+import httpx
+
+from tests.integration.stack import free_port
+
+
+@contextmanager
+def hdmap_serve(data_dir: Path, env: Mapping[str, str], wait_s: float = 30.0) -> Iterator[str]:
+    """``hdmap serve`` (uvicorn, no workers) on a free loopback port over ``data_dir``, its
+    base URL once ``/healthz`` answers 200; stopped (terminate, then kill) when the block
+    ends. A server that exits before answering raises with its stderr."""
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "hdmap", "serve", "--host", "127.0.0.1",
+                             "--port", str(port), "--workers", "0", "--data-dir", str(data_dir)],
+                            env=dict(env), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + wait_s
+        while True:
+            try:
+                if httpx.get(base + "/healthz", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if proc.poll() is not None:
+                raise RuntimeError(proc.stderr.read().decode() if proc.stderr else "exited")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"hdmap serve did not answer /healthz in {wait_s:.0f} s")
+            time.sleep(0.1)
+        yield base
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
 
 
 def edit_csv(path: Path, row: int, column: str, value: str) -> None:

@@ -10,15 +10,10 @@ in the service's sessions table."""
 from __future__ import annotations
 
 import importlib.util
-import os
 import re
-import socket
 import subprocess
 import sys
-import tempfile
-import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -36,40 +31,13 @@ pytest.importorskip("hdmap.api.routes.features", reason="the collections are not
 from sqlalchemy import insert
 
 import hdmap.viewer
-from hdmap.config import load_settings
 from hdmap.service.context import AppContext
-from hdmap.service.keys import create_key
 from hdmap.store.schema import JobRow, SessionRow
+from tests.browser.served import Served, dom_ids, drawable, enter_key, serve
 from tests.integration import history_scene, scene
 
 needs_review = pytest.mark.skipif(importlib.util.find_spec("hdmap.api.routes.review") is None,
                                   reason="the review API is not built yet")
-
-
-@dataclass
-class Served:
-    base: str
-    keys: dict[str, str]
-
-    def features(self, collection: str) -> list[dict[str, Any]]:
-        """Every feature of a collection, straight from the API (httpx, following next)."""
-        url: str | None = f"{self.base}/v1/collections/{collection}/items?limit=10000"
-        out: list[dict[str, Any]] = []
-        while url:
-            r = httpx.get(url, headers={"Authorization": f"Bearer {self.keys['analyst']}"},
-                          timeout=30)
-            assert r.status_code == 200, r.text
-            doc = r.json()
-            out += doc["features"]
-            url = next((link["href"] for link in doc.get("links", [])
-                        if link["rel"] == "next"), None)
-        return out
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _add_sessions(ctx: AppContext) -> None:
@@ -93,61 +61,15 @@ def _add_sessions(ctx: AppContext) -> None:
 
 @pytest.fixture(scope="module")
 def served() -> Iterator[Served]:
-    tmp = Path(tempfile.mkdtemp(prefix="hdmap-viewer-"))
-    env = {**os.environ, "HDMAP_DATA_DIR": str(tmp), "HDMAP_RATE_LIMIT_PER_MINUTE": "1000000",
-           "HDMAP_LOG_LEVEL": "warning"}
-    env.pop("HDMAP_MAP_URL", None)
-    env.pop("HDMAP_DATABASE_URL", None)
-    ctx = AppContext(load_settings(data_dir=tmp, rate_limit_per_minute=1_000_000))
-    store = ctx.map_store
-    store.import_objects(scene.survey())
-    for ev in history_scene.sessions():
-        store.apply(ev, scene.region(), history_scene.PARAMS)
-    _add_sessions(ctx)
-    keys = {role: create_key(ctx.engine, role)[1] for role in ("analyst", "admin", "device")}
-    port = _free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "hdmap", "serve", "--host", "127.0.0.1",
-                             "--port", str(port), "--workers", "0", "--data-dir", str(tmp)],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    base = f"http://127.0.0.1:{port}"
-    try:
-        for _ in range(300):
-            try:
-                if httpx.get(base + "/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if proc.poll() is not None:
-                raise RuntimeError(proc.stderr.read().decode() if proc.stderr else "exited")
-            time.sleep(0.1)
-        else:
-            raise RuntimeError("hdmap serve did not answer /healthz in 30 s")
-        yield Served(base, keys)
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
+    def setup(ctx: AppContext) -> None:
+        store = ctx.map_store
+        store.import_objects(scene.survey())
+        for ev in history_scene.sessions():
+            store.apply(ev, scene.region(), history_scene.PARAMS)
+        _add_sessions(ctx)
 
-
-def dom_ids(page: Any, layer: str) -> set[str]:
-    ids: list[str] = page.eval_on_selector_all(
-        f'[data-layer="{layer}"]', "els => els.map(e => e.getAttribute('data-id'))")
-    return set(ids)
-
-
-def drawable(features: list[dict[str, Any]]) -> set[str]:
-    return {str(f["id"]) for f in features if f.get("geometry")}
-
-
-def enter_key(page: Any, key: str) -> None:
-    page.fill("#api-key", key)
-    page.click("#api-key-save")
-    # a function, not a string: the page's CSP forbids eval, which a string predicate needs
-    page.wait_for_function("() => { const s = document.getElementById('status'); "
-                           "return s.textContent.includes('objects') || s.className === 'error'; }")
+    with serve(setup) as s:
+        yield s
 
 
 def test_served_page_draws_exactly_what_the_api_returned(

@@ -5,9 +5,6 @@ key; used by the API tests."""
 from __future__ import annotations
 
 import os
-import socket
-import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Iterator
@@ -27,6 +24,7 @@ from hdmap.service.keys import create_key
 from hdmap.store.open import open_store
 from hdmap.store.postgis import PostgisMapStore
 from hdmap.store.schema import JobRow, SessionRow
+from tests.helpers import hdmap_serve
 from tests.integration import history_scene, scene
 from tests.integration.conftest import empty_pg
 
@@ -47,12 +45,6 @@ class Server:
         r = self.get(path, **params)
         assert r.status_code == 200, r.text
         return r.json()
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _add_sessions(ctx: AppContext) -> None:
@@ -90,27 +82,5 @@ def serve(pg_url: str) -> Iterator[Server]:
              for ev in history_scene.sessions()]
     _add_sessions(ctx)
     keys = {role: create_key(ctx.engine, role)[1] for role in ("analyst", "admin", "device")}
-    port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "hdmap", "serve", "--host", "127.0.0.1",
-                             "--port", str(port), "--workers", "0", "--data-dir", str(tmp)],
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    base = f"http://127.0.0.1:{port}"
-    try:
-        for _ in range(200):
-            try:
-                if httpx.get(base + "/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if proc.poll() is not None:
-                raise RuntimeError(proc.stderr.read().decode() if proc.stderr else "exited")
-            time.sleep(0.1)
-        else:
-            raise RuntimeError("hdmap serve did not answer /healthz in 20 s")
+    with hdmap_serve(tmp, env, wait_s=20.0) as base:
         yield Server(base, keys, diffs, store, t0)
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()

@@ -652,16 +652,15 @@
         id: "review-state", text: fmtVal(p.review_state) })], ["proposal", p.proposal_id]]);
     if (n.detections || n.frames) { rows.push(["evidence drawn", n.detections + " detections, " +
       n.frames + " frames"]); }
-    var out = [el("div", { id: "evidence", "data-kind": "change", "data-id": String(f.id) }, [table(rows)])];
+    var out = [];
+    if (MODE === "api") { out.push(evidenceStrip(f)); }  // the images first
+    out.push(el("div", { id: "evidence", "data-kind": "change", "data-id": String(f.id) }, [table(rows)]));
     var hasProposal = p.proposal_id !== null && p.proposal_id !== undefined;
     if (MODE === "api" && hasProposal && (state.role === "analyst" || state.role === "admin")) {
       out.push(reviewBox(f));
     }
     if (MODE === "api" && hasProposal) { out.push(reviewResult(p)); }
-    if (MODE === "api") {
-      out.push(evidenceStrip(f));
-      out.push(objectHistory(p.object_id));
-    }
+    if (MODE === "api") { out.push(objectHistory(p.object_id)); }
     details(out);
   }
 
@@ -885,8 +884,8 @@
   }
   function evidenceStrip(f) {
     var p = props(f);
-    var title = p.action === "delete" ? "Evidence: the views that should have seen it" :
-      "Evidence: the sightings";
+    var title = p.action === "delete" ? "Images: the views that should have seen it" :
+      "Images: the sightings";
     var strip = el("div", { id: "evidence-strip", "class": "strip", "data-state": "loading",
       text: "reading evidence..." });
     var box = el("section", { "class": "panel-part" }, [el("h2", { text: title }), strip]);
@@ -940,8 +939,9 @@
   function objectHistory(objectId) {
     var list = el("ol", { id: "object-history", "class": "history", "data-state": "loading" },
       [el("li", { "class": "hint", text: "reading..." })]);
+    var now = el("div", { id: "object-now", "class": "hint" });
     var box = el("section", { "class": "panel-part" }, [
-      el("h2", { text: "Object history (decision time)" }), list]);
+      el("h2", { text: "Object history (decision time)" }), list, now]);
     if (objectId === null || objectId === undefined) { list.textContent = "-"; return box; }
     getJson(API_BASE + "/objects/" + encodeURIComponent(String(objectId)) + "/history").then(function (doc) {
       var fs = (doc && doc.changes && Array.isArray(doc.changes.features)) ? doc.changes.features : [];
@@ -954,10 +954,9 @@
           " revision " + fmtVal(q.revision) + ", session " + fmtVal(q.session_id) +
           (q.review_state ? ", " + String(q.review_state).replace("_", " ") : "")]));
       });
-      var now = doc && doc.object ? props(doc.object) : null;
-      list.appendChild(el("li", { "class": "hint", text: now ? "now: " + fmtVal(now.status) +
-        (now.engine_status && now.engine_status !== now.status ? " (engine: " + now.engine_status + ")" : "")
-        : "now: not on the map" }));
+      var o = doc && doc.object ? props(doc.object) : null;
+      now.textContent = o ? "now: " + fmtVal(o.status) + (o.engine_status &&
+        o.engine_status !== o.status ? " (engine: " + o.engine_status + ")" : "") : "now: not on the map";
       list.setAttribute("data-state", "shown");
       list.setAttribute("data-count", String(fs.length));
     }, function (err) {
