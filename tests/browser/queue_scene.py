@@ -8,13 +8,22 @@ service's sessions table with their trajectories, so the drives' times are real 
 
 Pending after it: the move of post-20 (made by session 0), the add of the cone (session 1),
 the deletes of post-03 and post-17 (session 3), the adds of the hydrant (session 6) and the
-barrier (session 7)."""
+barrier (session 7).
+
+The hydrant's two sessions also have evidence images in the blob store, in the layout the
+evidence service reads (``evidence/<session>/index.json`` in format ``hdmap.evidence/1``, a
+crop and a keyframe JPEG per sighting; docs/api.md "Evidence"), so that once the evidence
+route is served, ``GET /v1/changes/{id}/evidence`` of the hydrant's add lists them
+(``EVIDENCE_SIZES``)."""
 
 from __future__ import annotations
 
 import dataclasses
+import io
+import json
 from datetime import UTC, datetime
 
+from PIL import Image
 from sqlalchemy import insert
 
 from hdmap.mapping.types import Observation, SessionEvidence
@@ -29,6 +38,9 @@ SPEED_NS_PER_M = 10**8  # 10 m/s
 # then applies at once): so adds wait for a reviewer too
 PARAMS = dataclasses.replace(history_scene.PARAMS, adding_threshold=1)
 NEW = {"hydrant": ((255.0, 0.5), (5, 6)), "barrier": ((335.0, 0.0), (6, 7))}
+
+
+EVIDENCE_SIZES = {"crop-0": (64, 96), "key-0": (256, 144)}  # (width, height), px
 
 
 def drive_start_ns(s: int) -> int:
@@ -53,6 +65,30 @@ def sessions() -> list[SessionEvidence]:
     return out
 
 
+def _jpeg(size: tuple[int, int], shade: int) -> bytes:
+    buf = io.BytesIO()
+    Image.new("RGB", size, (shade, 90, 255 - shade)).save(buf, format="JPEG", quality=60)
+    return buf.getvalue()
+
+
+def _store_evidence(ctx: AppContext, evs: list[SessionEvidence]) -> None:
+    """The hydrant's sightings' crops and keyframes, and each session's index."""
+    for s, ev in enumerate(evs):
+        obs = [o for o in ev.observations if o.cls == "hydrant"]
+        if not obs:
+            continue
+        for name, size in EVIDENCE_SIZES.items():
+            ctx.blobs.put_bytes(f"evidence/{ev.session_id}/{name}.jpg", _jpeg(size, 40 * s))
+        index = {"format": "hdmap.evidence/1", "session_id": ev.session_id,
+                 "created_ns": drive_start_ns(s), "width": 1920, "height": 1080,
+                 "observations": [{"obs_id": o.obs_id, "cls": o.cls, "llh": list(o.llh),
+                                   "t_ns": o.t_ns, "frame": 0, "range_m": 12.5,
+                                   "confidence": 0.9, "crop": "crop-0", "keyframe": "key-0"}
+                                  for o in obs],
+                 "views": [], "sizes": {k: list(v) for k, v in EVIDENCE_SIZES.items()}}
+        ctx.blobs.put_bytes(f"evidence/{ev.session_id}/index.json", json.dumps(index).encode())
+
+
 def setup(ctx: AppContext) -> None:
     store = ctx.map_store
     store.import_objects(scene.survey())
@@ -70,3 +106,4 @@ def setup(ctx: AppContext) -> None:
                 bundle_key=f"bundles/{ev.session_id}.zip", sha256="0" * 64, bytes=1,
                 job_id=None, t_start_ns=track[0][3], t_end_ns=track[-1][3], trajectory=track,
                 created_at=now))
+    _store_evidence(ctx, evs)

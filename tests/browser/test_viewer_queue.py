@@ -310,25 +310,42 @@ def test_the_change_panel_shows_history_and_evidence(
     assert f"decision time (server)\t{mp['time']}" in panel
     assert "drive time\t2026-05-12T09:00:00Z .. 2026-05-12T09:00:42Z" in panel
     assert "no decision yet" in page.locator("#review-history").inner_text()
-    # the evidence strip, as the evidence route answers
-    r = served.get(f"/v1/changes/{move['change_id']}/evidence")
-    strip = page.locator("#evidence-strip")
     assert log.errors_but_no_evidence() == []
+
+
+def test_the_evidence_strip_shows_the_images_with_the_key(
+        served: Served, page_and_log: tuple[Any, PageLog]) -> None:
+    """The hydrant's add: queue_scene stored a crop and a keyframe for each of its two
+    sessions, which the evidence route lists; the page fetches each with the key and shows
+    it from a blob: URL. On a server without the route (404) the page must say so."""
+    page, log = page_and_log
+    add = next(p for p in pending(served) if p["change"]["properties"]["class"] == "hydrant")
+    cid = str(add["change_id"])
+    page.goto(served.base + "/viewer")
+    enter_key(page, served.keys["analyst"])
+    page.evaluate("id => window.hdmapViewer.select('changes', id)", cid)
+    wait_panel(page)
+    strip = page.locator("#evidence-strip")
+    assert page.locator("#evidence[data-kind='change']").get_attribute("data-id") == cid
+    r = served.get(f"/v1/changes/{cid}/evidence")
     if r.status_code == 404:
         assert strip.get_attribute("data-state") == "none"
         assert strip.inner_text() == "no evidence stored for this change"
+        assert page.locator("#object-history li[data-action]").count() >= 1  # the panel stands
+        assert log.errors_but_no_evidence() == []
         pytest.skip(f"GET /v1/changes/{{id}}/evidence answers 404 ({r.json().get('code')}): "
                     "the page's 'no evidence stored' checked, the image strip not")
     assert r.status_code == 200, r.text
     ev = r.json()
-    assert ev["change_id"] in (move["change_id"], str(move["change_id"]))
+    assert str(ev["change_id"]) == cid and ev["action"] == "add"
     if not ev["items"]:
         assert strip.inner_text() == "no evidence stored for this change"
-        return
+        pytest.skip("the evidence route lists no items for queue_scene's stored evidence "
+                    "(its index format changed?): the image strip not checked")
     page.wait_for_function("() => document.getElementById('evidence-strip')"
                            ".getAttribute('data-state') === 'shown'")
     figs = strip.locator("figure")
-    assert figs.count() == len(ev["items"])
+    assert figs.count() == len(ev["items"]) == 4  # a crop and a keyframe per session
     for i, it in enumerate(ev["items"]):
         f = figs.nth(i)
         assert f.get_attribute("data-kind") == it["kind"]
@@ -336,10 +353,13 @@ def test_the_change_panel_shows_history_and_evidence(
         assert f.get_attribute("data-loaded") == "1"
         src = f.locator("img").get_attribute("src")
         assert src is not None and src.startswith("blob:")
-        assert f.locator("img").evaluate("i => i.naturalWidth") == it["width"]
-        assert f.locator("img").evaluate("i => i.naturalHeight") == it["height"]
-        img = httpx.get(served.base + it["url"], timeout=10)
-        assert img.status_code in (401, 403)  # the image needs the key the page sent
+        assert f.locator("img").evaluate("i => [i.naturalWidth, i.naturalHeight]") == [
+            it["width"], it["height"]]
+        t = datetime.fromtimestamp(it["t_ns"] // 10**9, UTC).strftime("%Y-%m-%dT%H:%M:%S")
+        assert f"drive time {t}" in f.inner_text()
+        assert httpx.get(served.base + it["url"], timeout=10).status_code == 401  # needs the key
+    assert {it["kind"] for it in ev["items"]} == {"sighting", "keyframe"}
+    assert log.errors == []
 
 
 def _ring_centre(page: Any, cid: str) -> tuple[float, float, float]:
