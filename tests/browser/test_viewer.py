@@ -167,6 +167,10 @@ def test_clicking_a_change_ring_shows_the_move(standalone: tuple[Any, PageLog]) 
     ring.click(position={"x": box["width"] * 0.15, "y": box["height"] / 2})
     text = page.locator('#evidence[data-kind="change"][data-id="3"]').inner_text()
     assert "move" in text and "obj-5" in text and "accepted" in text
+    # the two clocks, labelled: the drive's (the sightings 10:00:09-10 within s2's drive
+    # 10:00:00-10:00:30) and the server's decision
+    assert "drive time\t2026-05-02T10:00:00Z .. 2026-05-02T10:00:30Z" in text
+    assert "decision time (server)\t2026-12-12T10:06:00Z" in text
     found = re.search(r"moved\t([\d.]+) m", text)
     assert found is not None
     moved = float(found.group(1))
