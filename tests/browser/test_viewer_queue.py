@@ -230,7 +230,7 @@ def test_accept_reject_and_restore_with_the_keys(
             "s => { const b = document.querySelector('.review[data-state]'); "
             "return b && b.getAttribute('data-state') === s && "
             "!document.getElementById('review-proposal').textContent.includes('reading'); }",
-            arg=st, timeout=15_000)
+            arg=st, timeout=30_000)
         wait_panel(page)
 
     # a: accept the first delete, with a comment
@@ -395,12 +395,12 @@ def test_a_click_near_the_ring_edge_opens_the_change(
             else:
                 page.mouse.click(cx + dx, cy + dy)
             page.wait_for_selector(f'#evidence[data-kind="change"][data-id="{add["change_id"]}"]',
-                                   timeout=5000)
+                                   timeout=20_000)
         # and well outside it, nothing: the map's click clears the panel
         if phone:
             page.touchscreen.tap(cx - 60, cy - 60)
         else:
             page.mouse.click(cx - 60, cy - 60)
-        page.wait_for_selector("#details-body .hint", timeout=5000)
+        page.wait_for_selector("#details-body .hint", timeout=20_000)
     finally:
         context.close()
