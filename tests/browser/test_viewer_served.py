@@ -140,6 +140,31 @@ def test_the_key_is_kept_and_a_class_filter_and_a_click_work(
     assert log.errors_but_no_evidence() == []
 
 
+def test_a_session_in_the_address_is_selected_and_in_view(
+        served: Served, page_and_log: tuple[Any, PageLog]) -> None:
+    """/viewer?session=ID, the collector's link under a finished job: that trajectory is
+    selected (its details shown) and the map is fitted to it; an unknown id says so."""
+    page, log = page_and_log
+    page.goto(served.base + "/viewer")
+    enter_key(page, served.keys["analyst"])
+    sid = served.features("sessions")[1]["id"]
+    page.goto(served.base + f"/viewer?session={sid}")
+    page.evaluate("window.hdmapViewer.ready")
+    page.locator(f'#evidence[data-kind="session"][data-id="{sid}"]').wait_for(timeout=20_000)
+    line = next(f for f in served.features("sessions") if f["id"] == sid)
+    lons = [c[0] for c in line["geometry"]["coordinates"]]
+    lats = [c[1] for c in line["geometry"]["coordinates"]]
+    view = page.evaluate("(() => { const b = window.hdmapViewer.map.getBounds(); return "
+                         "[b.getWest(), b.getSouth(), b.getEast(), b.getNorth()]; })()")
+    assert view[0] <= min(lons) and view[2] >= max(lons)
+    assert view[1] <= min(lats) and view[3] >= max(lats)
+    page.goto(served.base + "/viewer?session=no-such-drive")
+    page.evaluate("window.hdmapViewer.ready")
+    page.wait_for_function("() => document.getElementById('status').textContent"
+                           ".includes('no-such-drive is not on this map')", timeout=20_000)
+    assert log.errors_but_no_evidence() == []
+
+
 def test_a_wrong_key_and_a_device_key_show_the_problem(
         served: Served, page_and_log: tuple[Any, PageLog]) -> None:
     page, log = page_and_log

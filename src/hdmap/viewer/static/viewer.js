@@ -765,10 +765,25 @@
       setData({ objects: { features: r[0] }, changes: { features: r[1] }, sessions: { features: r[2] } },
         refit === undefined ? !bbox : refit);
       setStatus(r[0].length + " objects, " + r[1].length + " changes, " + r[2].length + " sessions");
+      focusFromUrl();
     }, function (err) {
       setStatus(err.message, true);
       if (err.status === 401) { $("api-key").focus(); }
     });
+  }
+  // /viewer?session=ID (the collector links a finished job so): that session selected and
+  // in view, once, on the first load that has it
+  var focusedFromUrl = false;
+  function focusFromUrl() {
+    var sid = new URLSearchParams(window.location.search).get("session");
+    if (focusedFromUrl || !sid) { return; }
+    if (!select("sessions", sid)) {
+      setStatus("session " + sid + " is not on this map (yet)", true);
+      return;
+    }
+    focusedFromUrl = true;
+    var b = L.latLngBounds(lineOf(find("sessions", sid)).map(latLngOf));
+    if (b.isValid()) { map.fitBounds(b.pad(0.1), { maxZoom: 20 }); }
   }
   function whoami() {
     if (!cfg.whoamiUrl) { state.role = null; return Promise.resolve(null); }
