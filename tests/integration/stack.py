@@ -166,7 +166,9 @@ def stack(data_dir: Path, env: dict[str, str] | None = None, workers: int = 1
           ) -> Iterator[Stack]:
     base = {k: v for k, v in os.environ.items() if not k.startswith("HDMAP_")}
     full = {**base, **FAST, "HDMAP_DATA_DIR": str(data_dir),
-            "HDMAP_MODELS_DIR": str(REPO / "models"), "PYTHONPATH": str(REPO),
+            "HDMAP_MODELS_DIR": str(REPO / "models"),
+            # this checkout's code, also where the installed hdmap is another's (a worktree)
+            "PYTHONPATH": os.pathsep.join([str(REPO / "src"), str(REPO)]),
             **(env or {})}
     data_dir.mkdir(parents=True, exist_ok=True)
     s = Stack(full, data_dir)

@@ -13,6 +13,7 @@ import pytest
 from hdmap.bundle.fs import Limits
 from hdmap.bundle.open import ReadOptions
 from hdmap.config import Settings, load_settings
+from hdmap.pipeline.evidence import EvidenceOptions
 from hdmap.pipeline.poses import frame_poses
 from hdmap.pipeline.run import PipelineOptions
 from hdmap.service.options import pipeline_options, read_options
@@ -36,7 +37,11 @@ def test_read_options_from_default_settings_equal_the_dataclass_defaults(
 
 def test_pipeline_options_from_default_settings_equal_the_dataclass_defaults(
         defaults: Settings) -> None:
-    assert pipeline_options(defaults) == PipelineOptions()
+    # evidence images are the service's (on by default: HDMAP_EVIDENCE); a library caller
+    # of the pipeline keeps none unless it asks, with the same defaults
+    opts = pipeline_options(defaults)
+    assert dataclasses.replace(opts, evidence=None) == PipelineOptions()
+    assert opts.evidence == EvidenceOptions()
 
 
 def test_frame_poses_defaults_equal_the_read_options(defaults: Settings) -> None:
@@ -51,12 +56,16 @@ def test_a_setting_changes_the_options(monkeypatch: pytest.MonkeyPatch,
     monkeypatch.setenv("HDMAP_MAX_RANGE_M", "25")
     monkeypatch.setenv("HDMAP_GNSS_PROVIDER_PREFERENCE", '["FLP", "GPS"]')
     monkeypatch.setenv("HDMAP_DELETE_RULE", "visible")
+    monkeypatch.setenv("HDMAP_EVIDENCE", "false")
     opts = pipeline_options(load_settings())
     assert opts.max_range_m == 25.0 and opts.params.delete_rule == "visible"
     assert opts.read.gnss_provider_preference == ("FLP", "GPS")
     changed = {f.name for f in dataclasses.fields(PipelineOptions)
                if getattr(opts, f.name) != getattr(PipelineOptions(), f.name)}
     assert changed == {"max_range_m", "params", "read"}
+    monkeypatch.setenv("HDMAP_EVIDENCE", "true")
+    monkeypatch.setenv("HDMAP_EVIDENCE_CROP_PX", "128")
+    assert pipeline_options(load_settings()).evidence == EvidenceOptions(crop_px=128)
 
 
 def test_model_loading_defaults_equal_the_settings(defaults: Settings) -> None:

@@ -14,7 +14,7 @@ from hdmap.service.context import AppContext
 
 log = logging.getLogger("hdmap.api")
 # one module per area under hdmap.api.routes, each with a ``router``; mounted under /v1
-ROUTES = ("uploads", "jobs", "keys", "features", "diffs", "review", "ops", "viewer",
+ROUTES = ("uploads", "jobs", "keys", "features", "diffs", "review", "evidence", "ops", "viewer",
           "collect")
 
 

@@ -30,6 +30,7 @@ from hdmap.mapping.cluster import cluster_session
 from hdmap.mapping.existence import stated_light
 from hdmap.mapping.session_check import SessionCheck
 from hdmap.mapping.types import Observation, Params, SessionEvidence, ViewTrack
+from hdmap.pipeline.evidence import EvidenceOptions, EvidenceSet, collect_evidence
 from hdmap.pipeline.gates import GateLimits, gate_located
 from hdmap.pipeline.poses import frame_poses
 from hdmap.ports import Detections, FramePoses, MapStore, Perception, Region
@@ -55,6 +56,8 @@ class PipelineOptions:
     # plausibility gates (height above the road, size in metres, distance from the drive
     # path, per class: hdmap.pipeline.gates); None turns them off
     gates: GateLimits | None = field(default_factory=GateLimits)
+    # evidence images while perceiving (hdmap.pipeline.evidence); None: none kept
+    evidence: EvidenceOptions | None = None
 
 
 @dataclass(slots=True)
@@ -74,6 +77,8 @@ class SessionResult:
     checks: dict[str, SessionCheck] = field(default_factory=dict)
     # the bundle's warnings, then the pipeline's (PerceivedSession.warnings)
     warnings: list[Problem] = field(default_factory=list)
+    # where the session looked, with the map-aided correction (evidence of its misses)
+    views: ViewTrack | None = None
 
     @property
     def quarantined(self) -> bool:
@@ -123,6 +128,9 @@ class PerceivedSession:
     # what the job reports without failing: the bundle's warnings (read_session_warned),
     # then the pipeline's own (frames.none_accurate_enough, frames.no_keyframe)
     warnings: list[Problem] = field(default_factory=list)
+    # the evidence images (PipelineOptions.evidence); not part of the stored bytes (codec):
+    # the service stores them beside them
+    evidence: EvidenceSet | None = None
 
     def key_poses(self) -> FramePoses:
         n = len(self.key_t_ns)
@@ -202,6 +210,7 @@ def perceive_session(session: Session, perception: Perception,
     if sub:
         clock.laps["perceive"] = round(max(0.0, clock.laps["perceive"] - sum(sub.values())), 4)
         clock.laps.update(sub)
+    raw = det
     det = _usable_detections(det, opts)
     llh = _locate(session, poses, det)
     gate_counts: dict[str, int] = {}
@@ -217,6 +226,11 @@ def perceive_session(session: Session, perception: Perception,
                           device, opts.params, float(np.nanmedian(h_acc[keys])) if len(keys)
                           else 0.0, camera_llh=poses.position_llh[det.frame])
     clock.lap("cluster")
+    evidence = None
+    if opts.evidence is not None:
+        evidence = collect_evidence(session, keys, raw, det, llh, obs, opts.params,
+                                    opts.evidence)
+        clock.lap("evidence")
     k = session.intrinsics
     pos = np.searchsorted(keys, det.frame)  # detections index the keyframes from here on
     key_det = Detections(pos.astype(np.int64), det.cls, det.confidence, det.box_xyxy,
@@ -228,7 +242,8 @@ def perceive_session(session: Session, perception: Perception,
         {"frames": len(poses.t_ns), "keyframes": len(keys), "inaccurate_frames": inaccurate,
          "detections": len(det), "observations": len(obs), "warnings": len(found),
          **gate_counts}, clock.laps,
-        session_light(session.manifest, poses.position_llh[keys], poses.t_ns[keys]), found)
+        session_light(session.manifest, poses.position_llh[keys], poses.t_ns[keys]), found,
+        evidence)
 
 
 def keyframe_warnings(inaccurate: int, keyframes: int, h_acc_m: F64, gnss_file: str | None,
@@ -272,9 +287,7 @@ def map_perceived(p: PerceivedSession, store: MapStore,
     clock = _Clock()
     keys = np.arange(len(p.key_t_ns), dtype=np.int64)
     poses = p.key_poses()
-    origin = p.key_position_llh[0] if len(keys) else np.zeros(3)
-    region = _region(p.key_position_llh if len(keys) else origin[None], origin,
-                     opts.region_margin_m)
+    region = session_region(p, opts.region_margin_m)
     survey = store.survey_objects_in(region)
     clock.lap("fetch")
     obs = p.observations
@@ -293,7 +306,14 @@ def map_perceived(p: PerceivedSession, store: MapStore,
         p.session_id, diff.applied, [a.object_id for a in diff.adds], diff.deletes, diff.keeps,
         {**p.counts, "survey_objects": len(survey), "candidates": len(diff.candidates)},
         {**p.timings_s, **clock.laps}, list(obs), diff.checks.get(p.session_id), diff.checks,
-        list(p.warnings))
+        list(p.warnings), views)
+
+
+def session_region(p: PerceivedSession, margin_m: float) -> Region:
+    """The region a perceived session is mapped in: its keyframes' box grown by
+    ``margin_m``."""
+    origin = p.key_position_llh[0] if len(p.key_t_ns) else np.zeros(3)
+    return _region(p.key_position_llh if len(p.key_t_ns) else origin[None], origin, margin_m)
 
 
 def view_track(poses: FramePoses, keys: NDArray[np.int64], K: F64 | None, width: int,

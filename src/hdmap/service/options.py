@@ -9,6 +9,7 @@ from hdmap.bundle.open import ReadOptions
 from hdmap.config import Settings
 
 if TYPE_CHECKING:
+    from hdmap.pipeline.evidence import EvidenceOptions
     from hdmap.pipeline.run import PipelineOptions
 
 
@@ -30,4 +31,13 @@ def pipeline_options(s: Settings) -> PipelineOptions:
                            keyframe_every_m=s.keyframe_every_m,
                            min_confidence=s.min_confidence, max_range_m=s.max_range_m,
                            max_h_acc_m=s.max_h_acc_m, align=s.align,
-                           level=LevelOptions() if s.level_attitude else None)
+                           level=LevelOptions() if s.level_attitude else None,
+                           evidence=evidence_options(s) if s.evidence else None)
+
+
+def evidence_options(s: Settings) -> EvidenceOptions:
+    from hdmap.pipeline.evidence import EvidenceOptions
+
+    return EvidenceOptions(crop_px=s.evidence_crop_px, keyframe_px=s.evidence_keyframe_px,
+                           view_every=s.evidence_view_every,
+                           jpeg_quality=s.evidence_jpeg_quality)

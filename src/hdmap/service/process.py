@@ -31,8 +31,14 @@ from hdmap.errors import (
     warnings_payload,
 )
 from hdmap.pipeline.codec import decode_perceived, encode_perceived
-from hdmap.pipeline.run import SessionResult, map_perceived, perceive_session
+from hdmap.pipeline.run import (
+    SessionResult,
+    map_perceived,
+    perceive_session,
+    session_region,
+)
 from hdmap.service.context import AppContext
+from hdmap.service.evidence import store_misses, store_perceived
 from hdmap.service.jobs import Phase
 
 log = logging.getLogger("hdmap.process")
@@ -156,11 +162,14 @@ def _perception(ctx: AppContext, job_id: str, session_id: str, claimer: str,
         perceived = perceive_session(session, ctx.perception, ctx.pipeline_options,
                                      progress=hb.progress, warnings=warnings)
     hb.check()
+    evidence_bytes = store_perceived(ctx, perceived)
     ctx.blobs.put_bytes(perceived_key(session_id), encode_perceived(perceived))
     ctx.sessions.set_track(session_id, perceived.trajectory())
     timings = {"download": round(fetch_s, 4), "validate": round(validate_s, 4),
                **perceived.timings_s}
-    if not ctx.jobs.to_mapping(job_id, claimer, dict(perceived.counts), timings):
+    counts = {**perceived.counts, **({"evidence_bytes": evidence_bytes}
+                                     if perceived.evidence is not None else {})}
+    if not ctx.jobs.to_mapping(job_id, claimer, counts, timings):
         raise JobStoppedError("lost")
 
 
@@ -175,6 +184,10 @@ def _mapping(ctx: AppContext, job_id: str, session_id: str, claimer: str,
     hb.check()
     result = map_perceived(perceived, ctx.map_store, ctx.pipeline_options)
     hb.check()
+    if result.views is not None:
+        opts = ctx.pipeline_options
+        store_misses(ctx, result, session_region(perceived, opts.region_margin_m),
+                     opts.params)
     ctx.jobs.succeed(job_id, claimer, result_dict(result),
                      {k: v for k, v in result.counts.items()
                       if k in ("survey_objects", "candidates")},

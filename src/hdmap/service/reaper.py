@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 
 from hdmap.errors import HdmapError
 from hdmap.service.context import AppContext
@@ -14,12 +15,24 @@ from hdmap.service.jobs import Phase
 log = logging.getLogger("hdmap.reaper")
 
 
-def reap_once(ctx: AppContext) -> dict[str, int]:
+EVIDENCE_EVERY_S = 3600.0  # evidence is looked over at most this often (it lists blobs)
+_evidence_reaped: dict[int, float] = {}  # id(ctx) -> monotonic time of the last look
+
+
+def reap_once(ctx: AppContext, evidence_now: bool = False) -> dict[str, int]:
+    """One round; the evidence older than ``HDMAP_EVIDENCE_DAYS`` is removed in the first
+    round and then once every :data:`EVIDENCE_EVERY_S` (or now: ``evidence_now``)."""
     def publish(job_id: str, phase: Phase) -> None:
         ctx.queue.publish(job_id, phase)
 
     done = ctx.jobs.reap(publish)
     done["uploads_expired"] = ctx.uploads.expire()
+    last = _evidence_reaped.get(id(ctx))
+    if evidence_now or last is None or time.monotonic() - last >= EVIDENCE_EVERY_S:
+        from hdmap.service.evidence import reap_evidence
+
+        _evidence_reaped[id(ctx)] = time.monotonic()
+        done["evidence_removed"] = reap_evidence(ctx)
     if any(done.values()):
         log.info("reaper: %s", done)
     return done

@@ -9,6 +9,7 @@ import hashlib
 import io
 import os
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, BinaryIO, Protocol
 
@@ -35,6 +36,10 @@ class BlobStore(Protocol):
     def exists(self, key: str) -> bool: ...
 
     def delete(self, key: str) -> None: ...
+
+    def list_keys(self, prefix: str) -> Iterator[tuple[str, float]]:
+        """Every object whose key starts with ``prefix``: (key, last modified, Unix s)."""
+        ...
 
     # multipart writes (tus uploads): parts numbered from 1, written in any order, each
     # idempotent; all but the last at least 5 MiB on S3
@@ -120,6 +125,18 @@ class LocalBlobStore:
         path = self._path(key)
         path.unlink(missing_ok=True)
         self._prune(path.parent)
+
+    def list_keys(self, prefix: str) -> Iterator[tuple[str, float]]:
+        base = self.root / prefix.rsplit("/", 1)[0] if "/" in prefix else self.root
+        if not base.is_dir():
+            return
+        for path in sorted(base.rglob("*")):
+            key = path.relative_to(self.root).as_posix()
+            if path.is_file() and key.startswith(prefix) and not key.endswith(".part"):
+                try:
+                    yield key, path.stat().st_mtime
+                except FileNotFoundError:  # removed meanwhile
+                    continue
 
     def _prune(self, folder: Path) -> None:
         """Remove ``folder`` and the folders above it while they are empty, up to the root
@@ -268,6 +285,19 @@ class S3BlobStore:
 
     def delete(self, key: str) -> None:
         self._call(self.client.delete_object, Bucket=self.bucket, Key=_safe_key(key))
+
+    def list_keys(self, prefix: str) -> Iterator[tuple[str, float]]:
+        token: str | None = None
+        while True:
+            kw: dict[str, Any] = {"Bucket": self.bucket, "Prefix": prefix}
+            if token:
+                kw["ContinuationToken"] = token
+            r: Any = self._call(self.client.list_objects_v2, **kw)
+            for item in r.get("Contents", []):
+                yield str(item["Key"]), float(item["LastModified"].timestamp())
+            if not r.get("IsTruncated"):
+                return
+            token = str(r["NextContinuationToken"])
 
     def start_multipart(self, key: str) -> str:
         r: Any = self._call(self.client.create_multipart_upload, Bucket=self.bucket,

@@ -1,0 +1,246 @@
+"""Evidence images: what an analyst looks at to trust a change (issue 28).
+
+While perceiving (:func:`collect_evidence`), for each located observation one JPEG crop of
+its best detection (the box with a margin, long side at most ``crop_px``) and one downscaled
+keyframe with the box drawn, plus every ``view_every``-th keyframe downscaled ("views"), kept
+with its pose so that the mapping stage can show where a missed object should have been
+(:func:`miss_image`). Every ``dynamic_obstacle`` box (persons, vehicles) the detector found
+in a frame is pixelated in every image made from it (:func:`blur_boxes`) before anything is
+encoded; no face or plate model is used (none is in the package registries this project
+draws on), so the whole box of a person or vehicle is what is blurred.
+
+Plain arrays and bytes here; where they are stored is the service's business
+(``hdmap.service.evidence``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from hdmap.bundle.images import iter_frames
+from hdmap.bundle.model import Session
+from hdmap.geo.geodesy import enu_from_geodetic, ned_from_geodetic
+from hdmap.geo.visibility import Occluders
+from hdmap.mapping.types import Observation, Params
+from hdmap.ports import Detections
+
+F64 = NDArray[np.float64]
+U8 = NDArray[np.uint8]
+DYNAMIC = "dynamic_obstacle"
+
+
+@dataclass(frozen=True, slots=True)
+class EvidenceOptions:
+    crop_px: int = 256  # a crop's long side at most (px)
+    crop_margin: float = 0.25  # the box grows by this share of its size on each side
+    keyframe_px: int = 320  # a keyframe's (and a view's) long side (px)
+    view_every: int = 5  # keep every n-th keyframe as a view (misses are drawn on them)
+    jpeg_quality: int = 70
+    dynamic_min_confidence: float = 0.2  # dynamic boxes at least this sure are blurred
+    max_misses: int = 200  # per session, the missed objects drawn (nearest passes first)
+
+
+@dataclass(slots=True)
+class EvidenceSet:
+    """One session's evidence: ``images`` (name -> JPEG bytes; names like ``crop-3``),
+    ``observations`` (one entry per observation: its id, class, llh, time, range,
+    confidence and the names of its crop and keyframe) and ``views`` (per view: name,
+    keyframe position, time, size and the scale from the full frame)."""
+
+    session_id: str
+    images: dict[str, bytes] = field(default_factory=dict)
+    observations: list[dict[str, Any]] = field(default_factory=list)
+    views: list[dict[str, Any]] = field(default_factory=list)
+    sizes: dict[str, tuple[int, int]] = field(default_factory=dict)  # name -> (w, h)
+
+
+def blur_boxes(img: U8, boxes_xyxy: F64, block_px: int = 0) -> U8:
+    """``img`` with each box pixelated (blocks of ``block_px``, or an eighth of the box's
+    short side, at least 6 px) and then box-blurred: a face or a plate inside is unreadable.
+    Pixels outside every box are untouched. A copy; boxes are clipped to the image."""
+    out = img.copy()
+    h, w = img.shape[:2]
+    for u0, v0, u1, v1 in np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4):
+        x0, y0 = max(0, int(np.floor(u0))), max(0, int(np.floor(v0)))
+        x1, y1 = min(w, int(np.ceil(u1))), min(h, int(np.ceil(v1)))
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            continue
+        roi = out[y0:y1, x0:x1]
+        block = block_px or max(6, min(x1 - x0, y1 - y0) // 8)
+        small = cv2.resize(roi, (max(1, (x1 - x0) // block), max(1, (y1 - y0) // block)),
+                           interpolation=cv2.INTER_AREA)
+        big = cv2.resize(small, (x1 - x0, y1 - y0), interpolation=cv2.INTER_NEAREST)
+        k = max(3, block | 1)
+        out[y0:y1, x0:x1] = cv2.blur(big, (k, k))
+    return out
+
+
+def encode_jpeg(img: U8, quality: int) -> bytes:
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return bytes(buf.tobytes())
+
+
+def downscale(img: U8, long_px: int) -> tuple[U8, float]:
+    """``img`` with its long side at most ``long_px`` and the scale applied (<= 1)."""
+    h, w = img.shape[:2]
+    s = min(1.0, long_px / max(h, w))
+    if s >= 1.0:
+        return img, 1.0
+    size = (max(1, round(w * s)), max(1, round(h * s)))
+    return np.asarray(cv2.resize(img, size, interpolation=cv2.INTER_AREA), np.uint8), float(s)
+
+
+def crop(img: U8, box_xyxy: F64, margin: float, long_px: int) -> U8:
+    """The box grown by ``margin`` of its size on each side, clipped to the image, with its
+    long side at most ``long_px``."""
+    h, w = img.shape[:2]
+    u0, v0, u1, v1 = (float(x) for x in box_xyxy)
+    mu, mv = margin * max(u1 - u0, 4.0), margin * max(v1 - v0, 4.0)
+    x0, y0 = max(0, int(u0 - mu)), max(0, int(v0 - mv))
+    x1, y1 = min(w, int(np.ceil(u1 + mu))), min(h, int(np.ceil(v1 + mv)))
+    if x1 <= x0 or y1 <= y0:
+        x0, y0, x1, y1 = 0, 0, w, h
+    return downscale(img[y0:y1, x0:x1], long_px)[0]
+
+
+def best_detections(obs: list[Observation], det: Detections, llh: F64,
+                    params: Params) -> list[int | None]:
+    """Per observation, the detection (index into ``det``) it is best seen in: of the same
+    class, located within twice the class's clustering distance of the observation, the one
+    with the largest box (the nearest good view); ``None`` when none is that close."""
+    out: list[int | None] = []
+    if not len(det):
+        return [None] * len(obs)
+    area = (det.box_xyxy[:, 2] - det.box_xyxy[:, 0]) * (det.box_xyxy[:, 3] - det.box_xyxy[:, 1])
+    for o in obs:
+        idx = np.flatnonzero(det.cls == o.cls)
+        if not len(idx):
+            out.append(None)
+            continue
+        en = enu_from_geodetic(llh[idx], np.asarray(o.llh, dtype=np.float64))[:, :2]
+        near = idx[np.hypot(en[:, 0], en[:, 1]) <= 2.0 * params.eps_m.get(o.cls, 1.5)]
+        out.append(int(near[np.argmax(area[near])]) if len(near) else None)
+    return out
+
+
+def collect_evidence(session: Session, keys: NDArray[np.int64], raw: Detections,
+                     det: Detections, llh: F64, obs: list[Observation], params: Params,
+                     opts: EvidenceOptions) -> EvidenceSet:
+    """The evidence images of one session. ``keys``: the keyframes (frame indices);
+    ``raw``: every detection the perception returned (its dynamic boxes are blurred);
+    ``det``/``llh``: the usable, located detections the observations ``obs`` were clustered
+    from (``frame`` indexes the session's frames in both)."""
+    ev = EvidenceSet(session.session_id)
+    if session.frames is None or not len(keys):
+        return ev
+    best = best_detections(obs, det, llh, params)
+    by_frame: dict[int, list[int]] = {}
+    for j, b in enumerate(best):
+        if b is not None:
+            by_frame.setdefault(int(det.frame[b]), []).append(j)
+    view_pos = list(range(0, len(keys), max(1, opts.view_every)))
+    views = {int(keys[p]): p for p in view_pos}
+    dyn = (raw.cls == DYNAMIC) & (raw.confidence >= opts.dynamic_min_confidence)
+    wanted = sorted(set(by_frame) | set(views))
+    for frame, img in zip(wanted, iter_frames(session.frames, wanted), strict=True):
+        img = blur_boxes(img, raw.box_xyxy[dyn & (raw.frame == frame)])
+        for j in by_frame.get(frame, []):
+            b = best[j]
+            assert b is not None
+            _observation_images(ev, len(ev.observations), img, obs[j], det, b, opts)
+        if frame in views:
+            small, s = downscale(img, opts.keyframe_px)
+            name = f"view-{views[frame]}"
+            _put(ev, name, small, opts)
+            ev.views.append({"name": name, "key": views[frame], "frame": frame,
+                             "t_ns": int(session.frames.t_ns[frame]), "scale": s})
+    ev.views.sort(key=lambda v: int(v["key"]))
+    return ev
+
+
+def _observation_images(ev: EvidenceSet, n: int, img: U8, o: Observation, det: Detections,
+                        b: int, opts: EvidenceOptions) -> None:
+    box = det.box_xyxy[b]
+    _put(ev, f"crop-{n}", crop(img, box, opts.crop_margin, opts.crop_px), opts)
+    small, s = downscale(img, opts.keyframe_px)
+    small = small.copy()
+    p0 = (int(box[0] * s), int(box[1] * s))
+    p1 = (int(np.ceil(box[2] * s)), int(np.ceil(box[3] * s)))
+    cv2.rectangle(small, p0, p1, (0, 255, 255), 1)
+    _put(ev, f"key-{n}", small, opts)
+    ev.observations.append({
+        "obs_id": o.obs_id, "cls": o.cls, "llh": list(o.llh),
+        "t_ns": int(o.t_ns), "frame": int(det.frame[b]), "range_m": float(det.depth_m[b]),
+        "confidence": float(det.confidence[b]), "crop": f"crop-{n}", "keyframe": f"key-{n}"})
+
+
+def _put(ev: EvidenceSet, name: str, img: U8, opts: EvidenceOptions) -> None:
+    ev.images[name] = encode_jpeg(img, opts.jpeg_quality)
+    ev.sizes[name] = (int(img.shape[1]), int(img.shape[0]))
+
+
+@dataclass(frozen=True, slots=True)
+class MissView:
+    """Where a missed object falls in one view: pixel ``u``, ``v`` in the full frame,
+    camera-frame depth ``z_m``, horizontal ``range_m``, and why the pass counted."""
+
+    u: float
+    v: float
+    z_m: float
+    range_m: float
+    in_range: bool
+    in_view: bool
+    occluded: bool
+
+
+def project_miss(obj_llh: tuple[float, float, float], cls: str, camera_llh: F64,
+                 ned_from_camera: F64, K: F64, width: int, height: int, reach_m: float,
+                 occluders: Occluders | None, frame: int) -> MissView:
+    """The object seen from one camera pose: where it projects and whether it was within
+    ``reach_m``, in the image and not hidden by a nearer detection of that frame (what
+    :func:`hdmap.geo.visibility.in_view` decides for a pass)."""
+    p = ned_from_geodetic(np.asarray(obj_llh, dtype=np.float64)[None], camera_llh)[0]
+    pc = p @ ned_from_camera  # camera_from_ned = R.T
+    z = float(pc[2])
+    horiz = float(np.hypot(p[0], p[1]))
+    zs = z if z > 1e-3 else 1e-3
+    u = float(K[0, 0] * pc[0] / zs + K[0, 2])
+    v = float(K[1, 1] * pc[1] / zs + K[1, 2])
+    in_range = horiz <= reach_m and 0.2 <= z <= reach_m
+    in_img = z > 0.2 and 0 <= u <= width and 0 <= v <= height
+    hidden = bool(occluders is not None and in_img and occluders.hides(
+        np.array([frame], dtype=np.int64), np.array([u]), np.array([v]),
+        np.array([z]))[0])
+    return MissView(u, v, z, horiz, in_range, in_img, hidden)
+
+
+def miss_image(view_jpeg: bytes, scale: float, where: MissView, cls: str,
+               quality: int) -> tuple[bytes, int, int]:
+    """A stored view with the missed object's projected position drawn (a ring, a cross and
+    its class and range), clamped to the border when it falls outside. JPEG, width, height."""
+    decoded = cv2.imdecode(np.frombuffer(view_jpeg, np.uint8), cv2.IMREAD_COLOR)
+    if decoded is None:
+        raise ValueError("stored view is not a JPEG")
+    img = np.asarray(decoded, np.uint8)
+    h, w = img.shape[:2]
+    u = int(np.clip(where.u * scale, 0, w - 1))
+    v = int(np.clip(where.v * scale, 0, h - 1))
+    r = max(6, int(min(w, h) * 0.05))
+    colour = (0, 0, 255)
+    cv2.circle(img, (u, v), r, colour, 2)
+    cv2.drawMarker(img, (u, v), colour, cv2.MARKER_CROSS, r, 1)
+    label = f"{cls} {where.range_m:.0f} m"
+    ty = v - r - 4 if v - r - 4 > 10 else v + r + 12
+    tx = int(np.clip(u - 4 * len(label) // 2, 0, max(0, w - 7 * len(label))))
+    cv2.putText(img, label, (tx, ty), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3,
+                cv2.LINE_AA)
+    cv2.putText(img, label, (tx, ty), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1,
+                cv2.LINE_AA)
+    return encode_jpeg(img, quality), w, h
