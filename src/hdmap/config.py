@@ -68,9 +68,9 @@ class Settings(BaseSettings):
     evidence: bool = True  # keep crops, keyframes and views while perceiving
     evidence_days: float = Field(90.0, gt=0)  # the reaper removes evidence older than this
     evidence_crop_px: int = Field(256, ge=32, le=1024)  # a crop's long side
-    evidence_keyframe_px: int = Field(320, ge=64, le=2048)  # a keyframe's / view's long side
+    evidence_keyframe_px: int = Field(256, ge=64, le=2048)  # a keyframe's / view's long side
     evidence_view_every: int = Field(5, ge=1)  # every n-th keyframe kept as a view
-    evidence_jpeg_quality: int = Field(70, ge=10, le=100)
+    evidence_jpeg_quality: int = Field(60, ge=10, le=100)
     # -- uploads
     oneshot_max_bytes: int = Field(64 * 1024**2, gt=0)
     upload_expiry_s: int = Field(24 * 3600, gt=0)

@@ -100,8 +100,8 @@ def test_an_add_lists_its_sightings_with_crops_and_keyframes(served: dict[str, A
         assert (img.shape[1], img.shape[0]) == (item["width"], item["height"])
         if item["kind"] == "sighting":
             assert max(img.shape[:2]) <= 256
-        else:  # the keyframe, downscaled to 320 at most (these frames are 320 x 180)
-            assert max(img.shape[:2]) <= 320
+        else:  # the keyframe, downscaled to the default 256 (these frames are 320 x 180)
+            assert img.shape[:2] == (144, 256)
 
 
 def test_a_delete_lists_the_views_that_missed_it_and_why(served: dict[str, Any]) -> None:

@@ -38,9 +38,9 @@ DYNAMIC = "dynamic_obstacle"
 class EvidenceOptions:
     crop_px: int = 256  # a crop's long side at most (px)
     crop_margin: float = 0.25  # the box grows by this share of its size on each side
-    keyframe_px: int = 320  # a keyframe's (and a view's) long side (px)
+    keyframe_px: int = 256  # a keyframe's (and a view's) long side (px)
     view_every: int = 5  # keep every n-th keyframe as a view (misses are drawn on them)
-    jpeg_quality: int = 70
+    jpeg_quality: int = 60
     dynamic_min_confidence: float = 0.2  # dynamic boxes at least this sure are blurred
     max_misses: int = 200  # per session, the missed objects drawn (nearest passes first)
 
