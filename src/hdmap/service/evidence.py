@@ -151,8 +151,12 @@ def draw_misses(ctx: AppContext, idx: dict[str, Any], missed: list[MapObject],
             jpeg = ctx.blobs.get_bytes(image_key(sid, str(view["name"])))
         except KeyError:
             continue  # reaped meanwhile
-        data, w, h = miss_image(jpeg, float(view["scale"]), where, o.cls,
-                                ctx.settings.evidence_jpeg_quality)
+        try:
+            data, w, h = miss_image(jpeg, float(view["scale"]), where, o.cls,
+                                    ctx.settings.evidence_jpeg_quality)
+        except ValueError as exc:  # a damaged stored view: that miss goes without an image
+            log.warning("evidence of %s: view %s not drawn on: %s", sid, view["name"], exc)
+            continue
         name = f"miss-{n}"
         ctx.blobs.put_bytes(image_key(sid, name), data)
         out[o.object_id] = {"name": name, "t_ns": int(view["t_ns"]),
