@@ -9,6 +9,7 @@ answers 304 to it; a device key gets 403 and an unknown change 404."""
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
 import time
 from collections.abc import Iterator
@@ -168,12 +169,19 @@ def test_the_reaper_removes_evidence_past_its_days(served: dict[str, Any],
     from hdmap.config import load_settings
     from hdmap.service.context import AppContext
     from hdmap.service.evidence import reap_evidence
+    from hdmap.service.reaper import reap_once
 
     src = served["data"] / "blobs" / "evidence"
-    sid = served["jobs"][0]["session_id"]
-    shutil.copytree(src / sid, tmp_path / "blobs" / "evidence" / sid)
+    kept, gone = served["jobs"][0]["session_id"], served["jobs"][1]["session_id"]
+    for sid in (kept, gone):
+        shutil.copytree(src / sid, tmp_path / "blobs" / "evidence" / sid)
     ctx = AppContext(load_settings(data_dir=tmp_path, evidence_days=1.0))
     assert reap_evidence(ctx) == 0  # fresh: kept
-    assert reap_evidence(ctx, now_s=time.time() + 2 * 86400) > 0  # two days on: gone
-    assert not (tmp_path / "blobs" / "evidence").exists() or not any(
-        (tmp_path / "blobs" / "evidence").rglob("*.jpg"))
+    n = len(list((tmp_path / "blobs" / "evidence" / gone).iterdir()))
+    old = time.time() - 2 * 86400  # one session's evidence two days old
+    for p in (tmp_path / "blobs" / "evidence" / gone).iterdir():
+        os.utime(p, (old, old))
+    assert reap_once(ctx, evidence_now=True)["evidence_removed"] == n
+    assert not (tmp_path / "blobs" / "evidence" / gone).exists()
+    assert (tmp_path / "blobs" / "evidence" / kept / "index.json").exists()
+    assert reap_once(ctx, evidence_now=True)["evidence_removed"] == 0

@@ -100,3 +100,19 @@ def test_unreachable_endpoint_is_ours_to_retry(tmp_path: Path) -> None:
                      timeout_s=1.0, retries=1)
     with pytest.raises(InfraError, match="object storage unavailable"):
         s3.put_file("k", _big(tmp_path / "f", 1))
+
+
+def test_list_keys_names_what_is_under_a_prefix_with_its_time(blobs: BlobStore) -> None:
+    """What the evidence reaper lists (``evidence/``): every key under the prefix, none
+    beside it, each with its last-modified time (Unix s)."""
+    import time
+
+    before = time.time() - 5
+    names = [f"evidence/s{i % 3}/crop-{i}.jpg" for i in range(7)]
+    for n in [*names, "evidence-not/x.jpg", "perceived/s0.npz"]:
+        blobs.put_bytes(n, b"\xff\xd8\xff")
+    listed = dict(blobs.list_keys("evidence/"))
+    assert sorted(listed) == sorted(names)
+    assert all(before <= t <= time.time() + 5 for t in listed.values())
+    assert dict(blobs.list_keys("evidence/s1/")).keys() == {n for n in names if "/s1/" in n}
+    assert list(blobs.list_keys("nothing/")) == []
