@@ -23,6 +23,7 @@ import hashlib
 import json
 import logging
 import re
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -84,6 +85,34 @@ def index_doc(ev: EvidenceSet, p: PerceivedSession) -> dict[str, Any]:
 
 def load_index(ctx: AppContext, session_id: str) -> dict[str, Any] | None:
     return _load_json(ctx, index_key(session_id))
+
+
+class DocCache:
+    """The evidence documents the API reads, kept ``ttl_s`` (a session's index is written
+    once, when it is perceived; its misses once, when it is mapped), at most ``size``; a
+    document not found is not kept (it may be written a moment later). One per process."""
+
+    def __init__(self, ttl_s: float = 300.0, size: int = 2048) -> None:
+        self.ttl_s, self.size = ttl_s, size
+        self._docs: dict[str, tuple[float, dict[str, Any]]] = {}
+        self._lock = threading.Lock()
+
+    def get(self, ctx: AppContext, key: str) -> dict[str, Any] | None:
+        now = time.monotonic()
+        with self._lock:
+            hit = self._docs.get(key)
+        if hit is not None and now - hit[0] < self.ttl_s:
+            return hit[1]
+        doc = _load_json(ctx, key)
+        if doc is not None:
+            with self._lock:
+                if len(self._docs) >= self.size:
+                    self._docs.clear()
+                self._docs[key] = (now, doc)
+        return doc
+
+
+DOCS = DocCache()
 
 
 def _load_json(ctx: AppContext, key: str) -> dict[str, Any] | None:
@@ -189,7 +218,7 @@ def _sighting_items(ctx: AppContext, change: Change) -> list[dict[str, Any]]:
     sessions = list(dict.fromkeys([*r.evidence.sessions, change.session_id]))
     out: list[dict[str, Any]] = []
     for sid in sessions:
-        idx = load_index(ctx, sid)
+        idx = DOCS.get(ctx, index_key(sid))
         if idx is None:
             continue
         obs = [o for o in idx["observations"] if o["cls"] == r.cls]
@@ -219,7 +248,7 @@ def _missed_items(ctx: AppContext, history: MapHistory, change: Change) -> list[
     missed_by = sorted(stored.obj.missed_by) if stored is not None else []
     out: list[dict[str, Any]] = []
     for sid in dict.fromkeys([*missed_by, change.session_id]):
-        doc = _load_json(ctx, misses_key(sid))
+        doc = DOCS.get(ctx, misses_key(sid))
         m = None if doc is None else doc.get("misses", {}).get(r.object_id)
         if m is None:
             continue
