@@ -103,6 +103,8 @@ def test_an_add_lists_its_sightings_with_crops_and_keyframes(served: dict[str, A
             assert max(img.shape[:2]) <= 256
         else:  # the keyframe, downscaled to the default 256 (these frames are 320 x 180)
             assert img.shape[:2] == (144, 256)
+            u0, v0, u1, v1 = item["box"]  # the detection's box in its pixels
+            assert 0 <= u0 < u1 <= 256 + 1 and 0 <= v0 < v1 <= 144 + 1
 
 
 def test_a_delete_lists_the_views_that_missed_it_and_why(served: dict[str, Any]) -> None:

@@ -110,24 +110,34 @@ def crop(img: U8, box_xyxy: F64, margin: float, long_px: int) -> U8:
     return downscale(img[y0:y1, x0:x1], long_px)[0]
 
 
+def members(obs: list[Observation], det: Detections, llh: F64,
+            params: Params) -> list[NDArray[np.int64]]:
+    """Per observation, the detections (indices into ``det``) it was clustered from, as far
+    as a position tells: of the same class, located within twice the class's clustering
+    distance of the observation."""
+    out: list[NDArray[np.int64]] = []
+    for o in obs:
+        idx = np.flatnonzero(det.cls == o.cls) if len(det) else np.empty(0, np.int64)
+        if len(idx):
+            en = enu_from_geodetic(llh[idx], np.asarray(o.llh, dtype=np.float64))[:, :2]
+            idx = idx[np.hypot(en[:, 0], en[:, 1]) <= 2.0 * params.eps_m.get(o.cls, 1.5)]
+        out.append(idx.astype(np.int64))
+    return out
+
+
 def best_detections(obs: list[Observation], det: Detections, llh: F64,
                     params: Params) -> list[int | None]:
-    """Per observation, the detection (index into ``det``) it is best seen in: of the same
-    class, located within twice the class's clustering distance of the observation, the one
-    with the largest box (the nearest good view); ``None`` when none is that close."""
-    out: list[int | None] = []
-    if not len(det):
-        return [None] * len(obs)
-    area = (det.box_xyxy[:, 2] - det.box_xyxy[:, 0]) * (det.box_xyxy[:, 3] - det.box_xyxy[:, 1])
-    for o in obs:
-        idx = np.flatnonzero(det.cls == o.cls)
-        if not len(idx):
-            out.append(None)
-            continue
-        en = enu_from_geodetic(llh[idx], np.asarray(o.llh, dtype=np.float64))[:, :2]
-        near = idx[np.hypot(en[:, 0], en[:, 1]) <= 2.0 * params.eps_m.get(o.cls, 1.5)]
-        out.append(int(near[np.argmax(area[near])]) if len(near) else None)
-    return out
+    """Per observation, the detection (index into ``det``) it is best seen in: of its
+    :func:`members`, the one with the largest box (the nearest good view); ``None`` when
+    none is that close."""
+    area = _areas(det)
+    return [int(m[np.argmax(area[m])]) if len(m) else None
+            for m in members(obs, det, llh, params)]
+
+
+def _areas(det: Detections) -> F64:
+    b = det.box_xyxy
+    return np.asarray((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]), dtype=np.float64)
 
 
 def collect_evidence(session: Session, keys: NDArray[np.int64], raw: Detections,
@@ -136,49 +146,64 @@ def collect_evidence(session: Session, keys: NDArray[np.int64], raw: Detections,
     """The evidence images of one session. ``keys``: the keyframes (frame indices);
     ``raw``: every detection the perception returned (its dynamic boxes are blurred);
     ``det``/``llh``: the usable, located detections the observations ``obs`` were clustered
-    from (``frame`` indexes the session's frames in both)."""
+    from (``frame`` indexes the session's frames in both). An observation's crop is of its
+    best detection; its keyframe is a view (shared with the misses and with other
+    observations): the view among its detections' frames with the largest box, or, when
+    none of them is a view, its best detection's frame made one; ``box`` is the detection's
+    box in that view's pixels."""
     ev = EvidenceSet(session.session_id)
     if session.frames is None or not len(keys):
         return ev
-    best = best_detections(obs, det, llh, params)
-    by_frame: dict[int, list[int]] = {}
-    for j, b in enumerate(best):
-        if b is not None:
-            by_frame.setdefault(int(det.frame[b]), []).append(j)
-    view_pos = list(range(0, len(keys), max(1, opts.view_every)))
-    views = {int(keys[p]): p for p in view_pos}
+    key_pos = {int(f): p for p, f in enumerate(keys)}
+    views = {int(keys[p]): p for p in range(0, len(keys), max(1, opts.view_every))}
+    area = _areas(det)
+    crops: dict[int, list[int]] = {}  # frame -> observations cropped from it
+    shown: list[tuple[int, int] | None] = []  # per observation: (its crop, its keyframe)
+    for j, m in enumerate(members(obs, det, llh, params)):
+        if not len(m):
+            shown.append(None)
+            continue
+        best = int(m[np.argmax(area[m])])
+        on_view = m[np.isin(det.frame[m], list(views))]
+        key = int(on_view[np.argmax(area[on_view])]) if len(on_view) else best
+        views.setdefault(int(det.frame[key]), key_pos[int(det.frame[key])])
+        crops.setdefault(int(det.frame[best]), []).append(j)
+        shown.append((best, key))
     dyn = (raw.cls == DYNAMIC) & (raw.confidence >= opts.dynamic_min_confidence)
-    wanted = sorted(set(by_frame) | set(views))
+    wanted = sorted(set(crops) | set(views))
+    scale: dict[int, float] = {}
     for frame, img in zip(wanted, iter_frames(session.frames, wanted), strict=True):
         img = blur_boxes(img, raw.box_xyxy[dyn & (raw.frame == frame)])
-        for j in by_frame.get(frame, []):
-            b = best[j]
-            assert b is not None
-            _observation_images(ev, len(ev.observations), img, obs[j], det, b, opts)
+        for j in crops.get(frame, []):
+            pair = shown[j]
+            assert pair is not None
+            _put(ev, f"crop-{j}", crop(img, det.box_xyxy[pair[0]], opts.crop_margin,
+                                        opts.crop_px), opts)
         if frame in views:
-            small, s = downscale(img, opts.keyframe_px)
+            small, scale[frame] = downscale(img, opts.keyframe_px)
             name = f"view-{views[frame]}"
             _put(ev, name, small, opts)
             ev.views.append({"name": name, "key": views[frame], "frame": frame,
-                             "t_ns": int(session.frames.t_ns[frame]), "scale": s})
+                             "t_ns": int(session.frames.t_ns[frame]), "scale": scale[frame]})
+    for j, pair in enumerate(shown):
+        if pair is not None:
+            ev.observations.append(_observation_doc(obs[j], det, pair, j, views, scale))
     ev.views.sort(key=lambda v: int(v["key"]))
     return ev
 
 
-def _observation_images(ev: EvidenceSet, n: int, img: U8, o: Observation, det: Detections,
-                        b: int, opts: EvidenceOptions) -> None:
-    box = det.box_xyxy[b]
-    _put(ev, f"crop-{n}", crop(img, box, opts.crop_margin, opts.crop_px), opts)
-    small, s = downscale(img, opts.keyframe_px)
-    small = small.copy()
-    p0 = (int(box[0] * s), int(box[1] * s))
-    p1 = (int(np.ceil(box[2] * s)), int(np.ceil(box[3] * s)))
-    cv2.rectangle(small, p0, p1, (0, 255, 255), 1)
-    _put(ev, f"key-{n}", small, opts)
-    ev.observations.append({
-        "obs_id": o.obs_id, "cls": o.cls, "llh": list(o.llh),
-        "t_ns": int(o.t_ns), "frame": int(det.frame[b]), "range_m": float(det.depth_m[b]),
-        "confidence": float(det.confidence[b]), "crop": f"crop-{n}", "keyframe": f"key-{n}"})
+def _observation_doc(o: Observation, det: Detections, pair: tuple[int, int], j: int,
+                     views: dict[int, int], scale: dict[int, float]) -> dict[str, Any]:
+    best, key = pair
+    frame = int(det.frame[key])
+    s = scale[frame]
+    u0, v0, u1, v1 = (float(x) * s for x in det.box_xyxy[key])
+    return {"obs_id": o.obs_id, "cls": o.cls, "llh": list(o.llh), "t_ns": int(o.t_ns),
+            "frame": int(det.frame[best]), "range_m": float(det.depth_m[best]),
+            "confidence": float(det.confidence[best]), "crop": f"crop-{j}",
+            "keyframe": f"view-{views[frame]}", "keyframe_range_m": float(det.depth_m[key]),
+            "keyframe_confidence": float(det.confidence[key]),
+            "box": [int(u0), int(v0), int(np.ceil(u1)), int(np.ceil(v1))]}
 
 
 def _put(ev: EvidenceSet, name: str, img: U8, opts: EvidenceOptions) -> None:

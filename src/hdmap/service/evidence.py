@@ -228,17 +228,24 @@ def _sighting_items(ctx: AppContext, change: Change) -> list[dict[str, Any]]:
                               np.asarray(r.position, dtype=np.float64))
         dist = np.hypot(d[:, 0], d[:, 1])
         sizes = idx.get("sizes", {})
+        view_t = {str(v["name"]): int(v["t_ns"]) for v in idx.get("views", [])}
         for k in np.argsort(dist):
             if dist[k] > radius:
                 break
             o = obs[int(k)]
-            for kind, name in (("sighting", o["crop"]), ("keyframe", o["keyframe"])):
-                w, h = sizes.get(name, (0, 0))
-                out.append({"kind": kind, "session_id": sid, "t_ns": int(o["t_ns"]),
-                            "range_m": o["range_m"], "confidence": o["confidence"],
-                            "url": _url(sid, name), "width": int(w), "height": int(h),
-                            "why": None, "observation_id": o["obs_id"],
-                            "distance_m": round(float(dist[k]), 2)})
+            crop, key = o["crop"], o["keyframe"]
+            near = {"observation_id": o["obs_id"], "distance_m": round(float(dist[k]), 2)}
+            out.append({"kind": "sighting", "session_id": sid, "t_ns": int(o["t_ns"]),
+                        "range_m": o["range_m"], "confidence": o["confidence"],
+                        "url": _url(sid, crop), "width": int(sizes.get(crop, (0, 0))[0]),
+                        "height": int(sizes.get(crop, (0, 0))[1]), "why": None, **near})
+            out.append({"kind": "keyframe", "session_id": sid,
+                        "t_ns": view_t.get(key, int(o["t_ns"])),
+                        "range_m": o.get("keyframe_range_m", o["range_m"]),
+                        "confidence": o.get("keyframe_confidence", o["confidence"]),
+                        "url": _url(sid, key), "width": int(sizes.get(key, (0, 0))[0]),
+                        "height": int(sizes.get(key, (0, 0))[1]), "why": None,
+                        "box": o.get("box"), **near})
     return out
 
 
