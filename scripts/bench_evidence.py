@@ -213,10 +213,11 @@ def _latency(c: httpx.Client, n: int) -> dict[str, Any]:
 
 def real_images(folder: Path, sessions: list[dict[str, Any]]) -> dict[str, Any]:
     """Per real photo: its bytes as a collector frame (long side 1280, JPEG quality 85),
-    and at the evidence defaults its view, and per labelled box a crop and a keyframe (all
-    after blurring its dynamic boxes). The collector-bundle ratio: views per keyframe
-    (1 / view_every), observations and misses per keyframe as in the simulated sessions
-    (every still a keyframe, as at the collector's few frames a second)."""
+    and at the evidence defaults its view and per labelled box a crop (after blurring its
+    dynamic boxes). The collector-bundle ratio: views per keyframe, crops and misses per
+    keyframe as in the simulated sessions (the views include those made for observations
+    whose detections fell on no regular view; every still a keyframe, as at the collector's
+    few frames a second)."""
     import cv2
 
     opts = EvidenceOptions()
@@ -240,15 +241,17 @@ def real_images(folder: Path, sessions: list[dict[str, Any]]) -> dict[str, Any]:
         view.append(len(encode_jpeg(small, opts.jpeg_quality)))
         for b in boxes[~dyn]:
             per_box.append(len(encode_jpeg(crop(blurred, b, opts.crop_margin, opts.crop_px),
-                                           opts.jpeg_quality)) + view[-1])
+                                           opts.jpeg_quality)))
     kf = sum(s["keyframes"] for s in sessions) or 1
     obs_per_kf = sum(s["crops"] for s in sessions) / kf
     miss_per_kf = sum(s["misses"] for s in sessions) / kf
+    views_per_kf = sum(s["views"] for s in sessions) / kf
     f, v = float(np.median(frame)), float(np.median(view))
     b = float(np.median(per_box)) if per_box else 0.0
-    ratio = (v / opts.view_every + obs_per_kf * b + miss_per_kf * v) / f
+    ratio = (views_per_kf * v + obs_per_kf * b + miss_per_kf * v) / f
     return {"photos": len(frame), "boxes": len(per_box), "frame_kb": round(f / 1e3, 1),
-            "view_kb": round(v / 1e3, 1), "crop_and_keyframe_kb": round(b / 1e3, 1),
+            "view_kb": round(v / 1e3, 1), "crop_kb": round(b / 1e3, 1),
+            "views_per_keyframe": round(views_per_kf, 3),
             "observations_per_keyframe": round(obs_per_kf, 3),
             "misses_per_keyframe": round(miss_per_kf, 3),
             "collector_ratio": round(ratio, 4)}
@@ -272,7 +275,7 @@ def main() -> None:
         return
     print(f"{args.sessions} rendered drives of {args.duration:g} s at {args.fps:g} fps, "
           f"{args.width} x {args.height} (simulated in {r['sim']['simulate_s']} s)")
-    print(f"{'session':10} {'bundle MB':>9} {'perc. KB':>8} {'miss KB':>7} {'ratio':>6} "
+    print(f"{'session':10} {'bundle MB':>9} {'perc. kB':>8} {'miss kB':>7} {'ratio':>6} "
           f"{'crops':>5} {'views':>5} {'misses':>6} {'ev s':>5} {'stage s':>7}")
     for s in r["sessions"]:
         ev = s["evidence_perception_bytes"] + s["evidence_mapping_bytes"]
@@ -294,10 +297,10 @@ def main() -> None:
               f" ms; 304: p50 {lat['image_304_ms_p50_p95'][0]} ms")
     q = r["real_images"]
     print(f"real photos ({q['photos']}, {q['boxes']} boxes): a collector frame "
-          f"{q['frame_kb']} kB, a view {q['view_kb']} kB, a crop + keyframe "
-          f"{q['crop_and_keyframe_kb']} kB; with {q['observations_per_keyframe']} observations "
-          f"and {q['misses_per_keyframe']} misses per keyframe a collector bundle's evidence "
-          f"is {q['collector_ratio']:.2%} of it (target <= 5 %)")
+          f"{q['frame_kb']} kB, a view {q['view_kb']} kB, a crop {q['crop_kb']} kB; with "
+          f"{q['views_per_keyframe']} views, {q['observations_per_keyframe']} crops and "
+          f"{q['misses_per_keyframe']} misses per keyframe a collector bundle's evidence is "
+          f"{q['collector_ratio']:.2%} of it (target <= 5 %)")
 
 
 if __name__ == "__main__":
