@@ -1,10 +1,10 @@
 """Evidence images: what an analyst looks at to trust a change (issue 28).
 
-While perceiving (:func:`collect_evidence`), for each located observation one JPEG crop of
-its best detection (the box with a margin, long side at most ``crop_px``) and one downscaled
-keyframe with the box drawn, plus every ``view_every``-th keyframe downscaled ("views"), kept
-with its pose so that the mapping stage can show where a missed object should have been
-(:func:`miss_image`). Every ``dynamic_obstacle`` box (persons, vehicles) the detector found
+While perceiving (:func:`collect_evidence`), every ``view_every``-th keyframe downscaled
+("views", so that the mapping stage can show where a missed object should have been:
+:func:`miss_image`), and for each located observation one JPEG crop of its best detection
+(the box with a margin, long side at most ``crop_px``) and a keyframe: a view, with the
+detection's box in its pixels. Every ``dynamic_obstacle`` box (persons, vehicles) the detector found
 in a frame is pixelated in every image made from it (:func:`blur_boxes`) before anything is
 encoded; no face or plate model is used (none is in the package registries this project
 draws on), so the whole box of a person or vehicle is what is blurred.

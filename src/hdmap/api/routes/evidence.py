@@ -1,5 +1,5 @@
 """Evidence for a change (analyst or admin): the images that saw an added, kept or moved
-object (a crop and a keyframe per sighting) or that should have seen a deleted one (the
+object (a crop and a keyframe with the box per sighting) or that should have seen a deleted one (the
 views of the sessions that missed it, its projected position drawn, and why each pass
 counted); each image at its own URL with a strong ``ETag`` (sha256 of the bytes) and
 ``Cache-Control: private, max-age=86400``; ``If-None-Match`` answers 304."""
@@ -42,7 +42,12 @@ _ITEM_SCHEMA = {
         "why": {"anyOf": [{"type": "null"}, {
             "type": "object", "required": ["in_range", "in_view", "occluded"],
             "properties": {"in_range": {"type": "boolean"}, "in_view": {"type": "boolean"},
-                           "occluded": {"type": "boolean"}}}]}}}
+                           "occluded": {"type": "boolean"}}}]},
+        "box": {"description": "a keyframe's: the detection's box in its pixels, [u0, v0, "
+                               "u1, v1]", "type": "array", "items": {"type": "integer"},
+                "minItems": 4, "maxItems": 4},
+        "observation_id": {"type": "string"},
+        "distance_m": {"type": "number", "description": "the observation from the change (m)"}}}
 _SCHEMA = {"type": "object", "required": ["change_id", "object_id", "cls", "action", "items"],
            "properties": {"change_id": {"type": "integer"}, "object_id": {"type": "string"},
                           "cls": {"type": "string"}, "action": {"type": "string"},
@@ -54,7 +59,10 @@ _SCHEMA = {"type": "object", "required": ["change_id", "object_id", "cls", "acti
                     "views that missed it for a delete",
             responses={200: {"content": {"application/json": {"schema": _SCHEMA, "example": {
                 "change_id": 41, "object_id": "add:post:5b0c8f9e", "cls": "post",
-                "action": "add", "items": [_ITEM, {**_ITEM, "kind": "keyframe"}, _MISS]}}}},
+                "action": "add", "items": [_ITEM, {
+                    **_ITEM, "kind": "keyframe", "width": 256, "height": 144,
+                    "url": "/v1/evidence/5b0c8f9e-6f0e-4a53-9c1e-2f6d7f3b1a01.view-40.jpg",
+                    "box": [101, 52, 117, 96]}, _MISS]}}}},
                        404: {"description": "No such change (change.not_found)"}})
 async def change_evidence_route(
         ctx: CtxDep, _: Analyst,
