@@ -71,6 +71,9 @@ def _jpeg(size: tuple[int, int], shade: int) -> bytes:
     return buf.getvalue()
 
 
+KEYFRAME_BOX = (40, 30, 100, 90)  # the sighting's box in the keyframe's pixels
+
+
 def _store_evidence(ctx: AppContext, evs: list[SessionEvidence]) -> None:
     """The hydrant's sightings' crops and keyframes, and each session's index."""
     for s, ev in enumerate(evs):
@@ -83,7 +86,8 @@ def _store_evidence(ctx: AppContext, evs: list[SessionEvidence]) -> None:
                  "created_ns": drive_start_ns(s), "width": 1920, "height": 1080,
                  "observations": [{"obs_id": o.obs_id, "cls": o.cls, "llh": list(o.llh),
                                    "t_ns": o.t_ns, "frame": 0, "range_m": 12.5,
-                                   "confidence": 0.9, "crop": "crop-0", "keyframe": "key-0"}
+                                   "confidence": 0.9, "crop": "crop-0", "keyframe": "key-0",
+                                   "box": list(KEYFRAME_BOX)}
                                   for o in obs],
                  "views": [], "sizes": {k: list(v) for k, v in EVIDENCE_SIZES.items()}}
         ctx.blobs.put_bytes(f"evidence/{ev.session_id}/index.json", json.dumps(index).encode())

@@ -24,7 +24,7 @@ import httpx
 import pytest
 
 from tests.browser.conftest import PageLog
-from tests.browser.queue_scene import setup
+from tests.browser.queue_scene import KEYFRAME_BOX, setup
 from tests.browser.served import Served, enter_key, serve
 
 pytest.importorskip("hdmap.api.routes.review", reason="the review API is not built yet")
@@ -358,6 +358,19 @@ def test_the_evidence_strip_shows_the_images_with_the_key(
         t = datetime.fromtimestamp(it["t_ns"] // 10**9, UTC).strftime("%Y-%m-%dT%H:%M:%S")
         assert f"drive time {t}" in f.inner_text()
         assert httpx.get(served.base + it["url"], timeout=10).status_code == 401  # needs the key
+        if it["kind"] == "keyframe":  # its box, in the image's pixels, drawn over it
+            assert it["box"] == list(KEYFRAME_BOX)
+            drawn = f.locator(".shot .box").evaluate(
+                "(b) => { const r = b.getBoundingClientRect(), "
+                "i = b.parentElement.querySelector('img').getBoundingClientRect(); "
+                "return [(r.left - i.left) / i.width, (r.top - i.top) / i.height, "
+                "r.width / i.width, r.height / i.height]; }")
+            w, h = it["width"], it["height"]
+            x0, y0, x1, y1 = KEYFRAME_BOX
+            want = [x0 / w, y0 / h, (x1 - x0) / w, (y1 - y0) / h]
+            assert drawn == pytest.approx(want, abs=0.02), (drawn, want)
+        else:
+            assert f.locator(".shot .box").count() == 0
     assert {it["kind"] for it in ev["items"]} == {"sighting", "keyframe"}
     assert log.errors == []
 

@@ -923,8 +923,20 @@
           el("div", { text: "range " + (num(it.range_m) === null ? "-" : it.range_m.toFixed(1) + " m") +
             ", confidence " + fmtVal(it.confidence) }),
           it.why ? el("div", { "class": "why", text: whyText(it.why) }) : ""]);
+        var shot = el("div", { "class": "shot" }, [img]);
+        var bx = Array.isArray(it.box) && it.box.length === 4 ? it.box.map(num) : null;
+        var w = num(it.width), h = num(it.height);
+        if (bx && bx.every(function (v) { return v !== null; }) && w && h) {
+          // a keyframe's box comes as numbers in its pixels: drawn over the image
+          var r = el("div", { "class": "box", "data-box": bx.join(",") });
+          r.style.left = (100 * bx[0] / w) + "%";
+          r.style.top = (100 * bx[1] / h) + "%";
+          r.style.width = (100 * (bx[2] - bx[0]) / w) + "%";
+          r.style.height = (100 * (bx[3] - bx[1]) / h) + "%";
+          shot.appendChild(r);
+        }
         var fig = el("figure", { "data-kind": String(it.kind), "data-session": String(it.session_id),
-          "data-t-ns": String(it.t_ns) }, [img, cap]);
+          "data-t-ns": String(it.t_ns) }, [shot, cap]);
         strip.appendChild(fig);
         return fetch(new URL(String(it.url), window.location.href).href, { headers: authHeaders() })
           .then(function (r) { return r.ok ? r.blob() : readProblem(r); })
