@@ -290,10 +290,10 @@ def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_js
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
     from hdmap.bundle.importers import ImportOptions, as_bundles
-    from hdmap.bundle.validate import read_session_warned
     from hdmap.errors import HdmapError, warnings_payload
-    from hdmap.pipeline.run import map_perceived, perceive_session
     from hdmap.service.context import AppContext
+    from hdmap.service.evidence import store_perceived
+    from hdmap.service.process import map_session, perceive_file
 
     if map_url is None:
         err.print("[red]error[/red] give the map with --map (a SQLite file or a postgresql:// "
@@ -316,15 +316,16 @@ def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_js
             try:  # a recording (photos, an MP4, a video + track) is converted first, as import
                 ((_, bundle),) = as_bundles([path], Path(scratch) / str(k),
                                             ImportOptions(fov_deg=fov_deg), ctx.read_options)
-                session, warnings = read_session_warned(bundle, ctx.read_options)
-                bar.update(task, completed=5)
                 def moved(_stage: str, fraction: float, t: Any = task) -> None:
                     bar.update(t, completed=5 + 85 * fraction)
 
-                perceived = perceive_session(session, ctx.perception, ctx.pipeline_options,
-                                             progress=moved, warnings=warnings)
-                r = map_perceived(perceived, ctx.map_store, ctx.pipeline_options,
-                                  dry_run=dry_run)
+                def validated(t: Any = task) -> None:
+                    bar.update(t, completed=5)
+
+                perceived = perceive_file(ctx, bundle, progress=moved, validated=validated)
+                if not dry_run:  # the evidence images, as the perception task keeps them
+                    store_perceived(ctx, perceived)
+                r = map_session(ctx, perceived, dry_run=dry_run)
                 bar.update(task, completed=100)
                 rows.append({"bundle": str(path), "session_id": r.session_id,
                              "applied": r.applied and not dry_run, "adds": r.adds,

@@ -19,6 +19,7 @@ import logging
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +33,8 @@ from hdmap.errors import (
 )
 from hdmap.pipeline.codec import decode_perceived, encode_perceived
 from hdmap.pipeline.run import (
+    PerceivedSession,
+    ProgressFn,
     SessionResult,
     map_perceived,
     perceive_session,
@@ -140,6 +143,36 @@ def _failed(ctx: AppContext, job_id: str, phase: Phase, claimer: str, exc: Excep
     return "failed (internal.error)"
 
 
+def perceive_file(ctx: AppContext, path: Path, progress: ProgressFn | None = None,
+                  validated: Callable[[], None] | None = None) -> PerceivedSession:
+    """Stage 1 as every face runs it (the perception task, ``hdmap process``): read and
+    validate the bundle fully (raises ``BundleError``; its warnings travel with the result),
+    call ``validated``, then run the context's models (the evidence images kept when the
+    settings say so). The validation's seconds are the timings' ``validate``."""
+    t0 = time.perf_counter()
+    session, warnings = read_session_warned(path, ctx.read_options)
+    validate_s = time.perf_counter() - t0
+    if validated is not None:
+        validated()
+    perceived = perceive_session(session, ctx.perception, ctx.pipeline_options,
+                                 progress=progress, warnings=warnings)
+    perceived.timings_s = {"validate": round(validate_s, 4), **perceived.timings_s}
+    return perceived
+
+
+def map_session(ctx: AppContext, perceived: PerceivedSession,
+                dry_run: bool = False) -> SessionResult:
+    """Stage 2 as every face runs it (the mapping task, ``hdmap process``): the atomic,
+    idempotent apply to the context's map store, then the views of the objects the session
+    missed drawn into its evidence (not on a dry run: nothing is written then)."""
+    result = map_perceived(perceived, ctx.map_store, ctx.pipeline_options, dry_run=dry_run)
+    if result.views is not None and not dry_run:
+        opts = ctx.pipeline_options
+        store_misses(ctx, result, session_region(perceived, opts.region_margin_m),
+                     opts.params)
+    return result
+
+
 def _perception(ctx: AppContext, job_id: str, session_id: str, claimer: str,
                 hb: Heartbeat) -> None:
     info = ctx.sessions.get(session_id)
@@ -154,19 +187,18 @@ def _perception(ctx: AppContext, job_id: str, session_id: str, claimer: str,
             raise _missing(f"the stored bundle {info.bundle_key} is gone") from None
         fetch_s = time.perf_counter() - t0
         hb.check()
-        session, warnings = read_session_warned(local, ctx.read_options)
-        validate_s = time.perf_counter() - t0 - fetch_s
-        hb.check()
-        if not ctx.jobs.enter_stage(job_id, claimer, "perceiving"):
-            raise JobStoppedError("lost")
-        perceived = perceive_session(session, ctx.perception, ctx.pipeline_options,
-                                     progress=hb.progress, warnings=warnings)
+
+        def validated() -> None:
+            hb.check()
+            if not ctx.jobs.enter_stage(job_id, claimer, "perceiving"):
+                raise JobStoppedError("lost")
+
+        perceived = perceive_file(ctx, local, progress=hb.progress, validated=validated)
     hb.check()
     evidence_bytes = store_perceived(ctx, perceived)
     ctx.blobs.put_bytes(perceived_key(session_id), encode_perceived(perceived))
     ctx.sessions.set_track(session_id, perceived.trajectory())
-    timings = {"download": round(fetch_s, 4), "validate": round(validate_s, 4),
-               **perceived.timings_s}
+    timings = {"download": round(fetch_s, 4), **perceived.timings_s}
     counts = {**perceived.counts, **({"evidence_bytes": evidence_bytes}
                                      if perceived.evidence is not None else {})}
     if not ctx.jobs.to_mapping(job_id, claimer, counts, timings):
@@ -182,12 +214,8 @@ def _mapping(ctx: AppContext, job_id: str, session_id: str, claimer: str,
                        "from perception") from None
     perceived = decode_perceived(data)
     hb.check()
-    result = map_perceived(perceived, ctx.map_store, ctx.pipeline_options)
+    result = map_session(ctx, perceived)
     hb.check()
-    if result.views is not None:
-        opts = ctx.pipeline_options
-        store_misses(ctx, result, session_region(perceived, opts.region_margin_m),
-                     opts.params)
     ctx.jobs.succeed(job_id, claimer, result_dict(result),
                      {k: v for k, v in result.counts.items()
                       if k in ("survey_objects", "candidates")},
