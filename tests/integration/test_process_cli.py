@@ -127,18 +127,31 @@ def test_a_photo_folder_is_imported_and_processed_with_the_bundled_models(
     import os
 
     env = {k: v for k, v in os.environ.items() if not k.startswith("HDMAP_")}
-    env |= {"HDMAP_MAX_H_ACC_M": "100", "PYTHONPATH": str(REPO)}
+    env |= {"HDMAP_MAX_H_ACC_M": "100", "PYTHONPATH": str(REPO),
+            "HDMAP_DATA_DIR": str(tmp_path / "data")}
     db = tmp_path / "m.sqlite"
     out = subprocess.run([*HDMAP, "process", str(real_data / "phone-photos"), "--map", str(db),
                           "--json"], env=env, cwd=REPO, capture_output=True, timeout=600)
     assert out.returncode == 0, out.stderr.decode()[-3000:]
     (row,) = json.loads(out.stdout)["sessions"]
+    # without --evidence no image is kept anywhere (the map is all it writes)
+    assert not list((tmp_path / "data").rglob("*.jpg"))
     assert row["bundle"] == str(real_data / "phone-photos") and row["applied"]
     assert row["counts"]["keyframes"] == 3 and row["counts"]["detections"] >= 1
     assert row["adds"] == [] and row["deletes"] == []
     codes = [w["code"] for w in row["warnings"]]
     assert "import.accuracy_from_dop" in codes and "frames.none_accurate_enough" not in codes
     assert row["warnings_total"] == len(codes) == row["counts"]["warnings"]
+    # with --evidence the images go to the data dir's blob store, as the workers keep them
+    out = subprocess.run([*HDMAP, "process", str(real_data / "phone-photos"), "--map",
+                          str(tmp_path / "me.sqlite"), "--json", "--evidence", "--data-dir",
+                          str(tmp_path / "kept")], env=env, cwd=REPO, capture_output=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr.decode()[-3000:]
+    sid = json.loads(out.stdout)["sessions"][0]["session_id"]
+    kept = tmp_path / "kept" / "blobs" / "evidence" / sid
+    assert (kept / "index.json").is_file() and list(kept.glob("*.jpg")), sorted(
+        p.relative_to(tmp_path) for p in (tmp_path / "kept").rglob("*"))
     # at the default limit (8 m) every photo is dropped: no keyframe, and the reason
     out = subprocess.run([*HDMAP, "process", str(real_data / "phone-photos"), "--map",
                           str(tmp_path / "m8.sqlite"), "--json"],

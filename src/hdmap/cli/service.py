@@ -281,7 +281,8 @@ def register(app: typer.Typer) -> None:
 
 def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_json: bool,
                     perception: str, models: Path | None,
-                    fov_deg: float | None = None) -> None:
+                    fov_deg: float | None = None, evidence: bool = False,
+                    data_dir: Path | None = None) -> None:
     """``hdmap process BUNDLE... --map URL [--dry-run]``: each bundle through the same
     application layer as the workers (validate, perceive, map), in recording order, with
     progress bars; a summary of what changed (or would change)."""
@@ -303,7 +304,8 @@ def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_js
         err.print("[red]error[/red] real bundles are processed with --perception onnx (the "
                   "oracle needs a simulation's truth)")
         raise typer.Exit(2)
-    s = settings_for(None, map_url=map_url, models_dir=str(models) if models else None)
+    s = settings_for(data_dir, map_url=map_url, models_dir=str(models) if models else None,
+                     evidence=evidence)
     ctx = AppContext(s)
     rows: list[dict[str, Any]] = []
     failed = 0
@@ -323,7 +325,7 @@ def process_bundles(paths: list[Path], map_url: str | None, dry_run: bool, as_js
                     bar.update(t, completed=5)
 
                 perceived = perceive_file(ctx, bundle, progress=moved, validated=validated)
-                if not dry_run:  # the evidence images, as the perception task keeps them
+                if evidence and not dry_run:  # the images, as the perception task keeps them
                     store_perceived(ctx, perceived)
                 r = map_session(ctx, perceived, dry_run=dry_run)
                 bar.update(task, completed=100)

@@ -18,6 +18,8 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from hdmap.cli.service import DataDir
+
 console = Console()
 bench_app = typer.Typer(help="Benchmarks that print figures.", no_args_is_help=True)
 
@@ -88,6 +90,11 @@ def process(paths: Annotated[list[Path], typer.Argument(
                 "--fov-deg", min=1.0, max=179.0, help="a recording's horizontal field of "
                 "view where it gives no focal length (CAMM, BlackVue, a video + GPX), as "
                 "hdmap import")] = None,
+            evidence: Annotated[bool, typer.Option(
+                "--evidence", help="keep the evidence images (crops, views) in the service's "
+                "blob store, as the workers do: HDMAP_DATA_DIR's blobs (--data-dir) or S3 "
+                "(HDMAP_S3_*), where 'hdmap serve' shows them; off by default")] = False,
+            data_dir: DataDir = None,
             ) -> None:
     """Process bundles against a map (``--map``: SQLite or PostGIS; the same application
     layer as the workers; ``--dry-run`` writes nothing), or run the pipeline over a
@@ -97,7 +104,7 @@ def process(paths: Annotated[list[Path], typer.Argument(
     sim = len(paths) == 1 and (paths[0] / "truth").is_dir() and (paths[0] / "bundles").is_dir()
     if map_url is not None or not sim:
         process_bundles(paths, map_url, dry_run, as_json, perception or "onnx", models,
-                        fov_deg)
+                        fov_deg, evidence=evidence, data_dir=data_dir)
         return
     sim_dir = paths[0]
     perception = perception or "oracle"
