@@ -603,9 +603,15 @@ def test_what_the_server_would_refuse_is_held_and_a_fixed_key_uploads(
     texts = problem_texts()
     with open_phone(chromium, served.url) as phone:
         page = phone.page
-        # no AbsoluteOrientationSensor, no orientation readings and no location override:
-        # the page falls back to relative orientation and gets no fix
+        # no AbsoluteOrientationSensor, only relative orientation readings (Firefox's kind:
+        # deviceorientation without north) and no location override: the page falls back to
+        # relative orientation, records its rows, and gets no fix
         page.add_init_script("delete self.AbsoluteOrientationSensor;")
+        phone.cdp.send("Emulation.setSensorOverrideEnabled",
+                       {"enabled": True, "type": "relative-orientation"})
+        phone.cdp.send("Emulation.setSensorOverrideReadings", {
+            "type": "relative-orientation",
+            "reading": {"quaternion": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}})
         page.goto("/collect")
         page.evaluate("window.hdmapCollect.ready")
         page.fill("#key", "hdm_nobody_knows_this")

@@ -56,3 +56,12 @@ def test_the_page_has_a_text_for_each_code_it_raises() -> None:
             "auth.invalid_key", "auth.forbidden"} <= raised
     assert raised <= set(problem_texts())
     assert "codes.json" in STATIC_FILES
+
+
+def test_the_page_knows_the_same_absolute_orientation_sources_as_the_validator() -> None:
+    from hdmap.bundle.browser import ABSOLUTE_SOURCES
+
+    js = static_text("collect.js")
+    m = re.search(r"const ABSOLUTE_SOURCES = \[([^\]]*)\]", js)
+    assert m is not None
+    assert sorted(re.findall(r'"([^"]+)"', m.group(1))) == sorted(ABSOLUTE_SOURCES)

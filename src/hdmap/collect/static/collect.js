@@ -119,7 +119,7 @@
   }
   // What the page says about a problem code: the message and what to do (codes.json)
   function explain(code) {
-    const t = texts[code];
+    const t = Object.hasOwn(texts, code) ? texts[code] : null;
     return t ? t.message + " " + t.fix : "The server answered " + code + ".";
   }
   // Ask the server whether a key works before keeping it: a key it refuses (unknown,
@@ -664,9 +664,11 @@
     const zipped = fflate.zipSync(files);
     const digest = new Uint8Array(await crypto.subtle.digest("SHA-256", zipped));
     const sha256 = Array.from(digest, (b) => b.toString(16).padStart(2, "0")).join("");
-    const fixes = text.gnss.join("").split("\n").filter(Boolean).length;
+    const rows = (name) => text[name].join("").split("\n").filter(Boolean).length;
+    const fixes = rows("gnss"), orientations = rows("orientation");
     return {blob: new Blob([zipped], {type: "application/zip"}), sha256: sha256,
-            frames: named.size, fixes: fixes, orientationSource: (s.browser || {}).orientation_source};
+            frames: named.size, fixes: fixes, orientations: orientations,
+            orientationSource: (s.browser || {}).orientation_source};
   }
 
   const finishing = {};
@@ -699,13 +701,17 @@
 
   // What the server's validation would refuse, known on the phone before any byte is sent
   // (the same codes as hdmap validate: docs/bundle-format.md)
+  // the orientation sources with north (hdmap.bundle.browser.ABSOLUTE_SOURCES; a test
+  // keeps the two lists equal)
+  const ABSOLUTE_SOURCES = ["AbsoluteOrientationSensor", "deviceorientationabsolute",
+                            "deviceorientation-absolute", "webkitCompassHeading"];
   function precheck(z) {
     const out = [];
-    if (!["AbsoluteOrientationSensor", "deviceorientationabsolute", "deviceorientation-absolute",
-          "webkitCompassHeading"].includes(z.orientationSource)) {
+    if (z.orientations === 0) out.push("orientation.empty");
+    else if (!ABSOLUTE_SOURCES.includes(z.orientationSource)) {
       out.push("browser.orientation_not_absolute");
     }
-    if (z.fixes === 0) out.push("gnss.empty");
+    if (z.fixes === 0) out.push("gnss.empty");  // one provider ("browser") writes them all
     else if (z.fixes === 1) out.push("gnss.too_few_fixes");
     return out;
   }
