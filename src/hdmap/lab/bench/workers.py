@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing as mp
 import pickle
+import queue
 import time
 from pathlib import Path
 from typing import Any
@@ -47,7 +48,7 @@ def moved_survey(objs: list[MapObject], area: int) -> list[MapObject]:
                                 llh=(o.llh[0] + dlat, o.llh[1], o.llh[2])) for o in objs]
 
 
-def _worker(url: str, sessions_pickle: str, queue: Any, go: Any, results: Any) -> None:
+def _worker(url: str, sessions_pickle: str, work: Any, go: Any, results: Any) -> None:
     sessions, survey = pickle.loads(Path(sessions_pickle).read_bytes())
     SESSIONS.update(sessions)
     store = open_store(url)
@@ -59,7 +60,7 @@ def _worker(url: str, sessions_pickle: str, queue: Any, go: Any, results: Any) -
     go.wait()
     applied: list[tuple[str, bool, float]] = []
     while True:
-        item = queue.get()
+        item = work.get()
         if item is None:
             break
         area, k = item
@@ -74,6 +75,21 @@ def save_sessions(path: Path, sessions: dict[int, list[PerceivedSession]],
     """What the worker processes load: area -> sessions, and the survey (for a warm-up)."""
     path.write_bytes(pickle.dumps((sessions, survey)))
     return path
+
+
+def _get(results: Any, procs: list[Any], timeout_s: float) -> Any:
+    """The next result; a worker that died first (its error is on its stderr) stops the
+    wait at once instead of after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return results.get(timeout=1.0)
+        except queue.Empty:
+            dead = [p.exitcode for p in procs if p.exitcode not in (None, 0)]
+            if dead:
+                raise RuntimeError(f"a worker process ended with {dead[0]}") from None
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"no worker answered within {timeout_s:g} s") from None
 
 
 def run(url: str, sessions_pickle: Path, plan: list[list[tuple[int, int]]],
@@ -94,19 +110,25 @@ def run(url: str, sessions_pickle: Path, plan: list[list[tuple[int, int]]],
             q.put(None)
             procs.append(ctx.Process(target=_worker, args=(url, str(sessions_pickle), q, go,
                                                             results)))
-    for p in procs:
-        p.start()
-    for _ in procs:
-        if results.get(timeout=600) != "ready":
-            raise RuntimeError("a worker process did not start")
-    t0 = time.perf_counter()
-    go.set()
-    applied = [a for _ in procs for a in results.get(timeout=3600)]
-    wall = time.perf_counter() - t0
-    for p in procs:
-        p.join(timeout=60)
-        if p.exitcode != 0:
-            raise RuntimeError(f"a worker process ended with {p.exitcode}")
+    try:
+        for p in procs:
+            p.start()
+        for _ in procs:
+            if _get(results, procs, 600) != "ready":
+                raise RuntimeError("a worker process did not start")
+        t0 = time.perf_counter()
+        go.set()
+        applied = [a for _ in procs for a in _get(results, procs, 3600)]
+        wall = time.perf_counter() - t0
+        for p in procs:
+            p.join(timeout=60)
+            if p.exitcode != 0:
+                raise RuntimeError(f"a worker process ended with {p.exitcode}")
+    finally:  # none is left behind, whatever went wrong
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+                p.join(timeout=10)
     return {"wall_s": wall, "applied": applied}
 
 
