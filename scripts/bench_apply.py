@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import pickle
 import sys
 import tempfile
 import time
@@ -35,6 +36,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from hdmap.bundle.validate import read_session
 from hdmap.lab.bench.accuracy import changes_found, explain_false_adds, false_delete_ids
@@ -45,6 +48,7 @@ from hdmap.lab.sim.world import World, WorldSpec
 from hdmap.lab.sim.write import simulate
 from hdmap.mapping.types import MapObject, Params
 from hdmap.pipeline.run import PerceivedSession, PipelineOptions, map_perceived, perceive_session
+from hdmap.store.incremental import map_differences
 from hdmap.store.open import MapRepository, open_store
 
 VARIANTS: dict[str, Params] = {
@@ -53,11 +57,29 @@ VARIANTS: dict[str, Params] = {
         Params(delete_rule="evidence"),
         existence=dataclasses.replace(Params().existence, fit_min_trials=0)),
     "evidence": Params(delete_rule="evidence"),
+    # the stored state stepped (hdmap.store.incremental), the model frozen at the first apply
+    "incremental": Params(delete_rule="evidence", apply_mode="incremental"),
 }
 
 
 def perceived(work: Path, sessions: int, duration_s: float, seed: int,
               say: Any) -> list[PerceivedSession]:
+    """The sessions simulated and perceived (kept in ``work`` and reused when asked for
+    again with the same figures: simulating hundreds of drives takes most of the run)."""
+    kept = work / f"perceived-{sessions}-{duration_s:g}-{seed}.pickle"
+    if kept.exists():
+        say(f"reusing the perceived sessions in {kept}")
+        with kept.open("rb") as f:
+            out: list[PerceivedSession] = pickle.load(f)  # our own file
+        return out
+    out = _perceived(work, sessions, duration_s, seed, say)
+    with kept.open("wb") as f:
+        pickle.dump(out, f)
+    return out
+
+
+def _perceived(work: Path, sessions: int, duration_s: float, seed: int,
+               say: Any) -> list[PerceivedSession]:
     say(f"simulating {sessions} drives of {duration_s:g} s (no rendering), seed {seed}")
     res = simulate(work / "sim", SimOptions(sessions=sessions, seed=seed, fps=10.0,
                                             duration_s=duration_s, render=False,
@@ -107,7 +129,19 @@ def run_variant(store: MapRepository, survey: Path, sessions: list[PerceivedSess
         r = map_perceived(p, store, opts)
         total_s.append(time.perf_counter() - t0)
         apply_s.append(r.timings_s.get("apply", 0.0))
-    return {"apply_s": apply_s, "map_s": total_s, "final": store.all_objects()}
+    final = store.all_objects()
+    out: dict[str, Any] = {"apply_s": apply_s, "map_s": total_s, "final": final}
+    if params.apply_mode == "incremental":  # the same map as a replay from scratch?
+        t0 = time.perf_counter()
+        out["replay_differences"] = map_differences(final, store.replayed(params))
+        out["replay_s"] = time.perf_counter() - t0
+    return out
+
+
+def percentiles_ms(apply_s: list[float], lo: int, hi: int) -> tuple[float, float]:
+    """p50 and p95 (ms) of the applies number ``lo`` to ``hi`` (1-based, inclusive)."""
+    win = np.array(apply_s[max(lo, 1) - 1:hi]) * 1000
+    return float(np.percentile(win, 50)), float(np.percentile(win, 95))
 
 
 def end_state(world: World, final: list[MapObject]) -> dict[str, int]:
@@ -118,6 +152,21 @@ def end_state(world: World, final: list[MapObject]) -> dict[str, int]:
             "removed_true": len(world.removed),
             "false_adds": len(explain_false_adds(world, final, 2.0)),
             "false_deletes": len(false_delete_ids(world, final))}
+
+
+def windows(apply_s: list[float], half: int) -> dict[str, float]:
+    """p50 / p95 of the applies around the 100th (``100 +- half``; the n/3-th with fewer
+    than 300 sessions) and of the last ``2 half`` (the k-th apply's figures as sessions
+    pile up), and growth = the ratio of the two p50s."""
+    n = len(apply_s)
+    at = min(100, max(half + 1, n // 3))  # fewer than 300 sessions: a third of the way in
+    p50_100, p95_100 = percentiles_ms(apply_s, at - half, at + half)
+    p50_n, p95_n = percentiles_ms(apply_s, n - 2 * half + 1, n)
+    p50_all, p95_all = percentiles_ms(apply_s, 1, n)
+    return {"p50_ms": round(p50_all, 1), "p95_ms": round(p95_all, 1),
+            "p50_ms_at_100": round(p50_100, 1), "p95_ms_at_100": round(p95_100, 1),
+            "p50_ms_last": round(p50_n, 1), "p95_ms_last": round(p95_n, 1),
+            "growth_100_to_last": round(p50_n / p50_100, 2) if p50_100 > 0 else float("nan")}
 
 
 def main() -> None:
@@ -132,7 +181,10 @@ def main() -> None:
                          "(e.g. postgresql://postgres@127.0.0.1:5432/postgres)")
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=list(VARIANTS),
                     help="which to run (the ratio needs visible)")
-    ap.add_argument("--work", type=Path, default=None)
+    ap.add_argument("--window", type=int, default=10,
+                    help="p50/p95 windows: the applies 100 +- W and the last 2 W")
+    ap.add_argument("--work", type=Path, default=None,
+                    help="keep the simulation and the perceived sessions here (reused)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
 
@@ -164,6 +216,9 @@ def main() -> None:
              "apply_total_s": round(sum(r["apply_s"]), 3),
              "map_total_s": round(sum(r["map_s"]), 3),
              "ratio_vs_visible": round(sum(r["apply_s"]) / base, 2) if base else None,
+             **windows(r["apply_s"], a.window),
+             "replay_differences": len(r["replay_differences"])
+             if "replay_differences" in r else None,
              **end_state(world, r["final"])} for name, r in results.items()]
     out = {"rows": rows, "setup": {"sessions": len(sessions), "duration_s": a.duration,
                                    "seed": a.seed, "observations": sum(
@@ -174,6 +229,8 @@ def main() -> None:
         print(json.dumps(out, indent=1))
         return
     head = ["variant", *[f"k={k} ms" for k in ks], "apply total s", "x visible",
+            "p50 / p95 ms", f"p50 / p95 ms k=100+-{a.window}",
+            f"p50 / p95 ms last {2 * a.window}", "growth", "differences from replay",
             "adds found", "removals found", "false adds", "false deletes"]
     print("| " + " | ".join(head) + " |")
     print("|" + " --- |" * len(head))
@@ -181,6 +238,11 @@ def main() -> None:
         cells = [r["variant"], *[f'{r[f"apply_ms_k{k}"]:.1f}' for k in ks],
                  f'{r["apply_total_s"]:.2f}',
                  "n/a" if r["ratio_vs_visible"] is None else f'{r["ratio_vs_visible"]:.2f}',
+                 f'{r["p50_ms"]:.1f} / {r["p95_ms"]:.1f}',
+                 f'{r["p50_ms_at_100"]:.1f} / {r["p95_ms_at_100"]:.1f}',
+                 f'{r["p50_ms_last"]:.1f} / {r["p95_ms_last"]:.1f}',
+                 f'{r["growth_100_to_last"]:.2f}',
+                 "n/a" if r["replay_differences"] is None else str(r["replay_differences"]),
                  f'{r["added_found"]}/{r["added_true"]}',
                  f'{r["removed_found"]}/{r["removed_true"]}', str(r["false_adds"]),
                  str(r["false_deletes"])]

@@ -57,6 +57,8 @@ class Settings(BaseSettings):
     align: bool = True
     level_attitude: bool = True  # remove the attitude's tilt error (accelerometer + GNSS)
     delete_rule: Literal["visible", "region", "evidence"] = "evidence"  # docs/algorithm.md
+    # "incremental": a session's apply steps the stored state (docs/persistence.md)
+    apply_mode: Literal["replay", "incremental"] = "replay"
     perception_threads: int = Field(2, ge=1)
     # onnxruntime execution providers in order, comma-separated; those the installed build
     # lacks are skipped and the CPU is always last (a GPU worker with onnxruntime-gpu: CUDA)

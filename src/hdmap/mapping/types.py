@@ -87,6 +87,11 @@ class Params:
     # the check of each session against the surveyed objects it faced (evidence rule):
     # mapping.session_check; a session far below the fleet contributes nothing
     session_check: CheckParams = field(default_factory=_check_params)
+    # how a store applies a session: "replay" re-derives the closure of its region from all
+    # its evidence (the fit at every apply); "incremental" steps the stored state with the
+    # stored (frozen) detection model when the session is the latest there, and replays
+    # with that model otherwise (hdmap.store.apply; refits are periodic: `hdmap map refit`)
+    apply_mode: Literal["replay", "incremental"] = "replay"
     reset_misses_on_match: bool = True
     refine_position: bool = False
     # an object the engine added moves to the mean of every session that saw it (a

@@ -25,7 +25,8 @@ def pipeline_options(s: Settings) -> PipelineOptions:
     from hdmap.mapping.types import Params
     from hdmap.pipeline.run import PipelineOptions  # heavy: only the faces that map import it
 
-    return PipelineOptions(read=read_options(s), params=Params(delete_rule=s.delete_rule),
+    return PipelineOptions(read=read_options(s), params=Params(delete_rule=s.delete_rule,
+                                                                 apply_mode=s.apply_mode),
                            keyframe_every_s=s.keyframe_every_s,
                            keyframe_every_m=s.keyframe_every_m,
                            min_confidence=s.min_confidence, max_range_m=s.max_range_m,

@@ -86,6 +86,13 @@ def apply_evidence(tx: EvidenceTx, evidence: SessionEvidence, region: Region,
     sid = evidence.session_id
     if tx.has_session(sid):
         return MapDiff(objects=tx.current_objects(region), applied=False)
+    if params.apply_mode == "incremental":
+        from hdmap.store.incremental import IncrementalTx, apply_incremental
+
+        if not isinstance(tx, IncrementalTx):
+            raise InternalError("map.no_incremental", "this store cannot apply "
+                                "incrementally; set HDMAP_APPLY_MODE=replay")
+        return apply_incremental(tx, evidence, region, params)
     tx.save_evidence(evidence, region)
     area, evidences = closure(tx, region)
     derived = replay(tx.survey_objects(area), evidences, params,

@@ -66,10 +66,11 @@ def object_row(o: MapObject, revision: int) -> dict[str, Any]:
             "first_seen_ns": o.first_seen_ns, "last_seen_ns": o.last_seen_ns,
             "support": o.support, "misses": o.misses, "seen_by": json.dumps(sorted(o.seen_by)),
             "missed_by": json.dumps(sorted(o.missed_by)), "lat": o.llh[0], "lon": o.llh[1],
-            "h": o.llh[2], "rev": revision}
+            "h": o.llh[2], "existence_llr": o.existence_llr, "rev": revision}
 
 
 def object_from(r: dict[str, Any], llh: tuple[float, float, float]) -> MapObject:
     return MapObject(r["object_id"], r["cls"], llh, r["status"], r["first_seen_ns"],
                      r["last_seen_ns"], int(r["support"]), int(r["misses"]),
-                     frozenset(r["seen_by"]), frozenset(r["missed_by"]))
+                     frozenset(r["seen_by"]), frozenset(r["missed_by"]),
+                     float(r.get("existence_llr") or 0.0))

@@ -66,6 +66,7 @@ from hdmap.store.history_sql import (
     proposal_states_where,
     revision_from,
 )
+from hdmap.store.incremental import RefitResult, refit, replay_from_scratch
 from hdmap.store.postgis_tx import (
     COLS,
     ENV,
@@ -334,6 +335,16 @@ class PostgisMapStore:
                     n += 1
         return n
 
+    def refit(self, params: Params, tolerance: float) -> RefitResult:
+        """Refit the detection model and replay with it if it moved (hdmap.store.incremental)."""
+        with self._conn() as c:
+            return refit(PostgisTx(c), params, tolerance)
+
+    def replayed(self, params: Params) -> list[MapObject]:
+        """The map a replay from scratch gives with the stored model (nothing written)."""
+        with self._conn() as c:
+            return replay_from_scratch(PostgisTx(c), params).objects
+
     def apply(self, evidence: SessionEvidence, region: Region, params: Params,
               dry_run: bool = False) -> MapDiff:
         for attempt in range(self.retries):
@@ -341,8 +352,9 @@ class PostgisMapStore:
                 with self._conn() as c:
                     tx = PostgisTx(c)
                     tx.lock(region)
-                    area, _ = closure(tx, region)
-                    tx.lock(area)  # more tiles when earlier sessions reach further
+                    if params.apply_mode != "incremental":  # that one locks what it replays
+                        area, _ = closure(tx, region)
+                        tx.lock(area)  # more tiles when earlier sessions reach further
                     diff = apply_evidence(tx, evidence, region, params)
                     if dry_run:
                         raise DryRun(diff)  # rolls the transaction back

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from typing import Any
 
@@ -14,10 +15,11 @@ from sqlalchemy import Connection, text
 from hdmap.mapping.feedback import Rejection
 from hdmap.mapping.history import StoredObject
 from hdmap.mapping.review import POLICY, object_review, policy_comment
-from hdmap.mapping.types import Candidate, MapObject, SessionEvidence, phone_made
+from hdmap.mapping.types import Candidate, MapObject, SessionEvidence, ViewTrack, phone_made
 from hdmap.ports import Region
 from hdmap.store.apply import Revision, survey_state
 from hdmap.store.codec import (
+    candidate_from,
     decode_views,
     encode_views,
     object_from,
@@ -29,9 +31,11 @@ from hdmap.store.history_sql import REJECTIONS_SQL, change_params, proposal_rows
 
 TILE_DEG = 0.01  # advisory-lock tile: about 1.1 km north-south, 0.7 km east-west at 51 N
 COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
-        "missed_by, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h")
+        "missed_by, existence_llr, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h")
 ENV = "ST_MakeEnvelope(:min_lon, :min_lat, :max_lon, :max_lat, 4326)"
 POINT = "ST_SetSRID(ST_MakePoint(:lon, :lat, :h), 4326)"
+TOUCHING = ("min_lat <= :max_lat AND max_lat >= :min_lat AND min_lon <= :max_lon AND "
+            "max_lon >= :min_lon")
 
 
 def region_params(r: Region) -> dict[str, float]:
@@ -69,6 +73,63 @@ class PostgisTx:
             if key not in self.locked:
                 self.c.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": key})
                 self.locked.add(key)
+
+    # -- the incremental apply (hdmap.store.incremental.IncrementalTx)
+    def latest_session(self, region: Region) -> tuple[int, str] | None:
+        r = self.c.execute(text(f"SELECT t_ns, session_id FROM session_evidence WHERE {TOUCHING} "
+                                "ORDER BY t_ns DESC, session_id DESC LIMIT 1"),
+                           region_params(region)).first()
+        return None if r is None else (int(r[0]), str(r[1]))
+
+    def region_candidates(self, region: Region) -> list[Candidate]:
+        return [candidate_from(p) for p in self.c.execute(text(
+            f"SELECT payload FROM candidates WHERE geom && {ENV} ORDER BY obs_id"),
+            region_params(region)).scalars()]
+
+    def engine_state(self, key: str) -> str | None:
+        v = self.c.execute(text("SELECT value FROM engine_state WHERE key = :k"),
+                           {"k": key}).scalar()
+        return None if v is None else str(v)
+
+    def set_engine_state(self, key: str, value: str) -> None:
+        self.c.execute(text("INSERT INTO engine_state (key, value) VALUES (:k, :v) ON CONFLICT "
+                            "(key) DO UPDATE SET value = excluded.value"), {"k": key, "v": value})
+
+    def sessions_around(self, lat: float, lon: float,
+                        exclude: str) -> list[tuple[str, ViewTrack]]:
+        out = []
+        for sid, blob in self.c.execute(text(
+                "SELECT session_id, views FROM session_evidence WHERE min_lat <= :lat AND "
+                "max_lat >= :lat AND min_lon <= :lon AND max_lon >= :lon AND NOT quarantined "
+                "AND views IS NOT NULL AND session_id <> :x ORDER BY session_id"),
+                {"lat": lat, "lon": lon, "x": exclude}):
+            v = decode_views(bytes(blob))
+            if v is not None:
+                out.append((str(sid), v))
+        return out
+
+    def matched_confidences(self, region: Region, cls: str) -> list[float]:
+        return [float(x) for x in self.c.execute(text(
+            "SELECT m.confidence FROM matched_confidences m JOIN session_evidence s ON "
+            "s.session_id = m.session_id WHERE m.cls = :cls AND NOT s.quarantined AND "
+            "s.min_lat <= :max_lat AND s.max_lat >= :min_lat AND s.min_lon <= :max_lon AND "
+            "s.max_lon >= :min_lon"), {"cls": cls, **region_params(region)}).scalars()]
+
+    def save_session_state(self, session_id: str, quarantined: bool,
+                           matched: Sequence[tuple[str, float]]) -> None:
+        self.c.execute(text("UPDATE session_evidence SET quarantined = :q WHERE session_id = :s"),
+                       {"q": quarantined, "s": session_id})
+        self.c.execute(text("DELETE FROM matched_confidences WHERE session_id = :s"),
+                       {"s": session_id})
+        if matched:
+            self.c.execute(text("INSERT INTO matched_confidences (session_id, cls, confidence) "
+                                "VALUES (:s, :c, :v)"),
+                           [{"s": session_id, "c": c, "v": v} for c, v in matched])
+
+    def evidence_extent(self) -> Region | None:
+        r = self.c.execute(text("SELECT min(min_lat), min(min_lon), max(max_lat), "
+                                "max(max_lon) FROM session_evidence")).first()
+        return None if r is None or r[0] is None else Region(*(float(x) for x in r))
 
     def has_session(self, session_id: str) -> bool:
         return self.c.execute(text("SELECT 1 FROM session_evidence WHERE session_id = :s"),
@@ -149,14 +210,16 @@ class PostgisTx:
                 "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
                 "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
                 "seen_by = CAST(:seen_by AS jsonb), missed_by = CAST(:missed_by AS jsonb), "
-                f"geom = {POINT}, revision = :rev WHERE object_id = :object_id"), survey)
+                f"geom = {POINT}, existence_llr = :existence_llr, revision = :rev "
+                "WHERE object_id = :object_id"), survey)
         if phone:
             self.c.execute(text(
                 "INSERT INTO map_objects (object_id, cls, geom, source, attributes, status, "
-                "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by) "
+                "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by, "
+                "existence_llr) "
                 f"VALUES (:object_id, :cls, {POINT}, 'phone', '{{}}', :status, "
                 ":first_seen_ns, :last_seen_ns, :support, :misses, :rev, "
-                "CAST(:seen_by AS jsonb), CAST(:missed_by AS jsonb))"), phone)
+                "CAST(:seen_by AS jsonb), CAST(:missed_by AS jsonb), :existence_llr)"), phone)
         if candidates:
             self.c.execute(text(
                 "INSERT INTO candidates (obs_id, session_id, cls, geom, payload) VALUES "

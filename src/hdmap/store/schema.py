@@ -10,6 +10,7 @@ from geoalchemy2 import Geometry
 from sqlalchemy import (
     JSON,
     BigInteger,
+    Boolean,
     DateTime,
     Float,
     ForeignKey,
@@ -19,6 +20,7 @@ from sqlalchemy import (
     MetaData,
     String,
     Text,
+    false,
     func,
 )
 from sqlalchemy.dialects.postgresql import JSONB
@@ -59,6 +61,9 @@ class MapObjectRow(Base):
     revision: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     seen_by: Mapped[list[str]] = mapped_column(JSONB, nullable=False, default=list)
     missed_by: Mapped[list[str]] = mapped_column(JSONB, nullable=False, default=list)
+    # delete_rule "evidence": the existence belief (log-odds), kept for the incremental apply
+    existence_llr: Mapped[float] = mapped_column(Float, nullable=False, default=0.0,
+                                                 server_default="0")
     __table_args__ = (Index("ix_map_objects_geom", "geom", postgresql_using="gist"),
                       Index("ix_map_objects_cls", "cls"))
 
@@ -148,8 +153,36 @@ class EvidenceRow(Base):
     max_lon: Mapped[float] = mapped_column(Float, nullable=False)
     views: Mapped[bytes | None] = mapped_column(LargeBinary)
     visible_ids: Mapped[list[str]] = mapped_column(JSONB, nullable=False, default=list)
+    # the session check's verdict in the last replay or incremental step (hdmap.store.
+    # incremental): a quarantined session contributes nothing
+    quarantined: Mapped[bool] = mapped_column(Boolean, nullable=False, default=False,
+                                              server_default=false())
     __table_args__ = (Index("ix_session_evidence_min_lat", "min_lat", "max_lat",
-                            "min_lon", "max_lon"),)
+                            "min_lon", "max_lon"),
+                      Index("ix_session_evidence_t_ns", "t_ns", "session_id"))
+
+
+class MatchedConfidenceRow(Base):
+    """Per session, the mean confidence of each observation it matched to a surveyed object
+    (by class): what ``promote``'s confidence floor is made of (hdmap.store.incremental)."""
+
+    __tablename__ = "matched_confidences"
+    id: Mapped[int] = mapped_column(BigInteger, primary_key=True, autoincrement=True)
+    session_id: Mapped[str] = mapped_column(ForeignKey("session_evidence.session_id"),
+                                            nullable=False)
+    cls: Mapped[str] = mapped_column(String(64), nullable=False)
+    confidence: Mapped[float] = mapped_column(Float, nullable=False)
+    __table_args__ = (Index("ix_matched_confidences_session_id", "session_id"),
+                      Index("ix_matched_confidences_cls", "cls"))
+
+
+class EngineStateRow(Base):
+    """The engine's kept state (hdmap.store.incremental): ``model`` the frozen detection
+    model (JSON), ``rejections`` the fingerprint of the rejections of the last apply."""
+
+    __tablename__ = "engine_state"
+    key: Mapped[str] = mapped_column(String(64), primary_key=True)
+    value: Mapped[str] = mapped_column(Text, nullable=False)
 
 
 class ObservationRow(Base):

@@ -60,6 +60,7 @@ from hdmap.store.history_sql import (
     proposal_states_where,
     revision_from,
 )
+from hdmap.store.incremental import RefitResult, refit, replay_from_scratch
 from hdmap.store.sqlite_tx import (
     AROUND,
     COLS,
@@ -71,7 +72,7 @@ from hdmap.store.sqlite_tx import (
     stored_object,
 )
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 DDL = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS map_objects (
@@ -134,6 +135,17 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {2: (  # history: positions, evidence, 
     "ALTER TABLE change_proposals ADD COLUMN feedback TEXT",
     "UPDATE change_proposals SET decided_by = (SELECT d.reviewer FROM review_decisions d "
     "WHERE d.proposal_id = change_proposals.proposal_id ORDER BY d.decision_id DESC LIMIT 1)",
+), 5: (  # the incremental apply: the existence estimate and the engine state kept
+    "ALTER TABLE map_objects ADD COLUMN existence_llr REAL NOT NULL DEFAULT 0",
+    "ALTER TABLE session_evidence ADD COLUMN quarantined INTEGER NOT NULL DEFAULT 0",
+    "CREATE INDEX ix_session_evidence_t_ns ON session_evidence (t_ns, session_id)",
+    "CREATE INDEX ix_session_evidence_box ON session_evidence (min_lat, max_lat, min_lon, "
+    "max_lon)",
+    "CREATE TABLE matched_confidences (session_id TEXT NOT NULL REFERENCES "
+    "session_evidence(session_id), cls TEXT NOT NULL, confidence REAL NOT NULL)",
+    "CREATE INDEX ix_matched_confidences_session ON matched_confidences (session_id)",
+    "CREATE INDEX ix_matched_confidences_cls ON matched_confidences (cls)",
+    "CREATE TABLE engine_state (key TEXT PRIMARY KEY, value TEXT NOT NULL)",
 )}
 _BOX = "BETWEEN :min_lat AND :max_lat AND {p}lon BETWEEN :min_lon AND :max_lon"
 DIALECT = Dialect(
@@ -345,6 +357,16 @@ class SqliteMapStore:
                 "missed_by) VALUES (?, ?, ?, ?, ?, 'survey', ?, ?, ?, ?, 'active', 0, 0, "
                 "'[]', '[]')", rows)
             return int(cur.rowcount)
+
+    def refit(self, params: Params, tolerance: float) -> RefitResult:
+        """Refit the detection model and replay with it if it moved (hdmap.store.incremental)."""
+        with self._conn(write=True) as c:
+            return refit(SqliteTx(c), params, tolerance)
+
+    def replayed(self, params: Params) -> list[MapObject]:
+        """The map a replay from scratch gives with the stored model (nothing written)."""
+        with self._conn(write=True) as c:
+            return replay_from_scratch(SqliteTx(c), params).objects
 
     def apply(self, evidence: SessionEvidence, region: Region, params: Params,
               dry_run: bool = False, retries: int = 3) -> MapDiff:

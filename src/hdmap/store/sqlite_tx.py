@@ -7,14 +7,16 @@ from __future__ import annotations
 import json
 import sqlite3
 import time
+from collections.abc import Sequence
 
 from hdmap.mapping.feedback import Rejection
 from hdmap.mapping.history import StoredObject
 from hdmap.mapping.review import POLICY, object_review, policy_comment
-from hdmap.mapping.types import Candidate, MapObject, SessionEvidence, phone_made
+from hdmap.mapping.types import Candidate, MapObject, SessionEvidence, ViewTrack, phone_made
 from hdmap.ports import Region
 from hdmap.store.apply import Revision, survey_state
 from hdmap.store.codec import (
+    candidate_from,
     decode_views,
     encode_views,
     object_from,
@@ -25,11 +27,15 @@ from hdmap.store.codec import (
 from hdmap.store.history_sql import REJECTIONS_SQL, change_params, proposal_rows, rejection_row
 
 COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
-        "missed_by, lat, lon, h")
+        "missed_by, existence_llr, lat, lon, h")
 IN_REGION = "lat BETWEEN :min_lat AND :max_lat AND lon BETWEEN :min_lon AND :max_lon"
 
 
 AROUND = "min_lat <= :lat AND max_lat >= :lat AND min_lon <= :lon AND max_lon >= :lon"
+TOUCHING = ("min_lat <= :max_lat AND max_lat >= :min_lat AND min_lon <= :max_lon AND "
+            "max_lon >= :min_lon")
+TOUCHING_S = ("s.min_lat <= :max_lat AND s.max_lat >= :min_lat AND s.min_lon <= :max_lon AND "
+              "s.max_lon >= :min_lon")
 
 
 def at_point(o: MapObject) -> dict[str, float]:
@@ -57,13 +63,68 @@ class SqliteTx:
     def __init__(self, conn: sqlite3.Connection) -> None:
         self.c = conn
 
+    # -- the incremental apply (hdmap.store.incremental.IncrementalTx)
+    def lock(self, region: Region) -> None:
+        """Nothing to do: the write transaction holds the whole file."""
+
+    def latest_session(self, region: Region) -> tuple[int, str] | None:
+        r = self.c.execute(f"SELECT t_ns, session_id FROM session_evidence WHERE {TOUCHING} "
+                           "ORDER BY t_ns DESC, session_id DESC LIMIT 1",
+                           region_params(region)).fetchone()
+        return None if r is None else (int(r[0]), str(r[1]))
+
+    def region_candidates(self, region: Region) -> list[Candidate]:
+        return [candidate_from(json.loads(r[0])) for r in self.c.execute(
+            f"SELECT payload FROM candidates WHERE {IN_REGION} ORDER BY obs_id",
+            region_params(region))]
+
+    def engine_state(self, key: str) -> str | None:
+        r = self.c.execute("SELECT value FROM engine_state WHERE key = ?", (key,)).fetchone()
+        return None if r is None else str(r[0])
+
+    def set_engine_state(self, key: str, value: str) -> None:
+        self.c.execute("INSERT INTO engine_state VALUES (?, ?) ON CONFLICT (key) DO UPDATE SET "
+                       "value = excluded.value", (key, value))
+
+    def sessions_around(self, lat: float, lon: float,
+                        exclude: str) -> list[tuple[str, ViewTrack]]:
+        out = []
+        for sid, blob in self.c.execute(
+                f"SELECT session_id, views FROM session_evidence WHERE {AROUND} AND "
+                "quarantined = 0 AND views IS NOT NULL AND session_id != :x ORDER BY session_id",
+                {"lat": lat, "lon": lon, "x": exclude}):
+            v = decode_views(blob)
+            if v is not None:
+                out.append((str(sid), v))
+        return out
+
+    def matched_confidences(self, region: Region, cls: str) -> list[float]:
+        return [float(r[0]) for r in self.c.execute(
+            "SELECT m.confidence FROM matched_confidences m JOIN session_evidence s ON "
+            f"s.session_id = m.session_id WHERE m.cls = :cls AND s.quarantined = 0 AND "
+            f"{TOUCHING_S}", {"cls": cls, **region_params(region)})]
+
+    def save_session_state(self, session_id: str, quarantined: bool,
+                           matched: Sequence[tuple[str, float]]) -> None:
+        self.c.execute("UPDATE session_evidence SET quarantined = ? WHERE session_id = ?",
+                       (int(quarantined), session_id))
+        self.c.execute("DELETE FROM matched_confidences WHERE session_id = ?", (session_id,))
+        self.c.executemany("INSERT INTO matched_confidences VALUES (?, ?, ?)",
+                           [(session_id, c, conf) for c, conf in matched])
+
+    def evidence_extent(self) -> Region | None:
+        r = self.c.execute("SELECT min(min_lat), min(min_lon), max(max_lat), max(max_lon) "
+                           "FROM session_evidence").fetchone()
+        return None if r is None or r[0] is None else Region(*(float(x) for x in r))
+
     def has_session(self, session_id: str) -> bool:
         return self.c.execute("SELECT 1 FROM session_evidence WHERE session_id = ?",
                               (session_id,)).fetchone() is not None
 
     def save_evidence(self, evidence: SessionEvidence, region: Region) -> None:
         self.c.execute(
-            "INSERT INTO session_evidence VALUES (:s, :t, :min_lat, :min_lon, :max_lat, "
+            "INSERT INTO session_evidence (session_id, t_ns, min_lat, min_lon, max_lat, "
+            "max_lon, views, visible_ids) VALUES (:s, :t, :min_lat, :min_lon, :max_lat, "
             ":max_lon, :v, :vis)",
             {"s": evidence.session_id, "t": evidence.t_ns, **region_params(region),
              "v": encode_views(evidence.views), "vis": json.dumps(sorted(evidence.visible_ids))})
@@ -123,13 +184,15 @@ class SqliteTx:
             "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
             "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
             "seen_by = :seen_by, missed_by = :missed_by, lat = :lat, lon = :lon, h = :h, "
-            "revision = :rev WHERE object_id = :object_id AND source = 'survey'",
+            "existence_llr = :existence_llr, revision = :rev "
+            "WHERE object_id = :object_id AND source = 'survey'",
             [r for r in rows if not phone_made(r["object_id"])])
         self.c.executemany(
             "INSERT INTO map_objects (object_id, cls, lat, lon, h, source, status, "
-            "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by) "
+            "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by, "
+                "existence_llr) "
             "VALUES (:object_id, :cls, :lat, :lon, :h, 'phone', :status, :first_seen_ns, "
-            ":last_seen_ns, :support, :misses, :rev, :seen_by, :missed_by)",
+            ":last_seen_ns, :support, :misses, :rev, :seen_by, :missed_by, :existence_llr)",
             [r for r in rows if phone_made(r["object_id"])])
         self.c.executemany("INSERT INTO candidates VALUES (?, ?, ?, ?, ?, ?)", [
             (c.observation.obs_id, c.observation.session_id, c.observation.cls,

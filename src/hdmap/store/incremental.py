@@ -1,0 +1,258 @@
+"""The incremental apply (``Params.apply_mode = "incremental"``) and the periodic refit.
+
+A store keeps, beside the objects (with their existence log-odds) and the pending
+candidates, what :func:`hdmap.mapping.update.replay` would otherwise rebuild from every
+session: the detection model in use (frozen: the ``model`` entry of the engine state), per
+session whether the session check quarantined it and the confidences of its observations
+matched to surveyed objects (``promote``'s floor), and its region and views (which sessions
+faced a point). Applying a session then goes one of two ways, inside the store's
+transaction:
+
+* fast: the session is the latest in recording time of all sessions touching its region
+  (``(t_ns, session_id)`` after theirs) and the reviewers' rejections are those of the last
+  apply: :func:`hdmap.mapping.update.incremental_step` on the objects and candidates of its
+  region with the frozen model: O(objects it faced), not O(sessions so far);
+* otherwise (a late session, changed feedback, no model yet): the closure of its region is
+  replayed from scratch as :mod:`hdmap.store.apply` does, but with the frozen model (the
+  fit runs only when there is none yet), and the per-session state is rewritten.
+
+Either way the map equals a replay from scratch of the same sessions with the frozen model
+(within one closure; ``docs/persistence.md`` says where the two can part). :func:`refit`
+fits the model to all stored evidence and, only if a parameter moved by more than a
+tolerance, stores it and replays the store with it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any, Protocol, runtime_checkable
+
+from hdmap.mapping.existence import DetectionModel
+from hdmap.mapping.feedback import Feedback, Rejection
+from hdmap.mapping.history import changes_between
+from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence, ViewTrack
+from hdmap.mapping.update import (
+    confidence_floor,
+    faces,
+    fit_model,
+    frozen,
+    incremental_step,
+    replay,
+)
+from hdmap.ports import Region
+from hdmap.store.apply import EvidenceTx, Revision, closure
+
+MODEL_KEY = "model"
+REJECTIONS_KEY = "rejections"
+
+
+@runtime_checkable
+class IncrementalTx(EvidenceTx, Protocol):
+    """What a store provides for the incremental apply, inside one transaction."""
+
+    def lock(self, region: Region) -> None: ...
+
+    def latest_session(self, region: Region) -> tuple[int, str] | None: ...
+
+    def region_candidates(self, region: Region) -> list[Candidate]: ...
+
+    def engine_state(self, key: str) -> str | None: ...
+
+    def set_engine_state(self, key: str, value: str) -> None: ...
+
+    def sessions_around(self, lat: float, lon: float,
+                        exclude: str) -> list[tuple[str, ViewTrack]]: ...
+
+    def matched_confidences(self, region: Region, cls: str) -> list[float]: ...
+
+    def save_session_state(self, session_id: str, quarantined: bool,
+                           matched: Sequence[tuple[str, float]]) -> None: ...
+
+    def evidence_extent(self) -> Region | None: ...
+
+
+def model_json(m: DetectionModel) -> str:
+    return json.dumps(asdict(m), sort_keys=True)
+
+
+def model_from(s: str) -> DetectionModel:
+    return DetectionModel(**json.loads(s))
+
+
+def model_change(a: DetectionModel, b: DetectionModel) -> float:
+    """The largest absolute difference between two models' parameters."""
+
+    def leaves(x: Any, y: Any) -> list[float]:
+        if isinstance(x, dict) and isinstance(y, dict):
+            return [v for k in sorted(set(x) | set(y))
+                    for v in leaves(x.get(k, float("inf")), y.get(k, float("-inf")))]
+        return [abs(float(x) - float(y))]
+
+    return max(leaves(asdict(a), asdict(b)), default=0.0)
+
+
+def rejections_key(rejections: Sequence[Rejection]) -> str:
+    """A fingerprint of the reviewers' standing rejections (order-free)."""
+    rows = sorted(json.dumps([r.object_id, r.action, r.cls, list(r.llh), sorted(r.sessions)])
+                  for r in rejections)
+    return hashlib.sha256("\n".join(rows).encode()).hexdigest()
+
+
+def apply_incremental(tx: IncrementalTx, evidence: SessionEvidence, region: Region,
+                      params: Params) -> MapDiff:
+    """Apply one session (the caller checked it is new): the fast step when it is the latest
+    in its region, the closure replay with the frozen model otherwise."""
+    sid = evidence.session_id
+    tx.lock(region)
+    latest = tx.latest_session(region)
+    rejections = tx.rejections()
+    fingerprint = rejections_key(rejections)
+    stored = tx.engine_state(MODEL_KEY)
+    fast = stored is not None and tx.engine_state(REJECTIONS_KEY) == fingerprint and (
+        latest is None or latest < (evidence.t_ns, sid))
+    tx.save_evidence(evidence, region)
+    feedback = Feedback.of(rejections)
+    if not fast:
+        tx.set_engine_state(REJECTIONS_KEY, fingerprint)
+        return replay_closure(tx, region, params, feedback,
+                              None if stored is None else model_from(stored), sid,
+                              evidence.t_ns)
+    assert stored is not None
+    fp = frozen(params, model_from(stored))
+    views: dict[str, list[tuple[str, ViewTrack]]] = {}
+
+    def faced_before(cls: str, llh: tuple[float, float, float]) -> set[str]:
+        key = f"{llh[0]!r},{llh[1]!r}"
+        if key not in views:
+            views[key] = tx.sessions_around(llh[0], llh[1], sid)
+        return {s for s, v in views[key]
+                if faces(SessionEvidence(s, 0, (), views=v), cls, llh, fp)}
+
+    floors: dict[str, float | None] = {}
+
+    def floor(cls: str) -> float | None:
+        if cls not in floors:
+            floors[cls] = confidence_floor(tx.matched_confidences(region, cls), fp)
+        return floors[cls]
+
+    objects = tx.current_objects(region)
+    step = incremental_step(objects, tx.region_candidates(region), tx.survey_objects(region),
+                            evidence, fp, faced_before, floor, feedback)
+    tx.save_session_state(sid, step.quarantined, step.matched)
+    diff = step.diff
+    checks = {} if step.check is None else {sid: step.check}
+    return _write(tx, region, objects, diff.objects, diff.candidates, sid, evidence.t_ns,
+                  checks)
+
+
+def replay_closure(tx: IncrementalTx, region: Region, params: Params, feedback: Feedback,
+                   model: DetectionModel | None, sid: str, t_ns: int) -> MapDiff:
+    """Replay the closure of ``region`` with ``model`` frozen (fitted first when None, and
+    stored), rewrite its per-session state, and record the revision of session ``sid``."""
+    area, evidences = closure(tx, region)
+    tx.lock(area)
+    survey = tx.survey_objects(area)
+    if model is None:
+        model = fit_model(survey, evidences, params, feedback)
+        tx.set_engine_state(MODEL_KEY, model_json(model))
+    matched: dict[str, list[tuple[str, float]]] = {}
+    derived = replay(survey, evidences, frozen(params, model), feedback, matched)
+    for ev in evidences:
+        check = derived.checks.get(ev.session_id)
+        tx.save_session_state(ev.session_id, check is not None and check.quarantined,
+                              matched.get(ev.session_id, []))
+    return _write(tx, area, tx.current_objects(area), derived.objects, derived.candidates,
+                  sid, t_ns, derived.checks)
+
+
+def _write(tx: IncrementalTx, area: Region, before_objects: list[MapObject],
+           objects: list[MapObject], candidates: list[Candidate], sid: str, t_ns: int,
+           checks: dict[str, Any]) -> MapDiff:
+    before = {o.object_id: o for o in before_objects}
+    after = {o.object_id: o for o in objects}
+    adds = sorted(k for k, o in after.items() if o.status == "active" and (
+        k not in before or before[k].status != "active"))
+    deletes = sorted(k for k, o in after.items() if o.status == "deleted" and k in before
+                     and before[k].status == "active")
+    gone = sorted(k for k in before if k not in after and before[k].status == "active")
+    keeps = sorted(k for k, o in after.items() if sid in o.seen_by)
+    records = changes_between(before.values(), objects, sid)
+    applied_ns = time.time_ns() // 1000 * 1000  # microseconds: what PostgreSQL keeps
+    tx.write_state(area, objects, candidates, Revision(sid, t_ns, applied_ns, records,
+                                                       len(keeps)))
+    return MapDiff(adds=[after[k] for k in adds], deletes=deletes + gone, keeps=keeps,
+                   objects=objects, candidates=candidates,
+                   counters={o.object_id: o.misses for o in objects}, applied=True,
+                   checks=checks)
+
+
+@dataclass(frozen=True, slots=True)
+class RefitResult:
+    """What :func:`refit` did: the largest parameter change, and whether it replayed."""
+
+    change: float
+    replayed: bool
+    sessions: int
+
+
+def refit(tx: IncrementalTx, params: Params, tolerance: float) -> RefitResult:
+    """Fit the detection model to all stored evidence (as a full replay would); when no
+    model is stored yet or a parameter moved by more than ``tolerance``, store the new model
+    and replay the store with it. The revision of a replay is recorded as session ``refit-<ns>``."""
+    extent = tx.evidence_extent()
+    if extent is None:
+        return RefitResult(0.0, False, 0)
+    tx.lock(extent)
+    area, evidences = closure(tx, extent)
+    feedback = Feedback.of(tx.rejections())
+    model = fit_model(tx.survey_objects(area), evidences, params, feedback)
+    stored = tx.engine_state(MODEL_KEY)
+    change = float("inf") if stored is None else model_change(model_from(stored), model)
+    if change <= tolerance:
+        return RefitResult(change, False, len(evidences))
+    tx.set_engine_state(MODEL_KEY, model_json(model))
+    tx.set_engine_state(REJECTIONS_KEY, rejections_key(tx.rejections()))
+    last = max(evidences, key=lambda e: (e.t_ns, e.session_id))
+    replay_closure(tx, area, params, feedback, model, f"refit-{time.time_ns()}",
+                   last.t_ns)
+    return RefitResult(change, True, len(evidences))
+
+
+def replay_from_scratch(tx: IncrementalTx, params: Params) -> MapDiff:
+    """What a replay of every stored session from the surveyed objects gives with the stored
+    (frozen) model, or the model a full replay fits when none is stored; writes nothing."""
+    extent = tx.evidence_extent()
+    if extent is None:
+        return MapDiff(objects=tx.survey_objects(Region(-90.0, -180.0, 90.0, 180.0)))
+    area, evidences = closure(tx, extent)
+    feedback = Feedback.of(tx.rejections())
+    survey = tx.survey_objects(area)
+    stored = tx.engine_state(MODEL_KEY)
+    model = fit_model(survey, evidences, params, feedback) if stored is None else model_from(
+        stored)
+    return replay(survey, evidences, frozen(params, model), feedback)
+
+
+def map_differences(a: Sequence[MapObject], b: Sequence[MapObject],
+                    tol: float = 1e-9) -> list[str]:
+    """Object-for-object differences between two maps (ids, class, status, sessions,
+    counts exactly; positions in degrees / metres and log-odds within ``tol``)."""
+    da, db = {o.object_id: o for o in a}, {o.object_id: o for o in b}
+    out = [f"{k}: only in the first" for k in sorted(set(da) - set(db))]
+    out += [f"{k}: only in the second" for k in sorted(set(db) - set(da))]
+    for k in sorted(set(da) & set(db)):
+        x, y = da[k], db[k]
+        exact = [f for f in ("cls", "status", "first_seen_ns", "last_seen_ns", "support",
+                             "misses", "seen_by", "missed_by")
+                 if getattr(x, f) != getattr(y, f)]
+        if max(abs(p - q) for p, q in zip(x.llh, y.llh, strict=True)) > tol:
+            exact.append("llh")
+        if abs(x.existence_llr - y.existence_llr) > tol:
+            exact.append("existence_llr")
+        if exact:
+            out.append(f"{k}: {', '.join(exact)} differ")
+    return out
