@@ -8,7 +8,9 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
-from sklearn.cluster import DBSCAN
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
 from hdmap.mapping.existence import DetectionModel, Pass, exists, hit_llr, miss_llr
@@ -221,7 +223,7 @@ def promote(candidates: Sequence[Candidate], params: Params,
         group = sorted(by_cls[cls], key=lambda c: c.observation.obs_id)
         enu = enu_from_geodetic(np.array([c.observation.llh for c in group]), origin)
         dims = 2 if params.horizontal else 3
-        labels = DBSCAN(eps=params.match_radius(cls), min_samples=1).fit_predict(enu[:, :dims])
+        labels = linked(enu[:, :dims], params.match_radius(cls))
         for k in sorted(set(labels.tolist())):
             members = [c for c, lab in zip(group, labels, strict=True) if lab == k]
             sessions = {c.observation.session_id for c in members}
@@ -253,6 +255,19 @@ def promote(candidates: Sequence[Candidate], params: Params,
                 llh=(float(lat), float(lon), float(h)), first_seen_ns=min(times),
                 last_seen_ns=max(times), support=len(sessions), seen_by=frozenset(sessions)))
     return adds, keep
+
+
+def linked(points: np.ndarray, eps_m: float) -> np.ndarray:
+    """Cluster labels of DBSCAN with ``min_samples=1`` (every point a core point): the
+    connected components of the graph joining points at most ``eps_m`` apart (the same
+    partition; a k-d tree instead of scikit-learn, whose per-call overhead of tens of ms
+    dominated an incremental apply)."""
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    pairs = cKDTree(points).query_pairs(eps_m, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    return np.asarray(connected_components(graph, directed=False)[1], dtype=np.int64)
 
 
 def _duplicate(guard: MapIndex, cls: str, mean: np.ndarray, sessions: set[str],

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import io
 import json
-from dataclasses import asdict
 from typing import Any
 
 import numpy as np
@@ -16,11 +15,12 @@ VIEW_ARRAYS = ("position_llh", "ned_from_camera", "K", "occ_frame", "occ_box_xyx
 
 
 def observation_payload(o: Observation) -> dict[str, Any]:
-    d = asdict(o)
-    d["llh"] = list(o.llh)
-    d["cov_enu_m2"] = [list(r) for r in o.cov_enu_m2]
-    d["view_en_m"] = None if o.view_en_m is None else list(o.view_en_m)
-    return d
+    # field by field: dataclasses.asdict's deep copy cost a tenth of an incremental apply
+    return {"obs_id": o.obs_id, "session_id": o.session_id, "device_id": o.device_id,
+            "t_ns": o.t_ns, "cls": o.cls, "llh": list(o.llh),
+            "cov_enu_m2": [list(r) for r in o.cov_enu_m2], "n_frames": o.n_frames,
+            "mean_confidence": o.mean_confidence, "gnss_h_acc_m": o.gnss_h_acc_m,
+            "view_en_m": None if o.view_en_m is None else list(o.view_en_m)}
 
 
 def observation_from(d: dict[str, Any]) -> Observation:
@@ -39,19 +39,43 @@ def candidate_from(d: dict[str, Any]) -> Candidate:
     return Candidate(observation_from(d))
 
 
+VIEWS_MAGIC = b"HDV1"  # raw arrays after a JSON header; older rows hold npz (b"PK")
+
+
 def encode_views(v: ViewTrack | None) -> bytes | None:
+    """A view track as bytes: ``HDV1``, the header's length (4 bytes, little-endian), a JSON
+    header (sizes, light, and per array its dtype and shape), then the arrays' raw bytes in
+    that order (decoding is a few ``numpy.frombuffer`` calls, not an npz's zip)."""
     if v is None:
         return None
-    buf = io.BytesIO()
-    np.savez(buf, width=np.int64(v.width), height=np.int64(v.height),
-             max_range_m=np.float64(v.max_range_m), light=np.str_(v.light),
-             **{k: getattr(v, k) for k in VIEW_ARRAYS})
-    return buf.getvalue()
+    arrays = [np.ascontiguousarray(getattr(v, k)) for k in VIEW_ARRAYS]
+    head = json.dumps({"width": int(v.width), "height": int(v.height),
+                       "max_range_m": float(v.max_range_m), "light": v.light,
+                       "arrays": [[a.dtype.str, list(a.shape)] for a in arrays]}).encode()
+    return b"".join([VIEWS_MAGIC, len(head).to_bytes(4, "little"), head,
+                     *(a.tobytes() for a in arrays)])
 
 
 def decode_views(b: bytes | None) -> ViewTrack | None:
     if b is None:
         return None
+    if not b.startswith(VIEWS_MAGIC):
+        return _decode_npz_views(b)
+    n = int.from_bytes(b[4:8], "little")
+    head = json.loads(b[8:8 + n])
+    at = 8 + n
+    arrays = []
+    for dtype, shape in head["arrays"]:
+        dt = np.dtype(dtype)
+        count = int(np.prod(shape)) if shape else 1
+        arrays.append(np.frombuffer(b, dt, count, at).reshape(shape))
+        at += count * dt.itemsize
+    pos, ned, k, occ_frame, occ_box, occ_depth = arrays
+    return ViewTrack(pos, ned, k, int(head["width"]), int(head["height"]), occ_frame,
+                     occ_box, occ_depth, float(head["max_range_m"]), str(head["light"]))
+
+
+def _decode_npz_views(b: bytes) -> ViewTrack:
     z = np.load(io.BytesIO(b))
     return ViewTrack(z["position_llh"], z["ned_from_camera"], z["K"], int(z["width"]),
                      int(z["height"]), z["occ_frame"], z["occ_box_xyxy"], z["occ_depth_m"],

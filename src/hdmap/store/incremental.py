@@ -64,8 +64,15 @@ class IncrementalTx(EvidenceTx, Protocol):
 
     def set_engine_state(self, key: str, value: str) -> None: ...
 
-    def sessions_around(self, lat: float, lon: float,
-                        exclude: str) -> list[tuple[str, ViewTrack]]: ...
+    def sessions_around(self, lat: float, lon: float, exclude: str,
+                        after: tuple[int, str] | None = None
+                        ) -> list[tuple[str, ViewTrack]]: ...
+
+    def facing_cached(self, key: str) -> tuple[set[str], tuple[int, str]] | None: ...
+
+    def set_facing_cache(self, key: str, sessions: set[str], upto: tuple[int, str]) -> None: ...
+
+    def clear_facing_cache(self) -> None: ...
 
     def matched_confidences(self, region: Region, cls: str) -> list[float]: ...
 
@@ -123,14 +130,19 @@ def apply_incremental(tx: IncrementalTx, evidence: SessionEvidence, region: Regi
                               evidence.t_ns)
     assert stored is not None
     fp = frozen(params, model_from(stored))
-    views: dict[str, list[tuple[str, ViewTrack]]] = {}
 
     def faced_before(cls: str, llh: tuple[float, float, float]) -> set[str]:
-        key = f"{llh[0]!r},{llh[1]!r}"
-        if key not in views:
-            views[key] = tx.sessions_around(llh[0], llh[1], sid)
-        return {s for s, v in views[key]
-                if faces(SessionEvidence(s, 0, (), views=v), cls, llh, fp)}
+        """The earlier sessions that faced the point: kept per (class, point) with the
+        latest session it covers, so that a pending cluster whose members did not change
+        tests only the sessions applied since."""
+        key = f"{cls} {llh[0]!r} {llh[1]!r} {llh[2]!r}"
+        hit = tx.facing_cached(key)
+        known, after = (set(), None) if hit is None else hit
+        out = known | {s for s, v in tx.sessions_around(llh[0], llh[1], sid, after)
+                       if faces(SessionEvidence(s, 0, (), views=v), cls, llh, fp)}
+        if latest is not None:
+            tx.set_facing_cache(key, out, latest)
+        return out
 
     floors: dict[str, float | None] = {}
 
@@ -155,6 +167,7 @@ def replay_closure(tx: IncrementalTx, region: Region, params: Params, feedback: 
     stored), rewrite its per-session state, and record the revision of session ``sid``."""
     area, evidences = closure(tx, region)
     tx.lock(area)
+    tx.clear_facing_cache()  # the sessions quarantined may change
     survey = tx.survey_objects(area)
     if model is None:
         model = fit_model(survey, evidences, params, feedback)

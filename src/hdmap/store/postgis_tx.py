@@ -95,14 +95,32 @@ class PostgisTx:
         self.c.execute(text("INSERT INTO engine_state (key, value) VALUES (:k, :v) ON CONFLICT "
                             "(key) DO UPDATE SET value = excluded.value"), {"k": key, "v": value})
 
-    def sessions_around(self, lat: float, lon: float,
-                        exclude: str) -> list[tuple[str, ViewTrack]]:
+    def facing_cached(self, key: str) -> tuple[set[str], tuple[int, str]] | None:
+        r = self.c.execute(text("SELECT sessions, t_ns, session_id FROM facing_cache WHERE "
+                                "key = :k"), {"k": key}).first()
+        return None if r is None else (set(r[0]), (int(r[1]), str(r[2])))
+
+    def set_facing_cache(self, key: str, sessions: set[str], upto: tuple[int, str]) -> None:
+        self.c.execute(text(
+            "INSERT INTO facing_cache (key, sessions, t_ns, session_id) VALUES (:k, "
+            "CAST(:v AS jsonb), :t, :s) ON CONFLICT (key) DO UPDATE SET sessions = "
+            "excluded.sessions, t_ns = excluded.t_ns, session_id = excluded.session_id"),
+            {"k": key, "v": json.dumps(sorted(sessions)), "t": upto[0], "s": upto[1]})
+
+    def clear_facing_cache(self) -> None:
+        self.c.execute(text("DELETE FROM facing_cache"))
+
+    def sessions_around(self, lat: float, lon: float, exclude: str,
+                        after: tuple[int, str] | None = None
+                        ) -> list[tuple[str, ViewTrack]]:
+        t, s = after if after is not None else (-1, "")
         out = []
         for sid, blob in self.c.execute(text(
                 "SELECT session_id, views FROM session_evidence WHERE min_lat <= :lat AND "
                 "max_lat >= :lat AND min_lon <= :lon AND max_lon >= :lon AND NOT quarantined "
-                "AND views IS NOT NULL AND session_id <> :x ORDER BY session_id"),
-                {"lat": lat, "lon": lon, "x": exclude}):
+                "AND views IS NOT NULL AND session_id <> :x AND (t_ns, session_id) > "
+                "(:t, CAST(:s AS varchar)) ORDER BY session_id"),
+                {"lat": lat, "lon": lon, "x": exclude, "t": t, "s": s}):
             v = decode_views(bytes(blob))
             if v is not None:
                 out.append((str(sid), v))

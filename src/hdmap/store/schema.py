@@ -185,6 +185,17 @@ class EngineStateRow(Base):
     value: Mapped[str] = mapped_column(Text, nullable=False)
 
 
+class FacingCacheRow(Base):
+    """Which sessions faced a pending cluster's point (``key``: class and position), up to
+    the session ``(t_ns, session_id)``: the incremental apply then tests only later ones."""
+
+    __tablename__ = "facing_cache"
+    key: Mapped[str] = mapped_column(Text, primary_key=True)
+    sessions: Mapped[list[str]] = mapped_column(JSONB, nullable=False)
+    t_ns: Mapped[int] = mapped_column(BigInteger, nullable=False)
+    session_id: Mapped[str] = mapped_column(String(64), nullable=False)
+
+
 class ObservationRow(Base):
     """Per-session observations (one object seen by one session)."""
 

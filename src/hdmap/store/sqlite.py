@@ -146,6 +146,8 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {2: (  # history: positions, evidence, 
     "CREATE INDEX ix_matched_confidences_session ON matched_confidences (session_id)",
     "CREATE INDEX ix_matched_confidences_cls ON matched_confidences (cls)",
     "CREATE TABLE engine_state (key TEXT PRIMARY KEY, value TEXT NOT NULL)",
+    "CREATE TABLE facing_cache (key TEXT PRIMARY KEY, sessions TEXT NOT NULL, t_ns INTEGER "
+    "NOT NULL, session_id TEXT NOT NULL)",
 )}
 _BOX = "BETWEEN :min_lat AND :max_lat AND {p}lon BETWEEN :min_lon AND :max_lon"
 DIALECT = Dialect(

@@ -86,13 +86,30 @@ class SqliteTx:
         self.c.execute("INSERT INTO engine_state VALUES (?, ?) ON CONFLICT (key) DO UPDATE SET "
                        "value = excluded.value", (key, value))
 
-    def sessions_around(self, lat: float, lon: float,
-                        exclude: str) -> list[tuple[str, ViewTrack]]:
+    def facing_cached(self, key: str) -> tuple[set[str], tuple[int, str]] | None:
+        r = self.c.execute("SELECT sessions, t_ns, session_id FROM facing_cache WHERE key = ?",
+                           (key,)).fetchone()
+        return None if r is None else (set(json.loads(r[0])), (int(r[1]), str(r[2])))
+
+    def set_facing_cache(self, key: str, sessions: set[str], upto: tuple[int, str]) -> None:
+        self.c.execute("INSERT INTO facing_cache VALUES (?, ?, ?, ?) ON CONFLICT (key) DO "
+                       "UPDATE SET sessions = excluded.sessions, t_ns = excluded.t_ns, "
+                       "session_id = excluded.session_id",
+                       (key, json.dumps(sorted(sessions)), upto[0], upto[1]))
+
+    def clear_facing_cache(self) -> None:
+        self.c.execute("DELETE FROM facing_cache")
+
+    def sessions_around(self, lat: float, lon: float, exclude: str,
+                        after: tuple[int, str] | None = None
+                        ) -> list[tuple[str, ViewTrack]]:
+        t, s = after if after is not None else (-1, "")
         out = []
         for sid, blob in self.c.execute(
                 f"SELECT session_id, views FROM session_evidence WHERE {AROUND} AND "
-                "quarantined = 0 AND views IS NOT NULL AND session_id != :x ORDER BY session_id",
-                {"lat": lat, "lon": lon, "x": exclude}):
+                "quarantined = 0 AND views IS NOT NULL AND session_id != :x AND "
+                "(t_ns > :t OR (t_ns = :t AND session_id > :s)) ORDER BY session_id",
+                {"lat": lat, "lon": lon, "x": exclude, "t": t, "s": s}):
             v = decode_views(blob)
             if v is not None:
                 out.append((str(sid), v))

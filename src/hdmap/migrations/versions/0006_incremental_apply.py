@@ -1,6 +1,6 @@
 """incremental apply: the existence estimate per object, the session check's verdict per
 session, the matched confidences behind promote's floor, and the engine state (the frozen
-detection model).
+detection model), and which sessions faced a pending cluster's point.
 
 Revision ID: 0006
 Revises: 0005
@@ -8,6 +8,7 @@ Create Date: 2026-12-22 05:30:00.000000
 """
 from alembic import op
 import sqlalchemy as sa
+from sqlalchemy.dialects import postgresql
 
 revision = '0006'
 down_revision = '0005'
@@ -39,9 +40,17 @@ def upgrade() -> None:
         sa.Column('key', sa.String(length=64), nullable=False),
         sa.Column('value', sa.Text(), nullable=False),
         sa.PrimaryKeyConstraint('key', name='pk_engine_state'))
+    op.create_table(
+        'facing_cache',
+        sa.Column('key', sa.Text(), nullable=False),
+        sa.Column('sessions', postgresql.JSONB(astext_type=sa.Text()), nullable=False),
+        sa.Column('t_ns', sa.BigInteger(), nullable=False),
+        sa.Column('session_id', sa.String(length=64), nullable=False),
+        sa.PrimaryKeyConstraint('key', name='pk_facing_cache'))
 
 
 def downgrade() -> None:
+    op.drop_table('facing_cache')
     op.drop_table('engine_state')
     op.drop_index('ix_matched_confidences_cls', table_name='matched_confidences')
     op.drop_index('ix_matched_confidences_session_id', table_name='matched_confidences')
