@@ -11,7 +11,7 @@ from hdmap.mapping.types import ViewTrack
 from hdmap.pipeline.codec import decode_perceived, encode_perceived
 from hdmap.pipeline.run import PerceivedSession
 from hdmap.ports import Detections
-from hdmap.store.codec import decode_views, encode_views
+from hdmap.store.codec import VIEW_ARRAYS, decode_views, encode_views
 
 
 def views(light: str) -> ViewTrack:
@@ -30,13 +30,33 @@ def test_views_round_trip_with_their_light() -> None:
         assert np.array_equal(getattr(back, name), getattr(v, name))
 
 
-def test_views_stored_without_a_light_read_as_daylight() -> None:
-    z = dict(np.load(io.BytesIO(encode_views(views("dusk")) or b"")))
-    del z["light"]
+def _npz(v: ViewTrack, light: bool) -> bytes:
+    """A view track as rows before schema 5 kept it (an npz; the oldest without a light)."""
     buf = io.BytesIO()
-    np.savez(buf, **z)
-    back = decode_views(buf.getvalue())
+    extra = {"light": np.str_(v.light)} if light else {}
+    np.savez(buf, width=np.int64(v.width), height=np.int64(v.height),
+             max_range_m=np.float64(v.max_range_m), **extra,
+             **{k: getattr(v, k) for k in VIEW_ARRAYS})
+    return buf.getvalue()
+
+
+def test_views_stored_without_a_light_read_as_daylight() -> None:
+    back = decode_views(_npz(views("dusk"), light=False))
     assert back is not None and back.light == "day"
+
+
+def test_views_round_trip_raw_and_npz_rows_still_read() -> None:
+    v = views("night")
+    raw = encode_views(v)
+    assert raw is not None and raw.startswith(b"HDV1")
+    for blob in (raw, _npz(v, light=True)):
+        back = decode_views(blob)
+        assert back is not None
+        assert (back.width, back.height, back.max_range_m, back.light) == (
+            v.width, v.height, v.max_range_m, "night")
+        for k in VIEW_ARRAYS:
+            a, b = getattr(v, k), getattr(back, k)
+            assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b), k
 
 
 def test_perceived_session_round_trips_its_light() -> None:

@@ -1,0 +1,201 @@
+"""The incremental apply (``Params.apply_mode = "incremental"``, hdmap.store.incremental) on
+real SQLite and PostGIS stores: on the benchmark's oracle drives its map is, object for
+object, the map of a replay from scratch with the same frozen model (applied by the replay
+path of another store); a session applied twice counts once; sessions arriving out of
+recording order take the replay fallback and end in the same map; a refit replays only
+when the model moved; a schema-4 SQLite file upgrades and applies incrementally."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import random
+import sqlite3
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from hdmap.bundle.validate import read_session
+from hdmap.lab.sim.oracle import OraclePerception
+from hdmap.lab.sim.session import SimOptions
+from hdmap.lab.sim.truth import load_cameras, load_world, map_objects
+from hdmap.lab.sim.world import WorldSpec
+from hdmap.lab.sim.write import simulate
+from hdmap.mapping.types import MapObject, Params
+from hdmap.mapping.update import frozen
+from hdmap.pipeline.run import PerceivedSession, PipelineOptions, map_perceived, perceive_session
+from hdmap.store.incremental import map_differences, model_from
+from hdmap.store.open import MapRepository, open_store
+from hdmap.store.sqlite import DDL, MIGRATIONS
+from tests.integration import scene
+from tests.integration.conftest import empty_pg
+
+INCREMENTAL = Params(delete_rule="evidence", apply_mode="incremental")
+SEED = 97
+
+
+@pytest.fixture(scope="module")
+def drives(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[PerceivedSession]]:
+    """Eight 30 s drives of the benchmark's town (``scripts/bench_apply.py``), perceived by
+    the simulator's oracle, in recording order; and the surveyed map."""
+    work = tmp_path_factory.mktemp("drives")
+    res = simulate(work / "sim", SimOptions(sessions=8, seed=SEED, fps=10.0, duration_s=30.0,
+                                            render=False, train_every=0), WorldSpec(seed=SEED))
+    oracle = OraclePerception(load_world(work / "sim"), load_cameras(work / "sim"), seed=SEED)
+    out = [perceive_session(read_session(res.bundle(s)), oracle, PipelineOptions())
+           for s in sorted(res.sessions, key=lambda s: s.t0_ns)]
+    return work / "sim" / "truth" / "hdmap_before.geojson", out
+
+
+@pytest.fixture(params=["sqlite", "postgis"])
+def two_urls(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[tuple[str, str]]:
+    """Two empty stores of one backend."""
+    if request.param == "sqlite":
+        yield str(tmp_path / "a.sqlite"), str(tmp_path / "b.sqlite")
+        return
+    from tests.integration.conftest import ADMIN_URL
+    from tests.integration.stack import fresh_pg
+
+    url: str = request.getfixturevalue("pg_url")
+    empty_pg(url)
+    with fresh_pg(ADMIN_URL) as other:
+        yield url, other
+
+
+def stored_model(store: MapRepository) -> Any:
+    """The frozen model a store keeps (read from its engine_state table)."""
+    url = getattr(store, "path", None)
+    if url is not None:
+        with sqlite3.connect(url) as c:
+            return model_from(c.execute("SELECT value FROM engine_state WHERE key = 'model'")
+                              .fetchone()[0])
+    from sqlalchemy import text
+
+    with store.engine.begin() as c:  # type: ignore[attr-defined]
+        return model_from(c.execute(text("SELECT value FROM engine_state WHERE key = 'model'"))
+                          .scalar_one())
+
+
+def fields(objs: list[MapObject]) -> list[tuple[object, ...]]:
+    return sorted((o.object_id, o.cls, o.status, o.support, o.misses,
+                   tuple(sorted(o.seen_by)), tuple(sorted(o.missed_by)),
+                   round(o.existence_llr, 9), round(o.llh[0], 9), round(o.llh[1], 9))
+                  for o in objs)
+
+
+def test_incremental_map_is_the_replay_of_the_same_frozen_model(
+        drives: tuple[Path, list[PerceivedSession]], two_urls: tuple[str, str]) -> None:
+    survey, sessions = drives
+    inc, ref = (open_store(u) for u in two_urls)
+    inc.import_objects(map_objects(survey))
+    for p in sessions:
+        assert map_perceived(p, inc, PipelineOptions(params=INCREMENTAL)).applied
+    model = stored_model(inc)
+    # the replay path (every apply re-derives the closure from scratch) with that model
+    replayed = frozen(Params(delete_rule="evidence"), model)
+    ref.import_objects(map_objects(survey))
+    for p in sessions:
+        map_perceived(p, ref, PipelineOptions(params=replayed))
+    final = inc.all_objects()
+    assert map_differences(final, ref.all_objects()) == []
+    assert fields(final) == fields(ref.all_objects())
+    assert map_differences(final, inc.replayed(INCREMENTAL)) == []  # type: ignore[attr-defined]
+    # the drives change the map (the town has added objects; removed ones collect misses)
+    assert any(o.object_id.startswith("add:") and o.status == "active" for o in final)
+    assert any(o.missed_by for o in final)
+    assert any(o.existence_llr != 0.0 for o in final)  # the estimate is kept
+
+
+def test_a_session_applied_twice_counts_once(
+        drives: tuple[Path, list[PerceivedSession]], tmp_path: Path) -> None:
+    survey, sessions = drives
+    store = open_store(str(tmp_path / "m.sqlite"))
+    store.import_objects(map_objects(survey))
+    opts = PipelineOptions(params=INCREMENTAL)
+    for p in sessions[:3]:
+        map_perceived(p, store, opts)
+    before = fields(store.all_objects())
+    assert not map_perceived(sessions[1], store, opts).applied
+    assert not map_perceived(sessions[2], store, opts).applied
+    assert fields(store.all_objects()) == before
+    assert len(store.revisions()) == 3  # type: ignore[attr-defined]
+
+
+def test_sessions_out_of_order_take_the_replay_and_end_in_the_same_map(
+        store_url: str) -> None:
+    if store_url == "memory":
+        pytest.skip("the memory store has no incremental state")
+    params = dataclasses.replace(INCREMENTAL)
+    evs = scene.sessions()
+    in_order = open_store(store_url)
+    in_order.import_objects(scene.survey())
+    for ev in evs:
+        assert in_order.apply(ev, scene.region(), params).applied
+    expect = fields(in_order.all_objects())
+    assert any(o.status == "deleted" for o in in_order.all_objects())
+    if store_url.startswith("postgresql"):
+        empty_pg(store_url)
+        shuffled = open_store(store_url)
+    else:
+        shuffled = open_store(store_url + ".2")
+    shuffled.import_objects(scene.survey())
+    order = evs[:]
+    random.Random(3).shuffle(order)
+    assert [e.t_ns for e in order] != sorted(e.t_ns for e in order)
+    for ev in order:
+        shuffled.apply(ev, scene.region(), params)
+    assert fields(shuffled.all_objects()) == expect
+
+
+def test_refit_replays_only_when_the_model_moved(
+        drives: tuple[Path, list[PerceivedSession]], tmp_path: Path) -> None:
+    survey, sessions = drives
+    store = open_store(str(tmp_path / "m.sqlite"))
+    store.import_objects(map_objects(survey))
+    for p in sessions:
+        map_perceived(p, store, PipelineOptions(params=INCREMENTAL))
+    first = store.refit(INCREMENTAL, tolerance=1e-6)  # type: ignore[attr-defined]
+    assert first.sessions == len(sessions)
+    after = store.all_objects()
+    assert map_differences(after, store.replayed(INCREMENTAL)) == []  # type: ignore[attr-defined]
+    again = store.refit(INCREMENTAL, tolerance=1e-6)  # type: ignore[attr-defined]
+    assert again.change <= 1e-6 and not again.replayed
+    assert fields(store.all_objects()) == fields(after)
+    if first.replayed:  # the fit moved the model: the map is that of the fitted replay
+        full = open_store(str(tmp_path / "full.sqlite"))
+        full.import_objects(map_objects(survey))
+        for p in sessions:
+            map_perceived(p, full, PipelineOptions(params=Params(delete_rule="evidence")))
+        assert fields(store.all_objects()) == fields(full.all_objects())
+
+
+def test_a_schema_4_file_upgrades_and_applies_incrementally(tmp_path: Path) -> None:
+    path = tmp_path / "old.sqlite"
+    c = sqlite3.connect(path, isolation_level=None)
+    c.executescript(DDL)
+    c.execute("INSERT INTO meta VALUES ('schema_version', '4')")
+    for v in (2, 3, 4):
+        for stmt in MIGRATIONS[v]:
+            c.execute(stmt)
+    c.executemany(
+        "INSERT INTO map_objects (object_id, cls, lat, lon, h, source, survey_lat, survey_lon, "
+        "survey_h, attributes, status, support, misses, seen_by, missed_by) VALUES (?, ?, ?, ?, "
+        "?, 'survey', ?, ?, ?, '{}', 'active', 0, 0, '[]', '[]')",
+        [(o.object_id, o.cls, *o.llh, *o.llh) for o in scene.survey()])
+    c.close()
+    store = open_store(f"sqlite:///{path}")
+    assert store.schema_version() == 5  # type: ignore[attr-defined]
+    for ev in scene.sessions():
+        assert store.apply(ev, scene.region(), INCREMENTAL).applied
+    ref = open_store(str(tmp_path / "new.sqlite"))
+    ref.import_objects(scene.survey())
+    for ev in scene.sessions():
+        ref.apply(ev, scene.region(), INCREMENTAL)
+    assert fields(store.all_objects()) == fields(ref.all_objects())
+    with sqlite3.connect(path) as c:
+        model = json.loads(c.execute("SELECT value FROM engine_state WHERE key = 'model'")
+                           .fetchone()[0])
+        assert "q_frame" in model
+        assert c.execute("SELECT count(*) FROM matched_confidences").fetchone()[0] > 0
