@@ -199,3 +199,29 @@ def test_a_schema_4_file_upgrades_and_applies_incrementally(tmp_path: Path) -> N
                            .fetchone()[0])
         assert "q_frame" in model
         assert c.execute("SELECT count(*) FROM matched_confidences").fetchone()[0] > 0
+
+
+def test_refit_every_n_applies_and_the_cli_refit(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from hdmap.cli.main import app
+
+    path = tmp_path / "m.sqlite"
+    store = open_store(str(path))
+    store.import_objects(scene.survey())
+    params = dataclasses.replace(INCREMENTAL, refit_every=3, refit_tolerance=0.0)
+    for ev in scene.sessions():  # 8 sessions: the first replays, then 7 fast ones
+        store.apply(ev, scene.region(), params)
+    with sqlite3.connect(path) as c:
+        state = dict(c.execute("SELECT key, value FROM engine_state").fetchall())
+        refits = c.execute("SELECT count(*) FROM map_revisions WHERE session_id LIKE "
+                           "'refit-%'").fetchone()[0]
+    assert state["applies_since_refit"] == "1"  # refits after the 3rd and 6th fast apply
+    assert refits <= 2
+    replayed = store.replayed(params)  # type: ignore[attr-defined]
+    assert map_differences(store.all_objects(), replayed) == []
+    out = CliRunner().invoke(app, ["map", "refit", "--map", str(path), "--tolerance", "0"])
+    assert out.exit_code == 0, out.output
+    assert "refit on 8 sessions" in " ".join(out.output.split())
+    out = CliRunner().invoke(app, ["map", "refit", "--map", str(path), "--tolerance", "0"])
+    assert "within the tolerance, map unchanged" in " ".join(out.output.split())

@@ -1,4 +1,4 @@
-"""``hdmap db upgrade`` and ``hdmap map import|export``."""
+"""``hdmap db upgrade`` and ``hdmap map import|export|refit``."""
 
 from __future__ import annotations
 
@@ -104,6 +104,34 @@ def map_export(url: MapOpt, out: Annotated[Path, typer.Argument(help="output fil
     objs = [o for o in open_store(url).all_objects() if include_deleted or o.status == "active"]
     n = write_objects(objs, out, fmt)
     console.print(f"wrote {n} objects to {out}")
+
+
+@map_app.command("refit")
+def map_refit(url: MapOpt, tolerance: Annotated[float | None, typer.Option(
+        help="replay only if a model parameter moved by more than this "
+             "(default HDMAP_REFIT_TOLERANCE)")] = None) -> None:
+    """Refit the detection model to every stored session and, if it moved, replay the map
+    with it (the periodic step of the incremental apply, HDMAP_APPLY_MODE=incremental)."""
+    from hdmap.config import load_settings
+    from hdmap.errors import HdmapError
+    from hdmap.service.options import pipeline_options
+    from hdmap.store.open import open_store
+
+    params = pipeline_options(load_settings()).params
+    store = open_store(url)
+    do = getattr(store, "refit", None)
+    if do is None:
+        err.print("[red]error[/red] this store keeps no incremental state (use SQLite or "
+                  "PostGIS)")
+        raise typer.Exit(1)
+    try:
+        r = do(params, params.refit_tolerance if tolerance is None else tolerance)
+    except HdmapError as exc:
+        err.print(f"[red]error[/red] {exc}")
+        raise typer.Exit(1) from exc
+    console.print(f"refit on {r.sessions} sessions: largest parameter change {r.change:.4g}; "
+                  + ("replayed the map with the new model" if r.replayed
+                     else "within the tolerance, map unchanged"))
 
 
 def register(app: typer.Typer) -> None:

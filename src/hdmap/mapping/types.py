@@ -92,6 +92,10 @@ class Params:
     # stored (frozen) detection model when the session is the latest there, and replays
     # with that model otherwise (hdmap.store.apply; refits are periodic: `hdmap map refit`)
     apply_mode: Literal["replay", "incremental"] = "replay"
+    # incremental: refit the model (and replay if it moved by more than refit_tolerance)
+    # after every this many fast applies in the store (0: only `hdmap map refit`)
+    refit_every: int = 0
+    refit_tolerance: float = 0.01
     reset_misses_on_match: bool = True
     refine_position: bool = False
     # an object the engine added moves to the mean of every session that saw it (a

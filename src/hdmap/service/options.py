@@ -25,8 +25,9 @@ def pipeline_options(s: Settings) -> PipelineOptions:
     from hdmap.mapping.types import Params
     from hdmap.pipeline.run import PipelineOptions  # heavy: only the faces that map import it
 
-    return PipelineOptions(read=read_options(s), params=Params(delete_rule=s.delete_rule,
-                                                                 apply_mode=s.apply_mode),
+    return PipelineOptions(read=read_options(s), params=Params(
+                               delete_rule=s.delete_rule, apply_mode=s.apply_mode,
+                               refit_every=s.refit_every, refit_tolerance=s.refit_tolerance),
                            keyframe_every_s=s.keyframe_every_s,
                            keyframe_every_m=s.keyframe_every_m,
                            min_confidence=s.min_confidence, max_range_m=s.max_range_m,

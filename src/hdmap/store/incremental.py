@@ -48,6 +48,7 @@ from hdmap.store.apply import EvidenceTx, Revision, closure
 
 MODEL_KEY = "model"
 REJECTIONS_KEY = "rejections"
+SINCE_REFIT_KEY = "applies_since_refit"
 
 
 @runtime_checkable
@@ -157,8 +158,15 @@ def apply_incremental(tx: IncrementalTx, evidence: SessionEvidence, region: Regi
     tx.save_session_state(sid, step.quarantined, step.matched)
     diff = step.diff
     checks = {} if step.check is None else {sid: step.check}
-    return _write(tx, region, objects, diff.objects, diff.candidates, sid, evidence.t_ns,
-                  checks)
+    out = _write(tx, region, objects, diff.objects, diff.candidates, sid, evidence.t_ns,
+                 checks)
+    if params.refit_every > 0:
+        since = int(tx.engine_state(SINCE_REFIT_KEY) or 0) + 1
+        if since >= params.refit_every:
+            refit(tx, params, params.refit_tolerance)
+            since = 0
+        tx.set_engine_state(SINCE_REFIT_KEY, str(since))
+    return out
 
 
 def replay_closure(tx: IncrementalTx, region: Region, params: Params, feedback: Feedback,
