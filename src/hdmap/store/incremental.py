@@ -82,6 +82,10 @@ class IncrementalTx(EvidenceTx, Protocol):
 
     def evidence_extent(self) -> Region | None: ...
 
+    def write_state(self, region: Region, objects: list[MapObject],
+                    candidates: list[Candidate], revision: Revision,
+                    changed: set[str] | None = None) -> None: ...
+
 
 def model_json(m: DetectionModel) -> str:
     return json.dumps(asdict(m), sort_keys=True)
@@ -159,7 +163,7 @@ def apply_incremental(tx: IncrementalTx, evidence: SessionEvidence, region: Regi
     diff = step.diff
     checks = {} if step.check is None else {sid: step.check}
     out = _write(tx, region, objects, diff.objects, diff.candidates, sid, evidence.t_ns,
-                 checks)
+                 checks, only_changed=True)
     if params.refit_every > 0:
         since = int(tx.engine_state(SINCE_REFIT_KEY) or 0) + 1
         if since >= params.refit_every:
@@ -192,7 +196,7 @@ def replay_closure(tx: IncrementalTx, region: Region, params: Params, feedback: 
 
 def _write(tx: IncrementalTx, area: Region, before_objects: list[MapObject],
            objects: list[MapObject], candidates: list[Candidate], sid: str, t_ns: int,
-           checks: dict[str, Any]) -> MapDiff:
+           checks: dict[str, Any], only_changed: bool = False) -> MapDiff:
     before = {o.object_id: o for o in before_objects}
     after = {o.object_id: o for o in objects}
     adds = sorted(k for k, o in after.items() if o.status == "active" and (
@@ -203,8 +207,10 @@ def _write(tx: IncrementalTx, area: Region, before_objects: list[MapObject],
     keeps = sorted(k for k, o in after.items() if sid in o.seen_by)
     records = changes_between(before.values(), objects, sid)
     applied_ns = time.time_ns() // 1000 * 1000  # microseconds: what PostgreSQL keeps
+    # the fast path writes back only the objects it changed (an object never leaves the map)
+    changed = {k for k, o in after.items() if before.get(k) != o} if only_changed else None
     tx.write_state(area, objects, candidates, Revision(sid, t_ns, applied_ns, records,
-                                                       len(keeps)))
+                                                       len(keeps)), changed)
     return MapDiff(adds=[after[k] for k in adds], deletes=deletes + gone, keeps=keeps,
                    objects=objects, candidates=candidates,
                    counters={o.object_id: o.misses for o in objects}, applied=True,

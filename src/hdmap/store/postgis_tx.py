@@ -202,7 +202,10 @@ class PostgisTx:
         return [row_object(r) for r in rows.mappings().all()]
 
     def write_state(self, region: Region, objects: list[MapObject],
-                    candidates: list[Candidate], revision: Revision) -> None:
+                    candidates: list[Candidate], revision: Revision,
+                    changed: set[str] | None = None) -> None:
+        """Replace the region's objects and candidates (``changed`` given: write only those
+        objects, the others in ``objects`` being as stored) and record the revision."""
         rp = region_params(region)
         rev = int(self.c.execute(text(
             "INSERT INTO map_revisions (session_id, t_ns, applied_at, n_adds, n_deletes, "
@@ -214,8 +217,15 @@ class PostgisTx:
         old_rev: dict[str, int] = {
             str(k): int(v) for k, v in self.c.execute(text(
                 f"SELECT object_id, revision FROM map_objects WHERE geom && {ENV}"), rp)}
-        self.c.execute(text(f"DELETE FROM map_objects WHERE source = 'phone' AND geom && {ENV}"),
-                       rp)
+        if changed is None:
+            self.c.execute(text(f"DELETE FROM map_objects WHERE source = 'phone' AND "
+                                f"geom && {ENV}"), rp)
+        else:
+            objects = [o for o in objects if o.object_id in changed]
+            gone = [o.object_id for o in objects if phone_made(o.object_id)]
+            if gone:
+                self.c.execute(text("DELETE FROM map_objects WHERE source = 'phone' AND "
+                                    "object_id = ANY(:ids)"), {"ids": gone})
         self.c.execute(text(f"DELETE FROM candidates WHERE geom && {ENV}"), rp)
 
         def row(o: MapObject) -> dict[str, Any]:

@@ -182,7 +182,10 @@ class SqliteTx:
         return [row_object(r) for r in rows]
 
     def write_state(self, region: Region, objects: list[MapObject],
-                    candidates: list[Candidate], revision: Revision) -> None:
+                    candidates: list[Candidate], revision: Revision,
+                    changed: set[str] | None = None) -> None:
+        """Replace the region's objects and candidates (``changed`` given: write only those
+        objects, the others in ``objects`` being as stored) and record the revision."""
         cur = self.c.execute(
             "INSERT INTO map_revisions (session_id, t_ns, applied_ns, n_adds, n_deletes, "
             "n_moves, n_keeps) VALUES (?, ?, ?, ?, ?, ?, ?)",
@@ -193,7 +196,12 @@ class SqliteTx:
         rp = region_params(region)
         old_rev = dict(self.c.execute(
             f"SELECT object_id, revision FROM map_objects WHERE {IN_REGION}", rp).fetchall())
-        self.c.execute(f"DELETE FROM map_objects WHERE source = 'phone' AND {IN_REGION}", rp)
+        if changed is None:
+            self.c.execute(f"DELETE FROM map_objects WHERE source = 'phone' AND {IN_REGION}", rp)
+        else:
+            objects = [o for o in objects if o.object_id in changed]
+            self.c.executemany("DELETE FROM map_objects WHERE source = 'phone' AND object_id = ?",
+                               [(o.object_id,) for o in objects if phone_made(o.object_id)])
         self.c.execute(f"DELETE FROM candidates WHERE {IN_REGION}", rp)
         rows = [object_row(o, rev if o.object_id in touched else old_rev.get(o.object_id, rev))
                 for o in objects]
