@@ -20,6 +20,7 @@ from typing import Protocol
 from hdmap.errors import InternalError
 from hdmap.mapping.feedback import Feedback, Rejection
 from hdmap.mapping.history import ChangeRecord, changes_between
+from hdmap.mapping.session_check import SessionCheck
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
 from hdmap.mapping.update import replay
 from hdmap.ports import Region
@@ -97,22 +98,32 @@ def apply_evidence(tx: EvidenceTx, evidence: SessionEvidence, region: Region,
     area, evidences = closure(tx, region)
     derived = replay(tx.survey_objects(area), evidences, params,
                      feedback=Feedback.of(tx.rejections()))
-    before = {o.object_id: o for o in tx.current_objects(area)}
-    after = {o.object_id: o for o in derived.objects}
+    diff, revision = outcome(tx.current_objects(area), derived.objects, derived.candidates,
+                             sid, evidence.t_ns, derived.checks)
+    tx.write_state(area, derived.objects, derived.candidates, revision)
+    return diff
+
+
+def outcome(before_objects: list[MapObject], objects: list[MapObject],
+            candidates: list[Candidate], sid: str, t_ns: int,
+            checks: dict[str, SessionCheck]) -> tuple[MapDiff, Revision]:
+    """What applying session ``sid`` changed, from the objects before and after: the diff
+    it answers and the revision it records."""
+    before = {o.object_id: o for o in before_objects}
+    after = {o.object_id: o for o in objects}
     adds = sorted(k for k, o in after.items() if o.status == "active" and (
         k not in before or before[k].status != "active"))
     deletes = sorted(k for k, o in after.items() if o.status == "deleted" and k in before
                      and before[k].status == "active")
     gone = sorted(k for k in before if k not in after and before[k].status == "active")
     keeps = sorted(k for k, o in after.items() if sid in o.seen_by)
-    records = changes_between(before.values(), derived.objects, sid)
+    records = changes_between(before.values(), objects, sid)
     applied_ns = time.time_ns() // 1000 * 1000  # microseconds: what PostgreSQL keeps
-    tx.write_state(area, derived.objects, derived.candidates,
-                   Revision(sid, evidence.t_ns, applied_ns, records, len(keeps)))
-    return MapDiff(adds=[after[k] for k in adds], deletes=deletes + gone, keeps=keeps,
-                   objects=derived.objects, candidates=derived.candidates,
-                   counters={o.object_id: o.misses for o in derived.objects}, applied=True,
-                   checks=derived.checks)
+    return (MapDiff(adds=[after[k] for k in adds], deletes=deletes + gone, keeps=keeps,
+                    objects=objects, candidates=candidates,
+                    counters={o.object_id: o.misses for o in objects}, applied=True,
+                    checks=checks),
+            Revision(sid, t_ns, applied_ns, records, len(keeps)))
 
 
 def survey_state(o: MapObject) -> MapObject:

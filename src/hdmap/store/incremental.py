@@ -33,7 +33,7 @@ from typing import Any, Protocol, runtime_checkable
 
 from hdmap.mapping.existence import DetectionModel
 from hdmap.mapping.feedback import Feedback, Rejection
-from hdmap.mapping.history import changes_between
+from hdmap.mapping.session_check import SessionCheck
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence, ViewTrack
 from hdmap.mapping.update import (
     confidence_floor,
@@ -44,7 +44,7 @@ from hdmap.mapping.update import (
     replay,
 )
 from hdmap.ports import Region
-from hdmap.store.apply import EvidenceTx, Revision, closure
+from hdmap.store.apply import EvidenceTx, Revision, closure, outcome
 
 MODEL_KEY = "model"
 REJECTIONS_KEY = "rejections"
@@ -196,25 +196,14 @@ def replay_closure(tx: IncrementalTx, region: Region, params: Params, feedback: 
 
 def _write(tx: IncrementalTx, area: Region, before_objects: list[MapObject],
            objects: list[MapObject], candidates: list[Candidate], sid: str, t_ns: int,
-           checks: dict[str, Any], only_changed: bool = False) -> MapDiff:
-    before = {o.object_id: o for o in before_objects}
-    after = {o.object_id: o for o in objects}
-    adds = sorted(k for k, o in after.items() if o.status == "active" and (
-        k not in before or before[k].status != "active"))
-    deletes = sorted(k for k, o in after.items() if o.status == "deleted" and k in before
-                     and before[k].status == "active")
-    gone = sorted(k for k in before if k not in after and before[k].status == "active")
-    keeps = sorted(k for k, o in after.items() if sid in o.seen_by)
-    records = changes_between(before.values(), objects, sid)
-    applied_ns = time.time_ns() // 1000 * 1000  # microseconds: what PostgreSQL keeps
+           checks: dict[str, SessionCheck], only_changed: bool = False) -> MapDiff:
+    diff, revision = outcome(before_objects, objects, candidates, sid, t_ns, checks)
     # the fast path writes back only the objects it changed (an object never leaves the map)
-    changed = {k for k, o in after.items() if before.get(k) != o} if only_changed else None
-    tx.write_state(area, objects, candidates, Revision(sid, t_ns, applied_ns, records,
-                                                       len(keeps)), changed)
-    return MapDiff(adds=[after[k] for k in adds], deletes=deletes + gone, keeps=keeps,
-                   objects=objects, candidates=candidates,
-                   counters={o.object_id: o.misses for o in objects}, applied=True,
-                   checks=checks)
+    before = {o.object_id: o for o in before_objects}
+    changed = {o.object_id for o in objects
+               if before.get(o.object_id) != o} if only_changed else None
+    tx.write_state(area, objects, candidates, revision, changed)
+    return diff
 
 
 @dataclass(frozen=True, slots=True)
