@@ -18,8 +18,18 @@ order to its own fresh store (SQLite by default, PostGIS with ``--postgis``), ti
 ratio of each variant to ``visible``, and the final map scored against the simulator's truth
 as ``hdmap bench accuracy`` scores it (changes found, false adds, false deletes).
 
-Usage: python scripts/bench_apply.py [--sessions N] [--duration S] [--seed N]
-       [--variants NAME ...] [--postgis ADMIN_URL] [--work DIR] [--json]
+* ``incremental``: the evidence rule applied incrementally (``apply_mode="incremental"``,
+  ``hdmap.store.incremental``): the model frozen at the first apply, each later session
+  stepping the stored state; after the run its map is compared object for object with a
+  replay from scratch of the stored sessions with that model ("differences from replay").
+
+Also printed: p50 / p95 of the applies over the run, around the 100th and over the last
+``2 W`` (``--window W``), and their growth (the last p50 over the 100th's). ``--total N``
+applies N sessions: the simulated drives and then the same drives again under new ids and
+later times (simulating a thousand drives takes hours on a small machine).
+
+Usage: python scripts/bench_apply.py [--sessions N] [--total N] [--duration S] [--seed N]
+       [--variants NAME ...] [--postgis ADMIN_URL] [--work DIR] [--window W] [--json]
 """
 
 from __future__ import annotations
@@ -93,6 +103,28 @@ def _perceived(work: Path, sessions: int, duration_s: float, seed: int,
     return out
 
 
+def repeated(sessions: list[PerceivedSession], total: int) -> list[PerceivedSession]:
+    """``total`` sessions: the perceived drives, then the same drives again under new ids
+    and later times (each round after the last one's end), in recording order: the stored
+    state grows as with new drives (sessions, their lists, confidences) without simulating
+    them (hundreds of drives take most of an hour here)."""
+    if total <= len(sessions):
+        return sessions[:total]
+    span = max(int(p.key_t_ns[-1]) for p in sessions if len(p.key_t_ns)) - min(
+        int(p.key_t_ns[0]) for p in sessions if len(p.key_t_ns)) + 10**9
+    out = list(sessions)
+    for i in range(len(sessions), total):
+        p, k = sessions[i % len(sessions)], i // len(sessions)
+        sid = f"{p.session_id}-r{k}"
+        out.append(dataclasses.replace(
+            p, session_id=sid, key_t_ns=p.key_t_ns + k * span,
+            observations=[dataclasses.replace(
+                o, obs_id=o.obs_id.replace(p.session_id, sid) if p.session_id in o.obs_id
+                else f"{o.obs_id}-r{k}", session_id=sid, t_ns=o.t_ns + k * span)
+                for o in p.observations]))
+    return out
+
+
 @contextmanager
 def fresh_store(work: Path, name: str, postgis: str | None) -> Iterator[MapRepository]:
     if postgis is None:
@@ -133,8 +165,12 @@ def run_variant(store: MapRepository, survey: Path, sessions: list[PerceivedSess
     out: dict[str, Any] = {"apply_s": apply_s, "map_s": total_s, "final": final}
     if params.apply_mode == "incremental":  # the same map as a replay from scratch?
         t0 = time.perf_counter()
-        out["replay_differences"] = map_differences(final, store.replayed(params))
+        out["replay_differences"] = map_differences(final, store.replayed(params))  # type: ignore[attr-defined]
         out["replay_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()  # the periodic step: refit to every session, replay if moved
+        fit = store.refit(params, params.refit_tolerance)  # type: ignore[attr-defined]
+        out["refit"] = {"s": round(time.perf_counter() - t0, 2), "change": fit.change,
+                        "replayed": fit.replayed, "final": store.all_objects()}
     return out
 
 
@@ -163,7 +199,7 @@ def windows(apply_s: list[float], half: int) -> dict[str, float]:
     p50_100, p95_100 = percentiles_ms(apply_s, at - half, at + half)
     p50_n, p95_n = percentiles_ms(apply_s, n - 2 * half + 1, n)
     p50_all, p95_all = percentiles_ms(apply_s, 1, n)
-    return {"p50_ms": round(p50_all, 1), "p95_ms": round(p95_all, 1),
+    return {"at": at, "p50_ms": round(p50_all, 1), "p95_ms": round(p95_all, 1),
             "p50_ms_at_100": round(p50_100, 1), "p95_ms_at_100": round(p95_100, 1),
             "p50_ms_last": round(p50_n, 1), "p95_ms_last": round(p95_n, 1),
             "growth_100_to_last": round(p50_n / p50_100, 2) if p50_100 > 0 else float("nan")}
@@ -172,6 +208,9 @@ def windows(apply_s: list[float], half: int) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sessions", type=int, default=30)
+    ap.add_argument("--total", type=int, default=None,
+                    help="apply this many sessions: the simulated ones, then the same drives "
+                         "again under new ids and later times")
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--seed", type=int, default=97)
     ap.add_argument("--at", type=int, nargs="*", default=[1, 5, 10, 20, 30],
@@ -197,6 +236,8 @@ def main() -> None:
         a.work = Path(tmp.name)
     a.work.mkdir(parents=True, exist_ok=True)
     sessions = perceived(a.work, a.sessions, a.duration, a.seed, say)
+    if a.total is not None:
+        sessions = repeated(sessions, a.total)
     survey = a.work / "sim" / "truth" / "hdmap_before.geojson"
     world = load_world(a.work / "sim")
     # one apply before timing anything, so that no variant pays the first-call costs
@@ -219,6 +260,9 @@ def main() -> None:
              **windows(r["apply_s"], a.window),
              "replay_differences": len(r["replay_differences"])
              if "replay_differences" in r else None,
+             **({"refit_s": r["refit"]["s"], "refit_change": r["refit"]["change"],
+                 "refit_replayed": r["refit"]["replayed"],
+                 "after_refit": end_state(world, r["refit"]["final"])} if "refit" in r else {}),
              **end_state(world, r["final"])} for name, r in results.items()]
     out = {"rows": rows, "setup": {"sessions": len(sessions), "duration_s": a.duration,
                                    "seed": a.seed, "observations": sum(
@@ -228,8 +272,9 @@ def main() -> None:
     if a.json:
         print(json.dumps(out, indent=1))
         return
+    at = rows[0]["at"] if rows else 100
     head = ["variant", *[f"k={k} ms" for k in ks], "apply total s", "x visible",
-            "p50 / p95 ms", f"p50 / p95 ms k=100+-{a.window}",
+            "p50 / p95 ms", f"p50 / p95 ms k={at}+-{a.window}",
             f"p50 / p95 ms last {2 * a.window}", "growth", "differences from replay",
             "adds found", "removals found", "false adds", "false deletes"]
     print("| " + " | ".join(head) + " |")
@@ -247,6 +292,14 @@ def main() -> None:
                  f'{r["removed_found"]}/{r["removed_true"]}', str(r["false_adds"]),
                  str(r["false_deletes"])]
         print("| " + " | ".join(cells) + " |")
+    for r in rows:
+        if "refit_s" in r:
+            e = r["after_refit"]
+            print(f'\n{r["variant"]}: then a refit in {r["refit_s"]:.2f} s (largest parameter '
+                  f'change {r["refit_change"]:.3g}, replayed: {r["refit_replayed"]}): adds found '
+                  f'{e["added_found"]}/{e["added_true"]}, removals found {e["removed_found"]}/'
+                  f'{e["removed_true"]}, false adds {e["false_adds"]}, false deletes '
+                  f'{e["false_deletes"]}')
 
 
 if __name__ == "__main__":
