@@ -152,7 +152,7 @@ def fresh_store(work: Path, name: str, postgis: str | None) -> Iterator[MapRepos
 
 
 def run_variant(store: MapRepository, survey: Path, sessions: list[PerceivedSession],
-                params: Params) -> dict[str, Any]:
+                params: Params, refit: bool = True) -> dict[str, Any]:
     store.import_objects(map_objects(survey))
     opts = PipelineOptions(params=params)
     apply_s, total_s = [], []
@@ -161,12 +161,16 @@ def run_variant(store: MapRepository, survey: Path, sessions: list[PerceivedSess
         r = map_perceived(p, store, opts)
         total_s.append(time.perf_counter() - t0)
         apply_s.append(r.timings_s.get("apply", 0.0))
+        if len(apply_s) % 100 == 0:
+            print(f"applied {len(apply_s)}, the last {1000 * apply_s[-1]:.0f} ms", file=sys.stderr,
+                  flush=True)
     final = store.all_objects()
     out: dict[str, Any] = {"apply_s": apply_s, "map_s": total_s, "final": final}
     if params.apply_mode == "incremental":  # the same map as a replay from scratch?
         t0 = time.perf_counter()
         out["replay_differences"] = map_differences(final, store.replayed(params))  # type: ignore[attr-defined]
         out["replay_s"] = time.perf_counter() - t0
+    if params.apply_mode == "incremental" and refit:
         t0 = time.perf_counter()  # the periodic step: refit to every session, replay if moved
         fit = store.refit(params, params.refit_tolerance)  # type: ignore[attr-defined]
         out["refit"] = {"s": round(time.perf_counter() - t0, 2), "change": fit.change,
@@ -211,6 +215,8 @@ def main() -> None:
     ap.add_argument("--total", type=int, default=None,
                     help="apply this many sessions: the simulated ones, then the same drives "
                          "again under new ids and later times")
+    ap.add_argument("--no-refit", action="store_true",
+                    help="incremental: no refit after the run (a refit replays every session)")
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--seed", type=int, default=97)
     ap.add_argument("--at", type=int, nargs="*", default=[1, 5, 10, 20, 30],
@@ -249,7 +255,7 @@ def main() -> None:
         params = VARIANTS[name]
         say(f"applying {len(sessions)} sessions: {name}")
         with fresh_store(a.work, name, a.postgis) as store:
-            results[name] = run_variant(store, survey, sessions, params)
+            results[name] = run_variant(store, survey, sessions, params, not a.no_refit)
     ks = sorted({k for k in a.at if 1 <= k <= len(sessions)} | {len(sessions)})
     base = sum(results["visible"]["apply_s"]) if "visible" in results else 0.0
     rows = [{"variant": name, "store": "postgis" if a.postgis else "sqlite",
