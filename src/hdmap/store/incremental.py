@@ -49,6 +49,7 @@ from hdmap.store.apply import EvidenceTx, Revision, closure, outcome
 MODEL_KEY = "model"
 REJECTIONS_KEY = "rejections"
 SINCE_REFIT_KEY = "applies_since_refit"
+CLUSTER_MARGIN_M = 25.0  # beyond the largest matching distance (10 m) twice over
 
 
 @runtime_checkable
@@ -85,6 +86,12 @@ class IncrementalTx(EvidenceTx, Protocol):
     def write_state(self, region: Region, objects: list[MapObject],
                     candidates: list[Candidate], revision: Revision,
                     changed: set[str] | None = None) -> None: ...
+
+
+def grown(r: Region, margin_m: float) -> Region:
+    """``r`` with ``margin_m`` more on every side."""
+    return r.union(Region.around(r.min_lat, r.min_lon, margin_m)).union(
+        Region.around(r.max_lat, r.max_lon, margin_m))
 
 
 def model_json(m: DetectionModel) -> str:
@@ -156,13 +163,17 @@ def apply_incremental(tx: IncrementalTx, evidence: SessionEvidence, region: Regi
             floors[cls] = confidence_floor(tx.matched_confidences(region, cls), fp)
         return floors[cls]
 
-    objects = tx.current_objects(region)
-    step = incremental_step(objects, tx.region_candidates(region), tx.survey_objects(region),
+    # objects and candidates a little beyond the region: a pending cluster at its edge is
+    # clustered with its members outside, as the closure's replay does
+    work = grown(region, CLUSTER_MARGIN_M)
+    tx.lock(work)
+    objects = tx.current_objects(work)
+    step = incremental_step(objects, tx.region_candidates(work), tx.survey_objects(region),
                             evidence, fp, faced_before, floor, feedback)
     tx.save_session_state(sid, step.quarantined, step.matched)
     diff = step.diff
     checks = {} if step.check is None else {sid: step.check}
-    out = _write(tx, region, objects, diff.objects, diff.candidates, sid, evidence.t_ns,
+    out = _write(tx, work, objects, diff.objects, diff.candidates, sid, evidence.t_ns,
                  checks, only_changed=True)
     if params.refit_every > 0:
         since = int(tx.engine_state(SINCE_REFIT_KEY) or 0) + 1
