@@ -6,6 +6,7 @@ clock on local time; bad checksums; no fix."""
 from __future__ import annotations
 
 import json
+import re
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import pytest
 
 from hdmap.bundle.images import video_frames
 from hdmap.bundle.importers import ImportOptions, detect, import_recording
+from hdmap.bundle.importers.nmea import parse_lines
 from hdmap.bundle.validate import read_session, validate
 from hdmap.errors import BundleError
 from tests.mp4_build import blackvue_free, drive_north, gga, insert_top_box, rmc, write_video
@@ -133,3 +135,28 @@ def test_refusals(tmp_path: Path) -> None:
     with pytest.raises(BundleError) as exc:
         detect([plain])
     assert exc.value.code == "import.no_telemetry"
+
+
+def test_camera_times_past_2100_make_the_line_unreadable(tmp_path: Path) -> None:
+    """Found hunting overflows: a ``[camera ms]`` of 20 digits was an OverflowError (int64),
+    one of 16 was kept (and wrapped around in ns); one at or past 2100 makes its line
+    unreadable."""
+    lines = gps_lines(drive_north(T0, 4))
+    cam = lines[3][1:lines[3].index("]")]  # the second epoch's RMC and GGA
+    lines[3] = lines[3].replace(cam, "9" * 20)
+    lines[4] = lines[4].replace(cam, "9" * 16)
+    log = parse_lines(lines)
+    assert (log.unreadable, log.bad_checksum, log.first_bad_line) == (2, 0, 4)
+    mp4 = blackvue_mp4(tmp_path, lines)
+    report = import_recording([mp4], tmp_path / "out", FOV)
+    s = read_session(tmp_path / "out")
+    assert s.gnss is not None and len(s.gnss) == 4
+    msg = next(p.message for p in report.problems if p.code == "import.nmea_lines_skipped")
+    assert "2 with unreadable fields (first at line 4)" in msg
+    for digits, code in [(16, "import.no_gps_fix"), (20, "import.no_gps_time")]:
+        every = [re.sub(r"^\[\d+\]", "[" + "9" * digits + "]", line) for line in lines]
+        err = refused(blackvue_mp4(tmp_path, every, f"all{digits}.mp4"), tmp_path / "o2")
+        assert err.code == code, str(err)
+    assert "10 with unreadable fields (first at line 1)" in str(
+        refused(blackvue_mp4(tmp_path, [re.sub(r"^\[\d+\]", "[" + "9" * 16 + "]", line)
+                                        for line in lines], "all.mp4"), tmp_path / "o3"))

@@ -8,6 +8,8 @@ pynmea2 (the independent parsers ``scripts/test-tools.sh`` installs); the time a
 from __future__ import annotations
 
 import json
+import re
+import struct
 import subprocess
 import sys
 from datetime import UTC, datetime, timedelta
@@ -19,11 +21,21 @@ import pytest
 from hdmap.bundle.images import video_frames
 from hdmap.bundle.importers import ImportOptions, as_bundles, detect, import_recording
 from hdmap.bundle.importers.gpx import parse_time_ns, read_gpx
+from hdmap.bundle.importers.mp4 import Box, _creation
 from hdmap.bundle.importers.nmea import checksum, parse_lines
 from hdmap.bundle.importers.nmea import fixes as nmea_fixes
 from hdmap.bundle.validate import read_session, validate
 from hdmap.errors import BundleError
-from tests.mp4_build import drive_north, gga, gpx, rmc, with_creation, write_video
+from tests.mp4_build import (
+    box,
+    drive_north,
+    full,
+    gga,
+    gpx,
+    rmc,
+    with_creation,
+    write_video,
+)
 
 gpxpy = pytest.importorskip("gpxpy", reason="bash scripts/test-tools.sh")
 pynmea2 = pytest.importorskip("pynmea2", reason="bash scripts/test-tools.sh")
@@ -409,3 +421,79 @@ def test_track_given_overrides_the_cameras_own_gps(tmp_path: Path) -> None:
     import_recording([mp4], tmp_path / "out", opts(track))
     s = read_session(tmp_path / "out")
     assert s.gnss is not None and set(s.gnss.provider) == {"GPX track"}
+
+
+def test_gpx_times_outside_2000_2100_count_as_untimed(tmp_path: Path) -> None:
+    """Review finding: ``<time>0001-01-01T00:00:00Z</time>`` (a logger's "no time") was an
+    OverflowError; times outside 2000..2100 are points without a usable time."""
+    points = drive_north(T0, 6, hz=10.0)
+    doc = gpx(points)
+    stamps = re.findall(r"<time>([^<]*)</time>", doc)
+    for old, new in zip(stamps[1:4], ["0001-01-01T00:00:00Z", "9999-12-31T23:59:59Z",
+                                     "1999-12-31T23:59:59Z"], strict=True):
+        doc = doc.replace(f"<time>{old}</time>", f"<time>{new}</time>")
+    track = tmp_path / "t.gpx"
+    track.write_text(doc)
+    pts = read_gpx(track)
+    assert (len(pts), pts.without_time) == (58, 3)
+    want_ns = [round(t.timestamp() * 1000) * 10**6 for t, _, _ in points[:1] + points[4:]]
+    assert list(pts.utc_ns) == want_ns
+    report = import_recording([video(tmp_path, T0)], tmp_path / "out", opts(track))
+    assert report.ok
+    assert "3 track points without a usable time (a readable xsd:dateTime between 2000 and " \
+        "2100 UTC)" in warning(report.problems, "import.gpx_points_skipped")
+    none_left = tmp_path / "zero.gpx"
+    none_left.write_text(re.sub(r"<time>[^<]*</time>", "<time>0001-01-01T00:00:00Z</time>",
+                                doc))
+    err = refused([tmp_path / "clip.mp4"], tmp_path / "o2", opts(none_left))
+    assert err.code == "import.track_no_time"
+    assert "none of the GPX track's 61 points has a usable <time>" in str(err)
+    assert "0001-01-01" in (err.problems[0].hint or "")
+
+
+def test_gpx_with_an_unknown_xml_encoding_refused(tmp_path: Path) -> None:
+    """Fuzz finding: ``<?xml encoding="U0TF-8"?>`` was a bare LookupError."""
+    track = tmp_path / "t.gpx"
+    track.write_text(gpx(drive_north(T0, 4)).replace('encoding="UTF-8"', 'encoding="U0TF-8"'))
+    err = refused([video(tmp_path, T0)], tmp_path / "out", opts(track))
+    assert err.code == "import.track_unreadable" and "unknown encoding" in str(err)
+
+
+@pytest.mark.parametrize("offset_s", [1e20, -1e20, -3_155_760_001.0, float("inf")])
+def test_clock_offset_out_of_range_refused(tmp_path: Path, offset_s: float) -> None:
+    """Review finding: ``--clock-offset-s 1e20`` was an OverflowError in ``utc_text``; the
+    library refuses it too (the API, ``hdmap process`` and ``hdmap upload`` call it)."""
+    track = tmp_path / "t.gpx"
+    track.write_text(gpx(drive_north(T0, 4)))
+    err = refused([video(tmp_path, T0)], tmp_path / "out", opts(track, offset=offset_s))
+    assert err.code == "import.clock_offset_invalid"
+    assert "between -3155760000 and 3155760000 (100 years)" in str(err)
+
+
+def test_clock_offset_at_the_bound_is_taken(tmp_path: Path) -> None:
+    track = tmp_path / "t.gpx"
+    track.write_text(gpx(drive_north(T0, 4)))
+    err = refused([video(tmp_path, T0)], tmp_path / "out", opts(track, offset=-3_155_760_000))
+    assert err.code == "import.track_outside_video"  # read, just not lined up
+    assert "1926-05-" in str(err)
+
+
+def test_cli_clock_offset_out_of_range_is_a_usage_error(tmp_path: Path) -> None:
+    track = tmp_path / "t.gpx"
+    track.write_text(gpx(drive_north(T0, 4)))
+    mp4 = video(tmp_path, T0)
+    run = subprocess.run([sys.executable, "-m", "hdmap", "import", str(mp4), "--track",
+                          str(track), "--fov-deg", "90", "--clock-offset-s", "1e20", "--out",
+                          str(tmp_path / "out")], capture_output=True, text=True, check=False)
+    assert run.returncode == 2 and "Traceback" not in run.stderr
+    assert "--clock-offset-s" in run.stderr and "3155760000" in run.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_mvhd_creation_time_past_2100_is_no_creation_time() -> None:
+    """A version 1 ``mvhd`` (64-bit seconds since 1904) far past 2100 would overflow the
+    nanosecond times; it counts as a clock that was not set."""
+    for unix_s, want in [(int(T0.timestamp()), int(T0.timestamp())), (4_102_444_800, None),
+                         (2**63, None)]:
+        buf = box("moov", full("mvhd", 1, struct.pack(">QQ", unix_s + 2_082_844_800, 0)))
+        assert _creation(buf, Box("moov", 8, len(buf)), Path("x.mp4")) == want

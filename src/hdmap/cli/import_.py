@@ -27,10 +27,11 @@ def import_command(
             "--track", help="the video's GPX or NMEA track (default: clip.gpx / clip.nmea "
                             "beside clip.mp4)")] = None,
         clock_offset_s: Annotated[float | None, typer.Option(
-            "--clock-offset-s", help="seconds to add to the video's creation time (mvhd) to "
-                                     "get UTC, e.g. -7200 for a camera clock on UTC+2 (no "
-                                     "creation time: to the track's first fix); default: "
-                                     "estimated from the overlap")] = None,
+            "--clock-offset-s", min=-3_155_760_000, max=3_155_760_000,  # = MAX_CLOCK_OFFSET_S
+            help="seconds to add to the video's creation time (mvhd) to get UTC, e.g. -7200 "
+                 "for a camera clock on UTC+2, at most 100 years either way (no creation "
+                 "time: to the track's first fix); default: "
+                 "estimated from the overlap")] = None,
         refine_offset: Annotated[bool, typer.Option(
             "--refine-offset", help="refine the video's start by the track's speed against "
                                     "the video's optical flow (decodes 5 frame pairs a "

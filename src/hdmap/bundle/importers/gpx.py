@@ -6,7 +6,9 @@ with an offset is converted), ``ele`` (metres; GPX does not name the datum: devi
 above mean sea level), ``hdop``, ``fix`` (``none`` drops the point) and a speed where one is
 written (GPX 1.0's ``speed``, or an extension element named ``speed``, m/s). Names are matched
 by their local part, so any namespace (GPX 1.0, 1.1, Garmin's TrackPointExtension) reads.
-Points without a time are counted and skipped. The parser resolves no external entities
+Points without a usable time (none, unreadable, or outside 2000..2100 UTC, the range
+:data:`hdmap.bundle.validate.PLAUSIBLE_T_NS` accepts: ``0001-01-01`` is a logger's "no time")
+are counted and skipped. The parser resolves no external entities
 (``xml.etree`` never does) and refuses a document type declaration, so that an entity
 expansion cannot blow up.
 """
@@ -22,8 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from hdmap.bundle.model import F64, I64
+from hdmap.bundle.validate import PLAUSIBLE_T_NS
 
-DATETIME = re.compile(r"^(\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d)(\.\d+)?(Z|[+-]\d\d:?\d\d)?$")
+DATETIME = re.compile(r"^(\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d)(\.\d+)?(Z|[+-]\d\d:?\d\d)?$",
+                      re.ASCII)
 
 
 class GpxError(ValueError):
@@ -38,7 +42,7 @@ class GpxPoints:
     ele_m: F64  # NaN where not given
     hdop: F64
     speed_mps: F64
-    without_time: int  # points skipped: no (readable) time
+    without_time: int  # points skipped: no usable time (none, unreadable, outside 2000..2100)
     no_fix: int  # points skipped: <fix>none</fix>
 
     def __len__(self) -> int:
@@ -98,6 +102,9 @@ def read_gpx(path: Path) -> GpxPoints:
         root = ET.fromstring(data)
     except ET.ParseError as exc:
         raise GpxError(f"not well-formed XML ({exc})") from exc
+    except LookupError as exc:  # <?xml encoding="..."?> names a codec Python lacks
+        raise GpxError(f"the XML declaration names an unknown encoding ({exc}); GPX is "
+                       "UTF-8") from exc
     if _local(root.tag) != "gpx":
         raise GpxError(f"the root element is <{_local(root.tag)}>, not <gpx>")
     rows: list[tuple[int, float, float, float, float, float]] = []
@@ -118,7 +125,7 @@ def read_gpx(path: Path) -> GpxPoints:
             t_ns = parse_time_ns(stamp) if stamp else None
         except ValueError:
             t_ns = None
-        if t_ns is None:
+        if t_ns is None or not PLAUSIBLE_T_NS[0] <= t_ns < PLAUSIBLE_T_NS[1]:
             without_time += 1
             continue
         try:

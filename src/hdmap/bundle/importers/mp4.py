@@ -24,6 +24,7 @@ CONTAINERS = {"moov", "trak", "mdia", "minf", "stbl", "udta", "edts", "dinf"}
 MAX_MOOV_BYTES = 512 * 1024 * 1024  # a 10-hour clip's index is tens of MB
 MP4_SUFFIXES = (".mp4", ".mov", ".360", ".lrv")
 MP4_EPOCH_TO_UNIX_S = 2_082_844_800  # 1904-01-01 -> 1970-01-01
+Y2100_UNIX_S = 4_102_444_800
 
 
 def mp4_error(code: str, message: str, path: Path, hint: str) -> BundleError:
@@ -329,7 +330,8 @@ def _creation(buf: bytes, moov: Box, path: Path) -> int | None:
         return None
     version, p = _full(buf, mvhd)
     t = struct.unpack_from(">Q" if version == 1 else ">I", buf, p)[0]
-    return int(t) - MP4_EPOCH_TO_UNIX_S if t > MP4_EPOCH_TO_UNIX_S else None
+    unix_s = int(t) - MP4_EPOCH_TO_UNIX_S
+    return unix_s if 0 < unix_s < Y2100_UNIX_S else None  # past 2100: not a clock that was set
 
 
 def read_samples(movie: Movie, track: Track) -> Iterator[tuple[int, bytes]]:

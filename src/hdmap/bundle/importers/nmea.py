@@ -17,7 +17,8 @@ from RMC where there is one (as exiftool and mapillary_tools take it), the heigh
 GGA. GGA has no date: it takes the date of the epoch's RMC, else of the last RMC before it
 (rolling over midnight), else of the first RMC or a reference time (:func:`fixes`). Any talker
 (``GP``, ``GN``, ``GL``, ...) is read. A line may start with a ``[milliseconds]`` camera time
-(BlackVue), kept as :attr:`Sentence.camera_ms`.
+(BlackVue), kept as :attr:`Sentence.camera_ms` (one at or past 2100 makes the line
+unreadable).
 """
 
 from __future__ import annotations
@@ -32,9 +33,11 @@ from hdmap.bundle.model import F64, I64
 
 KNOT_MPS = 1852.0 / 3600.0
 DAY_MS = 86_400_000
-LINE = re.compile(r"^\s*(?:\[(\d+)\])?\s*(\$[^*\s]*)(?:\*([0-9A-Fa-f]{2}))?")
-TIME_OF_DAY = re.compile(r"^(\d\d)(\d\d)(\d\d)(\.\d+)?$")
-DEGREES_MINUTES = re.compile(r"^(\d+)(\d\d\.\d+|\d\d)$")
+LINE = re.compile(r"^\s*(?:\[(\d+)\])?\s*(\$[^*\s]*)(?:\*([0-9A-Fa-f]{2}))?", re.ASCII)
+TIME_OF_DAY = re.compile(r"^(\d\d)(\d\d)(\d\d)(\.\d+)?$", re.ASCII)
+DEGREES_MINUTES = re.compile(r"^(\d+)(\d\d\.\d+|\d\d)$", re.ASCII)
+#: a camera time (Unix ms) at or past 2100-01-01 is not a clock: its line is unreadable
+CAMERA_MS_END = 4_102_444_800_000
 
 
 def checksum(body: str) -> int:
@@ -158,6 +161,8 @@ def parse_lines(lines: list[str]) -> NmeaLog:
             bad(n, "bad_checksum")
             continue
         try:
+            if camera_ms is not None and camera_ms >= CAMERA_MS_END:
+                raise ValueError(f"camera time {camera_ms} ms is past 2100")
             s = parse_fields(kind, body.split(",")[1:], camera_ms, n)
         except ValueError:
             bad(n, "unreadable")

@@ -24,6 +24,8 @@ from hdmap.bundle.importers.recording import Assumption
 from hdmap.bundle.model import F64, I64
 
 MAX_TRACK_BYTES = 256 * 1024 * 1024
+#: what a GPX point's time must be to be used (:mod:`.gpx`)
+USABLE_TIME = "a readable xsd:dateTime between 2000 and 2100 UTC"
 NMEA_ADDRESS = re.compile(rb"\$[A-Z]{2}(RMC|GGA),")  # a logger's header lines may come first
 
 
@@ -95,11 +97,13 @@ def read_gpx_fixes(path: Path, assumed: list[Assumption]) -> Fixes:
                         "pass a GPX 1.0 / 1.1 file with <trkpt> points, or an NMEA log") from exc
     if pts.without_time or pts.no_fix:
         assumed.append(Assumption("gpx_points_skipped", f"{pts.without_time} track points "
-                                  f"without a time, {pts.no_fix} with <fix>none</fix>"))
+                                  f"without a usable time ({USABLE_TIME}), {pts.no_fix} with "
+                                  "<fix>none</fix>"))
     if not len(pts) and pts.without_time:
         raise mp4_error("track_no_time", f"none of the GPX track's {pts.without_time} points "
-                        "has a <time>", path, "export the track with times (a route or a "
-                        "drawn track has none)")
+                        f"has a usable <time> ({USABLE_TIME})", path,
+                        "export the track with times (a route or a drawn track has none; a "
+                        "logger without a GPS lock writes 0001-01-01 or 1970)")
     keep = _unique(pts.utc_ns)
     ele = pts.ele_m[keep]
     if np.isfinite(ele).any():

@@ -5,7 +5,8 @@ The track's times are UTC; the video's frames are timed by its media clock from 
 and the start is the MP4's ``mvhd`` creation time: seconds since 1904-01-01, UTC by the
 standard, but often the camera's local time, and of 1 s resolution. Where the start is:
 
-- ``--clock-offset-s S`` given: the creation time + S (S = UTC - the camera's clock: -7200 for
+- ``--clock-offset-s S`` given (``|S|`` at most :data:`MAX_CLOCK_OFFSET_S`, 100 years, else
+  ``import.clock_offset_invalid``): the creation time + S (S = UTC - the camera's clock: -7200 for
   a camera on UTC+2); an MP4 without a creation time: the track's first fix + S;
 - else, with a creation time: the creation time shifted by the time-zone offset (UTC-12 to
   UTC+14 in steps of 15 minutes, 0 first) under which the track covers most of the video;
@@ -54,6 +55,11 @@ TRACK_SUFFIXES = (".gpx", ".nmea", ".nma")
 ZONES_S = sorted(range(-12 * 3600, 14 * 3600 + 1, 900), key=abs)
 MARGIN_NS = 5 * 10**9
 Y2000_UNIX_S = 946_684_800
+#: the largest ``--clock-offset-s``: 100 years, the span of the times a bundle may hold
+#: (2000..2100, :data:`hdmap.bundle.validate.PLAUSIBLE_T_NS`): a larger offset moves any start
+#: out of that span (a camera clock reset to 2000-01-01 is still in), and every start + offset
+#: stays well inside int64 nanoseconds and Python's datetime
+MAX_CLOCK_OFFSET_S = 3_155_760_000
 
 
 def sidecar_track(video: Path) -> Path | None:
@@ -88,10 +94,13 @@ def video_start_ns(movie: Movie, video: MediaTrack, track_utc_ns: np.ndarray,
     t0, t1 = int(track_utc_ns.min()), int(track_utc_ns.max())
     created = movie.creation_unix_s
     created_ns = created * 10**9 if created is not None and created > Y2000_UNIX_S else None
-    if clock_offset_s is not None and not math.isfinite(clock_offset_s):
-        raise mp4_error("clock_offset_invalid", f"--clock-offset-s {clock_offset_s} is not a "
-                        "number of seconds", track_path, "give the offset in seconds, e.g. "
-                        "--clock-offset-s -7200 for a camera clock on UTC+2")
+    if clock_offset_s is not None and not (math.isfinite(clock_offset_s)
+                                           and abs(clock_offset_s) <= MAX_CLOCK_OFFSET_S):
+        raise mp4_error("clock_offset_invalid", f"--clock-offset-s {clock_offset_s:g} is not a "
+                        f"number of seconds between -{MAX_CLOCK_OFFSET_S} and "
+                        f"{MAX_CLOCK_OFFSET_S} (100 years)", track_path,
+                        "give the offset in seconds, e.g. --clock-offset-s -7200 for a camera "
+                        "clock on UTC+2")
     if clock_offset_s is not None:
         base, what = ((created_ns, f"the MP4 creation time {utc_text(created_ns)}")
                       if created_ns is not None else (t0, "the track's first fix"))
