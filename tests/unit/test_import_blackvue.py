@@ -147,6 +147,8 @@ def test_camera_times_past_2100_make_the_line_unreadable(tmp_path: Path) -> None
     lines[4] = lines[4].replace(cam, "9" * 16)
     log = parse_lines(lines)
     assert (log.unreadable, log.bad_checksum, log.first_bad_line) == (2, 0, 4)
+    log = parse_lines([re.sub(r"^\[\d+\]", "[" + "9" * 5000 + "]", lines[0])])  # > 4300 digits
+    assert (log.unreadable, log.sentences) == (1, [])
     mp4 = blackvue_mp4(tmp_path, lines)
     report = import_recording([mp4], tmp_path / "out", FOV)
     s = read_session(tmp_path / "out")

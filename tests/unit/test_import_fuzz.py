@@ -47,7 +47,8 @@ T0 = datetime(2026, 5, 28, 9, 30, 0, tzinfo=UTC)
 FUZZ = settings(max_examples=int(os.environ.get("HDMAP_FUZZ_EXAMPLES", "150")), deadline=None,
                 derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-#: values that broke (or might break) a reader: dates out of range, numbers past float / int64,
+#: values that broke (or might break) a reader: dates out of range, numbers past float / int64
+#: or past int()'s 4300 digits,
 #: empty fields, non-ASCII digits, NUL
 NASTY = ["", "0", "-0", "-1", "nan", "inf", "-inf", "1e400", "1e-400", "9" * 25, "0" * 20,
          "0001-01-01T00:00:00Z", "9999-12-31T23:59:59Z", "1970-01-01T00:00:00Z",
@@ -55,7 +56,7 @@ NASTY = ["", "0", "-0", "-1", "nan", "inf", "-inf", "1e400", "1e-400", "9" * 25,
          "2026-05-28T24:00:00Z", "2026-05-28T09:30:00.9999999999Z", "\u0663\u0663", "\x00",
          "\u00e9", ".", "235960.9999", "999999", "000000", "320299", "010100", "A", "V", "N",
          "S", "E", "W", "99999.9999", "-4807.038", "18000.0", "9999999999999999",
-         "18446744073709551616", "<", "&amp;", "]]>"]
+         "18446744073709551616", "9" * 5000, "<", "&amp;", "]]>"]
 TOKEN = re.compile(r"[^,<>\"\s*\[\]=/]+")
 
 

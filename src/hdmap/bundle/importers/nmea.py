@@ -115,6 +115,16 @@ def _date_ordinal(value: str) -> int:
     return datetime.strptime(value, "%d%m%y").toordinal()
 
 
+def _camera_ms(digits: str | None) -> int | None:
+    """A line's ``[milliseconds]``; ValueError at or past 2100 (checked on the digits first:
+    Python refuses ``int()`` of more than 4300)."""
+    if not digits:
+        return None
+    if len(digits) > len(str(CAMERA_MS_END)) or int(digits) >= CAMERA_MS_END:
+        raise ValueError(f"camera time {digits[:20]} ms is past 2100")
+    return int(digits)
+
+
 def parse_fields(kind: str, f: list[str], camera_ms: int | None, line: int) -> Sentence | None:
     """The sentence of ``kind`` from its comma-separated fields (after the address); None for
     a sentence without a position (no fix yet); ValueError for fields that do not parse."""
@@ -152,7 +162,6 @@ def parse_lines(lines: list[str]) -> NmeaLog:
         m = LINE.match(text)
         if m is None or len(m.group(2)) < 7:
             continue
-        camera_ms = int(m.group(1)) if m.group(1) else None
         body = m.group(2)[1:]
         kind = body[2:5]
         if kind not in ("RMC", "GGA"):
@@ -161,9 +170,7 @@ def parse_lines(lines: list[str]) -> NmeaLog:
             bad(n, "bad_checksum")
             continue
         try:
-            if camera_ms is not None and camera_ms >= CAMERA_MS_END:
-                raise ValueError(f"camera time {camera_ms} ms is past 2100")
-            s = parse_fields(kind, body.split(",")[1:], camera_ms, n)
+            s = parse_fields(kind, body.split(",")[1:], _camera_ms(m.group(1)), n)
         except ValueError:
             bad(n, "unreadable")
             continue
