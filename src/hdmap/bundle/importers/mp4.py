@@ -18,13 +18,14 @@ from typing import BinaryIO
 import numpy as np
 
 from hdmap.bundle.model import I64
+from hdmap.bundle.validate import PLAUSIBLE_T_NS
 from hdmap.errors import BundleError, Problem
 
 CONTAINERS = {"moov", "trak", "mdia", "minf", "stbl", "udta", "edts", "dinf"}
 MAX_MOOV_BYTES = 512 * 1024 * 1024  # a 10-hour clip's index is tens of MB
 MP4_SUFFIXES = (".mp4", ".mov", ".360", ".lrv")
 MP4_EPOCH_TO_UNIX_S = 2_082_844_800  # 1904-01-01 -> 1970-01-01
-Y2100_UNIX_S = 4_102_444_800
+Y2100_UNIX_S = PLAUSIBLE_T_NS[1] // 10**9
 
 
 def mp4_error(code: str, message: str, path: Path, hint: str) -> BundleError:

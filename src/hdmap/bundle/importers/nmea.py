@@ -30,6 +30,7 @@ from datetime import UTC, datetime
 import numpy as np
 
 from hdmap.bundle.model import F64, I64
+from hdmap.bundle.validate import PLAUSIBLE_T_NS
 
 KNOT_MPS = 1852.0 / 3600.0
 DAY_MS = 86_400_000
@@ -37,7 +38,7 @@ LINE = re.compile(r"^\s*(?:\[(\d+)\])?\s*(\$[^*\s]*)(?:\*([0-9A-Fa-f]{2}))?", re
 TIME_OF_DAY = re.compile(r"^(\d\d)(\d\d)(\d\d)(\.\d+)?$", re.ASCII)
 DEGREES_MINUTES = re.compile(r"^(\d+)(\d\d\.\d+|\d\d)$", re.ASCII)
 #: a camera time (Unix ms) at or past 2100-01-01 is not a clock: its line is unreadable
-CAMERA_MS_END = 4_102_444_800_000
+CAMERA_MS_END = PLAUSIBLE_T_NS[1] // 10**6
 
 
 def checksum(body: str) -> int:

@@ -48,6 +48,7 @@ from hdmap.bundle.importers.mp4_recording import (
 )
 from hdmap.bundle.importers.recording import Assumption, Recording
 from hdmap.bundle.importers.sidetrack import read_track_file
+from hdmap.bundle.validate import PLAUSIBLE_T_NS
 from hdmap.errors import BundleError
 
 TRACK_SUFFIXES = (".gpx", ".nmea", ".nma")
@@ -59,7 +60,7 @@ Y2000_UNIX_S = 946_684_800
 #: (2000..2100, :data:`hdmap.bundle.validate.PLAUSIBLE_T_NS`): a larger offset moves any start
 #: out of that span (a camera clock reset to 2000-01-01 is still in), and every start + offset
 #: stays well inside int64 nanoseconds and Python's datetime
-MAX_CLOCK_OFFSET_S = 3_155_760_000
+MAX_CLOCK_OFFSET_S = (PLAUSIBLE_T_NS[1] - PLAUSIBLE_T_NS[0]) // 10**9  # 3_155_760_000
 
 
 def sidecar_track(video: Path) -> Path | None:
