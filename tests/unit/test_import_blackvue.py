@@ -15,10 +15,19 @@ import pytest
 
 from hdmap.bundle.images import video_frames
 from hdmap.bundle.importers import ImportOptions, detect, import_recording
+from hdmap.bundle.importers.blackvue import model_from_cprt
 from hdmap.bundle.importers.nmea import parse_lines
 from hdmap.bundle.validate import read_session, validate
 from hdmap.errors import BundleError
-from tests.mp4_build import blackvue_free, drive_north, gga, insert_top_box, rmc, write_video
+from tests.mp4_build import (
+    blackvue_free,
+    box,
+    drive_north,
+    gga,
+    insert_top_box,
+    rmc,
+    write_video,
+)
 
 blackvue_parser = pytest.importorskip("mapillary_tools.blackvue_parser",
                                       reason="bash scripts/test-tools.sh")
@@ -162,3 +171,17 @@ def test_camera_times_past_2100_make_the_line_unreadable(tmp_path: Path) -> None
     assert "10 with unreadable fields (first at line 1)" in str(
         refused(blackvue_mp4(tmp_path, [re.sub(r"^\[\d+\]", "[" + "9" * 16 + "]", line)
                                         for line in lines], "all.mp4"), tmp_path / "o3"))
+
+
+def test_model_box_nested_past_the_stack_is_no_model(tmp_path: Path) -> None:
+    """Found hunting: a ``cprt`` of 100000 ``[`` was a bare RecursionError (json.loads); a
+    ``"model": null`` read as "None"."""
+    assert model_from_cprt(b"[" * 100_000) == ""
+    assert model_from_cprt(b'{"model": null}') == ""
+    assert model_from_cprt(b"Pittasoft Co., Ltd.;DR900S-1CH;1.0") == "DR900S-1CH"
+    gps = "".join(line + "\r\n" for line in gps_lines(drive_north(T0, 3))).encode()
+    plain = write_video(tmp_path / "plain.mp4", 90, 30.0)
+    mp4 = insert_top_box(plain, tmp_path / "bv.mp4",
+                         box("free", box("gps ", gps), box("cprt", b"[" * 100_000)))
+    import_recording([mp4], tmp_path / "out", FOV)
+    assert read_session(tmp_path / "out").manifest["device"]["model"] == "BlackVue"

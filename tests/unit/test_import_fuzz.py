@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import re
+import struct
 import tempfile
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -28,6 +29,7 @@ from hdmap.bundle.importers.video_track import import_video_track
 from hdmap.errors import HdmapError
 from tests.mp4_build import (
     blackvue_free,
+    box,
     drive_north,
     gga,
     gpx,
@@ -169,6 +171,12 @@ def test_mutated_blackvue_log_is_read_or_refused(base: Base,
     lines = nmea_mutated(base.lines, data)
     free = bytearray(blackvue_free(lines, model=data.draw(st.sampled_from(
         ["DR900X Plus", "", '"}', "\u00e9" * 3]))))
+    cprt = data.draw(st.sampled_from([None, b"[" * 100_000, b'{"model": null}', b"\xff" * 5,
+                                      b"Pittasoft Co., Ltd.;DR900S-1CH;1.0", b";"]))
+    if cprt is not None:  # the model box as another writer (or a corrupt file) has it
+        at = free.index(b"cprt") - 4
+        free = bytearray(free[:at] + box("cprt", cprt))
+        free[:4] = struct.pack(">I", len(free))
     for _ in range(data.draw(st.integers(0, 3))):  # bytes of the inner boxes (sizes, types)
         at = data.draw(st.integers(8, len(free) - 1))
         free[at] = data.draw(st.integers(0, 255))

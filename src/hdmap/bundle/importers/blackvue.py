@@ -61,10 +61,11 @@ def model_from_cprt(raw: bytes) -> str:
     text = raw.strip().strip(b"\0").decode("utf-8", "replace").strip()
     try:
         doc = json.loads(text)
-    except ValueError:
+    except (ValueError, RecursionError):  # not JSON (the ';' form), or nested past the stack
         doc = None
     if isinstance(doc, dict):
-        return str(doc.get("model", "")).strip()
+        model = doc.get("model")
+        return model.strip() if isinstance(model, str) else ""
     fields = text.split(";")
     return fields[1].strip() if len(fields) >= 2 else ""
 
