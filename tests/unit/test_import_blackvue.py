@@ -6,6 +6,7 @@ clock on local time; bad checksums; no fix."""
 from __future__ import annotations
 
 import json
+import re
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -14,9 +15,19 @@ import pytest
 
 from hdmap.bundle.images import video_frames
 from hdmap.bundle.importers import ImportOptions, detect, import_recording
+from hdmap.bundle.importers.blackvue import model_from_cprt
+from hdmap.bundle.importers.nmea import parse_lines
 from hdmap.bundle.validate import read_session, validate
 from hdmap.errors import BundleError
-from tests.mp4_build import blackvue_free, drive_north, gga, insert_top_box, rmc, write_video
+from tests.mp4_build import (
+    blackvue_free,
+    box,
+    drive_north,
+    gga,
+    insert_top_box,
+    rmc,
+    write_video,
+)
 
 blackvue_parser = pytest.importorskip("mapillary_tools.blackvue_parser",
                                       reason="bash scripts/test-tools.sh")
@@ -133,3 +144,44 @@ def test_refusals(tmp_path: Path) -> None:
     with pytest.raises(BundleError) as exc:
         detect([plain])
     assert exc.value.code == "import.no_telemetry"
+
+
+def test_camera_times_past_2100_make_the_line_unreadable(tmp_path: Path) -> None:
+    """Found hunting overflows: a ``[camera ms]`` of 20 digits was an OverflowError (int64),
+    one of 16 was kept (and wrapped around in ns); one at or past 2100 makes its line
+    unreadable."""
+    lines = gps_lines(drive_north(T0, 4))
+    cam = lines[3][1:lines[3].index("]")]  # the second epoch's RMC and GGA
+    lines[3] = lines[3].replace(cam, "9" * 20)
+    lines[4] = lines[4].replace(cam, "9" * 16)
+    log = parse_lines(lines)
+    assert (log.unreadable, log.bad_checksum, log.first_bad_line) == (2, 0, 4)
+    log = parse_lines([re.sub(r"^\[\d+\]", "[" + "9" * 5000 + "]", lines[0])])  # > 4300 digits
+    assert (log.unreadable, log.sentences) == (1, [])
+    mp4 = blackvue_mp4(tmp_path, lines)
+    report = import_recording([mp4], tmp_path / "out", FOV)
+    s = read_session(tmp_path / "out")
+    assert s.gnss is not None and len(s.gnss) == 4
+    msg = next(p.message for p in report.problems if p.code == "import.nmea_lines_skipped")
+    assert "2 with unreadable fields (first at line 4)" in msg
+    for digits, code in [(16, "import.no_gps_fix"), (20, "import.no_gps_time")]:
+        every = [re.sub(r"^\[\d+\]", "[" + "9" * digits + "]", line) for line in lines]
+        err = refused(blackvue_mp4(tmp_path, every, f"all{digits}.mp4"), tmp_path / "o2")
+        assert err.code == code, str(err)
+    assert "10 with unreadable fields (first at line 1)" in str(
+        refused(blackvue_mp4(tmp_path, [re.sub(r"^\[\d+\]", "[" + "9" * 16 + "]", line)
+                                        for line in lines], "all.mp4"), tmp_path / "o3"))
+
+
+def test_model_box_nested_past_the_stack_is_no_model(tmp_path: Path) -> None:
+    """Found hunting: a ``cprt`` of 100000 ``[`` was a bare RecursionError (json.loads); a
+    ``"model": null`` read as "None"."""
+    assert model_from_cprt(b"[" * 100_000) == ""
+    assert model_from_cprt(b'{"model": null}') == ""
+    assert model_from_cprt(b"Pittasoft Co., Ltd.;DR900S-1CH;1.0") == "DR900S-1CH"
+    gps = "".join(line + "\r\n" for line in gps_lines(drive_north(T0, 3))).encode()
+    plain = write_video(tmp_path / "plain.mp4", 90, 30.0)
+    mp4 = insert_top_box(plain, tmp_path / "bv.mp4",
+                         box("free", box("gps ", gps), box("cprt", b"[" * 100_000)))
+    import_recording([mp4], tmp_path / "out", FOV)
+    assert read_session(tmp_path / "out").manifest["device"]["model"] == "BlackVue"

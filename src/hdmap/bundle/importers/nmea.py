@@ -17,7 +17,8 @@ from RMC where there is one (as exiftool and mapillary_tools take it), the heigh
 GGA. GGA has no date: it takes the date of the epoch's RMC, else of the last RMC before it
 (rolling over midnight), else of the first RMC or a reference time (:func:`fixes`). Any talker
 (``GP``, ``GN``, ``GL``, ...) is read. A line may start with a ``[milliseconds]`` camera time
-(BlackVue), kept as :attr:`Sentence.camera_ms`.
+(BlackVue), kept as :attr:`Sentence.camera_ms` (one at or past 2100 makes the line
+unreadable).
 """
 
 from __future__ import annotations
@@ -29,12 +30,15 @@ from datetime import UTC, datetime
 import numpy as np
 
 from hdmap.bundle.model import F64, I64
+from hdmap.bundle.validate import PLAUSIBLE_T_NS
 
 KNOT_MPS = 1852.0 / 3600.0
 DAY_MS = 86_400_000
-LINE = re.compile(r"^\s*(?:\[(\d+)\])?\s*(\$[^*\s]*)(?:\*([0-9A-Fa-f]{2}))?")
-TIME_OF_DAY = re.compile(r"^(\d\d)(\d\d)(\d\d)(\.\d+)?$")
-DEGREES_MINUTES = re.compile(r"^(\d+)(\d\d\.\d+|\d\d)$")
+LINE = re.compile(r"^\s*(?:\[(\d+)\])?\s*(\$[^*\s]*)(?:\*([0-9A-Fa-f]{2}))?", re.ASCII)
+TIME_OF_DAY = re.compile(r"^(\d\d)(\d\d)(\d\d)(\.\d+)?$", re.ASCII)
+DEGREES_MINUTES = re.compile(r"^(\d+)(\d\d\.\d+|\d\d)$", re.ASCII)
+#: a camera time (Unix ms) at or past 2100-01-01 is not a clock: its line is unreadable
+CAMERA_MS_END = PLAUSIBLE_T_NS[1] // 10**6
 
 
 def checksum(body: str) -> int:
@@ -112,6 +116,16 @@ def _date_ordinal(value: str) -> int:
     return datetime.strptime(value, "%d%m%y").toordinal()
 
 
+def _camera_ms(digits: str | None) -> int | None:
+    """A line's ``[milliseconds]``; ValueError at or past 2100 (checked on the digits first:
+    Python refuses ``int()`` of more than 4300)."""
+    if not digits:
+        return None
+    if len(digits) > len(str(CAMERA_MS_END)) or int(digits) >= CAMERA_MS_END:
+        raise ValueError(f"camera time {digits[:20]} ms is past 2100")
+    return int(digits)
+
+
 def parse_fields(kind: str, f: list[str], camera_ms: int | None, line: int) -> Sentence | None:
     """The sentence of ``kind`` from its comma-separated fields (after the address); None for
     a sentence without a position (no fix yet); ValueError for fields that do not parse."""
@@ -149,7 +163,6 @@ def parse_lines(lines: list[str]) -> NmeaLog:
         m = LINE.match(text)
         if m is None or len(m.group(2)) < 7:
             continue
-        camera_ms = int(m.group(1)) if m.group(1) else None
         body = m.group(2)[1:]
         kind = body[2:5]
         if kind not in ("RMC", "GGA"):
@@ -158,7 +171,7 @@ def parse_lines(lines: list[str]) -> NmeaLog:
             bad(n, "bad_checksum")
             continue
         try:
-            s = parse_fields(kind, body.split(",")[1:], camera_ms, n)
+            s = parse_fields(kind, body.split(",")[1:], _camera_ms(m.group(1)), n)
         except ValueError:
             bad(n, "unreadable")
             continue
