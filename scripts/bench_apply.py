@@ -209,6 +209,21 @@ def windows(apply_s: list[float], half: int) -> dict[str, float]:
             "growth_100_to_last": round(p50_n / p50_100, 2) if p50_100 > 0 else float("nan")}
 
 
+def say(msg: str) -> None:
+    """Progress, on stderr (stdout is the result)."""
+    print(msg, file=sys.stderr, flush=True)
+
+
+def work_dir(work: Path | None, prefix: str) -> tuple[Any, Path]:
+    """``work`` made, or a temporary directory (returned too, to clean up) when none."""
+    tmp = None
+    if work is None:
+        tmp = tempfile.TemporaryDirectory(prefix=prefix)
+        work = Path(tmp.name)
+    work.mkdir(parents=True, exist_ok=True)
+    return tmp, work
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sessions", type=int, default=30)
@@ -233,14 +248,7 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
 
-    def say(msg: str) -> None:
-        print(msg, file=sys.stderr, flush=True)
-
-    tmp = None
-    if a.work is None:
-        tmp = tempfile.TemporaryDirectory(prefix="hdmap-bench-apply-")
-        a.work = Path(tmp.name)
-    a.work.mkdir(parents=True, exist_ok=True)
+    tmp, a.work = work_dir(a.work, "hdmap-bench-apply-")
     sessions = perceived(a.work, a.sessions, a.duration, a.seed, say)
     if a.total is not None:
         sessions = repeated(sessions, a.total)

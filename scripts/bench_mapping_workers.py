@@ -30,13 +30,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tempfile
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_apply import fresh_store, perceived  # a sibling script
+from bench_apply import fresh_store, perceived, say, work_dir  # a sibling script
 from hdmap.lab.bench.workers import (
     moved_session,
     moved_survey,
@@ -78,14 +77,7 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
 
-    def say(msg: str) -> None:
-        print(msg, file=sys.stderr, flush=True)
-
-    tmp = None
-    if a.work is None:
-        tmp = tempfile.TemporaryDirectory(prefix="hdmap-bench-workers-")
-        a.work = Path(tmp.name)
-    a.work.mkdir(parents=True, exist_ok=True)
+    tmp, a.work = work_dir(a.work, "hdmap-bench-workers-")
     base = perceived(a.work, a.sessions, a.duration, a.seed, say)
     survey = map_objects(a.work / "sim" / "truth" / "hdmap_before.geojson")
     areas = {k: [moved_session(p, k) for p in base] for k in range(max(a.workers))}
