@@ -42,12 +42,18 @@ class FramePoses:
     tilt_deg: tuple[float, float] | None = None
 
 
+#: ``Detections.meta`` key: the frames on which every detector ran
+FULLY_DETECTED = "fully_detected_frames"
+
+
 @dataclass(frozen=True, slots=True)
 class Detections:
     """Per-frame detections of one session, flat: ``frame`` (N,) index into the session's
     frames; ``cls`` (N,) our class names; ``confidence`` (N,) 0-1; ``box_xyxy`` (N, 4) image
     pixels [u0, v0, u1, v1] (u right, v down, distorted as recorded); ``depth_m`` (N,) depth Z
-    at the box centre (metres, NaN when the perception has none)."""
+    at the box centre (metres, NaN when the perception has none). ``meta[FULLY_DETECTED]``
+    (when present): the frames every detector of the perception ran on (a strided detector
+    skips the others); absent: every detector ran on every frame asked for."""
 
     frame: NDArray[np.int64]
     cls: NDArray[np.str_]

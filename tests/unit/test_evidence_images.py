@@ -3,18 +3,29 @@ answers: the blur of dynamic boxes, crops, downscaling and where a missed object
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 
+from hdmap.bundle.fs import DirFS, Limits
+from hdmap.bundle.model import Frames, Session
 from hdmap.geo.geodesy import geodetic_from_ned
+from hdmap.mapping.types import Observation, Params
+from hdmap.perception.detector import Detector
+from hdmap.perception.ensemble import DetectorSet
+from hdmap.perception.manifest import load_manifest
 from hdmap.pipeline.evidence import (
+    EvidenceOptions,
     blur_boxes,
+    collect_evidence,
     crop,
     downscale,
     encode_jpeg,
     miss_image,
     project_miss,
 )
+from hdmap.ports import FULLY_DETECTED, Detections
 
 
 def _texture(h: int = 240, w: int = 320) -> np.ndarray:
@@ -84,3 +95,91 @@ def test_a_missed_object_projects_where_it_should_be_and_says_why() -> None:
     u, v = round(w.u * 0.5), round(w.v * 0.5)
     ring = drawn[v - 9:v + 10, u - 9:u + 10].astype(int)
     assert (ring[..., 2] - ring[..., 1] > 80).any()  # a red ring around the spot
+
+
+def _frames_session(tmp: Path, n: int) -> Session:
+    """``n`` image frames, 400 x 200: red 153 (the COCO-like models' planted score 0.6) over
+    an 8 px black-and-white checkerboard in blue and green (any blur erases it)."""
+    yy, xx = np.mgrid[0:200, 0:400]
+    img = np.zeros((200, 400, 3), np.uint8)
+    img[((yy // 8 + xx // 8) % 2) == 0, :2] = 255
+    img[..., 2] = 153
+    names = []
+    for i in range(n):
+        names.append(f"frames/{i:03d}.png")
+        (tmp / "frames").mkdir(exist_ok=True)
+        cv2.imwrite(str(tmp / names[-1]), img)
+    t_ns = 1_780_000_000_000_000_000 + np.arange(n, dtype=np.int64) * 200_000_000
+    frames = Frames(name="frames", file="frames.csv", t_ns=t_ns,
+                    line=np.arange(2, n + 2, dtype=np.int64), files=names,
+                    fs=DirFS(tmp, Limits()))
+    return Session("native", str(tmp), {"session_id": "s-blur"}, frames=frames)
+
+
+def test_no_evidence_image_comes_from_a_frame_the_strided_person_detector_skipped(
+        tmp_path: Path) -> None:
+    """Two detectors as the bundled models run: a traffic-light one on every keyframe and
+    a person one (the real-image COCO model's part) on every 3rd. Every image stored comes
+    from a keyframe both ran on, and the person's box is blurred in every view."""
+    from tests.unit.test_real_detector import _coco_like
+
+    light = np.array([[10, 5, 20, 25, 0, 2]], np.float32)  # model px (100 x 50): x4 image
+    person = np.array([[50, 10, 80, 45, 0, 0]], np.float32)
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    dets = DetectorSet([Detector(load_manifest(_coco_like(tmp_path / "a", light,
+                                                          serves=["traffic_light"]))),
+                        Detector(load_manifest(_coco_like(tmp_path / "b", person,
+                                                          serves=["dynamic_obstacle"])))],
+                       every=[1, 3])
+    session = _frames_session(tmp_path, 12)
+    assert session.frames is not None
+    keys = np.arange(12, dtype=np.int64)
+    images = [session.frames.image(int(f)) for f in keys]
+    found = dets(images, range(len(keys)))
+    frame = np.concatenate([np.full(len(b.name), f, np.int64)
+                            for f, b in zip(keys, found, strict=True)])
+    raw = Detections(frame, np.concatenate([b.name for b in found]).astype("<U32"),
+                     np.concatenate([b.score for b in found]).astype(np.float64),
+                     np.concatenate([b.xyxy for b in found]).astype(np.float64),
+                     np.full(len(frame), 10.0),
+                     {FULLY_DETECTED: [int(f) for p, f in enumerate(keys) if dets.runs_all(p)]})
+    assert sorted(set(raw.frame[raw.cls == "dynamic_obstacle"].tolist())) == [0, 3, 6, 9]
+    det = raw.select(raw.cls == "traffic_light")
+    assert len(det) == 12
+    where = (51.0, -114.0, 1000.0)
+    llh = np.tile(np.array(where), (len(det), 1))
+    det = Detections(det.frame, det.cls, det.confidence,
+                     det.box_xyxy + np.arange(len(det))[::-1, None] * np.array([0, 0, 0, 1.0]),
+                     det.depth_m, det.meta)  # the largest box on frame 0: its crop's frame
+    obs = [Observation("o-1", "s-blur", "", int(session.frames.t_ns[0]), "traffic_light",
+                       where)]
+    ev = collect_evidence(session, keys, raw, det, llh, obs, Params(), EvidenceOptions())
+    skipped = {int(f) for f in keys if int(f) % 3}
+    assert [v["frame"] for v in ev.views] == [0, 6]  # views: only frames both detectors ran
+    assert not skipped & {int(o["frame"]) for o in ev.observations}
+    assert {o["keyframe"] for o in ev.observations} <= {v["name"] for v in ev.views}
+    assert set(ev.images) == {"crop-0", "view-0", "view-6"}
+    original = images[0]
+    for v in ev.views:
+        got = cv2.imdecode(np.frombuffer(ev.images[v["name"]], np.uint8), cv2.IMREAD_COLOR)
+        s = float(v["scale"])
+        u0, v0, u1, v1 = (round(x * s) for x in (200 + 8, 40 + 8, 320 - 8, 180 - 8))
+        inside = cv2.cvtColor(got, cv2.COLOR_BGR2GRAY).astype(int)[v0:v1, u0:u1]
+        plain = cv2.cvtColor(downscale(original, 256)[0], cv2.COLOR_BGR2GRAY).astype(int)
+        assert np.abs(np.diff(plain[v0:v1, u0:u1], axis=1)).mean() > 20  # readable there
+        assert np.abs(np.diff(inside, axis=1)).mean() < 5, v["name"]  # blurred in the view
+        outside = cv2.cvtColor(got, cv2.COLOR_BGR2GRAY).astype(int)[:, :u0 - 10]
+        assert np.abs(np.diff(outside, axis=1)).mean() > 20  # the rest is left sharp
+    # one detector on every frame (no FULLY_DETECTED in meta): every keyframe may be used
+    one = Detections(raw.frame, raw.cls, raw.confidence, raw.box_xyxy, raw.depth_m)
+    assert [v["frame"] for v in collect_evidence(session, keys, one, det, llh, obs, Params(),
+                                                 EvidenceOptions()).views] == [0, 5, 10]
+
+
+def test_a_detector_set_says_where_every_detector_runs(tmp_path: Path) -> None:
+    from tests.unit.test_real_detector import _coco_like
+
+    det = Detector(load_manifest(_coco_like(tmp_path, np.zeros((1, 6), np.float32))))
+    s = DetectorSet([det, det], every=[2, 3])
+    assert [p for p in range(13) if s.runs_all(p)] == [0, 6, 12]

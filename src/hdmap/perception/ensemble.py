@@ -78,6 +78,10 @@ class DetectorSet:
                 out.setdefault(c, []).append(d.m.name)
         return dict(sorted(out.items(), key=lambda kv: CLASS_INDEX[kv[0]]))
 
+    def runs_all(self, position: int) -> bool:
+        """Whether every detector runs on the keyframe at ``position`` (its strides)."""
+        return all(position % n == 0 for n in self.every)
+
     def __call__(self, images: list[NDArray[np.uint8]],
                  positions: Sequence[int] | None = None) -> list[Boxes]:
         """Boxes per image in our classes; ``positions``: each image's index among the

@@ -31,7 +31,7 @@ from hdmap.perception.upright import (
     warp_level,
 )
 from hdmap.pipeline.poses import frame_poses
-from hdmap.ports import Detections, FramePoses
+from hdmap.ports import FULLY_DETECTED, Detections, FramePoses
 
 GROUND_CLASSES = frozenset({"traffic_light_pole", "hydrant", "cone", "post", "bus_stop_sign",
                             "barrier", "dynamic_obstacle", "manhole",
@@ -109,6 +109,8 @@ class OnnxPerception:
                 progress(start + len(chunk), len(idx))
         meta: dict[str, object] = {"perception": self.name, "upright_frames": upright,
                                    "timings_s": {k: round(v, 4) for k, v in clock.items()}}
+        if isinstance(self.detector, DetectorSet):  # what a strided detector saw (evidence)
+            meta[FULLY_DETECTED] = [f for p, f in enumerate(idx) if self.detector.runs_all(p)]
         if not parts:
             empty = Detections.empty()
             return Detections(empty.frame, empty.cls, empty.confidence, empty.box_xyxy,

@@ -1,13 +1,17 @@
 """Evidence images: what an analyst looks at to trust a change (issue 28).
 
-While perceiving (:func:`collect_evidence`), every ``view_every``-th keyframe downscaled
-("views", so that the mapping stage can show where a missed object should have been:
-:func:`miss_image`), and for each located observation one JPEG crop of its best detection
-(the box with a margin, long side at most ``crop_px``) and a keyframe: a view, with the
-detection's box in its pixels. Every ``dynamic_obstacle`` box (persons, vehicles) the detector found
-in a frame is pixelated in every image made from it (:func:`blur_boxes`) before anything is
+Images are made only from keyframes on which every detector of the perception ran
+(:func:`fully_detected`: the real-image COCO detector, the one that finds real people and
+vehicles, runs on every ``HDMAP_REAL_DETECTOR_EVERY``-th keyframe only). Of those, about
+every ``view_every``-th keyframe is downscaled ("views", so that the mapping stage can show
+where a missed object should have been: :func:`miss_image`; :func:`choose_views`), and for
+each located observation one JPEG crop of its best detection on such a keyframe (the box
+with a margin, long side at most ``crop_px``) and a keyframe: a view, with the detection's
+box in its pixels. Every ``dynamic_obstacle`` box (persons, vehicles) a detector found in a
+frame is pixelated in every image made from it (:func:`blur_boxes`) before anything is
 encoded; no face or plate model is used (none is in the package registries this project
-draws on), so the whole box of a person or vehicle is what is blurred.
+draws on), so the whole box of a person or vehicle is what is blurred. A person or vehicle
+no detector finds in that frame is not blurred.
 
 Plain arrays and bytes here; where they are stored is the service's business
 (``hdmap.service.evidence``).
@@ -27,7 +31,7 @@ from hdmap.bundle.model import Session
 from hdmap.geo.geodesy import enu_from_geodetic, ned_from_geodetic
 from hdmap.geo.visibility import Occluders
 from hdmap.mapping.types import Observation, Params
-from hdmap.ports import Detections
+from hdmap.ports import FULLY_DETECTED, Detections
 
 F64 = NDArray[np.float64]
 U8 = NDArray[np.uint8]
@@ -155,11 +159,13 @@ def collect_evidence(session: Session, keys: NDArray[np.int64], raw: Detections,
     if session.frames is None or not len(keys):
         return ev
     key_pos = {int(f): p for p, f in enumerate(keys)}
-    views = {int(keys[p]): p for p in range(0, len(keys), max(1, opts.view_every))}
+    full = fully_detected(keys, raw)
+    views = choose_views(keys, full, opts.view_every)
     area = _areas(det)
     crops: dict[int, list[int]] = {}  # frame -> observations cropped from it
     shown: list[tuple[int, int] | None] = []  # per observation: (its crop, its keyframe)
     for j, m in enumerate(members(obs, det, llh, params)):
+        m = m[np.isin(det.frame[m], list(full))]  # only frames every detector ran on
         if not len(m):
             shown.append(None)
             continue
@@ -190,6 +196,29 @@ def collect_evidence(session: Session, keys: NDArray[np.int64], raw: Detections,
             ev.observations.append(_observation_doc(obs[j], det, pair, j, views, scale))
     ev.views.sort(key=lambda v: int(v["key"]))
     return ev
+
+
+def fully_detected(keys: NDArray[np.int64], raw: Detections) -> set[int]:
+    """The keyframes (frame indices) every detector of the perception ran on: those its
+    ``meta[FULLY_DETECTED]`` lists, or every keyframe when the perception lists none (one
+    detector, on every frame)."""
+    listed = raw.meta.get(FULLY_DETECTED)
+    every = {int(f) for f in keys}
+    if not isinstance(listed, (list, tuple, np.ndarray)):
+        return every
+    return every & {int(f) for f in listed}
+
+
+def choose_views(keys: NDArray[np.int64], full: set[int], view_every: int) -> dict[int, int]:
+    """The views (frame -> keyframe position): of the keyframes in ``full``, the first and
+    then each at least ``view_every`` keyframes after the previous view."""
+    views: dict[int, int] = {}
+    last = -max(1, view_every)
+    for p, f in enumerate(int(x) for x in keys):
+        if f in full and p - last >= max(1, view_every):
+            views[f] = p
+            last = p
+    return views
 
 
 def _observation_doc(o: Observation, det: Detections, pair: tuple[int, int], j: int,
