@@ -116,3 +116,23 @@ def test_list_keys_names_what_is_under_a_prefix_with_its_time(blobs: BlobStore) 
     assert all(before <= t <= time.time() + 5 for t in listed.values())
     assert dict(blobs.list_keys("evidence/s1/")).keys() == {n for n in names if "/s1/" in n}
     assert list(blobs.list_keys("nothing/")) == []
+
+
+def test_delete_many_removes_those_keys_only_in_batches(blobs: BlobStore) -> None:
+    """What the evidence reaper deletes a session with: 1100 keys (two DeleteObjects
+    requests on S3) and a missing one, none beside them; a listing comes one session's keys
+    together, in key order."""
+    names = [f"evidence/s1/crop-{i}.jpg" for i in range(1100)]
+    kept = ["evidence/s0/view-0.jpg", "evidence/s2/index.json", "evidence/s1x/crop-0.jpg"]
+    for n in [*names, *kept]:
+        blobs.put_bytes(n, b"\xff\xd8\xff")
+    listed = [k for k, _ in blobs.list_keys("evidence/")]
+    assert listed == sorted(listed, key=lambda k: k.split("/"))  # folder by folder
+    sessions = [k.split("/")[1] for k in listed]
+    assert [s for i, s in enumerate(sessions) if i == 0 or sessions[i - 1] != s] == [
+        "s0", "s1", "s1x", "s2"]  # each session's keys together
+    assert blobs.delete_many([*names, "evidence/s1/nosuch.jpg"]) == 1101
+    assert sorted(k for k, _ in blobs.list_keys("evidence/")) == sorted(kept)
+    assert blobs.delete_many([]) == 0
+    for n in kept:
+        assert blobs.get_bytes(n) == b"\xff\xd8\xff"

@@ -18,8 +18,8 @@ def visible_ids(objects: Sequence[MapObject], views: ViewTrack, params: Params) 
     behind something detected nearer in that keyframe (a parked car)."""
     active = [o for o in objects if o.status == "active"]
     n = frames_seeing(_llh(active), views.position_llh, views.ned_from_camera, views.K,
-                      views.width, views.height, max_depth_m=_reach(active, views, params),
-                      occluders=_occluders(views))
+                      views.width, views.height, max_depth_m=reach(active, views, params),
+                      occluders=occluders(views))
     return {o.object_id for o, c in zip(active, n, strict=True)
             if c >= params.visible_min_frames}
 
@@ -33,8 +33,8 @@ def visible_passes(objects: Sequence[MapObject], views: ViewTrack, params: Param
     half_fov = float(np.arctan2(views.width / 2, views.K[0, 0]))
     chosen = [o for o in objects if o.status in statuses]
     pairs = in_view(_llh(chosen), views.position_llh, views.ned_from_camera, views.K,
-                    views.width, views.height, max_depth_m=_reach(chosen, views, params),
-                    occluders=_occluders(views))
+                    views.width, views.height, max_depth_m=reach(chosen, views, params),
+                    occluders=occluders(views))
     out: dict[str, Pass] = {}
     for o, at in zip(chosen, pairs.per_object(len(chosen)), strict=True):
         if at.stop - at.start >= params.visible_min_frames:
@@ -48,13 +48,14 @@ def _llh(objects: Sequence[MapObject]) -> np.ndarray:
     return np.array([o.llh for o in objects], dtype=np.float64).reshape(-1, 3)
 
 
-def _reach(objects: Sequence[MapObject], views: ViewTrack, params: Params) -> np.ndarray:
+def reach(objects: Sequence[MapObject], views: ViewTrack, params: Params) -> np.ndarray:
     """Per object, how far its class is reliably seen (m), at most the views' range."""
     return np.array([min(params.visible_range_m.get(o.cls, 40.0), views.max_range_m)
                      for o in objects], dtype=np.float64)
 
 
-def _occluders(views: ViewTrack) -> Occluders | None:
+def occluders(views: ViewTrack) -> Occluders | None:
+    """The detections of the views that may hide an object behind them (None: none)."""
     if not len(views.occ_frame):
         return None
     return Occluders(views.occ_frame, views.occ_box_xyxy, views.occ_depth_m,

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
@@ -50,6 +51,20 @@ class SessionStore:
     def get(self, session_id: str) -> SessionInfo | None:
         row = transaction(self.engine, lambda c: self.get_in(c, session_id))
         return row
+
+    def most_recent(self, session_ids: Sequence[str], n: int) -> list[str]:
+        """Of ``session_ids``, the ``n`` recorded last (latest ``t_start_ns`` first); ids
+        without a row or a time yet come after those, in the order given. One query."""
+        ids = list(dict.fromkeys(session_ids))
+        if len(ids) <= n:
+            return ids
+        sql = (select(_T.c.session_id).where(_T.c.session_id.in_(ids),
+                                             _T.c.t_start_ns.is_not(None))
+               .order_by(_T.c.t_start_ns.desc(), _T.c.session_id).limit(n))
+        with self.engine.connect() as c:
+            timed = [str(r[0]) for r in c.execute(sql)]
+        known = set(timed)
+        return (timed + [s for s in ids if s not in known])[:n]
 
     def with_jobs(self, session_id: str | None = None,
                   device_id: str | None = None) -> list[RowMapping]:

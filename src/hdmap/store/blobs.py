@@ -37,6 +37,11 @@ class BlobStore(Protocol):
 
     def delete(self, key: str) -> None: ...
 
+    def delete_many(self, keys: list[str]) -> int:
+        """Delete ``keys`` (missing ones are no error) in as few requests as the store
+        allows (S3: DeleteObjects, up to 1000 a request); the number of keys asked for."""
+        ...
+
     def list_keys(self, prefix: str) -> Iterator[tuple[str, float]]:
         """Every object whose key starts with ``prefix``: (key, last modified, Unix s)."""
         ...
@@ -126,15 +131,36 @@ class LocalBlobStore:
         path.unlink(missing_ok=True)
         self._prune(path.parent)
 
+    def delete_many(self, keys: list[str]) -> int:
+        folders: set[Path] = set()
+        for key in keys:
+            path = self._path(key)
+            path.unlink(missing_ok=True)
+            folders.add(path.parent)
+        for folder in sorted(folders, key=lambda f: len(f.parts), reverse=True):
+            self._prune(folder)
+        return len(keys)
+
     def list_keys(self, prefix: str) -> Iterator[tuple[str, float]]:
+        """In key order (a folder's names sorted, each folder's keys together), one folder
+        at a time: never every key under ``prefix`` in memory at once."""
         base = self.root / prefix.rsplit("/", 1)[0] if "/" in prefix else self.root
-        if not base.is_dir():
+        if base.is_dir():
+            yield from self._walk(base, prefix)
+
+    def _walk(self, folder: Path, prefix: str) -> Iterator[tuple[str, float]]:
+        try:
+            entries = sorted(os.scandir(folder), key=lambda e: e.name)
+        except FileNotFoundError:  # removed meanwhile
             return
-        for path in sorted(base.rglob("*")):
-            key = path.relative_to(self.root).as_posix()
-            if path.is_file() and key.startswith(prefix) and not key.endswith(".part"):
+        for entry in entries:
+            key = Path(entry.path).relative_to(self.root).as_posix()
+            if entry.is_dir(follow_symlinks=False):
+                if key.startswith(prefix) or prefix.startswith(key + "/"):
+                    yield from self._walk(Path(entry.path), prefix)
+            elif key.startswith(prefix) and not key.endswith(".part"):
                 try:
-                    yield key, path.stat().st_mtime
+                    yield key, entry.stat().st_mtime
                 except FileNotFoundError:  # removed meanwhile
                     continue
 
@@ -285,6 +311,19 @@ class S3BlobStore:
 
     def delete(self, key: str) -> None:
         self._call(self.client.delete_object, Bucket=self.bucket, Key=_safe_key(key))
+
+    def delete_many(self, keys: list[str]) -> int:
+        for start in range(0, len(keys), 1000):
+            batch = [{"Key": _safe_key(k)} for k in keys[start:start + 1000]]
+            r: Any = self._call(self.client.delete_objects, Bucket=self.bucket,
+                                Delete={"Objects": batch, "Quiet": True})
+            failed = r.get("Errors", [])
+            if failed:
+                first = failed[0]
+                raise InfraError(f"object storage did not delete {len(failed)} of "
+                                 f"{len(batch)} objects (first {first.get('Key')!r}: "
+                                 f"{first.get('Code')})", "infra.storage")
+        return len(keys)
 
     def list_keys(self, prefix: str) -> Iterator[tuple[str, float]]:
         token: str | None = None

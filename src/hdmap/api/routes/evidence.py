@@ -14,17 +14,18 @@ from starlette.concurrency import run_in_threadpool
 
 from hdmap.api import ogc
 from hdmap.api.deps import Analyst, CtxDep, history_of
-from hdmap.service.evidence import change_evidence, evidence_image
+from hdmap.service.evidence import MAX_SESSIONS, change_evidence, evidence_image
 
 router = APIRouter(tags=["evidence"])
 CACHE = "private, max-age=86400"
 
+_EX = "/v1/evidence/5b0c8f9e-6f0e-4a53-9c1e-2f6d7f3b1a01"
 _ITEM = {"kind": "sighting", "session_id": "5b0c8f9e-6f0e-4a53-9c1e-2f6d7f3b1a01",
          "t_ns": 1780000012000000000, "range_m": 14.2, "confidence": 0.91,
-         "url": "/v1/evidence/5b0c8f9e-6f0e-4a53-9c1e-2f6d7f3b1a01.crop-3.jpg",
+         "url": _EX + ".crop-3.18a2b4c6d8e0f123.jpg",
          "width": 96, "height": 256, "why": None}
 _MISS = {**_ITEM, "kind": "missed_view", "confidence": None,
-         "url": "/v1/evidence/5b0c8f9e-6f0e-4a53-9c1e-2f6d7f3b1a01.miss-0.jpg",
+         "url": _EX + ".miss-0.18a2b4d0e1f20456.jpg",
          "width": 320, "height": 180,
          "why": {"in_range": True, "in_view": True, "occluded": False}}
 _ITEM_SCHEMA = {
@@ -48,10 +49,23 @@ _ITEM_SCHEMA = {
                 "minItems": 4, "maxItems": 4},
         "observation_id": {"type": "string"},
         "distance_m": {"type": "number", "description": "the observation from the change (m)"}}}
-_SCHEMA = {"type": "object", "required": ["change_id", "object_id", "cls", "action", "items"],
+_COUNT = {"type": "integer", "minimum": 0}
+_SCHEMA = {"type": "object", "required": ["change_id", "object_id", "cls", "action", "items",
+                                          "sessions_total", "sessions_left_out",
+                                          "observations_left_out"],
            "properties": {"change_id": {"type": "integer"}, "object_id": {"type": "string"},
                           "cls": {"type": "string"}, "action": {"type": "string"},
-                          "items": {"type": "array", "items": _ITEM_SCHEMA}}}
+                          "items": {"type": "array", "items": _ITEM_SCHEMA},
+                          "sessions_total": {**_COUNT, "description": "the sessions behind "
+                                             "the change (that saw it; for a delete, that "
+                                             "missed it)"},
+                          "sessions_left_out": {**_COUNT, "description": "of those, not "
+                                                f"looked into: only the {MAX_SESSIONS} most "
+                                                "recently recorded are"},
+                          "observations_left_out": {**_COUNT, "description": "nearby "
+                                                    "observations of the sessions looked "
+                                                    "into that are not listed (one, the "
+                                                    "nearest, per session)"}}}
 
 
 @router.get("/changes/{change_id}/evidence",
@@ -59,9 +73,10 @@ _SCHEMA = {"type": "object", "required": ["change_id", "object_id", "cls", "acti
                     "views that missed it for a delete",
             responses={200: {"content": {"application/json": {"schema": _SCHEMA, "example": {
                 "change_id": 41, "object_id": "add:post:5b0c8f9e", "cls": "post",
-                "action": "add", "items": [_ITEM, {
+                "action": "add", "sessions_total": 14, "sessions_left_out": 2,
+                "observations_left_out": 3, "items": [_ITEM, {
                     **_ITEM, "kind": "keyframe", "width": 256, "height": 144,
-                    "url": "/v1/evidence/5b0c8f9e-6f0e-4a53-9c1e-2f6d7f3b1a01.view-40.jpg",
+                    "url": _EX + ".view-40.18a2b4c6d8e0f123.jpg",
                     "box": [101, 52, 117, 96]}, _MISS]}}}},
                        404: {"description": "No such change (change.not_found)"}})
 async def change_evidence_route(
