@@ -12,7 +12,8 @@ barrier (session 7).
 
 The hydrant's two sessions also have evidence images in the blob store, in the layout the
 evidence service reads (``evidence/<session>/index.json`` in format ``hdmap.evidence/1``, a
-crop and a keyframe JPEG per sighting; docs/api.md "Evidence"), so that once the evidence
+crop and a keyframe JPEG per sighting, named with the index's generation; docs/api.md
+"Evidence"), so that once the evidence
 route is served, ``GET /v1/changes/{id}/evidence`` of the hydrant's add lists them
 (``EVIDENCE_SIZES``)."""
 
@@ -40,7 +41,7 @@ PARAMS = dataclasses.replace(history_scene.PARAMS, adding_threshold=1)
 NEW = {"hydrant": ((255.0, 0.5), (5, 6)), "barrier": ((335.0, 0.0), (6, 7))}
 
 
-EVIDENCE_SIZES = {"crop-0": (64, 96), "key-0": (256, 144)}  # (width, height), px
+EVIDENCE_SIZES = {"crop-0": (64, 96), "view-0": (256, 144)}  # (width, height), px
 
 
 def drive_start_ns(s: int) -> int:
@@ -80,16 +81,21 @@ def _store_evidence(ctx: AppContext, evs: list[SessionEvidence]) -> None:
         obs = [o for o in ev.observations if o.cls == "hydrant"]
         if not obs:
             continue
+        gen = f"{drive_start_ns(s):x}"  # the generation: image names carry it
         for name, size in EVIDENCE_SIZES.items():
-            ctx.blobs.put_bytes(f"evidence/{ev.session_id}/{name}.jpg", _jpeg(size, 40 * s))
+            ctx.blobs.put_bytes(f"evidence/{ev.session_id}/{name}.{gen}.jpg",
+                                _jpeg(size, 40 * s))
         index = {"format": "hdmap.evidence/1", "session_id": ev.session_id,
-                 "created_ns": drive_start_ns(s), "width": 1920, "height": 1080,
+                 "created_ns": drive_start_ns(s), "generation": gen, "width": 1920,
+                 "height": 1080,
                  "observations": [{"obs_id": o.obs_id, "cls": o.cls, "llh": list(o.llh),
                                    "t_ns": o.t_ns, "frame": 0, "range_m": 12.5,
-                                   "confidence": 0.9, "crop": "crop-0", "keyframe": "key-0",
-                                   "box": list(KEYFRAME_BOX)}
+                                   "confidence": 0.9, "crop": f"crop-0.{gen}",
+                                   "keyframe": f"view-0.{gen}", "box": list(KEYFRAME_BOX)}
                                   for o in obs],
-                 "views": [], "sizes": {k: list(v) for k, v in EVIDENCE_SIZES.items()}}
+                 "views": [{"name": f"view-0.{gen}", "key": 0, "frame": 0, "t_ns": obs[0].t_ns,
+                            "scale": 256 / 1920}],
+                 "sizes": {f"{k}.{gen}": list(v) for k, v in EVIDENCE_SIZES.items()}}
         ctx.blobs.put_bytes(f"evidence/{ev.session_id}/index.json", json.dumps(index).encode())
 
 

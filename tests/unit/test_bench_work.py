@@ -5,8 +5,10 @@ them again."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from hdmap.lab.bench.accuracy import AccuracyOptions, run
+from hdmap.ports import FULLY_DETECTED, Detections
 
 
 def _mtimes(d: Path) -> dict[str, int]:
@@ -65,6 +67,20 @@ def test_detections_kept_on_disk_are_reused(tmp_path: Path) -> None:
     fewer = CachedPerception(oracle, disk=tmp_path / "perceived", key="k1").detect(
         session, frames[:5])
     assert "cached" not in fewer.meta  # other keyframes: computed again
+
+    class Strided:  # a perception whose strided detector ran on every 3rd keyframe only
+        name = "strided"
+
+        def detect(self, session: Any, frames: Any, **kw: Any) -> Detections:
+            d = oracle.detect(session, frames)
+            return Detections(d.frame, d.cls, d.confidence, d.box_xyxy, d.depth_m,
+                              {FULLY_DETECTED: [int(f) for f in frames[::3]]})
+
+    for n in range(2):  # computed, then read back from the disk: the evidence frames kept
+        got = CachedPerception(Strided(), disk=tmp_path / "perceived", key="k3").detect(
+            session, frames)
+        assert got.meta.get("cached", False) is bool(n)
+        assert got.meta[FULLY_DETECTED] == [int(f) for f in frames[::3]]
 
 
 def test_false_deletes_are_the_deleted_objects_that_still_stand() -> None:

@@ -1,8 +1,10 @@
 """Evidence for a change (analyst or admin): the images that saw an added, kept or moved
-object (a crop and a keyframe with the box per sighting) or that should have seen a deleted one (the
-views of the sessions that missed it, its projected position drawn, and why each pass
-counted); each image at its own URL with a strong ``ETag`` (sha256 of the bytes) and
-``Cache-Control: private, max-age=86400``; ``If-None-Match`` answers 304."""
+object (a crop and a keyframe with the box, the nearest sighting per session) or that should
+have seen a deleted one (the views of the sessions that missed it, its projected position
+drawn, and why each pass counted), from the 12 most recent sessions behind it, with how many
+were left out; each image at its own URL (never reused for other pixels) with a strong
+``ETag`` (sha256 of the bytes) and ``Cache-Control: private, max-age=86400``;
+``If-None-Match`` answers 304."""
 
 from __future__ import annotations
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,7 +32,7 @@ from hdmap.geo.geodesy import enu_from_geodetic
 from hdmap.lab.sim.oracle import OraclePerception
 from hdmap.lab.sim.world import World
 from hdmap.mapping.types import MapObject, Observation, Params
-from hdmap.ports import Detections, FramePoses, Perception
+from hdmap.ports import FULLY_DETECTED, Detections, FramePoses, Perception
 
 STAGES_ADD = ("not enough sessions", "not detected", "badly ranged", "not matched")
 STAGES_DELETE = ("not enough sessions", "matched in error")
@@ -87,16 +88,23 @@ class CachedPerception:
         with np.load(f, allow_pickle=False) as z:
             if not np.array_equal(z["keys"], frames):
                 return None
-            return Detections(z["frame"], z["cls"], z["conf"], z["box"], z["depth"],
-                              {"perception": self.name, "cached": True})
+            meta: dict[str, object] = {"perception": self.name, "cached": True}
+            if "full" in z.files:  # the frames every detector ran on (evidence images)
+                meta[FULLY_DETECTED] = [int(f) for f in z["full"]]
+            return Detections(z["frame"], z["cls"], z["conf"], z["box"], z["depth"], meta)
 
     def _save(self, sid: str, frames: NDArray[np.int64], d: Detections) -> None:
         f = self._file(sid)
         if f is None:
             return
         f.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(f, keys=np.asarray(frames, np.int64), frame=d.frame, cls=d.cls,
-                 conf=d.confidence, box=d.box_xyxy, depth=d.depth_m)
+        arrays: dict[str, Any] = {"keys": np.asarray(frames, np.int64), "frame": d.frame,
+                                  "cls": d.cls, "conf": d.confidence, "box": d.box_xyxy,
+                                  "depth": d.depth_m}
+        full = d.meta.get(FULLY_DETECTED)
+        if isinstance(full, list):
+            arrays["full"] = np.asarray(full, np.int64)
+        np.savez(f, **arrays)
 
 
 def _iou(a: tuple[float, float, float, float], b: NDArray[np.float64]) -> NDArray[np.float64]:
