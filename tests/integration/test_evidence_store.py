@@ -23,6 +23,7 @@ from hdmap.service import evidence as svc
 from hdmap.service.context import AppContext
 from hdmap.service.db import transaction
 from hdmap.service.sessions import SessionStore
+from tests.integration.test_blobs import s3_endpoint  # noqa: F401  (a fixture: moto's S3)
 
 pytestmark = pytest.mark.integration
 
@@ -152,3 +153,28 @@ def test_the_document_cache_is_an_lru_bounded_by_bytes(tmp_path: Path) -> None:
     small = svc.DocCache(max_bytes=one // 2)  # a document larger than the bound: not kept
     svc.store_perceived(ctx, _perceived("d", [0.5] * 20, (0, 0, 200)))
     assert small.get(ctx, svc.index_key("d")) is not None and len(small) == 0
+
+
+def test_the_reaper_streams_and_deletes_in_batches_on_s3(tmp_path: Path,
+                                                        s3_endpoint: str) -> None:  # noqa: F811
+    """On moto's S3 server: two sessions' evidence, one of 1100 images (two DeleteObjects
+    requests) and an index; fresh, both stay; past the days, every object goes."""
+    import time
+    import uuid
+
+    from hdmap.store.blobs import S3BlobStore
+
+    s3 = S3BlobStore(f"ev-{uuid.uuid4().hex[:8]}", s3_endpoint, access_key="test",
+                     secret_key="test")
+    s3.ensure_bucket()
+    ctx = _ctx(tmp_path)
+    ctx.__dict__["blobs"] = s3  # the context's blob store (a cached property): this bucket
+    for j in range(1100):
+        s3.put_bytes(svc.image_key("old-1", f"crop-{j}.1"), b"\xff\xd8\xff")
+    s3.put_bytes(svc.index_key("old-1"), b"{}")
+    svc.store_perceived(ctx, _perceived("old-2", [0.5], (0, 0, 200)))
+    assert svc.reap_evidence(ctx) == 0  # fresh
+    assert len(list(s3.list_keys("evidence/"))) == 1101 + 3
+    later = time.time() + 91 * 86400
+    assert svc.reap_evidence(ctx, now_s=later) == 1101 + 3
+    assert list(s3.list_keys("evidence/")) == []
