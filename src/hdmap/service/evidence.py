@@ -55,9 +55,10 @@ log = logging.getLogger("hdmap.evidence")
 FORMAT = "hdmap.evidence/1"
 PREFIX = "evidence/"
 #: an image's key in its URL: ``<session>.<name>`` (``/v1/evidence/<key>.jpg``), the name
-#: ``crop-N.<generation>``, ``view-N.<generation>`` or ``miss-N.<generation>``
+#: ``crop-N.<generation>``, ``view-N.<generation>`` or ``miss-N.<generation>`` (without the
+#: generation: a set stored before names carried it, still served until it is reaped)
 KEY = re.compile(rf"^(?P<sid>{SESSION_ID.pattern.strip('^$')})\.(?P<name>(crop|view|miss)"
-                 r"-[0-9]{1,7}\.[0-9a-f]{1,16})$")
+                 r"-[0-9]{1,7}(\.[0-9a-f]{1,16})?)$")
 #: a change's evidence looks into at most this many sessions (the most recently recorded)
 MAX_SESSIONS = 12
 
