@@ -43,6 +43,8 @@ ROUTES: dict[tuple[str, str], frozenset[str]] = {
     ("GET", "/v1/review/proposals/{proposal_id}"): READ,
     ("POST", "/v1/review/proposals/{proposal_id}/{action}"): ADMIN,
     ("GET", "/v1/ops"): READ, ("GET", "/v1/metrics"): READ,
+    ("GET", "/v1/changes/{change_id}/evidence"): READ,
+    ("GET", "/v1/evidence/{key}.jpg"): READ,
 }
 SAMPLE = {"collection_id": "objects", "action": "accept", "proposal_id": "1"}
 
