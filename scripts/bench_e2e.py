@@ -18,8 +18,15 @@ the working tree), interleaved with the current code (order swapped every repeat
 ``--repeats``; it also checks that both find exactly the same (a digest of every
 detection, depth and observation, and the diff applied).
 
+``--evidence both`` runs each job with the evidence images off (``PipelineOptions()``, as
+before) and on at the service's defaults (``hdmap.service.options.evidence_options`` of the
+default settings: crops, every 5th keyframe as a view, blurred, JPEG-encoded and written to
+a local blob directory as ``store_perceived`` does), side by side; ``on`` runs only that.
+The misses drawn after mapping (``store_misses``, a few 256 px JPEGs a session) are not in it.
+
 Usage: python scripts/bench_e2e.py [--work DIR] [--sessions5 N] [--sessions30 N]
-       [--repeats N] [--compare REV] [--keyframe-every-s S] [--real-every N ...] [--json]
+       [--repeats N] [--compare REV] [--keyframe-every-s S] [--real-every N ...]
+       [--evidence off|on|both] [--json]
 Each process loads the models and compiles (numba) once: that start-up is reported apart
 (``startup_s``), as a worker pays it once, not per job.
 """
@@ -103,7 +110,9 @@ def _models(real_every: int | None) -> Any:
 
 
 def child(sim_dir: Path, n: int, keyframe_every_s: float | None = None,
-          real_every: int | None = None) -> dict[str, Any]:
+          real_every: int | None = None, evidence: bool = False) -> dict[str, Any]:
+    import dataclasses
+
     import numpy as np
 
     import hdmap
@@ -128,6 +137,11 @@ def child(sim_dir: Path, n: int, keyframe_every_s: float | None = None,
                "cpu_s": round(time.process_time() - c0, 3)}
     opts = PipelineOptions() if keyframe_every_s is None else PipelineOptions(
         keyframe_every_s=keyframe_every_s)
+    if evidence:
+        from hdmap.config import load_settings
+        from hdmap.service.options import evidence_options
+
+        opts = dataclasses.replace(opts, evidence=evidence_options(load_settings()))
     zips = {z.stem: z for z in zipped(sim_dir)}
     order = [s for s in session_order(sim_dir) if s in zips][:n]
     jobs = []
@@ -139,6 +153,11 @@ def child(sim_dir: Path, n: int, keyframe_every_s: float | None = None,
             session = read_session(zips[sid], opts.read)
             w1, c1 = time.perf_counter(), time.process_time()
             p = perceive_session(session, perception, opts)
+            evidence_bytes = 0
+            if p.evidence is not None:  # written as the service's blob store writes them
+                for name, data in p.evidence.images.items():
+                    (Path(tmp) / f"{sid}-{name}.jpg").write_bytes(data)
+                    evidence_bytes += len(data)
             w2, c2 = time.perf_counter(), time.process_time()
             p2 = decode_perceived(encode_perceived(p))
             res = map_perceived(p2, store, opts)
@@ -155,7 +174,8 @@ def child(sim_dir: Path, n: int, keyframe_every_s: float | None = None,
                 "wall_s": round(w3 - w, 3), "cpu_s": round(c3 - c, 3),
                 "cpu_split_s": {"read": round(c1 - c, 3), "perceive": round(c2 - c1, 3),
                                 "map": round(c3 - c2, 3)},
-                "stages_s": stages, "counts": res.counts,
+                "stages_s": stages, "counts": res.counts, "evidence_bytes": evidence_bytes,
+                "bundle_bytes": zips[sid].stat().st_size,
                 "digest": _digest(p, res.adds, res.deletes)})
         sc = score(load_world(sim_dir), store.all_objects(), [], 2.0)
     keys = ("add_precision", "add_recall", "delete_precision", "delete_recall",
@@ -193,13 +213,14 @@ def baseline_tree(rev: str, dest: Path) -> Path:
 
 def run_child(src: Path | None, sim_dir: Path, n: int,
               keyframe_every_s: float | None = None,
-              real_every: int | None = None) -> dict[str, Any]:
+              real_every: int | None = None, evidence: bool = False) -> dict[str, Any]:
     env = dict(os.environ)
     env.setdefault("HDMAP_MODELS_DIR", str(REPO / "models"))
     if src is not None:
         env["PYTHONPATH"] = str(src)
     extra = [] if keyframe_every_s is None else ["--keyframe-every-s", str(keyframe_every_s)]
     extra += [] if real_every is None else ["--real-every", str(real_every)]
+    extra += ["--evidence", "on"] if evidence else []
     out = subprocess.run([sys.executable, __file__, "--child", str(sim_dir), "--n", str(n),
                           *extra], env=env, check=True, capture_output=True, text=True)
     doc: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
@@ -219,10 +240,11 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
     rec = sum(j["recording_s"] for j in jobs)
     wall = sum(j["wall_s"] for j in jobs)
     cpu = sum(j["cpu_s"] for j in jobs)
-    stages = {k: 0.0 for k in REPORT_STAGES}
+    report = {**REPORT_STAGES, "evidence": ("evidence",)}
+    stages = {k: 0.0 for k in report}
     for j in jobs:
         s = j["stages_s"]
-        for name, parts in REPORT_STAGES.items():
+        for name, parts in report.items():
             stages[name] += sum(float(s.get(x, 0.0)) for x in parts)
         stages["store"] += float(s.get("handoff", 0.0))
     keyframes = sum(int(j["counts"].get("keyframes", 0)) for j in jobs)
@@ -239,6 +261,9 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
             "digests": {j["session_id"]: j["digest"] for j in jobs},
             "observations": sum(int(j["counts"].get("observations", 0)) for j in jobs),
             "map_score": runs[0]["map_score"],
+            "evidence_share_of_bundle": round(
+                sum(j.get("evidence_bytes", 0) for j in jobs)
+                / max(1, sum(j.get("bundle_bytes", 0) for j in jobs)), 4),
             "load_avg": [round(x, 1) for r in runs for x in r["load_avg"][:1]]}
 
 
@@ -255,13 +280,17 @@ def main() -> None:
     ap.add_argument("--real-every", type=int, nargs="+", default=None, metavar="N",
                     help="variants side by side: the real-image detector on every N-th "
                          "keyframe (0: without it, our detector alone)")
+    ap.add_argument("--evidence", choices=("off", "on", "both"), default="off",
+                    help="evidence images off (PipelineOptions()), on (the service's "
+                         "defaults) or both side by side")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--child", type=Path, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, default=0, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child is not None:
         print(json.dumps(child(a.child, a.n, a.keyframe_every_s,
-                               a.real_every[0] if a.real_every else None)))
+                               a.real_every[0] if a.real_every else None,
+                               a.evidence == "on")))
         return
     scen = {"demo 5 FPS": (a.work / "sim5", 5.0, a.sessions5),
             "30 FPS": (a.work / "sim30", 30.0, a.sessions30)}
@@ -269,14 +298,19 @@ def main() -> None:
     for sim_dir, fps, n in scen.values():
         simulate(sim_dir, fps, n)
         zipped(sim_dir)
-    variants: dict[str, tuple[Path | None, int | None]] = {"current": (None, None)}
+    variants: dict[str, tuple[Path | None, int | None, bool]] = {
+        "current": (None, None, a.evidence == "on")}
     tmp = tempfile.TemporaryDirectory(prefix="bench-e2e-base-")
     if a.compare:
-        variants = {f"at {a.compare}": (baseline_tree(a.compare, Path(tmp.name)), None),
-                    **variants}
+        variants = {f"at {a.compare}": (baseline_tree(a.compare, Path(tmp.name)), None,
+                                        a.evidence == "on"), **variants}
     if a.real_every:
         variants = {("without the real-image detector" if k == 0 else
-                     f"real-image detector every {k}"): (None, k) for k in a.real_every}
+                     f"real-image detector every {k}"): (None, k, a.evidence == "on")
+                    for k in a.real_every}
+    if a.evidence == "both":
+        variants = {f"{v}, evidence {e}": (src, k, e == "on")
+                    for v, (src, k, _) in variants.items() for e in ("off", "on")}
     runs: dict[str, dict[str, list[dict[str, Any]]]] = {
         s: {v: [] for v in variants} for s in scen}
     load0 = os.getloadavg()
@@ -285,7 +319,7 @@ def main() -> None:
         for s, (sim_dir, _, n) in scen.items():
             for v in names:
                 runs[s][v].append(run_child(variants[v][0], sim_dir, n, a.keyframe_every_s,
-                                            variants[v][1]))
+                                            variants[v][1], variants[v][2]))
                 if not a.json:
                     j = runs[s][v][-1]["jobs"]
                     print(f"  repeat {r + 1} {s} {v}: wall {sum(x['wall_s'] for x in j):.1f} s, "
@@ -318,7 +352,8 @@ def main() -> None:
             print("    wall per stage: " + ", ".join(f"{k} {x}" for k, x in
                                                      d["stage_wall_s"].items()))
             print("    CPU: " + ", ".join(f"{k} {x}" for k, x in d["cpu_split_s"].items()))
-            print(f"    {d['observations']} observations; map after the drives: "
+            print(f"    evidence {100 * d['evidence_share_of_bundle']:.2f} % of the bundles; "
+                  f"{d['observations']} observations; map after the drives: "
                   + ", ".join(f"{k} {x}" for k, x in d["map_score"].items()))
 
 

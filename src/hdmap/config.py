@@ -75,6 +75,9 @@ class Settings(BaseSettings):
     evidence_keyframe_px: int = Field(256, ge=64, le=2048)  # a keyframe's / view's long side
     evidence_view_every: int = Field(5, ge=1)  # every n-th keyframe kept as a view
     evidence_jpeg_quality: int = Field(60, ge=10, le=100)
+    # all of a session's evidence images at most this share of its bundle's bytes (0: no cap;
+    # hdmap.pipeline.evidence_budget)
+    evidence_max_share: float = Field(0.05, ge=0.0, le=1.0)
     # -- uploads
     oneshot_max_bytes: int = Field(64 * 1024**2, gt=0)
     upload_expiry_s: int = Field(24 * 3600, gt=0)

@@ -47,6 +47,7 @@ class EvidenceOptions:
     jpeg_quality: int = 60
     dynamic_min_confidence: float = 0.2  # dynamic boxes at least this sure are blurred
     max_misses: int = 200  # per session, the missed objects drawn (nearest passes first)
+    max_share: float = 0.05  # all images at most this share of the bundle's bytes; 0: no cap
 
 
 @dataclass(slots=True)
@@ -61,6 +62,7 @@ class EvidenceSet:
     observations: list[dict[str, Any]] = field(default_factory=list)
     views: list[dict[str, Any]] = field(default_factory=list)
     sizes: dict[str, tuple[int, int]] = field(default_factory=dict)  # name -> (w, h)
+    budget: dict[str, Any] = field(default_factory=dict)  # hdmap.pipeline.evidence_budget
 
 
 def blur_boxes(img: U8, boxes_xyxy: F64, block_px: int = 0) -> U8:

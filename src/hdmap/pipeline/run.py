@@ -31,6 +31,7 @@ from hdmap.mapping.existence import stated_light
 from hdmap.mapping.session_check import SessionCheck
 from hdmap.mapping.types import Observation, Params, SessionEvidence, ViewTrack
 from hdmap.pipeline.evidence import EvidenceOptions, EvidenceSet, collect_evidence
+from hdmap.pipeline.evidence_budget import bundle_bytes, fit_budget
 from hdmap.pipeline.gates import GateLimits, gate_located
 from hdmap.pipeline.poses import frame_poses
 from hdmap.ports import Detections, FramePoses, MapStore, Perception, Region
@@ -230,6 +231,7 @@ def perceive_session(session: Session, perception: Perception,
     if opts.evidence is not None:
         evidence = collect_evidence(session, keys, raw, det, llh, obs, opts.params,
                                     opts.evidence)
+        fit_budget(evidence, int(opts.evidence.max_share * bundle_bytes(session.path)))
         clock.lap("evidence")
     k = session.intrinsics
     pos = np.searchsorted(keys, det.frame)  # detections index the keyframes from here on

@@ -29,9 +29,7 @@ import hashlib
 import json
 import logging
 import re
-import threading
 import time
-from collections import OrderedDict
 from dataclasses import dataclass
 from itertools import groupby
 from typing import Any
@@ -48,12 +46,12 @@ from hdmap.pipeline.evidence import EvidenceOptions, EvidenceSet, miss_image, pr
 from hdmap.pipeline.run import PerceivedSession, SessionResult
 from hdmap.ports import MapHistory, Region
 from hdmap.service.context import AppContext
+from hdmap.service.evidence_docs import DOCS, FORMAT, PREFIX, index_key, load_index
+from hdmap.service.evidence_docs import DocCache as DocCache  # re-exported (tests)
 from hdmap.service.ingest import SESSION_ID
 
 log = logging.getLogger("hdmap.evidence")
 
-FORMAT = "hdmap.evidence/1"
-PREFIX = "evidence/"
 #: an image's key in its URL: ``<session>.<name>`` (``/v1/evidence/<key>.jpg``), the name
 #: ``crop-N.<generation>``, ``view-N.<generation>`` or ``miss-N.<generation>`` (without the
 #: generation: a set stored before names carried it, still served until it is reaped)
@@ -65,10 +63,6 @@ MAX_SESSIONS = 12
 
 def image_key(session_id: str, name: str) -> str:
     return f"{PREFIX}{session_id}/{name}.jpg"
-
-
-def index_key(session_id: str) -> str:
-    return f"{PREFIX}{session_id}/index.json"
 
 
 def misses_key(session_id: str) -> str:
@@ -105,7 +99,8 @@ def index_doc(ev: EvidenceSet, p: PerceivedSession, created_ns: int) -> dict[str
     views = [{**v, "name": f"{v['name']}.{gen}"} for v in ev.views]
     return {"format": FORMAT, "session_id": ev.session_id, "created_ns": created_ns,
             "generation": gen, "width": p.width, "height": p.height, "observations": obs,
-            "views": views, "sizes": {f"{k}.{gen}": list(v) for k, v in ev.sizes.items()}}
+            "views": views, "sizes": {f"{k}.{gen}": list(v) for k, v in ev.sizes.items()},
+            "budget": ev.budget}
 
 
 def _delete_others(ctx: AppContext, session_id: str, keep: set[str], name_prefix: str) -> int:
@@ -114,73 +109,6 @@ def _delete_others(ctx: AppContext, session_id: str, keep: set[str], name_prefix
     start = f"{PREFIX}{session_id}/{name_prefix}"
     old = [k for k, _ in ctx.blobs.list_keys(start) if k not in keep]
     return ctx.blobs.delete_many(old) if old else 0
-
-
-class DocCache:
-    """The evidence documents the API reads, kept ``ttl_s`` (a session's index is written
-    when it is perceived, its misses when it is mapped), least recently used dropped first
-    beyond ``size`` documents or ``max_bytes`` (their JSON's bytes); a document not found is
-    not kept (it may be written a moment later). A document kept past a re-perception or the
-    reaper names images of a deleted generation: they answer 404, never other pixels. One
-    per process."""
-
-    def __init__(self, ttl_s: float = 300.0, size: int = 2048,
-                 max_bytes: int = 32 * 1024 * 1024) -> None:
-        self.ttl_s, self.size, self.max_bytes = ttl_s, size, max_bytes
-        self._docs: OrderedDict[str, tuple[float, int, dict[str, Any]]] = OrderedDict()
-        self._bytes = 0
-        self._lock = threading.Lock()
-
-    @property
-    def bytes(self) -> int:
-        return self._bytes
-
-    def __len__(self) -> int:
-        return len(self._docs)
-
-    def get(self, ctx: AppContext, key: str) -> dict[str, Any] | None:
-        now = time.monotonic()
-        with self._lock:
-            hit = self._docs.get(key)
-            if hit is not None and now - hit[0] < self.ttl_s:
-                self._docs.move_to_end(key)
-                return hit[2]
-        loaded = _load_json(ctx, key)
-        if loaded is None:
-            return None
-        doc, n = loaded
-        with self._lock:
-            old = self._docs.pop(key, None)
-            if old is not None:
-                self._bytes -= old[1]
-            if n <= self.max_bytes:
-                self._docs[key] = (now, n, doc)
-                self._bytes += n
-            while len(self._docs) > self.size or self._bytes > self.max_bytes:
-                self._bytes -= self._docs.popitem(last=False)[1][1]
-        return doc
-
-
-DOCS = DocCache()
-
-
-def _load_json(ctx: AppContext, key: str) -> tuple[dict[str, Any], int] | None:
-    """The evidence document at ``key`` and its size (bytes); None when there is none."""
-    try:
-        data = ctx.blobs.get_bytes(key)
-        doc = json.loads(data)
-    except KeyError:
-        return None
-    except ValueError:
-        log.warning("evidence document %s is not JSON; ignored", key)
-        return None
-    ok = isinstance(doc, dict) and doc.get("format") == FORMAT
-    return (doc, len(data)) if ok else None
-
-
-def load_index(ctx: AppContext, session_id: str) -> dict[str, Any] | None:
-    loaded = _load_json(ctx, index_key(session_id))
-    return None if loaded is None else loaded[0]
 
 
 def store_misses(ctx: AppContext, result: SessionResult, region: Region,

@@ -42,4 +42,5 @@ def evidence_options(s: Settings) -> EvidenceOptions:
 
     return EvidenceOptions(crop_px=s.evidence_crop_px, keyframe_px=s.evidence_keyframe_px,
                            view_every=s.evidence_view_every,
-                           jpeg_quality=s.evidence_jpeg_quality)
+                           jpeg_quality=s.evidence_jpeg_quality,
+                           max_share=s.evidence_max_share)
