@@ -11,7 +11,9 @@ import numpy as np
 from hdmap.pipeline.evidence import EvidenceSet, encode_jpeg
 from hdmap.pipeline.evidence_budget import (
     PERCEPTION_SHARE,
+    MIN_LONG_PX,
     QUALITY_STEPS,
+    SCALE_STEPS,
     bundle_bytes,
     fit_budget,
     total_bytes,
@@ -83,6 +85,20 @@ def test_then_quality_is_lowered_and_an_impossible_budget_is_said() -> None:
     fit_budget(tiny, 100)
     assert tiny.budget["over"] and tiny.budget["quality"] == QUALITY_STEPS[-1]
     assert len(tiny.views) == 4
+
+
+def test_last_the_images_shrink_and_the_boxes_follow() -> None:
+    ev = evidence(n_views=4, shown=(0, 1, 2, 3))
+    ev.observations[1]["box"] = [100, 40, 141, 81]  # on view-5, in its 256 px pixels
+    fit_budget(ev, 100)  # impossible: every step is taken
+    assert ev.budget["shrunk"] == SCALE_STEPS[-1] and ev.budget["over"]
+    w, h = ev.sizes["view-5"]
+    img = cv2.imdecode(np.frombuffer(ev.images["view-5"], np.uint8), cv2.IMREAD_COLOR)
+    assert (img.shape[1], img.shape[0]) == (w, h) == (128, 72)
+    assert ev.views[1]["scale"] == 0.4 * 0.5
+    assert ev.observations[1]["box"] == [50, 20, 71, 41]
+    assert ev.sizes["crop-0"] == (64, 64)  # never below MIN_LONG_PX (96): a 64 px crop stays
+    assert MIN_LONG_PX > 64
 
 
 def test_bundle_bytes_of_a_zip_and_of_a_directory(tmp_path: Path) -> None:

@@ -12,7 +12,9 @@ only as far as needed:
 1. the views no observation shows (kept for drawing misses on): every second one dropped,
    again and again, the first always kept (misses are then drawn on the nearest view left);
 2. every image re-encoded at a lower JPEG quality (``QUALITY_STEPS``; never below the last);
-3. nothing more: what is still over stays (the crops and the observations' keyframes are
+3. every image shrunk (``SCALE_STEPS`` of its sides, at the last quality; a view's ``scale``
+   and the observations' boxes in it follow), never below ``MIN_LONG_PX`` on its long side;
+4. nothing more: what is still over stays (the crops and the observations' keyframes are
    the evidence itself), and the set says so (``budget["over"]``).
 
 Each step is recorded in ``EvidenceSet.budget`` (bytes before and after, views dropped, the
@@ -22,6 +24,7 @@ quality used), which the service keeps in the session's evidence index.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -30,6 +33,8 @@ from hdmap.pipeline.evidence import EvidenceSet, encode_jpeg
 
 PERCEPTION_SHARE = 0.85  # of the budget: perception's images; the rest: the misses drawn later
 QUALITY_STEPS = (45, 30)  # the JPEG qualities tried in turn when dropping views is not enough
+SCALE_STEPS = (0.75, 0.5)  # then the images' sides shrunk by these factors of the original
+MIN_LONG_PX = 96  # an image is never shrunk below this long side
 
 
 def bundle_bytes(path: str | Path) -> int:
@@ -63,6 +68,13 @@ def fit_budget(ev: EvidenceSet, session_budget_bytes: int) -> None:
                 break
             _reencode(ev, q)
             ev.budget["quality"] = q
+        originals = (dict(ev.images), [float(v["scale"]) for v in ev.views],
+                     [o.get("box") for o in ev.observations])
+        for f in SCALE_STEPS:
+            if total_bytes(ev) <= budget_bytes:
+                break
+            _shrink(ev, originals, f, QUALITY_STEPS[-1])
+            ev.budget["shrunk"] = f
     ev.budget["bytes"] = total_bytes(ev)
     ev.budget["over"] = budget_bytes > 0 and ev.budget["bytes"] > budget_bytes
 
@@ -93,3 +105,30 @@ def _reencode(ev: EvidenceSet, quality: int) -> None:
         smaller = encode_jpeg(np.asarray(img, np.uint8), quality)
         if len(smaller) < len(data):
             ev.images[name] = smaller
+
+
+def _shrink(ev: EvidenceSet, originals: tuple[dict[str, bytes], list[float], list[Any]],
+            factor: float, quality: int) -> None:
+    """Each image as it was before any shrinking (``originals``: the images, the views'
+    scales, the observations' boxes) with its sides times ``factor`` (its long side at least
+    ``MIN_LONG_PX``); the views' ``scale`` and the observations' boxes on them follow."""
+    images, scales, boxes = originals
+    applied: dict[str, float] = {}
+    for name, data in images.items():
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if img is None:
+            continue
+        h, w = img.shape[:2]
+        f = min(1.0, max(factor, MIN_LONG_PX / max(h, w)))
+        size = (max(1, round(w * f)), max(1, round(h * f)))
+        small = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+        ev.images[name] = encode_jpeg(np.asarray(small, np.uint8), quality)
+        ev.sizes[name] = (size[0], size[1])
+        applied[name] = size[0] / w
+    for v, scale in zip(ev.views, scales, strict=True):
+        v["scale"] = scale * applied.get(str(v["name"]), 1.0)
+    for o, box in zip(ev.observations, boxes, strict=True):
+        if box is not None:
+            f = applied.get(str(o["keyframe"]), 1.0)
+            o["box"] = [int(box[0] * f), int(box[1] * f), int(np.ceil(box[2] * f)),
+                        int(np.ceil(box[3] * f))]
