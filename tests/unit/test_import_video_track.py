@@ -451,6 +451,39 @@ def test_gpx_times_outside_2000_2100_count_as_untimed(tmp_path: Path) -> None:
     assert "0001-01-01" in (err.problems[0].hint or "")
 
 
+def test_gpx_points_that_are_no_coordinate_are_a_counted_warning(tmp_path: Path) -> None:
+    """Issue #27: a ``<trkpt lat="nan">`` (a logger without a fix) was dropped without a word
+    (it reached the track and only the importer's finite check left it out). Such points
+    are skipped, counted, and said as ``import.gpx_points_skipped`` through the bundle's
+    validation, as ``hdmap validate`` prints it."""
+    points = drive_north(T0, 6, hz=10.0)
+    doc = gpx(points)
+    lats = re.findall(r'lat="([^"]*)"', doc)
+    for k, bad in zip((1, 2, 3, 5), ('lat="nan"', 'lat="NaN"', 'lat="91.0"', 'lat="-inf"'),
+                      strict=True):
+        doc = doc.replace(f'lat="{lats[k]}"', bad, 1)
+    lons = re.findall(r'lon="([^"]*)"', doc)
+    doc = doc.replace(f'lon="{lons[8]}"', 'lon="nan"', 1)
+    track = tmp_path / "t.gpx"
+    track.write_text(doc)
+    pts = read_gpx(track)
+    assert (len(pts), pts.bad_position, pts.without_time, pts.no_fix) == (len(points) - 5, 5, 0, 0)
+    assert np.isfinite(pts.lat_deg).all() and np.isfinite(pts.lon_deg).all()
+    out = tmp_path / "out"
+    report = import_recording([video(tmp_path, T0)], out, opts(track))
+    assert report.ok
+    said = "5 with a lat / lon that is no coordinate (NaN, infinite or out of range)"
+    assert said in warning(report.problems, "import.gpx_points_skipped")
+    again, _ = validate(out)  # what hdmap validate reports from the written bundle
+    assert said in warning(again.problems, "import.gpx_points_skipped")
+    cli = subprocess.run([sys.executable, "-m", "hdmap", "validate", str(out), "--json"],
+                         capture_output=True, text=True, check=False)
+    assert cli.returncode == 0, cli.stderr
+    codes = {p["code"]: p for p in json.loads(cli.stdout)["problems"]}
+    assert said in codes["import.gpx_points_skipped"]["message"]
+    assert codes["import.gpx_points_skipped"]["severity"] == "warning"
+
+
 def test_gpx_with_an_unknown_xml_encoding_refused(tmp_path: Path) -> None:
     """Fuzz finding: ``<?xml encoding="U0TF-8"?>`` was a bare LookupError."""
     track = tmp_path / "t.gpx"

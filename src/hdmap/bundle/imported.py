@@ -65,7 +65,8 @@ ASSUMPTIONS: dict[str, tuple[str, str, str]] = {
         "skipped", "check the track file (a damaged copy, or a converter that writes no "
         "checksums)"),
     "gpx_points_skipped": (
-        "gnss.csv", "GPX track points without a time or with <fix>none</fix> were skipped",
+        "gnss.csv", "GPX track points without a time, with <fix>none</fix> or with a "
+        "lat / lon that is no coordinate (lat=\"nan\") were skipped",
         "export the track with times"),
     "height_assumed": (
         "gnss.csv", "fixes without a height are written at 0 m",

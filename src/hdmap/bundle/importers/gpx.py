@@ -8,7 +8,9 @@ written (GPX 1.0's ``speed``, or an extension element named ``speed``, m/s). Nam
 by their local part, so any namespace (GPX 1.0, 1.1, Garmin's TrackPointExtension) reads.
 Points without a usable time (none, unreadable, or outside 2000..2100 UTC, the range
 :data:`hdmap.bundle.validate.PLAUSIBLE_T_NS` accepts: ``0001-01-01`` is a logger's "no time")
-are counted and skipped. The parser resolves no external entities
+are counted and skipped, and so are points whose ``lat`` / ``lon`` parse but are no coordinate
+(``nan``, ``inf``, beyond +-90 / +-180 degrees: a logger without a fix writes ``lat="nan"``).
+The parser resolves no external entities
 (``xml.etree`` never does) and refuses a document type declaration, so that an entity
 expansion cannot blow up.
 """
@@ -44,6 +46,7 @@ class GpxPoints:
     speed_mps: F64
     without_time: int  # points skipped: no usable time (none, unreadable, outside 2000..2100)
     no_fix: int  # points skipped: <fix>none</fix>
+    bad_position: int = 0  # points skipped: lat / lon NaN, infinite or out of range
 
     def __len__(self) -> int:
         return int(self.utc_ns.shape[0])
@@ -108,15 +111,18 @@ def read_gpx(path: Path) -> GpxPoints:
     if _local(root.tag) != "gpx":
         raise GpxError(f"the root element is <{_local(root.tag)}>, not <gpx>")
     rows: list[tuple[int, float, float, float, float, float]] = []
-    without_time = no_fix = 0
+    without_time = no_fix = bad_position = 0
     for pt in root.iter():
         if _local(pt.tag) != "trkpt":
             continue
         try:
             lat, lon = float(pt.attrib["lat"]), float(pt.attrib["lon"])
         except (KeyError, ValueError) as exc:
-            raise GpxError(f"track point {len(rows) + without_time + no_fix + 1} has no "
-                           f"readable lat / lon ({exc})") from exc
+            raise GpxError(f"track point {len(rows) + without_time + no_fix + bad_position + 1} "
+                           f"has no readable lat / lon ({exc})") from exc
+        if not (abs(lat) <= 90.0 and abs(lon) <= 180.0):  # False for NaN too
+            bad_position += 1
+            continue
         if _child_text(pt, "fix") == "none":
             no_fix += 1
             continue
@@ -132,10 +138,10 @@ def read_gpx(path: Path) -> GpxPoints:
             rows.append((t_ns, lat, lon, _number(_child_text(pt, "ele")),
                          _number(_child_text(pt, "hdop")), _speed(pt)))
         except ValueError as exc:
-            raise GpxError(f"track point {len(rows) + without_time + no_fix + 1}: a number "
-                           f"does not parse ({exc})") from exc
+            raise GpxError(f"track point {len(rows) + without_time + no_fix + bad_position + 1}"
+                           f": a number does not parse ({exc})") from exc
     cols: list[tuple[object, ...]] = list(zip(*rows, strict=True)) if rows else [()] * 6
     return GpxPoints(utc_ns=np.array(cols[0], np.int64), lat_deg=np.array(cols[1], np.float64),
                      lon_deg=np.array(cols[2], np.float64), ele_m=np.array(cols[3], np.float64),
                      hdop=np.array(cols[4], np.float64), speed_mps=np.array(cols[5], np.float64),
-                     without_time=without_time, no_fix=no_fix)
+                     without_time=without_time, no_fix=no_fix, bad_position=bad_position)

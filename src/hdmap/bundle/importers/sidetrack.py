@@ -95,10 +95,11 @@ def read_gpx_fixes(path: Path, assumed: list[Assumption]) -> Fixes:
     except GpxError as exc:
         raise mp4_error("track_unreadable", f"not a GPX track hdmap reads: {exc}", path,
                         "pass a GPX 1.0 / 1.1 file with <trkpt> points, or an NMEA log") from exc
-    if pts.without_time or pts.no_fix:
+    if pts.without_time or pts.no_fix or pts.bad_position:
         assumed.append(Assumption("gpx_points_skipped", f"{pts.without_time} track points "
                                   f"without a usable time ({USABLE_TIME}), {pts.no_fix} with "
-                                  "<fix>none</fix>"))
+                                  f"<fix>none</fix>, {pts.bad_position} with a lat / lon that "
+                                  "is no coordinate (NaN, infinite or out of range)"))
     if not len(pts) and pts.without_time:
         raise mp4_error("track_no_time", f"none of the GPX track's {pts.without_time} points "
                         f"has a usable <time> ({USABLE_TIME})", path,
