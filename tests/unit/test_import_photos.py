@@ -107,8 +107,9 @@ def test_real_berlin_photos_match_exiftool(real_data: Path, tmp_path: Path) -> N
     session = read_session(tmp_path / "b")
     assert session.gnss is not None and session.frames is not None
     codes = {p.code for p in report.problems}
-    assert {"import.intrinsics_from_exif", "import.height_above_msl", "import.accuracy_from_dop",
+    assert {"import.intrinsics_from_exif", "import.height_above_msl",
             "import.level_mount"} <= codes
+    assert "import.accuracy_from_dop" not in codes  # the app's MAPGPSAccuracyMeters is read
     # known answers (exiftool -n, and the Mapillary app's MAPCaptureTime, UTC)
     np.testing.assert_allclose(session.gnss.lat_deg, [52.5189166666667, 52.518925,
                                                       52.5190472222222], atol=1e-7)
@@ -117,7 +118,8 @@ def test_real_berlin_photos_match_exiftool(real_data: Path, tmp_path: Path) -> N
     assert session.gnss.t_ns.tolist() == [ns("2014-05-26T12:56:02.384+00:00"),
                                           ns("2014-05-26T12:56:11.489+00:00"),
                                           ns("2014-05-26T12:56:30.953+00:00")]
-    np.testing.assert_allclose(session.gnss.h_acc_m, 25.0)  # GPSDOP 5 x 5 m
+    # MAPGPSAccuracyMeters "5.000000" (the phone's accuracy), not GPSDOP 5 x 5 m
+    np.testing.assert_allclose(session.gnss.h_acc_m, 5.0)
     k = session.intrinsics
     assert k is not None and (k.width, k.height) == (3264, 2448)
     assert k.fx == pytest.approx(35 * np.hypot(3264, 2448) / np.hypot(36, 24))

@@ -19,6 +19,11 @@ ASSUMPTIONS: dict[str, tuple[str, str, str]] = {
         "orientation.csv", "the source has no orientation: the camera heading is the "
         "track's direction of travel, the camera looks forward and level",
         "mount the camera facing forward and level, or use a source with an IMU"),
+    "compass_against_track": (
+        "orientation.csv", "photos whose compass heading (GPSImgDirection or the Mapillary "
+        "app's) points more than 90 degrees from the track's direction of travel take the "
+        "track's heading (the camera is taken to look forward)",
+        "check the phone's compass (calibrate it), or set GPSImgDirection"),
     "level_mount": (
         "orientation.csv", "the heading comes from the source but pitch and roll are "
         "assumed level (no IMU)", "keep the camera level, or use a source with an IMU"),

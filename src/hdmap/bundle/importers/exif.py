@@ -2,7 +2,9 @@
 
 Positions: ``GPSLatitude``/``GPSLongitude`` with their ``Ref`` (degrees, minutes, seconds as
 rationals), ``GPSAltitude`` with ``GPSAltitudeRef`` (1 = below sea level; metres above mean
-sea level), ``GPSHPositioningError`` (metres) or ``GPSDOP``. Times, best first:
+sea level), ``GPSHPositioningError`` (metres), else the Mapillary app's
+``MAPGPSAccuracyMeters`` in ``ImageDescription`` (the phone's horizontal accuracy, metres),
+and ``GPSDOP``. Times, best first:
 ``DateTimeOriginal`` + ``SubSecTimeOriginal`` + ``OffsetTimeOriginal`` (EXIF 2.31), the same
 without an offset (the offset then comes from ``GPSDateStamp``/``GPSTimeStamp``, rounded to
 15 minutes), the GPS time alone, and the Mapillary app's ``MAPCaptureTime`` (UTC) in
@@ -126,6 +128,15 @@ def _epoch_ns(dt: datetime) -> int:
     return (delta.days * 86_400 + delta.seconds) * 10**9 + delta.microseconds * 1000
 
 
+def _positive(value: Any) -> float | None:
+    """A finite number > 0 from a JSON value (a number or its text), else None."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        return None
+    return x if 0.0 < x < float("inf") else None
+
+
 def _mapillary(tags: dict[str, Any]) -> dict[str, Any]:
     """The Mapillary app's JSON description (``MAPCaptureTime``, ``MAPCompassHeading``)."""
     text = _text(tags, "Image ImageDescription")
@@ -178,6 +189,8 @@ def read_photo(path: Path) -> PhotoMeta:
     meta.h_err_m = _first(tags, "GPS GPSHPositioningError") or _first(tags, "GPS Tag 0x001F")
     meta.dop = _first(tags, "GPS GPSDOP")
     desc = _mapillary(tags)
+    if meta.h_err_m is None:  # the Mapillary app's horizontal accuracy (metres, as text)
+        meta.h_err_m = _positive(desc.get("MAPGPSAccuracyMeters"))
     _set_time(meta, tags, desc)
     meta.heading_deg = _first(tags, "GPS GPSImgDirection")
     if meta.heading_deg is not None:

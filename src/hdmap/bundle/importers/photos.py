@@ -3,7 +3,8 @@
 Each photo is one frame and one GNSS fix at its capture time (the EXIF position is where
 the photo was taken). Photos are ordered by capture time. The heading is the photo's
 ``GPSImgDirection`` (or the Mapillary app's compass heading) where present, else the
-track's direction of travel; pitch and roll are assumed level. Intrinsics come from EXIF
+track's direction of travel, which also replaces a true heading more than 90 degrees from
+it (``compass_against_track``); pitch and roll are assumed level. Intrinsics come from EXIF
 (:func:`.camera.from_exif`) or ``hfov_deg``.
 """
 
@@ -29,6 +30,9 @@ from hdmap.errors import BundleError, Problem
 
 PHOTO_SUFFIXES = (".jpg", ".jpeg")
 LISTED = 5  # files named in one error message
+#: a compass heading this far from the direction of travel is taken as wrong (a camera that
+#: looks backward while walking forward is rarer than a compass off by half a turn)
+AGAINST_TRACK_DEG = 90.0
 
 
 def photo_files(folder: Path) -> list[Path]:
@@ -91,10 +95,30 @@ def _heading(metas: list[PhotoMeta], lat: np.ndarray, lon: np.ndarray,
         if reference == "magnetic":  # the track's headings are true: one reference only
             heading = track
             reference = "true"
-    if (~missing).any():
-        assumed.append(Assumption("level_mount", f"{int((~missing).sum())} photos with a "
+    given_ok = ~missing
+    if reference == "true" and given_ok.any():
+        given_ok &= ~_against_track(heading, lat, lon, assumed)
+    if given_ok.any():
+        assumed.append(Assumption("level_mount", f"{int(given_ok.sum())} photos with a "
                                   "direction and no pitch or roll"))
     return np.mod(heading, 360.0), reference
+
+
+def _against_track(heading: np.ndarray, lat: np.ndarray, lon: np.ndarray,
+                   assumed: list[Assumption]) -> np.ndarray:
+    """Photos whose compass heading points more than :data:`AGAINST_TRACK_DEG` away from
+    the direction of travel (a compass off by half a turn, as the Mapillary app's 2014
+    iPhone headings of OpenSfM's Lund walk are): their heading becomes the track's (in
+    place) and ``compass_against_track`` says how many. True headings only."""
+    track = track_heading_deg(lat, lon)
+    diff = np.abs((heading - track + 180.0) % 360.0 - 180.0)
+    against = np.isfinite(diff) & (diff > AGAINST_TRACK_DEG)
+    if against.any():
+        heading[against] = track[against]
+        assumed.append(Assumption("compass_against_track", f"{int(against.sum())} of "
+                                  f"{len(heading)} photos, median "
+                                  f"{float(np.median(diff[against])):.0f} deg off"))
+    return against
 
 
 def import_photos(folder: Path, hfov_deg: float | None = None,
