@@ -11,15 +11,17 @@ surveyed map exists:
 * **two recordings**: detections of the same class in two recordings of the same street,
   the distance from each in A to the nearest in B (median over those within 15 m).
 
-One picture per recording (track, view cones, located detections) goes to ``docs/img/``.
+Also gpmf-parser's real GoPro MAX clip (``scripts/fetch_real_samples.sh``) where present:
+its GPS5 fixes are the reference (no compass). One picture per recording (track, view
+cones, located detections) goes to ``docs/img/``.
 
 The sample (tests/data/real_drive/, README there): OpenSfM's Lund walk (29 photos, iPhone
 4S, 2014). There is ONE walk of that street, so the "two recordings" are a split of it into
 two disjoint subsets (odd and even photos), not two visits. ``--berlin DIR`` adds OpenSfM's
 three Berlin photos (``../shared/data/real/phone-photos``) as one more recording.
 
-Usage: python scripts/bench_real_drive.py [--photos DIR] [--berlin DIR] [--img-dir DIR]
-                                          [--json]
+Usage: python scripts/bench_real_drive.py [--photos DIR] [--berlin DIR] [--gopro MP4]
+                                          [--img-dir DIR] [--json]
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from hdmap.service.context import AppContext
 
 ROOT = Path(__file__).resolve().parent.parent
 PHOTOS = ROOT / "tests" / "data" / "real_drive" / "lund"
+GOPRO = ROOT / "tests" / "data" / "real_drive" / "gopro" / "max-heromode.mp4"
 PAIR_CAP_M = 15.0  # two detections farther apart than this are not the same object
 
 
@@ -92,16 +95,28 @@ def located(session: Any, p: PerceivedSession) -> tuple[np.ndarray, np.ndarray]:
     return llh, m.height_m
 
 
-def figures(folder: Path, session: Any, p: PerceivedSession, seconds: float) -> dict[str, Any]:
-    metas = sorted((read_photo(f) for f in photo_files(folder)), key=lambda m: m.t_ns or 0)
-    exif_llh = np.array([[m.lat_deg, m.lon_deg, m.height_msl_m or 0.0] for m in metas])
-    exif_t = np.array([m.t_ns for m in metas], dtype=np.int64)
+def reference(source: Path, session: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The recording's own GNSS (t_ns, llh, compass heading or NaN): a photo folder's EXIF
+    read again photo by photo; a video's fixes as imported (tests/unit/test_real_drive.py
+    checks them against exiftool's)."""
+    if source.is_dir():
+        metas = sorted((read_photo(f) for f in photo_files(source)), key=lambda m: m.t_ns or 0)
+        return (np.array([m.t_ns for m in metas], dtype=np.int64),
+                np.array([[m.lat_deg, m.lon_deg, m.height_msl_m or 0.0] for m in metas]),
+                np.array([np.nan if m.heading_deg is None else m.heading_deg for m in metas]))
+    g = session.gnss
+    return (np.asarray(g.t_ns, np.int64), np.stack([g.lat_deg, g.lon_deg, g.height_m], 1),
+            np.full(len(g), np.nan))
+
+
+def figures(source: Path, session: Any, p: PerceivedSession, seconds: float) -> dict[str, Any]:
+    ref_t, exif_llh, compass = reference(source, session)
     travel = track_heading_deg(exif_llh[:, 0], exif_llh[:, 1])
-    compass = np.array([np.nan if m.heading_deg is None else m.heading_deg for m in metas])
-    idx = np.searchsorted(exif_t, p.key_t_ns)
     origin = exif_llh[0]
-    d_m = np.hypot(*(enu_from_geodetic(p.key_position_llh, origin)[:, :2]
-                     - enu_from_geodetic(exif_llh[idx], origin)[:, :2]).T)
+    ref_enu = enu_from_geodetic(exif_llh, origin)
+    at_key = np.stack([np.interp(p.key_t_ns, ref_t, ref_enu[:, k]) for k in (0, 1)], 1)
+    idx = np.clip(np.searchsorted(ref_t, p.key_t_ns), 0, len(ref_t) - 1)
+    d_m = np.hypot(*(enu_from_geodetic(p.key_position_llh, origin)[:, :2] - at_key).T)
     g = session.gnss
     h_acc = np.interp(p.key_t_ns, g.t_ns, g.h_acc_m)
     cam_dev = angle_diff_deg(camera_heading_deg(p.key_ned_from_camera), travel[idx])
@@ -113,7 +128,7 @@ def figures(folder: Path, session: Any, p: PerceivedSession, seconds: float) -> 
     inside = [lo <= h <= hi for h, (lo, hi) in
               zip(height, [x.height_m if x else (-np.inf, np.inf) for x in lim], strict=True)]
     return {
-        "photos": len(metas), "keyframes": len(p.key_t_ns), "seconds": round(seconds, 1),
+        "photos": len(ref_t), "keyframes": len(p.key_t_ns), "seconds": round(seconds, 1),
         "counts": p.counts,
         "position_vs_exif_m": {"median": float(np.median(d_m)), "max": float(np.max(d_m))},
         "stated_h_acc_m": {"median": float(np.median(h_acc)), "max": float(np.max(h_acc))},
@@ -163,7 +178,7 @@ def draw(name: str, p: PerceivedSession, fig: dict[str, Any], out: Path) -> None
     exif = enu_from_geodetic(fig["_exif"], origin)
     cam = enu_from_geodetic(p.key_position_llh, origin)
     ax = plt.figure(figsize=(6, 7)).gca()
-    ax.plot(exif[:, 0], exif[:, 1], "o-", color="0.6", ms=3, lw=1, label="EXIF GNSS")
+    ax.plot(exif[:, 0], exif[:, 1], "o-", color="0.6", ms=3, lw=1, label="GNSS (EXIF / GPS5)")
     half = np.arctan(p.width / 2 / p.K[0, 0]) if p.K is not None else np.radians(30)
     for c, h in zip(cam, np.radians(camera_heading_deg(p.key_ned_from_camera)), strict=True):
         for s in (-half, half):
@@ -180,7 +195,7 @@ def draw(name: str, p: PerceivedSession, fig: dict[str, Any], out: Path) -> None
     ax.set_aspect("equal")
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
-    ax.set_title(f"{name}: {fig['photos']} photos, {len(fig['detections'])} located "
+    ax.set_title(f"{name}: {fig['photos']} fixes, {len(fig['detections'])} located "
                  "detections", fontsize=10)
     ax.legend(fontsize=7, loc="best")
     plt.tight_layout()
@@ -192,6 +207,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--photos", type=Path, default=PHOTOS)
     ap.add_argument("--berlin", type=Path, default=None)
+    ap.add_argument("--gopro", type=Path, default=GOPRO,
+                    help="a GoPro MP4 (default: the clip scripts/fetch_real_samples.sh gets, "
+                         "where present)")
     ap.add_argument("--img-dir", type=Path, default=ROOT / "docs" / "img")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
@@ -205,6 +223,8 @@ def main() -> None:
                 "lund-even": subset(files[1::2], work / "lund-even")}
         if args.berlin is not None:
             runs["berlin"] = args.berlin
+        if args.gopro.is_file():
+            runs["gopro-max"] = args.gopro
         for name, folder in runs.items():
             session, p, seconds = perceive(ctx, folder, work)
             results[name] = figures(folder, session, p, seconds)
@@ -223,10 +243,11 @@ def main() -> None:
         print(json.dumps({"recordings": clean, "same_street": summary}, indent=2))
         return
     for name, r in clean.items():
-        print(f"== {name}: {r['photos']} photos, {r['keyframes']} keyframes, "
+        print(f"== {name}: {r['photos']} fixes, {r['keyframes']} keyframes, "
               f"{len(r['detections'])} located detections, {len(r['observations'])} "
               f"session observations, {r['seconds']} s")
-        print(f"  position vs EXIF: median {r['position_vs_exif_m']['median']:.4f} m, max "
+        print(f"  position vs the recording's GNSS: median "
+              f"{r['position_vs_exif_m']['median']:.4f} m, max "
               f"{r['position_vs_exif_m']['max']:.4f} m; stated h_acc median "
               f"{r['stated_h_acc_m']['median']:.1f} m; within stated: {r['within_stated']}/"
               f"{r['keyframes']}")

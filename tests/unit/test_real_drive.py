@@ -103,3 +103,56 @@ def test_lund_walk_import_validate_process(tmp_path: Path) -> None:
     assert s["counts"]["keyframes"] >= 6
     assert s["counts"]["detections"] >= 1  # parked cars (dynamic_obstacle) on that street
     assert "import.compass_against_track" in {w["code"] for w in s["warnings"]}
+
+
+def test_track_heading_at_walking_speed_with_a_fast_gnss() -> None:
+    """Found on gpmf-parser's real ``max-heromode.mp4`` (a GoPro MAX carried at 1.2 m/s, GPS5
+    at 18 Hz): neighbouring fixes 7 cm apart gave no heading at all (``import.no_motion``,
+    though the camera walked 11 m). The neighbours are now taken far enough out."""
+    from pyproj import Geod
+
+    n, step_m = 200, 1.2 / 18.0
+    lon, lat, _ = Geod(ellps="WGS84").fwd(np.full(n, -117.3273), np.full(n, 33.1267),
+                                          np.full(n, 150.0), np.arange(n) * step_m)
+    got = track_heading_deg(np.asarray(lat), np.asarray(lon))
+    assert np.isfinite(got).all()
+    assert off_deg(got, np.full(n, 150.0)).max() < 1e-3  # a geodesic turns slightly
+    # a standing camera (2 cm jitter) still has no direction of travel
+    rng = np.random.default_rng(0)
+    still = track_heading_deg(33.1267 + rng.normal(0, 1e-7, 50), -117.3 + rng.normal(0, 1e-7, 50))
+    assert np.isnan(still).all()
+    # fixes far apart keep the old rule exactly: previous to next
+    lon2, lat2, _ = Geod(ellps="WGS84").fwd(np.full(5, 13.0), np.full(5, 55.0), np.full(5, 10.0),
+                                            np.arange(5) * 8.0)
+    np.testing.assert_allclose(track_heading_deg(np.asarray(lat2), np.asarray(lon2)), 10.0,
+                               atol=1e-3)
+
+
+GOPRO = LUND.parent / "gopro" / "max-heromode.mp4"
+
+
+@pytest.mark.skipif(not GOPRO.is_file(), reason="bash scripts/fetch_real_samples.sh")
+def test_real_gopro_max_walk_matches_exiftool(tmp_path: Path) -> None:
+    """gpmf-parser's real MAX clip: every GPS5 sample as exiftool reads it (1e-7 deg), and
+    a heading for every frame along the walk (it was ``import.no_motion`` before)."""
+    report = import_recording([GOPRO], tmp_path / "b")
+    assert report.ok
+    session = read_session(tmp_path / "b")
+    g = session.gnss
+    assert g is not None and len(g) == 191
+    tool = shutil.which("exiftool")
+    if tool is not None:
+        out = subprocess.run([tool, "-ee", "-n", "-G3", "-GPSLatitude", "-GPSLongitude",
+                              str(GOPRO)], capture_output=True, text=True, check=True).stdout
+        rows = [line for line in out.splitlines() if line.startswith("[Doc")]
+        lat = [float(r.split(":")[1]) for r in rows if "Latitude" in r]
+        lon = [float(r.split(":")[1]) for r in rows if "Longitude" in r]
+        np.testing.assert_allclose(g.lat_deg, lat, atol=1e-7)
+        np.testing.assert_allclose(g.lon_deg, lon, atol=1e-7)
+    fp = frame_poses(session, ("GoPro GPS5",), 2.0)
+    assert fp.usable.mean() > 0.9
+    travel = track_heading_deg(g.lat_deg, g.lon_deg)
+    assert np.isfinite(travel).all()
+    # the walk heads south-south-east (11 m in 10 s): the frames look that way
+    cam = heading_deg(fp.ned_from_camera[fp.usable])
+    assert off_deg(cam, np.full(len(cam), 150.0)).max() < 40.0

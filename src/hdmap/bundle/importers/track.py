@@ -21,14 +21,23 @@ MIN_BASELINE_M = 0.5
 
 def track_heading_deg(lat_deg: F64, lon_deg: F64) -> F64:
     """Direction of travel at each fix: the geodesic azimuth from the previous fix to the next
-    (the first and last use their one neighbour), 0..360 degrees; NaN where the neighbours are
-    closer than :data:`MIN_BASELINE_M` or there is only one fix."""
+    (the first and last use their one neighbour), 0..360 degrees. Where those neighbours are
+    closer than :data:`MIN_BASELINE_M` (a fast GNSS at walking speed: GoPro's GPS5 at 18 Hz
+    moves 7 cm a sample at 1.2 m/s) the neighbours are taken farther out, to the nearest
+    fixes at least half the baseline along the path on either side; NaN where even those are
+    closer than the baseline (a standing camera) or there is only one fix."""
     n = len(lat_deg)
     out = np.full(n, np.nan)
     if n < 2:
         return out
-    lo = np.clip(np.arange(n) - 1, 0, n - 1)
-    hi = np.clip(np.arange(n) + 1, 0, n - 1)
+    idx = np.arange(n)
+    _, _, step = WGS84.inv(lon_deg[:-1], lat_deg[:-1], lon_deg[1:], lat_deg[1:])
+    along = np.concatenate([[0.0], np.cumsum(np.nan_to_num(np.asarray(step, np.float64)))])
+    half = MIN_BASELINE_M / 2.0
+    back = np.searchsorted(along, along - half, side="right") - 1
+    ahead = np.searchsorted(along, along + half, side="left")
+    lo = np.clip(np.minimum(idx - 1, back), 0, n - 1)
+    hi = np.clip(np.maximum(idx + 1, ahead), 0, n - 1)
     az, _, dist = WGS84.inv(lon_deg[lo], lat_deg[lo], lon_deg[hi], lat_deg[hi])
     az = np.mod(np.asarray(az, dtype=np.float64), 360.0)
     ok = np.asarray(dist) >= MIN_BASELINE_M
