@@ -174,14 +174,21 @@ def test_sensorlogger_ios_is_true_north_nwu(tmp_path: Path) -> None:
     assert s.attitude.heading_reference == "true"
 
 
-def test_sensorlogger_bundle_uses_camera_folder(tmp_path: Path, bundle: Path) -> None:
-    root = tmp_path / "slb"
-    write_sensorlogger(root / "sensorlogger")
-    shutil.copy(bundle / "intrinsics.json", root / "intrinsics.json")
+def sensorlogger_bundle(root: Path, bundle: Path, **intrinsics: float) -> Path:
+    """A bundle around a Sensor Logger export in ``root / "sensorlogger"``: the example
+    bundle's manifest naming it, and its intrinsics (with ``intrinsics`` changed)."""
+    k = json.loads((bundle / "intrinsics.json").read_text())
+    (root / "intrinsics.json").write_text(json.dumps({**k, **intrinsics}))
     manifest = json.loads((bundle / "manifest.json").read_text())
     manifest["sensors"] = {"format": "sensorlogger", "path": "sensorlogger"}
     (root / "manifest.json").write_text(json.dumps(manifest))
-    report, s = validate(root)
+    return root
+
+
+def test_sensorlogger_bundle_uses_camera_folder(tmp_path: Path, bundle: Path) -> None:
+    root = tmp_path / "slb"
+    write_sensorlogger(root / "sensorlogger")
+    report, s = validate(sensorlogger_bundle(root, bundle))
     assert report.ok, [str(p) for p in report.problems]
     assert s is not None and s.frames is not None and len(s.frames) == 3
     assert s.frames.t_ns[0] == 1_700_000_000_200_000_000  # file name: epoch milliseconds
@@ -191,3 +198,39 @@ def test_camera_clock_offset_applies(bundle: Path) -> None:
     edit_json(bundle / "manifest.json", camera__clock_offset_ns=5_000_000)
     s = load_session(bundle)
     assert s.frames is not None and s.frames.t_ns[0] == 1780000000105000000
+
+
+def test_sensorlogger_bundle_with_camera_video(tmp_path: Path, bundle: Path) -> None:
+    """Issue #27 item 4: Sensor Logger's Camera in Video mode, as awesome-sensor-logger's
+    VIDEO.md documents the export: ``<epoch_ms>.mp4``, the name the first frame's Unix time,
+    frame k at name + (its time - the first's), on the clock of the CSVs' ``time`` column.
+    A hand-made export of that layout (OpenCV's MP4 at 10 fps, 12 frames)."""
+    from tests.mp4_build import write_video
+
+    root = tmp_path / "slv"
+    export = write_sensorlogger(root / "sensorlogger")
+    shutil.rmtree(export / "Camera")  # Video mode: no stills
+    (export / "Camera").mkdir()
+    first_ms = 1_700_000_000_000 + 150
+    write_video(export / "Camera" / f"{first_ms}.mp4", 12, fps=10.0, size=(160, 120))
+    report, s = validate(sensorlogger_bundle(root, bundle, fx=150.0, fy=150.0))
+    assert report.ok, [str(p) for p in report.problems]
+    assert s is not None and s.frames is not None and len(s.frames) == 12
+    assert s.frames.video == f"sensorlogger/Camera/{first_ms}.mp4"
+    np.testing.assert_array_equal(s.frames.frame_index, np.arange(12))
+    want = first_ms * 1_000_000 + np.arange(12) * 100_000_000
+    assert np.abs(s.frames.t_ns - want).max() < 1_000_000  # the MP4's timescale rounds
+    assert s.frames.t_ns[0] == first_ms * 1_000_000
+    assert s.frames.image(11).shape == (120, 160, 3)
+    said = [p for p in report.problems if p.code == "frames.video_time_from_name"]
+    assert said and said[0].severity == "warning" and "0.7 s" in said[0].message
+    # the manifest's clock offset moves the video's frames like any other
+    edit_json(root / "manifest.json", camera__clock_offset_ns=700_000_000)
+    moved = load_session(root)
+    assert moved.frames is not None and moved.frames.t_ns[0] == first_ms * 1_000_000 + 7 * 10**8
+    # two videos in one export: refused, not one picked
+    write_video(export / "Camera" / f"{first_ms + 5000}.mp4", 3, fps=10.0, size=(160, 120))
+    report, _ = validate(root)
+    assert not report.ok
+    assert "2 Sensor Logger videos" in next(p.message for p in report.problems
+                                            if p.code == "frames.video_unreadable")

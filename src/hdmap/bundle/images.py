@@ -42,6 +42,10 @@ JPEG_MAGIC = b"\xff\xd8\xff"
 _JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 #: Sensor Logger frames: ``Camera/<Unix epoch ms>.jpg``, 13 digits (2001-09-09 .. 2286)
 _CAMERA = re.compile(r"^(?P<prefix>.*)Camera/(?P<ms>[0-9]{13})\.(?:jpe?g|png)$", re.I)
+#: Sensor Logger's camera video (awesome-sensor-logger VIDEO.md): ``<Unix epoch ms>.mp4``,
+#: the name the time of the first frame; in ``Camera/`` or beside the CSVs
+_CAMERA_VIDEO = re.compile(r"^(?P<prefix>.*?)(?:Camera/)?(?P<ms>[0-9]{13})\.(?:mp4|mov)$",
+                           re.I)
 
 
 def read_frames(fs: BundleFS, manifest: dict[str, Any], sensor_prefix: str | None) -> Frames:
@@ -83,9 +87,47 @@ def read_frames(fs: BundleFS, manifest: dict[str, Any], sensor_prefix: str | Non
             return Frames(name="frames", file=sensor_prefix + "Camera/", t_ns=t_ns,
                           line=np.arange(1, len(found) + 1, dtype=np.int64),
                           files=[n for _, n in found], fs=fs)
+        video = sensorlogger_video(fs, sensor_prefix, offset)
+        if video is not None:
+            return video
     raise BundleError(Problem(
-        "bundle.missing_file", f"no {FRAMES_FILE} (and no Camera/<epoch-ms>.jpg frames)",
+        "bundle.missing_file", f"no {FRAMES_FILE} (and no Camera/<epoch-ms>.jpg frames or "
+        "<epoch-ms>.mp4 video)",
         file=FRAMES_FILE, hint="list every frame with its t_ns in frames.csv"))
+
+
+def sensorlogger_video(fs: BundleFS, sensor_prefix: str, offset_ns: int) -> Frames | None:
+    """A Sensor Logger export's camera video, ``<epoch-ms>.mp4`` (VIDEO.md: the name is the
+    Unix time of the first frame in ms; frame k at name + its sample time - the first
+    sample's), every frame in the table; None when there is none. The sample times are
+    the video track's decode times (``stts``), the presentation times of a video without
+    B-frames. ``frames.video_unreadable`` for several videos or one that is no MP4 / MOV."""
+    found = sorted((int(m["ms"]), n) for n in fs.names() if (m := _CAMERA_VIDEO.match(n))
+                   and m["prefix"] == sensor_prefix)
+    if not found:
+        return None
+    ms, name = found[0]
+    if len(found) > 1:
+        raise BundleError(Problem(
+            "frames.video_unreadable", f"{len(found)} Sensor Logger videos "
+            f"({', '.join(quoted(n) for _, n in found[:3])}); a bundle has one camera video",
+            file=name, hint="export each recording on its own"))
+    from hdmap.bundle.importers.mp4 import open_movie
+
+    try:
+        track = open_movie(Path(fs.local_path(name))).video()
+    except BundleError as exc:
+        raise BundleError(Problem("frames.video_unreadable", f"the video cannot be read "
+                                  f"({exc.problems[0].message})", file=name,
+                                  hint="export the recording again")) from exc
+    if track is None or not len(track):
+        raise BundleError(Problem("frames.video_unreadable", "the file has no video frames",
+                                  file=name, hint="export the recording again"))
+    start = track.start_ns()
+    n = len(start)
+    return Frames(name="frames", file=name, t_ns=ms * 1_000_000 + (start - start[0]) + offset_ns,
+                  line=np.arange(1, n + 1, dtype=np.int64), video=name,
+                  frame_index=np.arange(n, dtype=np.int64), fs=fs)
 
 
 def decode_frame(frames: Frames, i: int) -> NDArray[np.uint8]:

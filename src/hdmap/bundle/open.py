@@ -157,6 +157,8 @@ def _native_bundle(fs: BundleFS, path: str) -> Session:
     if frames is not None:
         session.frames = frames
         known |= set(frames.files or ())
+        if sensor_prefix is not None and frames.video not in (None, VIDEO_FILE):
+            session.problems.append(sensorlogger.video_timing_warning(str(frames.video)))
     for name, stream in (("gnss", session.gnss), ("orientation", session.attitude)):
         if stream is None and not any(p.file and name in p.file for p in session.problems):
             file = {"native": f"{name}.csv"}.get(fmt, sensors.get("path", fmt))

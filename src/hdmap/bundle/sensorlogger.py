@@ -12,6 +12,11 @@ Units as the app documents them (awesome-sensor-logger, UNITS.md and COORDINATES
 * ``Accelerometer.csv``/``TotalAcceleration.csv`` m/s^2, ``Gyroscope.csv`` rad/s,
   ``Magnetometer.csv`` microtesla, axes of the device.
 * ``Camera/<epoch-ms>.jpg``: one frame per file, the name is Unix epoch **milliseconds**.
+* ``<epoch-ms>.mp4`` (Camera in Video mode, VIDEO.md): the name is the first frame's time;
+  frame k at the name + (its sample time - the first's). VIDEO_SYNCHRONIZATION.md says the
+  name is the session's start instead, a few hundred ms before the first frame, and that a
+  timed metadata track holds each frame's epoch ns; its box layout is not published (only
+  exiftool's tag name), so it is not read: ``frames.video_time_from_name`` says so.
 """
 
 from __future__ import annotations
@@ -135,3 +140,15 @@ def _renamed(data: bytes, mapping: dict[str, str]) -> bytes:
     cols = [mapping.get(c.strip(), c.strip())
             for c in head.decode("utf-8", errors="replace").split(",")]
     return ",".join(cols).encode() + sep + rest
+
+
+def video_timing_warning(video: str) -> Problem:
+    """What timing a Sensor Logger video's frames rests on (:func:`read_frames`)."""
+    return Problem(
+        "frames.video_time_from_name", "the video's frames are timed by its file name (Unix "
+        "ms) plus their sample times; Sensor Logger's VIDEO.md says the name is the first "
+        "frame's time (within 0.9 ms), its VIDEO_SYNCHRONIZATION.md that it is the session's "
+        "start, up to about 0.7 s earlier on a slow phone; the per-frame timed metadata "
+        "track is not read (its layout is not published)", file=video, severity="warning",
+        hint="if the frames run ahead of the track, set camera.clock_offset_ns in "
+             "manifest.json (e.g. 700000000)")
