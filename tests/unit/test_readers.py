@@ -234,3 +234,10 @@ def test_sensorlogger_bundle_with_camera_video(tmp_path: Path, bundle: Path) -> 
     assert not report.ok
     assert "2 Sensor Logger videos" in next(p.message for p in report.problems
                                             if p.code == "frames.video_unreadable")
+    # one that is no MP4: refused with the video's code, not an import.* one
+    for extra in (export / "Camera").glob("*.mp4"):
+        extra.unlink()
+    (export / "Camera" / f"{first_ms}.mp4").write_bytes(b"not a video")
+    report, _ = validate(root)
+    assert "frames.video_unreadable" in {p.code for p in report.problems}
+    assert not any(p.code.startswith("import.") for p in report.problems)
