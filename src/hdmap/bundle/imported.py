@@ -19,6 +19,11 @@ ASSUMPTIONS: dict[str, tuple[str, str, str]] = {
         "orientation.csv", "the source has no orientation: the camera heading is the "
         "track's direction of travel, the camera looks forward and level",
         "mount the camera facing forward and level, or use a source with an IMU"),
+    "compass_against_track": (
+        "orientation.csv", "photos whose compass heading (GPSImgDirection or the Mapillary "
+        "app's) points more than 90 degrees from the track's direction of travel take the "
+        "track's heading (the camera is taken to look forward)",
+        "check the phone's compass (calibrate it), or set GPSImgDirection"),
     "level_mount": (
         "orientation.csv", "the heading comes from the source but pitch and roll are "
         "assumed level (no IMU)", "keep the camera level, or use a source with an IMU"),
@@ -65,7 +70,8 @@ ASSUMPTIONS: dict[str, tuple[str, str, str]] = {
         "skipped", "check the track file (a damaged copy, or a converter that writes no "
         "checksums)"),
     "gpx_points_skipped": (
-        "gnss.csv", "GPX track points without a time or with <fix>none</fix> were skipped",
+        "gnss.csv", "GPX track points without a time, with <fix>none</fix> or with a "
+        "lat / lon that is no coordinate (lat=\"nan\") were skipped",
         "export the track with times"),
     "height_assumed": (
         "gnss.csv", "fixes without a height are written at 0 m",
