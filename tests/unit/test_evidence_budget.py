@@ -1,5 +1,5 @@
 """The evidence's storage budget (hdmap.pipeline.evidence_budget): what goes first, what
-stays, and what the misses drawn later are left."""
+stays."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import numpy as np
 
 from hdmap.pipeline.evidence import EvidenceSet, encode_jpeg
 from hdmap.pipeline.evidence_budget import (
-    PERCEPTION_SHARE,
     MIN_LONG_PX,
+    PERCEPTION_SHARE,
     QUALITY_STEPS,
     SCALE_STEPS,
     bundle_bytes,
