@@ -81,7 +81,7 @@ def run(sim_dir: Path, limits: GateLimits, perception: str = "oracle") -> dict[s
         usable = poses.usable & (pl._frame_h_acc(s, poses, opts) <= opts.max_h_acc_m)
         keys = pl.select_keyframes(poses.t_ns, cam_enu, usable, opts.keyframe_every_s,
                                    opts.keyframe_every_m)
-        det = pl._usable_detections(port.detect(s, keys), opts)
+        det = pl._usable_detections(port.detect(s, keys, poses=poses), opts)
         llh = pl._locate(s, poses, det)
         k = s.intrinsics
         assert k is not None

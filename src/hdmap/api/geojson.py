@@ -9,7 +9,7 @@ from typing import Any
 from hdmap.api import ogc
 from hdmap.mapping import review
 from hdmap.mapping.history import Change, StoredObject
-from hdmap.service.jobs import quarantine_of
+from hdmap.service.job import quarantine_of
 
 
 def published_status(s: StoredObject) -> str | None:

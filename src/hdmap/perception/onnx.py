@@ -30,7 +30,6 @@ from hdmap.perception.upright import (
     level_roll,
     warp_level,
 )
-from hdmap.pipeline.poses import frame_poses
 from hdmap.ports import FULLY_DETECTED, Detections, FramePoses
 
 GROUND_CLASSES = frozenset({"traffic_light_pole", "hydrant", "cone", "post", "bus_stop_sign",
@@ -69,14 +68,13 @@ class OnnxPerception:
                poses: FramePoses | None = None,
                progress: Callable[[int, int], None] | None = None) -> Detections:
         """Detect and range ``frames``. ``poses``: the pipeline's frame poses (computed from
-        the service's options); only a caller without them gets default-option poses."""
+        the service's options, :func:`hdmap.pipeline.poses.frame_poses`); a caller without
+        them gets no upright turns and no ground ranging (both need the camera's attitude)."""
         if session.frames is None or session.intrinsics is None:
             raise BundleError(Problem("bundle.not_processable", "the session has no frames or "
                                       "no intrinsics", hint="record camera frames and write "
                                       "intrinsics.json"))
         idx = [int(f) for f in frames]
-        if poses is None and self.r.ground_classes:
-            poses = frame_poses(session)
         cam = session.manifest.get("camera")
         height = float(cam.get("height_m", self.r.default_height_m)) if isinstance(
             cam, dict) else self.r.default_height_m

@@ -12,7 +12,7 @@ import re
 import stat
 import zipfile
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, BinaryIO
+from typing import TYPE_CHECKING, BinaryIO, Protocol
 
 from sqlalchemy.exc import IntegrityError
 
@@ -27,12 +27,37 @@ from hdmap.service.keys import Principal
 from hdmap.service.sessions import SessionInfo, SessionStore
 
 if TYPE_CHECKING:
-    from hdmap.service.context import AppContext
+    from sqlalchemy import Engine
+
+    from hdmap.bundle.open import ReadOptions
+    from hdmap.config import Settings
+    from hdmap.service.queue import JobQueue
+    from hdmap.store.blobs import BlobStore
 
 SESSION_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 SHA256 = re.compile(r"^[0-9a-f]{64}$")
 MAX_MEMBERS = 200_000
 MAX_MANIFEST_BYTES = 1 << 20
+
+
+class IngestContext(Protocol):
+    """What an upload needs of the process's :class:`hdmap.service.context.AppContext` (which
+    builds the upload service: it passes itself as this, so no module here imports it)."""
+
+    @property
+    def settings(self) -> Settings: ...
+    @property
+    def read_options(self) -> ReadOptions: ...
+    @property
+    def engine(self) -> Engine: ...
+    @property
+    def jobs(self) -> JobStore: ...
+    @property
+    def sessions(self) -> SessionStore: ...
+    @property
+    def blobs(self) -> BlobStore: ...
+    @property
+    def queue(self) -> JobQueue: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,7 +152,7 @@ def quick_check(reader: BinaryIO, limits: Limits, session_id: str) -> dict[str, 
     return doc
 
 
-def register(ctx: AppContext, principal: Principal, session_id: str, sha256: str, size: int,
+def register(ctx: IngestContext, principal: Principal, session_id: str, sha256: str, size: int,
              bundle_key: str) -> Ingested:
     """Write the session and its job in one transaction (or find them, for the same bytes
     again), then publish the job. A conflicting session id is ``409 session.conflict``."""
@@ -163,7 +188,7 @@ def register(ctx: AppContext, principal: Principal, session_id: str, sha256: str
     return Ingested(session, job, created)
 
 
-def existing_session(ctx: AppContext, principal: Principal, session_id: str,
+def existing_session(ctx: IngestContext, principal: Principal, session_id: str,
                      sha256: str) -> Ingested | None:
     """The session already uploaded under this id with these bytes (None if there is none;
     409 if the id is taken by other bytes or another device)."""

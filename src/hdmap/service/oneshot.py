@@ -10,12 +10,12 @@ import hashlib
 import tempfile
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from anyio import to_thread
 
 from hdmap.errors import RequestError
 from hdmap.service.ingest import (
+    IngestContext,
     Ingested,
     bundle_key,
     check_ids,
@@ -25,11 +25,8 @@ from hdmap.service.ingest import (
 )
 from hdmap.service.keys import Principal
 
-if TYPE_CHECKING:
-    from hdmap.service.context import AppContext
 
-
-async def receive(ctx: AppContext, who: Principal, session_id: str, sha256: str | None,
+async def receive(ctx: IngestContext, who: Principal, session_id: str, sha256: str | None,
                   content_length: int | None, body: AsyncIterator[bytes]) -> Ingested:
     """Spool ``body`` (refused past the one-shot limit), check its sha256 when given, and
     make it a session and its job (or find them, for the same bytes again). Whatever the
@@ -59,7 +56,7 @@ async def receive(ctx: AppContext, who: Principal, session_id: str, sha256: str 
         return await to_thread.run_sync(_store, ctx, who, session_id, digest, n, Path(f.name))
 
 
-def _store(ctx: AppContext, who: Principal, session_id: str, digest: str, size: int,
+def _store(ctx: IngestContext, who: Principal, session_id: str, digest: str, size: int,
            path: Path) -> Ingested:
     done = existing_session(ctx, who, session_id, digest)
     if done is not None:

@@ -14,7 +14,7 @@ from sqlalchemy import inspect, select, text
 from hdmap.service.celery import QUEUES
 from hdmap.service.context import AppContext
 from hdmap.service.db import as_utc, now, transaction
-from hdmap.service.jobs import quarantine_of
+from hdmap.service.job import quarantine_of
 from hdmap.store.schema import metadata
 
 log = logging.getLogger("hdmap.ops")

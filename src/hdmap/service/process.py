@@ -42,7 +42,7 @@ from hdmap.pipeline.run import (
 )
 from hdmap.service.context import AppContext
 from hdmap.service.evidence import store_misses, store_perceived
-from hdmap.service.jobs import Phase
+from hdmap.service.job import Phase
 
 log = logging.getLogger("hdmap.process")
 

@@ -10,7 +10,7 @@ import time
 
 from hdmap.errors import HdmapError
 from hdmap.service.context import AppContext
-from hdmap.service.jobs import Phase
+from hdmap.service.job import Phase
 
 log = logging.getLogger("hdmap.reaper")
 

@@ -25,7 +25,6 @@ import time
 from collections.abc import AsyncIterator, Iterator
 from datetime import timedelta
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from anyio import to_thread
 from sqlalchemy import insert, select, update
@@ -33,6 +32,7 @@ from sqlalchemy import insert, select, update
 from hdmap.errors import RequestError
 from hdmap.service.db import now, transaction
 from hdmap.service.ingest import (
+    IngestContext,
     Ingested,
     bundle_key,
     check_ids,
@@ -46,14 +46,12 @@ from hdmap.store.schema import metadata
 
 log = logging.getLogger("hdmap.uploads")
 
-if TYPE_CHECKING:
-    from hdmap.service.context import AppContext
 
 _T = metadata.tables["uploads"]
 
 
 class UploadService:
-    def __init__(self, ctx: AppContext) -> None:
+    def __init__(self, ctx: IngestContext) -> None:
         self.ctx = ctx
         self.s = ctx.settings
         self.spool = ctx.settings.spool_dir()

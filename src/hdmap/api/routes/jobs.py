@@ -11,7 +11,7 @@ from starlette.concurrency import run_in_threadpool
 from hdmap.api.deps import Admin, AnyRole, CtxDep
 from hdmap.errors import RequestError
 from hdmap.service.ingest import device_of
-from hdmap.service.jobs import STATES, Job
+from hdmap.service.job import STATES, Job
 from hdmap.service.keys import Principal
 
 router = APIRouter(tags=["jobs"])
