@@ -15,7 +15,7 @@ from celery.exceptions import SoftTimeLimitExceeded
 from hdmap.config import load_settings
 from hdmap.errors import InfraError
 from hdmap.service.context import AppContext
-from hdmap.service.jobs import Phase
+from hdmap.service.job import Phase
 from hdmap.service.process import run_phase
 
 log = logging.getLogger("hdmap.tasks")
