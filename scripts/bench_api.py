@@ -55,10 +55,10 @@ def import_changes(pg: PostgisMapStore, objs: list[MapObject], seed: int = 2) ->
     rng = np.random.default_rng(seed)
     with pg.engine.begin() as c:
         for r in range(1, REVISIONS + 1):
-            c.execute(text("INSERT INTO map_revisions (session_id, t_ns, applied_at, n_adds, "
-                           "n_deletes, n_keeps, n_moves) VALUES (:s, :t, now() - make_interval("
-                           "mins => :m), 0, 0, 0, 0)"),
-                      {"s": f"bench-{r:03d}", "t": r * 10**9, "m": REVISIONS - r})
+            c.execute(text("INSERT INTO map_revisions (session_id, t_ns, applied_ns, n_adds, "
+                           "n_deletes, n_keeps, n_moves) VALUES (:s, :t, :at, 0, 0, 0, 0)"),
+                      {"s": f"bench-{r:03d}", "t": r * 10**9,
+                       "at": time.time_ns() - (REVISIONS - r) * 60 * 10**9})
     rev = rng.integers(1, REVISIONS + 1, len(objs))
     act = rng.integers(0, 3, len(objs))
     buf = io.StringIO()

@@ -186,7 +186,7 @@ def test_a_schema_4_file_upgrades_and_applies_incrementally(tmp_path: Path) -> N
         [(o.object_id, o.cls, *o.llh, *o.llh) for o in scene.survey()])
     c.close()
     store = open_store(f"sqlite:///{path}")
-    assert store.schema_version() == 5  # type: ignore[attr-defined]
+    assert store.schema_version() == 6  # type: ignore[attr-defined]
     for ev in scene.sessions():
         assert store.apply(ev, scene.region(), INCREMENTAL).applied
     ref = open_store(str(tmp_path / "new.sqlite"))

@@ -10,8 +10,8 @@ from geoalchemy2 import alembic_helpers
 from sqlalchemy import Connection
 
 from hdmap.migrations.filters import include_object
-from hdmap.store.postgis import make_engine
 from hdmap.store.schema import metadata
+from hdmap.store.sql import make_engine
 
 
 def configure(conn: Connection) -> None:

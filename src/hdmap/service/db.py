@@ -49,13 +49,13 @@ def open_engine(url: str) -> Engine:
         def _begin(conn: Connection) -> None:
             conn.exec_driver_sql("BEGIN IMMEDIATE")  # writers queue instead of deadlocking
 
-        from hdmap.store.postgis import detach_after_fork
         from hdmap.store.schema import SERVICE_TABLES, metadata
+        from hdmap.store.sql import detach_after_fork
 
         with _typed():
             metadata.create_all(engine, tables=[metadata.tables[t] for t in SERVICE_TABLES])
         return detach_after_fork(engine)
-    from hdmap.store.postgis import make_engine
+    from hdmap.store.sql import make_engine
 
     return make_engine(url)
 
@@ -72,7 +72,7 @@ def _typed() -> Iterator[None]:
 
 
 def classify(exc: DBAPIError) -> Exception:
-    from hdmap.store.postgis import classify_db_error
+    from hdmap.store.sql import classify_db_error
 
     text = str(exc.orig).lower()
     if "database is locked" in text or "database is busy" in text:

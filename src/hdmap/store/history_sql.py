@@ -1,7 +1,7 @@
 """The SQL both database stores share for the map's history: change rows to bind, rows back
 to :class:`hdmap.mapping.history.Change`, and WHERE clauses built from the filters. A
-:class:`Dialect` says how each store spells a box, a height and the time a revision was
-applied (SQLite: lat / lon columns and Unix ns; PostGIS: GiST ``&&`` and ``timestamptz``)."""
+:class:`Dialect` says how each store spells a box and a height (SQLite: lat / lon columns;
+PostGIS: GiST ``&&``); times are Unix ns on both."""
 
 from __future__ import annotations
 
@@ -10,19 +10,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from hdmap.mapping import history as mh
 from hdmap.mapping.feedback import Rejection
-from hdmap.mapping.history import (
-    ACTIONS,
-    MAP_ACTIONS,
-    Box,
-    Change,
-    ChangeFilter,
-    ChangeRecord,
-    Evidence,
-    Llh,
-    ObjectFilter,
-    RevisionInfo,
-)
 from hdmap.mapping.review import Decision, Proposal, initial_status, rejection_from
 
 # selected columns of a change, aliased the same on both stores: c = map_changes,
@@ -47,31 +36,50 @@ REJECTIONS_SQL = ("SELECT object_id, kind, feedback FROM change_proposals WHERE 
                   "'rejected' AND feedback IS NOT NULL ORDER BY proposal_id")
 
 
+# a proposal and a decision, the same columns on both stores
+PROPOSAL_SQL = ("SELECT proposal_id, change_id, revision, kind, object_id, status, version, "
+                "comment, created_ns, decided_ns, decided_by FROM change_proposals")
+DECISION_SQL = ("SELECT decision_id, proposal_id, action, from_status, to_status, comment, "
+                "reviewer, decided_ns FROM review_decisions")
+
+
+def change_sql(positions: str) -> str:
+    """The SELECT of :data:`CHANGE_KEYS`, ``positions`` the lat / lon / h, b_* and a_*."""
+    return (f"SELECT c.change_id, c.revision, r.session_id, r.applied_ns, c.object_id, c.cls, "
+            f"c.kind, {positions}, c.evidence, p.status AS review_state, p.proposal_id FROM "
+            f"{CHANGE_FROM}")
+
+
 @dataclass(frozen=True, slots=True)
 class Dialect:
+    """How a store spells what the schema's one truth leaves to it: positions (PostGIS
+    PointZ, SQLite lat / lon / h columns), a JSON parameter, and a LIMIT of no limit."""
+
     change_box: str  # the change's position inside :min_lat.. :max_lon
     change_before_box: str  # the change's position before inside the box
     change_h: str  # the height of the change's position
     object_box: str  # a map object inside the box
     object_h: str
-    applied: str  # the revision's applied time, compared with time_param values
-    time_param: Callable[[int], Any]
+    object_cols: str  # a map object's columns (positions as lat, lon, h)
+    change_sql: str  # change_sql(...) of the store
+    json_param: Callable[[str], str]  # the parameter :name as JSON
+    unlimited: int | None  # LIMIT of all rows
 
 
-def evidence_json(e: Evidence) -> str:
+def evidence_json(e: mh.Evidence) -> str:
     return json.dumps({"sessions": list(e.sessions), "support": e.support, "misses": e.misses,
                        "first_seen_ns": e.first_seen_ns, "last_seen_ns": e.last_seen_ns,
                        "confidence": e.confidence})
 
 
-def evidence_from(v: str | Mapping[str, Any] | None) -> Evidence:
+def evidence_from(v: str | Mapping[str, Any] | None) -> mh.Evidence:
     d: Mapping[str, Any] = json.loads(v) if isinstance(v, str) else (v or {})
-    return Evidence(tuple(d.get("sessions", ())), int(d.get("support", 0)),
+    return mh.Evidence(tuple(d.get("sessions", ())), int(d.get("support", 0)),
                     int(d.get("misses", 0)), d.get("first_seen_ns"), d.get("last_seen_ns"),
                     float(d.get("confidence", 0.5)))
 
 
-def change_params(rev: int, r: ChangeRecord) -> dict[str, Any]:
+def change_params(rev: int, r: mh.ChangeRecord) -> dict[str, Any]:
     """Bind parameters of one change row: its position (lat, lon, h), before and after
     (``None`` each when absent) and the evidence as JSON text."""
     b, a, p = r.before, r.after, r.position
@@ -83,31 +91,40 @@ def change_params(rev: int, r: ChangeRecord) -> dict[str, Any]:
             "evidence": evidence_json(r.evidence)}
 
 
-def _llh(lat: Any, lon: Any, h: Any) -> Llh | None:
+def _llh(lat: Any, lon: Any, h: Any) -> mh.Llh | None:
     return None if lat is None else (float(lat), float(lon), float(h))
 
 
-def change_from(r: Any) -> Change:
+def change_from(r: Any) -> mh.Change:
     """A change from a row with :data:`CHANGE_KEYS` (sqlite3.Row or a SQLAlchemy mapping)."""
     at = _llh(r["lat"], r["lon"], r["h"])
-    rec = ChangeRecord(r["object_id"], r["cls"] or "", r["kind"], at or (0.0, 0.0, 0.0),
+    rec = mh.ChangeRecord(r["object_id"], r["cls"] or "", r["kind"], at or (0.0, 0.0, 0.0),
                        _llh(r["b_lat"], r["b_lon"], r["b_h"]),
                        _llh(r["a_lat"], r["a_lon"], r["a_h"]), evidence_from(r["evidence"]))
     pid = r["proposal_id"]
-    return Change(int(r["change_id"]), int(r["revision"]), r["session_id"],
+    return mh.Change(int(r["change_id"]), int(r["revision"]), r["session_id"],
                   int(r["applied_ns"] or 0), rec, r["review_state"] or "auto_applied",
                   None if pid is None else int(pid))
 
 
-def revision_from(r: Any) -> RevisionInfo:
-    return RevisionInfo(int(r["revision"]), r["session_id"], int(r["t_ns"]),
+def revision_from(r: Any) -> mh.RevisionInfo:
+    return mh.RevisionInfo(int(r["revision"]), r["session_id"], int(r["t_ns"]),
                         int(r["applied_ns"] or 0), int(r["n_adds"]), int(r["n_deletes"]),
                         int(r["n_moves"]), int(r["n_keeps"]))
 
 
-def _box_params(b: Box) -> dict[str, float]:
+def _box_params(b: mh.Box) -> dict[str, float]:
     return {"min_lat": b.min_lat, "min_lon": b.min_lon, "max_lat": b.max_lat,
             "max_lon": b.max_lon}
+
+
+def _in_box(b: mh.Box, box_sql: str, h_sql: str, parts: list[str], p: dict[str, Any]) -> None:
+    """Add the box (and its heights, when given) to a WHERE's ``parts`` and ``p``."""
+    parts.append(box_sql)
+    p.update(_box_params(b))
+    if b.min_h is not None and b.max_h is not None:
+        parts.append(f"{h_sql} BETWEEN :min_h AND :max_h")
+        p.update(min_h=b.min_h, max_h=b.max_h)
 
 
 def _in(name: str, values: frozenset[str], col: str, params: dict[str, Any]) -> str:
@@ -116,25 +133,21 @@ def _in(name: str, values: frozenset[str], col: str, params: dict[str, Any]) -> 
     return f"{col} IN ({', '.join(':' + k for k in keys)})" if keys else "FALSE"
 
 
-def change_where(f: ChangeFilter, d: Dialect) -> tuple[str, dict[str, Any]]:
+def change_where(f: mh.ChangeFilter, d: Dialect) -> tuple[str, dict[str, Any]]:
     """A WHERE clause (over ``c`` and ``r``) and its parameters."""
     parts: list[str] = []
     p: dict[str, Any] = {}
     if f.box is not None:
-        parts.append(d.change_box)
-        p.update(_box_params(f.box))
-        if f.box.min_h is not None and f.box.max_h is not None:
-            parts.append(f"{d.change_h} BETWEEN :min_h AND :max_h")
-            p.update(min_h=f.box.min_h, max_h=f.box.max_h)
+        _in_box(f.box, d.change_box, d.change_h, parts, p)
     if f.time is not None and f.time.start_ns is not None:
-        parts.append(f"{d.applied} >= :t_start")
-        p["t_start"] = d.time_param(f.time.start_ns)
+        parts.append("r.applied_ns >= :t_start")
+        p["t_start"] = f.time.start_ns
     if f.time is not None and f.time.end_ns is not None:
-        parts.append(f"{d.applied} <= :t_end")
-        p["t_end"] = d.time_param(f.time.end_ns)
+        parts.append("r.applied_ns <= :t_end")
+        p["t_end"] = f.time.end_ns
     if f.classes is not None:
         parts.append(_in("cls", f.classes, "c.cls", p))
-    if f.actions != frozenset(ACTIONS):
+    if f.actions != frozenset(mh.ACTIONS):
         parts.append(_in("act", f.actions, "c.kind", p))
     if f.session_id is not None:
         parts.append("r.session_id = :session_id")
@@ -153,17 +166,13 @@ def change_where(f: ChangeFilter, d: Dialect) -> tuple[str, dict[str, Any]]:
     return (" AND ".join(parts) or "TRUE"), p
 
 
-def object_where(f: ObjectFilter, d: Dialect) -> tuple[str, dict[str, Any]]:
+def object_where(f: mh.ObjectFilter, d: Dialect) -> tuple[str, dict[str, Any]]:
     """A WHERE clause over ``map_objects`` and its parameters: the published map's objects
     (a rejected add is not one)."""
     parts: list[str] = [OBJECT_PUBLISHED]
     p: dict[str, Any] = {}
     if f.box is not None:
-        parts.append(d.object_box)
-        p.update(_box_params(f.box))
-        if f.box.min_h is not None and f.box.max_h is not None:
-            parts.append(f"{d.object_h} BETWEEN :min_h AND :max_h")
-            p.update(min_h=f.box.min_h, max_h=f.box.max_h)
+        _in_box(f.box, d.object_box, d.object_h, parts, p)
     if f.time is not None:
         parts.append("first_seen_ns IS NOT NULL AND last_seen_ns IS NOT NULL")
         if f.time.end_ns is not None:
@@ -180,7 +189,7 @@ def object_where(f: ObjectFilter, d: Dialect) -> tuple[str, dict[str, Any]]:
     return (" AND ".join(parts) or "TRUE"), p
 
 
-def diff_where(rev_from: int, rev_to: int, box: Box | None,
+def diff_where(rev_from: int, rev_to: int, box: mh.Box | None,
                d: Dialect) -> tuple[str, dict[str, Any]]:
     """Every change in ``(rev_from, rev_to]`` of the objects that some change in that range
     places inside ``box`` (before or after), so each object's run is complete."""
@@ -216,10 +225,10 @@ def decision_from(r: Any) -> Decision:
                     int(r["decided_ns"] or 0))
 
 
-def proposal_rows(rev: int, records: list[ChangeRecord]) -> list[dict[str, Any]]:
+def proposal_rows(rev: int, records: list[mh.ChangeRecord]) -> list[dict[str, Any]]:
     """One proposal per add / delete / move of a revision, with the policy's status."""
     return [{"rev": rev, "object_id": r.object_id, "status": initial_status(r)}
-            for r in records if r.action in MAP_ACTIONS]
+            for r in records if r.action in mh.MAP_ACTIONS]
 
 
 def proposal_states_where(states: frozenset[str] | None) -> tuple[str, dict[str, Any]]:
@@ -227,19 +236,19 @@ def proposal_states_where(states: frozenset[str] | None) -> tuple[str, dict[str,
     return ("TRUE" if states is None else _in("st", states, "status", p)), p
 
 
-def change_order(f: ChangeFilter) -> str:
+def change_order(f: mh.ChangeFilter) -> str:
     """ORDER BY for a page of changes. With a box the planner would walk the primary key in
     order and filter (thousands of rows for a page of 10 on a big map); ``+ 0`` makes it
     take the box's rows from the spatial index and sort those few instead."""
     return "c.change_id + 0" if f.box is not None else "c.change_id"
 
 
-def object_order(f: ObjectFilter) -> str:
+def object_order(f: mh.ObjectFilter) -> str:
     """ORDER BY for a page of objects (the same reason as :func:`change_order`)."""
     return "object_id || ''" if f.box is not None else "object_id"
 
 
-def count_from(f: ChangeFilter) -> str:
+def count_from(f: mh.ChangeFilter) -> str:
     """The FROM of a count of changes: the joins only where the filter needs them (a count
     of the whole history then reads one table)."""
     sql = "map_changes c"

@@ -11,7 +11,7 @@ from alembic import command
 from alembic.config import Config
 from sqlalchemy import text
 
-from hdmap.store.postgis import make_engine
+from hdmap.store.sql import make_engine
 
 
 def migrations_dir() -> Path:

@@ -7,40 +7,24 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import Connection, text
 
 from hdmap.mapping.feedback import Rejection
-from hdmap.mapping.history import StoredObject
-from hdmap.mapping.review import POLICY, object_review, policy_comment
+from hdmap.mapping.review import POLICY, policy_comment
 from hdmap.mapping.types import Candidate, MapObject, SessionEvidence, ViewTrack, phone_made
 from hdmap.ports import Region
+from hdmap.store import codec
 from hdmap.store.apply import Revision, survey_state
-from hdmap.store.codec import (
-    candidate_from,
-    decode_views,
-    encode_views,
-    object_from,
-    object_row,
-    observation_from,
-    observation_payload,
-)
 from hdmap.store.history_sql import REJECTIONS_SQL, change_params, proposal_rows, rejection_row
+from hdmap.store.sql import AROUND, TOUCHING, evidence_params, region_params, row_object
 
 TILE_DEG = 0.01  # advisory-lock tile: about 1.1 km north-south, 0.7 km east-west at 51 N
 COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
         "missed_by, existence_llr, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h")
 ENV = "ST_MakeEnvelope(:min_lon, :min_lat, :max_lon, :max_lat, 4326)"
 POINT = "ST_SetSRID(ST_MakePoint(:lon, :lat, :h), 4326)"
-TOUCHING = ("min_lat <= :max_lat AND max_lat >= :min_lat AND min_lon <= :max_lon AND "
-            "max_lon >= :min_lon")
-
-
-def region_params(r: Region) -> dict[str, float]:
-    return {"min_lat": r.min_lat, "min_lon": r.min_lon, "max_lat": r.max_lat,
-            "max_lon": r.max_lon}
 
 
 def tiles(r: Region) -> list[int]:
@@ -49,16 +33,6 @@ def tiles(r: Region) -> list[int]:
     j0, j1 = math.floor(r.min_lon / TILE_DEG), math.floor(r.max_lon / TILE_DEG)
     return sorted((i + 9000) * 100_000 + (j + 18000)
                   for i in range(i0, i1 + 1) for j in range(j0, j1 + 1))
-
-
-def row_object(r: Any) -> MapObject:
-    return object_from(dict(r), (float(r["lat"]), float(r["lon"]), float(r["h"])))
-
-
-def stored_object(r: Any) -> StoredObject:
-    return StoredObject(row_object(r), "phone" if r["source"] == "phone" else "survey",
-                        int(r["revision"]), object_review(r["review_state"]),
-                        dict(r["attributes"] or {}), r["review_action"])
 
 
 class PostgisTx:
@@ -82,7 +56,7 @@ class PostgisTx:
         return None if r is None else (int(r[0]), str(r[1]))
 
     def region_candidates(self, region: Region) -> list[Candidate]:
-        return [candidate_from(p) for p in self.c.execute(text(
+        return [codec.candidate_from(p) for p in self.c.execute(text(
             f"SELECT payload FROM candidates WHERE geom && {ENV} ORDER BY obs_id"),
             region_params(region)).scalars()]
 
@@ -116,12 +90,11 @@ class PostgisTx:
         t, s = after if after is not None else (-1, "")
         out = []
         for sid, blob in self.c.execute(text(
-                "SELECT session_id, views FROM session_evidence WHERE min_lat <= :lat AND "
-                "max_lat >= :lat AND min_lon <= :lon AND max_lon >= :lon AND NOT quarantined "
-                "AND views IS NOT NULL AND session_id <> :x AND (t_ns, session_id) > "
+                f"SELECT session_id, views FROM session_evidence WHERE {AROUND} AND NOT "
+                "quarantined AND views IS NOT NULL AND session_id <> :x AND (t_ns, session_id) > "
                 "(:t, CAST(:s AS varchar)) ORDER BY session_id"),
                 {"lat": lat, "lon": lon, "x": exclude, "t": t, "s": s}):
-            v = decode_views(bytes(blob))
+            v = codec.decode_views(bytes(blob))
             if v is not None:
                 out.append((str(sid), v))
         return out
@@ -158,15 +131,14 @@ class PostgisTx:
             "INSERT INTO session_evidence (session_id, t_ns, min_lat, min_lon, max_lat, "
             "max_lon, views, visible_ids) VALUES (:s, :t, :min_lat, :min_lon, :max_lat, "
             ":max_lon, :v, CAST(:vis AS jsonb))"),
-            {"s": evidence.session_id, "t": evidence.t_ns, **region_params(region),
-             "v": encode_views(evidence.views), "vis": json.dumps(sorted(evidence.visible_ids))})
+            evidence_params(evidence, region))
         if evidence.observations:
             self.c.execute(text(
                 f"INSERT INTO observations (obs_id, session_id, cls, geom, t_ns, payload) VALUES "
                 f"(:id, :s, :cls, {POINT}, :t, CAST(:p AS jsonb))"),
                 [{"id": o.obs_id, "s": o.session_id, "cls": o.cls, "lat": o.llh[0],
                   "lon": o.llh[1], "h": o.llh[2], "t": o.t_ns,
-                  "p": json.dumps(observation_payload(o))} for o in evidence.observations])
+                  "p": json.dumps(codec.observation_payload(o))} for o in evidence.observations])
 
     def evidence_touching(self, region: Region) -> list[tuple[SessionEvidence, Region]]:
         rows = self.c.execute(text(
@@ -180,9 +152,9 @@ class PostgisTx:
         for sid, p in self.c.execute(text(
                 "SELECT session_id, payload FROM observations WHERE session_id = ANY(:ids) "
                 "ORDER BY obs_id"), {"ids": list(obs)}):
-            obs[sid].append(observation_from(p))
+            obs[sid].append(codec.observation_from(p))
         return [(SessionEvidence(r["session_id"], int(r["t_ns"]), tuple(obs[r["session_id"]]),
-                                 frozenset(r["visible_ids"]), decode_views(r["views"])),
+                                 frozenset(r["visible_ids"]), codec.decode_views(r["views"])),
                  Region(r["min_lat"], r["min_lon"], r["max_lat"], r["max_lon"])) for r in rows]
 
     def rejections(self) -> list[Rejection]:
@@ -208,9 +180,9 @@ class PostgisTx:
         objects, the others in ``objects`` being as stored) and record the revision."""
         rp = region_params(region)
         rev = int(self.c.execute(text(
-            "INSERT INTO map_revisions (session_id, t_ns, applied_at, n_adds, n_deletes, "
+            "INSERT INTO map_revisions (session_id, t_ns, applied_ns, n_adds, n_deletes, "
             "n_moves, n_keeps) VALUES (:s, :t, :at, :a, :d, :m, :k) RETURNING revision"),
-            {"s": revision.session_id, "t": revision.t_ns, "at": utc(revision.applied_ns),
+            {"s": revision.session_id, "t": revision.t_ns, "at": revision.applied_ns,
              "a": revision.count("add"), "d": revision.count("delete"),
              "m": revision.count("move"), "k": revision.n_keeps}).scalar_one())
         touched = {r.object_id for r in revision.records}
@@ -229,7 +201,8 @@ class PostgisTx:
         self.c.execute(text(f"DELETE FROM candidates WHERE geom && {ENV}"), rp)
 
         def row(o: MapObject) -> dict[str, Any]:
-            return object_row(o, rev if o.object_id in touched else old_rev.get(o.object_id, rev))
+            return codec.object_row(o, rev if o.object_id in touched
+                                    else old_rev.get(o.object_id, rev))
 
         survey = [row(o) for o in objects if not phone_made(o.object_id)]
         phone = [row(o) for o in objects if phone_made(o.object_id)]
@@ -255,7 +228,7 @@ class PostgisTx:
                 [{"id": c.observation.obs_id, "s": c.observation.session_id,
                   "cls": c.observation.cls, "lat": c.observation.llh[0],
                   "lon": c.observation.llh[1], "h": c.observation.llh[2],
-                  "p": json.dumps(observation_payload(c.observation))} for c in candidates])
+                  "p": json.dumps(codec.observation_payload(c.observation))} for c in candidates])
         if revision.records:
             self.c.execute(text(
                 "INSERT INTO map_changes (revision, object_id, kind, cls, geom, before_geom, "
@@ -265,11 +238,11 @@ class PostgisTx:
                 [change_params(rev, r) for r in revision.records])
         proposals = proposal_rows(rev, revision.records)
         if proposals:
-            now = utc(revision.applied_ns)
+            now = revision.applied_ns
             self.c.execute(text(
                 "INSERT INTO change_proposals (change_id, revision, kind, object_id, status, "
-                "version, created_at, decided_at, decided_by) SELECT c.change_id, c.revision, "
-                "c.kind, c.object_id, :status, 1, :now, CAST(:decided AS timestamptz), "
+                "version, created_ns, decided_ns, decided_by) SELECT c.change_id, c.revision, "
+                "c.kind, c.object_id, :status, 1, :now, CAST(:decided AS bigint), "
                 "CAST(:who AS varchar) FROM map_changes c "
                 "WHERE c.revision = :rev AND c.object_id = :object_id"),
                 [{**p, "now": now, "decided": None if p["status"] == "pending" else now,
@@ -277,7 +250,7 @@ class PostgisTx:
                  for p in proposals])
             self.c.execute(text(
                 "INSERT INTO review_decisions (proposal_id, action, from_status, to_status, "
-                "comment, reviewer, decided_at) SELECT proposal_id, 'auto_apply', NULL, "
+                "comment, reviewer, decided_ns) SELECT proposal_id, 'auto_apply', NULL, "
                 "'auto_applied', :c, :who, :now FROM change_proposals WHERE revision = :rev "
                 "AND status = 'auto_applied'"),
                 {"c": policy_comment(), "who": POLICY, "now": now, "rev": rev})
@@ -286,8 +259,3 @@ class PostgisTx:
 def _maybe_point(p: str) -> str:
     return (f"CASE WHEN CAST(:{p}lat AS float8) IS NULL THEN NULL ELSE ST_SetSRID(ST_MakePoint("
             f":{p}lon, :{p}lat, :{p}h), 4326) END")
-
-
-def utc(t_ns: int) -> datetime:
-    return datetime.fromtimestamp(t_ns // 1000 / 1e6, tz=UTC).replace(
-        microsecond=(t_ns // 1000) % 1_000_000)

@@ -1,6 +1,14 @@
-"""The PostGIS schema (SQLAlchemy 2 + GeoAlchemy2). Alembic migrations in ``hdmap/migrations/``
-create exactly this (a test compares them). Positions are PointZ in EPSG:4326 (lon, lat,
-ellipsoidal height m) with GiST indexes; times are Unix ns (``BIGINT``)."""
+"""The schema, written once (SQLAlchemy 2 + GeoAlchemy2): the Alembic migrations in
+``hdmap/migrations/`` create exactly this on PostGIS, and the SQLite store generates its DDL
+from it (:mod:`hdmap.store.sqlite_schema`); tests compare all three, column by column.
+
+Positions are PointZ in EPSG:4326 (lon, lat, ellipsoidal height m) with GiST indexes; on
+SQLite each is three REAL columns, named by the column's ``info["sqlite"]`` (default: ``lat``,
+``lon``, ``h`` after the name's prefix before ``geom``), and its index one on the first two.
+Times: a column's suffix says its unit. The map's times (``*_ns``: recordings, revisions,
+proposals, decisions) are Unix ns, ``BIGINT``, on both backends; the service's wall-clock
+bookkeeping (``*_at``: sessions, jobs, uploads, keys) is ``DateTime(timezone=True)`` on both
+(SQLAlchemy maps it)."""
 
 from __future__ import annotations
 
@@ -21,7 +29,6 @@ from sqlalchemy import (
     String,
     Text,
     false,
-    func,
 )
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
@@ -31,6 +38,11 @@ def point(nullable: bool = False) -> Geometry:
     """A PointZ (EPSG:4326) type; one instance per column (GeoAlchemy2 keeps nullability on
     the type)."""
     return Geometry("POINTZ", srid=4326, spatial_index=False, nullable=nullable)
+
+
+def on_sqlite(lat: str, lon: str, h: str) -> dict[str, Any]:
+    """A PointZ column's ``info``: the names of its three columns on SQLite."""
+    return {"sqlite": (lat, lon, h)}
 
 
 NAMING = {"ix": "ix_%(table_name)s_%(column_0_name)s", "uq": "uq_%(table_name)s_%(column_0_name)s",
@@ -65,6 +77,7 @@ class MapObjectRow(Base):
     existence_llr: Mapped[float] = mapped_column(Float, nullable=False, default=0.0,
                                                  server_default="0")
     __table_args__ = (Index("ix_map_objects_geom", "geom", postgresql_using="gist"),
+                      Index("ix_map_objects_survey_geom", "survey_geom", postgresql_using="gist"),
                       Index("ix_map_objects_cls", "cls"))
 
 
@@ -230,12 +243,12 @@ class RevisionRow(Base):
     revision: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     session_id: Mapped[str] = mapped_column(String(64), nullable=False, unique=True)
     t_ns: Mapped[int] = mapped_column(BigInteger, nullable=False)
-    applied_at: Mapped[Any] = mapped_column(DateTime(timezone=True), server_default=func.now())
+    applied_ns: Mapped[int] = mapped_column(BigInteger, nullable=False)
     n_adds: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     n_deletes: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     n_keeps: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     n_moves: Mapped[int] = mapped_column(Integer, nullable=False, default=0, server_default="0")
-    __table_args__ = (Index("ix_map_revisions_applied_at", "applied_at"),)
+    __table_args__ = (Index("ix_map_revisions_applied_ns", "applied_ns"),)
 
 
 class ChangeRow(Base):
@@ -252,8 +265,10 @@ class ChangeRow(Base):
     kind: Mapped[str] = mapped_column(String(16), nullable=False)
     cls: Mapped[str | None] = mapped_column(String(64))
     geom: Mapped[Any] = mapped_column(point(True), nullable=True)
-    before_geom: Mapped[Any] = mapped_column(point(True), nullable=True)
-    after_geom: Mapped[Any] = mapped_column(point(True), nullable=True)
+    before_geom: Mapped[Any] = mapped_column(point(True), nullable=True,
+                                             info=on_sqlite("b_lat", "b_lon", "b_h"))
+    after_geom: Mapped[Any] = mapped_column(point(True), nullable=True,
+                                            info=on_sqlite("a_lat", "a_lon", "a_h"))
     evidence: Mapped[dict[str, Any]] = mapped_column(JSONB, nullable=False, default=dict,
                                                      server_default="{}")
     __table_args__ = (Index("ix_map_changes_revision", "revision"),
@@ -278,8 +293,8 @@ class ProposalRow(Base):
     status: Mapped[str] = mapped_column(String(16), nullable=False)
     version: Mapped[int] = mapped_column(Integer, nullable=False, default=1)
     comment: Mapped[str | None] = mapped_column(Text)
-    created_at: Mapped[Any] = mapped_column(DateTime(timezone=True), server_default=func.now())
-    decided_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=True)
+    created_ns: Mapped[int] = mapped_column(BigInteger, nullable=False)
+    decided_ns: Mapped[int | None] = mapped_column(BigInteger)
     decided_by: Mapped[str | None] = mapped_column(String(64))
     feedback: Mapped[Any] = mapped_column(JSONB, nullable=True)
     __table_args__ = (Index("ix_change_proposals_status", "status"),
@@ -298,7 +313,7 @@ class ReviewDecisionRow(Base):
     to_status: Mapped[str] = mapped_column(String(16), nullable=False)
     comment: Mapped[str] = mapped_column(Text, nullable=False, default="")
     reviewer: Mapped[str] = mapped_column(String(64), nullable=False)
-    decided_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=False)
+    decided_ns: Mapped[int] = mapped_column(BigInteger, nullable=False)
     __table_args__ = (Index("ix_review_decisions_proposal_id", "proposal_id"),)
 
 
@@ -316,7 +331,7 @@ class ApiKeyRow(Base):
     revoked_at: Mapped[Any] = mapped_column(DateTime(timezone=True), nullable=True)
 
 
-SERVICE_TABLES = ("sessions", "jobs", "uploads", "api_keys")
+SERVICE_TABLES = ("sessions", "jobs", "uploads", "api_keys")  # the rest: the map store's
 
 
 metadata = Base.metadata

@@ -10,53 +10,19 @@ import time
 from collections.abc import Sequence
 
 from hdmap.mapping.feedback import Rejection
-from hdmap.mapping.history import StoredObject
-from hdmap.mapping.review import POLICY, object_review, policy_comment
+from hdmap.mapping.review import POLICY, policy_comment
 from hdmap.mapping.types import Candidate, MapObject, SessionEvidence, ViewTrack, phone_made
 from hdmap.ports import Region
+from hdmap.store import codec
 from hdmap.store.apply import Revision, survey_state
-from hdmap.store.codec import (
-    candidate_from,
-    decode_views,
-    encode_views,
-    object_from,
-    object_row,
-    observation_from,
-    observation_payload,
-)
 from hdmap.store.history_sql import REJECTIONS_SQL, change_params, proposal_rows, rejection_row
+from hdmap.store.sql import AROUND, TOUCHING, evidence_params, region_params, row_object
 
 COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
         "missed_by, existence_llr, lat, lon, h")
 IN_REGION = "lat BETWEEN :min_lat AND :max_lat AND lon BETWEEN :min_lon AND :max_lon"
-
-
-AROUND = "min_lat <= :lat AND max_lat >= :lat AND min_lon <= :lon AND max_lon >= :lon"
-TOUCHING = ("min_lat <= :max_lat AND max_lat >= :min_lat AND min_lon <= :max_lon AND "
-            "max_lon >= :min_lon")
 TOUCHING_S = ("s.min_lat <= :max_lat AND s.max_lat >= :min_lat AND s.min_lon <= :max_lon AND "
               "s.max_lon >= :min_lon")
-
-
-def at_point(o: MapObject) -> dict[str, float]:
-    return {"lat": o.llh[0], "lon": o.llh[1]}
-
-
-def region_params(r: Region) -> dict[str, float]:
-    return {"min_lat": r.min_lat, "min_lon": r.min_lon, "max_lat": r.max_lat,
-            "max_lon": r.max_lon}
-
-
-def row_object(r: sqlite3.Row) -> MapObject:
-    d = dict(r)
-    d["seen_by"], d["missed_by"] = json.loads(d["seen_by"]), json.loads(d["missed_by"])
-    return object_from(d, (float(r["lat"]), float(r["lon"]), float(r["h"])))
-
-
-def stored_object(r: sqlite3.Row) -> StoredObject:
-    return StoredObject(row_object(r), "phone" if r["source"] == "phone" else "survey",
-                        int(r["revision"]), object_review(r["review_state"]),
-                        json.loads(r["attributes"] or "{}"), r["review_action"])
 
 
 class SqliteTx:
@@ -74,7 +40,7 @@ class SqliteTx:
         return None if r is None else (int(r[0]), str(r[1]))
 
     def region_candidates(self, region: Region) -> list[Candidate]:
-        return [candidate_from(json.loads(r[0])) for r in self.c.execute(
+        return [codec.candidate_from(json.loads(r[0])) for r in self.c.execute(
             f"SELECT payload FROM candidates WHERE {IN_REGION} ORDER BY obs_id",
             region_params(region))]
 
@@ -83,8 +49,8 @@ class SqliteTx:
         return None if r is None else str(r[0])
 
     def set_engine_state(self, key: str, value: str) -> None:
-        self.c.execute("INSERT INTO engine_state VALUES (?, ?) ON CONFLICT (key) DO UPDATE SET "
-                       "value = excluded.value", (key, value))
+        self.c.execute("INSERT INTO engine_state (key, value) VALUES (?, ?) ON CONFLICT (key) "
+                       "DO UPDATE SET value = excluded.value", (key, value))
 
     def facing_cached(self, key: str) -> tuple[set[str], tuple[int, str]] | None:
         r = self.c.execute("SELECT sessions, t_ns, session_id FROM facing_cache WHERE key = ?",
@@ -92,7 +58,8 @@ class SqliteTx:
         return None if r is None else (set(json.loads(r[0])), (int(r[1]), str(r[2])))
 
     def set_facing_cache(self, key: str, sessions: set[str], upto: tuple[int, str]) -> None:
-        self.c.execute("INSERT INTO facing_cache VALUES (?, ?, ?, ?) ON CONFLICT (key) DO "
+        self.c.execute("INSERT INTO facing_cache (key, sessions, t_ns, session_id) VALUES "
+                       "(?, ?, ?, ?) ON CONFLICT (key) DO "
                        "UPDATE SET sessions = excluded.sessions, t_ns = excluded.t_ns, "
                        "session_id = excluded.session_id",
                        (key, json.dumps(sorted(sessions)), upto[0], upto[1]))
@@ -110,7 +77,7 @@ class SqliteTx:
                 "quarantined = 0 AND views IS NOT NULL AND session_id != :x AND "
                 "(t_ns > :t OR (t_ns = :t AND session_id > :s)) ORDER BY session_id",
                 {"lat": lat, "lon": lon, "x": exclude, "t": t, "s": s}):
-            v = decode_views(blob)
+            v = codec.decode_views(blob)
             if v is not None:
                 out.append((str(sid), v))
         return out
@@ -126,7 +93,8 @@ class SqliteTx:
         self.c.execute("UPDATE session_evidence SET quarantined = ? WHERE session_id = ?",
                        (int(quarantined), session_id))
         self.c.execute("DELETE FROM matched_confidences WHERE session_id = ?", (session_id,))
-        self.c.executemany("INSERT INTO matched_confidences VALUES (?, ?, ?)",
+        self.c.executemany("INSERT INTO matched_confidences (session_id, cls, confidence) "
+                           "VALUES (?, ?, ?)",
                            [(session_id, c, conf) for c, conf in matched])
 
     def evidence_extent(self) -> Region | None:
@@ -143,11 +111,12 @@ class SqliteTx:
             "INSERT INTO session_evidence (session_id, t_ns, min_lat, min_lon, max_lat, "
             "max_lon, views, visible_ids) VALUES (:s, :t, :min_lat, :min_lon, :max_lat, "
             ":max_lon, :v, :vis)",
-            {"s": evidence.session_id, "t": evidence.t_ns, **region_params(region),
-             "v": encode_views(evidence.views), "vis": json.dumps(sorted(evidence.visible_ids))})
-        self.c.executemany("INSERT INTO observations VALUES (?, ?, ?)", [
-            (o.obs_id, o.session_id, json.dumps(observation_payload(o)))
-            for o in evidence.observations])
+            evidence_params(evidence, region))
+        self.c.executemany(
+            "INSERT INTO observations (obs_id, session_id, cls, lat, lon, h, t_ns, payload) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+            [(o.obs_id, o.session_id, o.cls, *o.llh, o.t_ns,
+              json.dumps(codec.observation_payload(o))) for o in evidence.observations])
 
     def evidence_touching(self, region: Region) -> list[tuple[SessionEvidence, Region]]:
         rows = self.c.execute(
@@ -156,12 +125,12 @@ class SqliteTx:
             region_params(region)).fetchall()
         out = []
         for r in rows:
-            obs = tuple(observation_from(json.loads(p[0])) for p in self.c.execute(
+            obs = tuple(codec.observation_from(json.loads(p[0])) for p in self.c.execute(
                 "SELECT payload FROM observations WHERE session_id = ? ORDER BY obs_id",
                 (r["session_id"],)))
             out.append((SessionEvidence(r["session_id"], int(r["t_ns"]), obs,
                                         frozenset(json.loads(r["visible_ids"])),
-                                        decode_views(r["views"])),
+                                        codec.decode_views(r["views"])),
                         Region(r["min_lat"], r["min_lon"], r["max_lat"], r["max_lon"])))
         return out
 
@@ -203,8 +172,8 @@ class SqliteTx:
             self.c.executemany("DELETE FROM map_objects WHERE source = 'phone' AND object_id = ?",
                                [(o.object_id,) for o in objects if phone_made(o.object_id)])
         self.c.execute(f"DELETE FROM candidates WHERE {IN_REGION}", rp)
-        rows = [object_row(o, rev if o.object_id in touched else old_rev.get(o.object_id, rev))
-                for o in objects]
+        rows = [codec.object_row(o, rev if o.object_id in touched
+                                 else old_rev.get(o.object_id, rev)) for o in objects]
         self.c.executemany(
             "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
             "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
@@ -213,16 +182,18 @@ class SqliteTx:
             "WHERE object_id = :object_id AND source = 'survey'",
             [r for r in rows if not phone_made(r["object_id"])])
         self.c.executemany(
-            "INSERT INTO map_objects (object_id, cls, lat, lon, h, source, status, "
-            "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by, "
-                "existence_llr) "
-            "VALUES (:object_id, :cls, :lat, :lon, :h, 'phone', :status, :first_seen_ns, "
+            "INSERT INTO map_objects (object_id, cls, lat, lon, h, source, attributes, "
+            "status, first_seen_ns, last_seen_ns, support, misses, revision, seen_by, "
+            "missed_by, existence_llr) "
+            "VALUES (:object_id, :cls, :lat, :lon, :h, 'phone', '{}', :status, :first_seen_ns, "
             ":last_seen_ns, :support, :misses, :rev, :seen_by, :missed_by, :existence_llr)",
             [r for r in rows if phone_made(r["object_id"])])
-        self.c.executemany("INSERT INTO candidates VALUES (?, ?, ?, ?, ?, ?)", [
-            (c.observation.obs_id, c.observation.session_id, c.observation.cls,
-             c.observation.llh[0], c.observation.llh[1],
-             json.dumps(observation_payload(c.observation))) for c in candidates])
+        self.c.executemany(
+            "INSERT INTO candidates (obs_id, session_id, cls, lat, lon, h, payload) VALUES "
+            "(?, ?, ?, ?, ?, ?, ?)",
+            [(c.observation.obs_id, c.observation.session_id, c.observation.cls,
+              *c.observation.llh, json.dumps(codec.observation_payload(c.observation)))
+             for c in candidates])
         self.c.executemany(
             "INSERT INTO map_changes (revision, object_id, kind, cls, lat, lon, h, b_lat, "
             "b_lon, b_h, a_lat, a_lon, a_h, evidence) VALUES (:rev, :object_id, :kind, :cls, "
