@@ -15,14 +15,12 @@ from hdmap.mapping.feedback import Rejection
 from hdmap.mapping.review import POLICY, policy_comment
 from hdmap.mapping.types import Candidate, MapObject, SessionEvidence, ViewTrack, phone_made
 from hdmap.ports import Region
-from hdmap.store import codec
+from hdmap.store import codec, sql
 from hdmap.store.apply import Revision, survey_state
 from hdmap.store.history_sql import REJECTIONS_SQL, change_params, proposal_rows, rejection_row
-from hdmap.store.sql import AROUND, TOUCHING, evidence_params, region_params, row_object
 
 TILE_DEG = 0.01  # advisory-lock tile: about 1.1 km north-south, 0.7 km east-west at 51 N
-COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
-        "missed_by, existence_llr, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h")
+COLS = f"{sql.OBJECT_COLS}, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h"
 ENV = "ST_MakeEnvelope(:min_lon, :min_lat, :max_lon, :max_lat, 4326)"
 POINT = "ST_SetSRID(ST_MakePoint(:lon, :lat, :h), 4326)"
 
@@ -50,15 +48,15 @@ class PostgisTx:
 
     # -- the incremental apply (hdmap.store.incremental.IncrementalTx)
     def latest_session(self, region: Region) -> tuple[int, str] | None:
-        r = self.c.execute(text(f"SELECT t_ns, session_id FROM session_evidence WHERE {TOUCHING} "
-                                "ORDER BY t_ns DESC, session_id DESC LIMIT 1"),
-                           region_params(region)).first()
+        r = self.c.execute(text(f"SELECT t_ns, session_id FROM session_evidence WHERE "
+                                f"{sql.TOUCHING} ORDER BY t_ns DESC, session_id DESC LIMIT 1"),
+                           sql.region_params(region)).first()
         return None if r is None else (int(r[0]), str(r[1]))
 
     def region_candidates(self, region: Region) -> list[Candidate]:
         return [codec.candidate_from(p) for p in self.c.execute(text(
             f"SELECT payload FROM candidates WHERE geom && {ENV} ORDER BY obs_id"),
-            region_params(region)).scalars()]
+            sql.region_params(region)).scalars()]
 
     def engine_state(self, key: str) -> str | None:
         v = self.c.execute(text("SELECT value FROM engine_state WHERE key = :k"),
@@ -90,7 +88,7 @@ class PostgisTx:
         t, s = after if after is not None else (-1, "")
         out = []
         for sid, blob in self.c.execute(text(
-                f"SELECT session_id, views FROM session_evidence WHERE {AROUND} AND NOT "
+                f"SELECT session_id, views FROM session_evidence WHERE {sql.AROUND} AND NOT "
                 "quarantined AND views IS NOT NULL AND session_id <> :x AND (t_ns, session_id) > "
                 "(:t, CAST(:s AS varchar)) ORDER BY session_id"),
                 {"lat": lat, "lon": lon, "x": exclude, "t": t, "s": s}):
@@ -104,7 +102,7 @@ class PostgisTx:
             "SELECT m.confidence FROM matched_confidences m JOIN session_evidence s ON "
             "s.session_id = m.session_id WHERE m.cls = :cls AND NOT s.quarantined AND "
             "s.min_lat <= :max_lat AND s.max_lat >= :min_lat AND s.min_lon <= :max_lon AND "
-            "s.max_lon >= :min_lon"), {"cls": cls, **region_params(region)}).scalars()]
+            "s.max_lon >= :min_lon"), {"cls": cls, **sql.region_params(region)}).scalars()]
 
     def save_session_state(self, session_id: str, quarantined: bool,
                            matched: Sequence[tuple[str, float]]) -> None:
@@ -131,7 +129,7 @@ class PostgisTx:
             "INSERT INTO session_evidence (session_id, t_ns, min_lat, min_lon, max_lat, "
             "max_lon, views, visible_ids) VALUES (:s, :t, :min_lat, :min_lon, :max_lat, "
             ":max_lon, :v, CAST(:vis AS jsonb))"),
-            evidence_params(evidence, region))
+            sql.evidence_params(evidence, region))
         if evidence.observations:
             self.c.execute(text(
                 f"INSERT INTO observations (obs_id, session_id, cls, geom, t_ns, payload) VALUES "
@@ -145,7 +143,7 @@ class PostgisTx:
             "SELECT session_id, t_ns, min_lat, min_lon, max_lat, max_lon, views, visible_ids "
             "FROM session_evidence WHERE min_lat <= :max_lat AND max_lat >= :min_lat AND "
             "min_lon <= :max_lon AND max_lon >= :min_lon ORDER BY t_ns, session_id"),
-            region_params(region)).mappings().all()
+            sql.region_params(region)).mappings().all()
         if not rows:
             return []
         obs: dict[str, list[Any]] = {r["session_id"]: [] for r in rows}
@@ -164,21 +162,21 @@ class PostgisTx:
         rows = self.c.execute(text(
             "SELECT object_id, cls, ST_Y(survey_geom) AS lat, ST_X(survey_geom) AS lon, "
             f"ST_Z(survey_geom) AS h FROM map_objects WHERE source = 'survey' AND "
-            f"survey_geom && {ENV} ORDER BY object_id"), region_params(region)).mappings()
+            f"survey_geom && {ENV} ORDER BY object_id"), sql.region_params(region)).mappings()
         return [survey_state(MapObject(r["object_id"], r["cls"], (r["lat"], r["lon"], r["h"])))
                 for r in rows]
 
     def current_objects(self, region: Region) -> list[MapObject]:
         rows = self.c.execute(text(f"SELECT {COLS} FROM map_objects WHERE geom && {ENV} "
-                                   "ORDER BY object_id"), region_params(region))
-        return [row_object(r) for r in rows.mappings().all()]
+                                   "ORDER BY object_id"), sql.region_params(region))
+        return [sql.row_object(r) for r in rows.mappings().all()]
 
     def write_state(self, region: Region, objects: list[MapObject],
                     candidates: list[Candidate], revision: Revision,
                     changed: set[str] | None = None) -> None:
         """Replace the region's objects and candidates (``changed`` given: write only those
         objects, the others in ``objects`` being as stored) and record the revision."""
-        rp = region_params(region)
+        rp = sql.region_params(region)
         rev = int(self.c.execute(text(
             "INSERT INTO map_revisions (session_id, t_ns, applied_ns, n_adds, n_deletes, "
             "n_moves, n_keeps) VALUES (:s, :t, :at, :a, :d, :m, :k) RETURNING revision"),

@@ -37,6 +37,9 @@ AROUND = "min_lat <= :lat AND max_lat >= :lat AND min_lon <= :lon AND max_lon >=
 TOUCHING = ("min_lat <= :max_lat AND max_lat >= :min_lat AND min_lon <= :max_lon AND "
             "max_lon >= :min_lon")
 REVIEW_COLS = f"source, revision, attributes, {hs.OBJECT_REVIEW}"
+# a map object's columns but its position (each store adds lat, lon, h its way)
+OBJECT_COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, "
+               "seen_by, missed_by, existence_llr")
 
 
 def classify_db_error(exc: DBAPIError) -> Exception:

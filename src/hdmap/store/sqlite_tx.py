@@ -13,13 +13,11 @@ from hdmap.mapping.feedback import Rejection
 from hdmap.mapping.review import POLICY, policy_comment
 from hdmap.mapping.types import Candidate, MapObject, SessionEvidence, ViewTrack, phone_made
 from hdmap.ports import Region
-from hdmap.store import codec
+from hdmap.store import codec, sql
 from hdmap.store.apply import Revision, survey_state
 from hdmap.store.history_sql import REJECTIONS_SQL, change_params, proposal_rows, rejection_row
-from hdmap.store.sql import AROUND, TOUCHING, evidence_params, region_params, row_object
 
-COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
-        "missed_by, existence_llr, lat, lon, h")
+COLS = f"{sql.OBJECT_COLS}, lat, lon, h"
 IN_REGION = "lat BETWEEN :min_lat AND :max_lat AND lon BETWEEN :min_lon AND :max_lon"
 TOUCHING_S = ("s.min_lat <= :max_lat AND s.max_lat >= :min_lat AND s.min_lon <= :max_lon AND "
               "s.max_lon >= :min_lon")
@@ -34,15 +32,15 @@ class SqliteTx:
         """Nothing to do: the write transaction holds the whole file."""
 
     def latest_session(self, region: Region) -> tuple[int, str] | None:
-        r = self.c.execute(f"SELECT t_ns, session_id FROM session_evidence WHERE {TOUCHING} "
+        r = self.c.execute(f"SELECT t_ns, session_id FROM session_evidence WHERE {sql.TOUCHING} "
                            "ORDER BY t_ns DESC, session_id DESC LIMIT 1",
-                           region_params(region)).fetchone()
+                           sql.region_params(region)).fetchone()
         return None if r is None else (int(r[0]), str(r[1]))
 
     def region_candidates(self, region: Region) -> list[Candidate]:
         return [codec.candidate_from(json.loads(r[0])) for r in self.c.execute(
             f"SELECT payload FROM candidates WHERE {IN_REGION} ORDER BY obs_id",
-            region_params(region))]
+            sql.region_params(region))]
 
     def engine_state(self, key: str) -> str | None:
         r = self.c.execute("SELECT value FROM engine_state WHERE key = ?", (key,)).fetchone()
@@ -73,7 +71,7 @@ class SqliteTx:
         t, s = after if after is not None else (-1, "")
         out = []
         for sid, blob in self.c.execute(
-                f"SELECT session_id, views FROM session_evidence WHERE {AROUND} AND "
+                f"SELECT session_id, views FROM session_evidence WHERE {sql.AROUND} AND "
                 "quarantined = 0 AND views IS NOT NULL AND session_id != :x AND "
                 "(t_ns > :t OR (t_ns = :t AND session_id > :s)) ORDER BY session_id",
                 {"lat": lat, "lon": lon, "x": exclude, "t": t, "s": s}):
@@ -86,7 +84,7 @@ class SqliteTx:
         return [float(r[0]) for r in self.c.execute(
             "SELECT m.confidence FROM matched_confidences m JOIN session_evidence s ON "
             f"s.session_id = m.session_id WHERE m.cls = :cls AND s.quarantined = 0 AND "
-            f"{TOUCHING_S}", {"cls": cls, **region_params(region)})]
+            f"{TOUCHING_S}", {"cls": cls, **sql.region_params(region)})]
 
     def save_session_state(self, session_id: str, quarantined: bool,
                            matched: Sequence[tuple[str, float]]) -> None:
@@ -111,7 +109,7 @@ class SqliteTx:
             "INSERT INTO session_evidence (session_id, t_ns, min_lat, min_lon, max_lat, "
             "max_lon, views, visible_ids) VALUES (:s, :t, :min_lat, :min_lon, :max_lat, "
             ":max_lon, :v, :vis)",
-            evidence_params(evidence, region))
+            sql.evidence_params(evidence, region))
         self.c.executemany(
             "INSERT INTO observations (obs_id, session_id, cls, lat, lon, h, t_ns, payload) "
             "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
@@ -122,7 +120,7 @@ class SqliteTx:
         rows = self.c.execute(
             "SELECT * FROM session_evidence WHERE min_lat <= :max_lat AND max_lat >= :min_lat "
             "AND min_lon <= :max_lon AND max_lon >= :min_lon ORDER BY t_ns, session_id",
-            region_params(region)).fetchall()
+            sql.region_params(region)).fetchall()
         out = []
         for r in rows:
             obs = tuple(codec.observation_from(json.loads(p[0])) for p in self.c.execute(
@@ -141,14 +139,15 @@ class SqliteTx:
         rows = self.c.execute(
             "SELECT object_id, cls, survey_lat, survey_lon, survey_h FROM map_objects WHERE "
             "source = 'survey' AND survey_lat BETWEEN :min_lat AND :max_lat AND survey_lon "
-            "BETWEEN :min_lon AND :max_lon ORDER BY object_id", region_params(region)).fetchall()
+            "BETWEEN :min_lon AND :max_lon ORDER BY object_id",
+            sql.region_params(region)).fetchall()
         return [survey_state(MapObject(r[0], r[1], (r[2], r[3], r[4]))) for r in rows]
 
     def current_objects(self, region: Region) -> list[MapObject]:
         rows = self.c.execute(
             f"SELECT {COLS} FROM map_objects WHERE {IN_REGION} ORDER BY object_id",
-            region_params(region)).fetchall()
-        return [row_object(r) for r in rows]
+            sql.region_params(region)).fetchall()
+        return [sql.row_object(r) for r in rows]
 
     def write_state(self, region: Region, objects: list[MapObject],
                     candidates: list[Candidate], revision: Revision,
@@ -162,7 +161,7 @@ class SqliteTx:
              revision.count("delete"), revision.count("move"), revision.n_keeps))
         rev = int(cur.lastrowid or 0)
         touched = {r.object_id for r in revision.records}
-        rp = region_params(region)
+        rp = sql.region_params(region)
         old_rev = dict(self.c.execute(
             f"SELECT object_id, revision FROM map_objects WHERE {IN_REGION}", rp).fetchall())
         if changed is None:
