@@ -5,7 +5,6 @@ race, :class:`hdmap.errors.InfraError` for an outage) and retries lost races."""
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import UTC, datetime
@@ -85,12 +84,10 @@ def classify(exc: DBAPIError) -> Exception:
 
 def transaction(engine: Engine, fn: Callable[[Connection], T], retries: int = 5) -> T:
     """Run ``fn`` in one transaction; a lost race runs it again (with a short backoff)."""
-    for attempt in range(retries):
-        try:
-            with _typed(), engine.begin() as conn:
-                return fn(conn)
-        except TransientError:
-            if attempt == retries - 1:
-                raise
-            time.sleep(0.02 * 2**attempt)
-    raise AssertionError("unreachable")
+    from hdmap.store.sql import retry_transient
+
+    def once() -> T:
+        with _typed(), engine.begin() as conn:
+            return fn(conn)
+
+    return retry_transient(once, retries, "run a service transaction", backoff_s=0.02)

@@ -88,9 +88,12 @@ def detach_after_fork(engine: Engine) -> Engine:
     return engine
 
 
-def retry_transient(run: Callable[[], T], tries: int, what: str) -> T:
-    """``run`` (one transaction) again after a lost race, with backoff, ``tries`` times in
-    all; then :class:`TransientError` ``infra.contention`` (the task's backoff takes over)."""
+def retry_transient(run: Callable[[], T], tries: int, what: str,
+                    backoff_s: float = 0.05) -> T:
+    """``run`` (one transaction) again after a lost race, with backoff (``backoff_s``,
+    doubling), ``tries`` times in all; then :class:`TransientError` ``infra.contention``
+    (the task's backoff takes over). The one retry loop of the stores and the service
+    database (:func:`hdmap.service.db.transaction`)."""
     for attempt in range(tries):
         try:
             return run()
@@ -98,7 +101,7 @@ def retry_transient(run: Callable[[], T], tries: int, what: str) -> T:
             if attempt == tries - 1:
                 raise TransientError(f"could not {what} after {tries} tries: {exc}",
                                      "infra.contention") from exc
-            time.sleep(0.05 * 2**attempt)
+            time.sleep(backoff_s * 2**attempt)
     raise AssertionError("unreachable")
 
 
