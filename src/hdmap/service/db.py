@@ -5,7 +5,6 @@ race, :class:`hdmap.errors.InfraError` for an outage) and retries lost races."""
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import UTC, datetime
@@ -49,13 +48,13 @@ def open_engine(url: str) -> Engine:
         def _begin(conn: Connection) -> None:
             conn.exec_driver_sql("BEGIN IMMEDIATE")  # writers queue instead of deadlocking
 
-        from hdmap.store.postgis import detach_after_fork
         from hdmap.store.schema import SERVICE_TABLES, metadata
+        from hdmap.store.sql import detach_after_fork
 
         with _typed():
             metadata.create_all(engine, tables=[metadata.tables[t] for t in SERVICE_TABLES])
         return detach_after_fork(engine)
-    from hdmap.store.postgis import make_engine
+    from hdmap.store.sql import make_engine
 
     return make_engine(url)
 
@@ -72,7 +71,7 @@ def _typed() -> Iterator[None]:
 
 
 def classify(exc: DBAPIError) -> Exception:
-    from hdmap.store.postgis import classify_db_error
+    from hdmap.store.sql import classify_db_error
 
     text = str(exc.orig).lower()
     if "database is locked" in text or "database is busy" in text:
@@ -85,12 +84,10 @@ def classify(exc: DBAPIError) -> Exception:
 
 def transaction(engine: Engine, fn: Callable[[Connection], T], retries: int = 5) -> T:
     """Run ``fn`` in one transaction; a lost race runs it again (with a short backoff)."""
-    for attempt in range(retries):
-        try:
-            with _typed(), engine.begin() as conn:
-                return fn(conn)
-        except TransientError:
-            if attempt == retries - 1:
-                raise
-            time.sleep(0.02 * 2**attempt)
-    raise AssertionError("unreachable")
+    from hdmap.store.sql import retry_transient
+
+    def once() -> T:
+        with _typed(), engine.begin() as conn:
+            return fn(conn)
+
+    return retry_transient(once, retries, "run a service transaction", backoff_s=0.02)
