@@ -23,8 +23,8 @@ from hdmap.lab.sim.session import SimOptions
 from hdmap.lab.sim.truth import load_cameras, load_world, map_objects
 from hdmap.lab.sim.world import WorldSpec
 from hdmap.lab.sim.write import simulate
+from hdmap.mapping.derive import frozen
 from hdmap.mapping.types import MapObject, Params
-from hdmap.mapping.update import frozen
 from hdmap.pipeline.run import PerceivedSession, PipelineOptions, map_perceived, perceive_session
 from hdmap.store.incremental import map_differences, model_from
 from hdmap.store.open import MapRepository, open_store

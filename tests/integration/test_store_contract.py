@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from hdmap.mapping.derive import replay
 from hdmap.mapping.types import MapObject, Observation, Params, SessionEvidence
-from hdmap.mapping.update import replay
 from hdmap.ports import Region
 from hdmap.store.open import MapRepository, open_store
 from tests.integration import scene

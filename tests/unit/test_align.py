@@ -7,8 +7,8 @@ import numpy as np
 from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
 from hdmap.geo.visibility import Occluders, frames_seeing
 from hdmap.mapping.align import align_session
+from hdmap.mapping.promote import promote
 from hdmap.mapping.types import Candidate, MapObject, Observation, Params
-from hdmap.mapping.update import promote
 
 ORIGIN = np.array([51.0466, -114.0719, 1048.0])
 RNG = np.random.default_rng(7)

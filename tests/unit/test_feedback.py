@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 
 from hdmap.geo.geodesy import geodetic_from_enu
+from hdmap.mapping.derive import replay
 from hdmap.mapping.existence import Pass
 from hdmap.mapping.feedback import Feedback, Rejection
 from hdmap.mapping.types import MapObject, Observation, Params, SessionEvidence
-from hdmap.mapping.update import replay
 
 ORIGIN = np.array([51.045, -114.065, 1045.0])
 CLOSE = Pass(range_m=tuple(float(r) for r in np.linspace(20, 8, 12)),

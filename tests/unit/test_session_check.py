@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 
 from hdmap.geo.geodesy import geodetic_from_enu
+from hdmap.mapping.derive import replay
 from hdmap.mapping.existence import DetectionModel, Pass
 from hdmap.mapping.session_check import (
     BLIND,
@@ -18,7 +19,6 @@ from hdmap.mapping.session_check import (
     check_session,
 )
 from hdmap.mapping.types import DEFAULT_MATCH_M, MapObject, Observation, Params, SessionEvidence
-from hdmap.mapping.update import replay
 
 ORIGIN = np.array([51.045, -114.065, 1045.0])
 MODEL = DetectionModel()

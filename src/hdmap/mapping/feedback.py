@@ -1,4 +1,4 @@
-"""Reviewers' rejections fed back to the engine (:func:`hdmap.mapping.update.replay`).
+"""Reviewers' rejections fed back to the engine (:func:`hdmap.mapping.derive.replay`).
 
 A rejected **delete** of an object says the misses that proposed it were wrong (a parked
 truck, a bad phone): those sessions' misses of it no longer count, and its belief gains

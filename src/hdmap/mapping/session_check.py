@@ -19,7 +19,7 @@ Before a session's misses count, :func:`check_session` compares it with the flee
   positions do not agree with the map, ``session.offset``.
 
 A quarantined session contributes no misses, no sightings and no candidates
-(:func:`hdmap.mapping.update.replay`). Pure: passes, observations and objects in, a verdict
+(:func:`hdmap.mapping.derive.replay`). Pure: passes, observations and objects in, a verdict
 out.
 """
 

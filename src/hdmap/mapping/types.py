@@ -63,7 +63,7 @@ class Params:
     gating: Literal["euclidean", "mahalanobis"] = "euclidean"
     mahalanobis_gate: float = 3.0  # sigma: sqrt of the chi-square distance in ENU
     adding_threshold: int = 2  # ADD when supported by MORE than this many distinct sessions
-    duplicate_factor: float = 2.0  # see mapping.update.promote: the duplicate guard
+    duplicate_factor: float = 2.0  # see mapping.promote.promote: the duplicate guard
     # ... and classes whose errors reach farther (m, replacing duplicate_factor x match_m;
     # also their split_merge_m): a traffic-light pole is ranged from its foot, which at
     # night the headlights do not reach, so one session places it 5-8 m too far

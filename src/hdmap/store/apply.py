@@ -18,11 +18,11 @@ import time
 from typing import Protocol
 
 from hdmap.errors import InternalError
+from hdmap.mapping.derive import replay
 from hdmap.mapping.feedback import Feedback, Rejection
 from hdmap.mapping.history import ChangeRecord, changes_between
 from hdmap.mapping.session_check import SessionCheck
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence
-from hdmap.mapping.update import replay
 from hdmap.ports import Region
 
 MAX_CLOSURE_STEPS = 50

@@ -1,7 +1,7 @@
 """The incremental apply (``Params.apply_mode = "incremental"``) and the periodic refit.
 
 A store keeps, beside the objects (with their existence log-odds) and the pending
-candidates, what :func:`hdmap.mapping.update.replay` would otherwise rebuild from every
+candidates, what :func:`hdmap.mapping.derive.replay` would otherwise rebuild from every
 session: the detection model in use (frozen: the ``model`` entry of the engine state), per
 session whether the session check quarantined it and the confidences of its observations
 matched to surveyed objects (``promote``'s floor), and its region and views (which sessions
@@ -10,7 +10,7 @@ transaction:
 
 * fast: the session is the latest in recording time of all sessions touching its region
   (``(t_ns, session_id)`` after theirs) and the reviewers' rejections are those of the last
-  apply: :func:`hdmap.mapping.update.incremental_step` on the objects and candidates of its
+  apply: :func:`hdmap.mapping.derive.incremental_step` on the objects and candidates of its
   region with the frozen model: O(objects it faced), not O(sessions so far);
 * otherwise (a late session, changed feedback, no model yet): the closure of its region is
   replayed from scratch as :mod:`hdmap.store.apply` does, but with the frozen model (the
@@ -31,18 +31,18 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol, runtime_checkable
 
-from hdmap.mapping.existence import DetectionModel
-from hdmap.mapping.feedback import Feedback, Rejection
-from hdmap.mapping.session_check import SessionCheck
-from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence, ViewTrack
-from hdmap.mapping.update import (
-    confidence_floor,
+from hdmap.mapping.derive import (
     faces,
     fit_model,
     frozen,
     incremental_step,
     replay,
 )
+from hdmap.mapping.existence import DetectionModel
+from hdmap.mapping.feedback import Feedback, Rejection
+from hdmap.mapping.promote import confidence_floor
+from hdmap.mapping.session_check import SessionCheck
+from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence, ViewTrack
 from hdmap.ports import Region
 from hdmap.store.apply import EvidenceTx, Revision, closure, outcome
 
