@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 
 import numpy as np
 from scipy.stats import binom
 
 from hdmap.geo.geodesy import geodetic_from_enu
+from hdmap.geo.visibility import Occluders, frames_seeing
 from hdmap.mapping import MapObject, Observation, Params, SessionEvidence, replay
 from hdmap.mapping.detection_fit import Trial, _at_least, fit_detection_model
 from hdmap.mapping.existence import (
@@ -21,6 +23,7 @@ from hdmap.mapping.existence import (
     light_from_manifest,
     miss_llr,
 )
+from hdmap.mapping.session_check import CheckParams
 from hdmap.mapping.types import ViewTrack
 from hdmap.mapping.visible import visible_ids, visible_passes
 
@@ -302,3 +305,55 @@ def test_a_cluster_most_facing_sessions_did_not_see_stays_pending() -> None:
     assert [o.support for o in replay([], drives(5), Params()).adds] == [5]
     assert [o.support for o in replay([], drives(3), Params(add_min_share=0.0)).adds] == [3]
     assert [o.support for o in replay([], drives(3, with_views=False), Params()).adds] == [3]
+
+
+def _car_box(n_cam: float, cam_up_m: float, K: np.ndarray) -> tuple[np.ndarray, float]:
+    """The box (xyxy px) and depth (m, its near face) of a parked car 1.5 m tall, east 0.9 to
+    2.7 m and north 23.8 to 28.2 m, seen from a camera ``cam_up_m`` up at (0, ``n_cam``)
+    looking north (as the detector sees it: from where the camera truly is)."""
+    corners = np.array([[e, n, u] for e in (0.9, 2.7) for n in (23.8, 28.2) for u in (0.0, 1.5)])
+    x, y, z = corners[:, 0], cam_up_m - corners[:, 2], corners[:, 1] - n_cam
+    u, v = K[0, 0] * x / z + K[0, 2], K[1, 1] * y / z + K[1, 2]
+    return np.array([u.min(), v.min(), u.max(), v.max()]), float(z.min())
+
+
+def test_an_object_behind_a_parked_car_is_not_faced_when_the_phone_height_is_off() -> None:
+    """A post (centre 1.1 m up) stands 2 m behind a parked car: the phone, truly 1.4 m up,
+    sees the car in front of it in every keyframe and cannot see the post. Its reported
+    height is 4 m too high (phone heights after the map-aided correction are several metres
+    off: docs/algorithm.md), so the post's projection lands below the car's box, further
+    than the 1.5 m pose margin grows it. The box grown up and down by the height's own
+    uncertainty (``Occluders.height_sigma_m``) still hides it: the post collects no pass, and
+    two such sessions do not delete it (the benchmark's post-060 and post-061)."""
+    K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 180.0], [0.0, 0.0, 1.0]])
+    n = np.arange(0.0, 20.0, 1.0)
+    boxes = [_car_box(float(v), 1.4, K) for v in n]
+    base = _views("day")
+    views = ViewTrack(np.array([llh(0.0, float(v), 1.4 + 4.0) for v in n]),
+                      base.ned_from_camera, K, 640, 360, np.arange(len(n), dtype=np.int64),
+                      np.array([b for b, _ in boxes]), np.array([d for _, d in boxes]), 40.0,
+                      "day")
+    post = MapObject("post-1", "post", llh(2.0, 30.0, 1.1))
+    beside = MapObject("post-2", "post", llh(-4.0, 30.0, 1.1))  # nothing in front of it
+    passes = visible_passes([post, beside], views, EVIDENCE)
+    assert "post-1" not in passes and passes["post-2"].n_frames >= 15
+    # grown by the horizontal pose margin only (the test before), the post was faced in
+    # every keyframe in its range: a full-weight miss from 30-11 m in daylight
+    occ = Occluders(views.occ_frame, views.occ_box_xyxy, views.occ_depth_m, fx=500.0,
+                    height_sigma_m=1.5)
+    assert frames_seeing(np.array([post.llh]), views.position_llh, views.ned_from_camera, K,
+                         640, 360, max_depth_m=30.0, occluders=occ)[0] >= 15
+    evid = [SessionEvidence(f"s{i}", i, (), views=views) for i in range(2)]
+    d = replay([post, beside], evid, _unchecked(EVIDENCE))
+    assert d.deletes == ["post-2"]
+    # without the car in the detections, the post is faced and goes too
+    bare = [SessionEvidence(f"s{i}", i, (), views=_views("day")) for i in range(2)]
+    assert replay([post, beside], bare, _unchecked(EVIDENCE)).deletes == [
+        "post-1", "post-2"]
+
+
+def _unchecked(params: Params) -> Params:
+    """``params`` without the detection fit and the session check (two constructed sessions
+    that see nothing would be judged blind by it)."""
+    return replace(params, existence=replace(params.existence, fit_min_trials=0),
+                   session_check=CheckParams(enabled=False))

@@ -45,9 +45,10 @@ def reference(obj_llh: np.ndarray, cam_llh: np.ndarray, R: np.ndarray,
             hidden = False
             if occ is not None:
                 pad = occ.fx * occ.position_sigma_m / max(z, 1.0)
+                pad_v = occ.fx * max(occ.height_sigma_m, occ.position_sigma_m) / max(z, 1.0)
                 for fr, b, d in zip(occ.frame, occ.box_xyxy, occ.depth_m, strict=True):
                     if fr == f and b[0] - pad <= u <= b[2] + pad and \
-                            b[1] - pad <= v <= b[3] + pad and d < z - occ.margin_m:
+                            b[1] - pad_v <= v <= b[3] + pad_v and d < z - occ.margin_m:
                         hidden = True
             if not hidden:
                 out[(i, f)] = (float(z), float(np.arctan2(np.hypot(pc[0], pc[1]), z)))

@@ -31,6 +31,11 @@ class Occluders:
     margin_m: float = 1.0  # the occluder must be this much nearer
     position_sigma_m: float = 1.5  # pose uncertainty: boxes grow by fx * sigma / Z pixels
     fx: float = 0.0
+    # a phone's height is far less certain than its place: boxes grow up and down by
+    # fx * height_sigma_m / Z pixels (after the map-aided correction the simulated phones'
+    # keyframe heights are off by about 2 m at the 5th and 95th percentiles, 4-5.6 m at the
+    # 95th in the worst drives: docs/algorithm.md, "Occlusion and the phone's height")
+    height_sigma_m: float = 5.0
 
     def __post_init__(self) -> None:
         if len(self.frame) > 1 and bool((np.diff(self.frame) < 0).any()):
@@ -48,10 +53,12 @@ class Occluders:
         start = np.cumsum(n) - n
         box = lo[pair] + np.arange(len(pair)) - start[pair]
         b, d = self.box_xyxy[box], self.depth_m[box]
-        pad = self.fx * self.position_sigma_m / np.maximum(z[pair], 1.0)
+        zp = np.maximum(z[pair], 1.0)
+        pad = self.fx * self.position_sigma_m / zp
+        pad_v = self.fx * max(self.height_sigma_m, self.position_sigma_m) / zp
         up, vp = u[pair], v[pair]
-        hit = ((up >= b[:, 0] - pad) & (up <= b[:, 2] + pad) & (vp >= b[:, 1] - pad)
-               & (vp <= b[:, 3] + pad) & (d < z[pair] - self.margin_m))
+        hit = ((up >= b[:, 0] - pad) & (up <= b[:, 2] + pad) & (vp >= b[:, 1] - pad_v)
+               & (vp <= b[:, 3] + pad_v) & (d < z[pair] - self.margin_m))
         out[pair[hit]] = True
         return out
 
