@@ -17,7 +17,8 @@ from hdmap.lab.sim.truth import load_cameras, load_world, map_objects
 from hdmap.lab.sim.world import WorldSpec
 from hdmap.lab.sim.write import simulate
 from hdmap.mapping.types import MapObject
-from hdmap.pipeline.run import PipelineOptions, process_bundle, select_keyframes
+from hdmap.pipeline.run import PipelineOptions, process_bundle, select_keyframes, view_track
+from hdmap.ports import Detections, FramePoses
 from hdmap.store.memory import MemoryMapStore
 
 EXACT = SimOptions(sessions=1, seed=5, fps=10.0, duration_s=25.0, render=False,
@@ -109,3 +110,23 @@ def test_warnings_payload_keeps_the_first_and_counts_all() -> None:
     assert doc["warnings"][0] == {"code": "gnss.gap", "message": "gap 0", "file": "gnss.csv",
                                   "hint": "keep GNSS on", "severity": "warning"}
     assert warnings_payload([]) == {"warnings": [], "warnings_total": 0}
+
+
+def test_a_marking_on_the_road_hides_nothing() -> None:
+    """The view track's occluders are the session's detections but the flat ones: a solid
+    marking across the lower image (a stop line 14 m ahead) cannot hide a post behind it,
+    a parked car can (with the height margin, docs/algorithm.md, "Occlusion")."""
+    n = 3
+    poses = FramePoses(np.arange(n, dtype=np.int64), np.zeros((n, 3)),
+                       np.repeat(np.eye(3)[None], n, 0), np.ones(n, bool),
+                       np.array([""] * n), 0.0)
+    det = Detections(np.array([0, 1, 2, 2]), np.array(
+        ["pavement_marking_white_solid", "manhole", "dynamic_obstacle", "post"]),
+        np.full(4, 0.9), np.array([[385.0, 184, 596, 198], [300, 200, 340, 210],
+                                   [10, 140, 90, 170], [500, 100, 505, 160]]),
+        np.array([14.3, 9.0, 12.0, 20.0]))
+    K = np.array([[500.0, 0, 320], [0, 500.0, 180], [0, 0, 1]])
+    views = view_track(poses, np.arange(n, dtype=np.int64), K, 640, 360, det, 40.0)
+    assert views is not None
+    assert views.occ_frame.tolist() == [2, 2]
+    np.testing.assert_allclose(views.occ_depth_m, [12.0, 20.0])

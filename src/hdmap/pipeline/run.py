@@ -29,7 +29,7 @@ from hdmap.mapping.align import Alignment, AlignParams, align_session
 from hdmap.mapping.cluster import cluster_session
 from hdmap.mapping.existence import stated_light
 from hdmap.mapping.session_check import SessionCheck
-from hdmap.mapping.types import Observation, Params, SessionEvidence, ViewTrack
+from hdmap.mapping.types import FLAT_CLASSES, Observation, Params, SessionEvidence, ViewTrack
 from hdmap.pipeline.evidence import EvidenceOptions, EvidenceSet, collect_evidence
 from hdmap.pipeline.gates import GateLimits, gate_located
 from hdmap.pipeline.poses import frame_poses
@@ -319,10 +319,12 @@ def session_region(p: PerceivedSession, margin_m: float) -> Region:
 def view_track(poses: FramePoses, keys: NDArray[np.int64], K: F64 | None, width: int,
                height: int, det: Detections, max_range_m: float,
                light: str = "day") -> ViewTrack | None:
-    """Where the session looked (keyframe poses), what it detected (occluders) and in which
-    light; ``det.frame`` indexes ``keys``."""
+    """Where the session looked (keyframe poses), what it detected (occluders: every
+    detection but the flat ones, a marking or a manhole on the road hides nothing) and in
+    which light; ``det.frame`` indexes ``keys``."""
     if K is None:
         return None
+    det = det.select(~np.isin(det.cls, FLAT_CLASSES))
     order = np.argsort(det.frame, kind="stable")
     return ViewTrack(poses.position_llh[keys], poses.ned_from_camera[keys], K, width,
                      height, det.frame[order].astype(np.int64), det.box_xyxy[order],
