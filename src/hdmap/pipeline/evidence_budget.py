@@ -2,10 +2,11 @@
 (issue 28: "evidence storage <= 5 % of a session's bundle size at the defaults").
 
 The budget is ``EvidenceOptions.max_share`` (``HDMAP_EVIDENCE_MAX_SHARE``, 0.05) of the
-bundle's bytes (the zip, or a directory's files). Perception's images get
-``PERCEPTION_SHARE`` of it; the rest is kept for the missed views the mapping stage draws
-later (``hdmap.service.evidence.store_misses``), which are never dropped for the budget: a
-missed view is the evidence of a delete (a few kB each, at most ``max_misses``).
+bundle's bytes (the zip, or a directory's files). Perception's images and their index
+(:func:`index_bytes`, estimated before thinning) get ``PERCEPTION_SHARE`` of it; the rest
+is kept for the missed views the mapping stage draws later
+(``hdmap.service.evidence.store_misses``), which are never dropped for the budget: a missed
+view is the evidence of a delete (a few kB each, at most ``max_misses``).
 When perception's images are over their part, :func:`fit_budget` takes, in this order and
 only as far as needed:
 
@@ -23,6 +24,7 @@ quality used), which the service keeps in the session's evidence index.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +50,15 @@ def bundle_bytes(path: str | Path) -> int:
     return 0
 
 
+def index_bytes(ev: EvidenceSet) -> int:
+    """About the bytes of the session's evidence index (``hdmap.service.evidence.index_doc``):
+    its observations, views and sizes as JSON, each image name there carrying a generation
+    (``.`` and up to 16 hex digits), and a header; the budget counts it with the images."""
+    doc = json.dumps([ev.observations, ev.views, {k: list(v) for k, v in ev.sizes.items()}])
+    names = 2 * len(ev.observations) + 2 * len(ev.views) + len(ev.sizes)
+    return len(doc) + 17 * names + 512
+
+
 def total_bytes(ev: EvidenceSet) -> int:
     return sum(len(b) for b in ev.images.values())
 
@@ -57,11 +68,12 @@ def fit_budget(ev: EvidenceSet, session_budget_bytes: int) -> None:
     session's, misses included) as far as the steps above allow (in place); <= 0: no
     budget."""
     before = total_bytes(ev)
-    budget_bytes = int(PERCEPTION_SHARE * session_budget_bytes)
+    limited = session_budget_bytes > 0
+    budget_bytes = max(0, int(PERCEPTION_SHARE * session_budget_bytes) - index_bytes(ev))
     ev.budget = {"session_budget_bytes": int(session_budget_bytes),
                  "budget_bytes": budget_bytes, "bytes_before": before, "views_dropped": 0,
                  "quality": None}
-    if budget_bytes > 0 and before > budget_bytes:
+    if limited and before > budget_bytes:
         ev.budget["views_dropped"] = _thin_views(ev, budget_bytes)
         for q in QUALITY_STEPS:
             if total_bytes(ev) <= budget_bytes:
@@ -76,7 +88,7 @@ def fit_budget(ev: EvidenceSet, session_budget_bytes: int) -> None:
             _shrink(ev, originals, f, QUALITY_STEPS[-1])
             ev.budget["shrunk"] = f
     ev.budget["bytes"] = total_bytes(ev)
-    ev.budget["over"] = budget_bytes > 0 and ev.budget["bytes"] > budget_bytes
+    ev.budget["over"] = limited and ev.budget["bytes"] > budget_bytes
 
 
 def _thin_views(ev: EvidenceSet, budget_bytes: int) -> int:
