@@ -16,7 +16,7 @@ from hdmap.store.postgis import make_engine
 ADMIN_URL = os.environ.get("HDMAP_TEST_PG", "postgresql://postgres@127.0.0.1:5432/postgres")
 TABLES = ("map_changes", "map_revisions", "observations", "session_evidence", "candidates",
           "map_objects", "jobs", "sessions", "uploads", "change_proposals", "api_keys",
-          "matched_confidences", "engine_state", "facing_cache")
+          "matched_confidences", "engine_state", "facing_cache", "object_sessions")
 
 
 @pytest.fixture(scope="session")

@@ -186,7 +186,7 @@ def test_a_schema_4_file_upgrades_and_applies_incrementally(tmp_path: Path) -> N
         [(o.object_id, o.cls, *o.llh, *o.llh) for o in scene.survey()])
     c.close()
     store = open_store(f"sqlite:///{path}")
-    assert store.schema_version() == 5  # type: ignore[attr-defined]
+    assert store.schema_version() == 6  # type: ignore[attr-defined]
     for ev in scene.sessions():
         assert store.apply(ev, scene.region(), INCREMENTAL).applied
     ref = open_store(str(tmp_path / "new.sqlite"))
@@ -225,3 +225,55 @@ def test_refit_every_n_applies_and_the_cli_refit(tmp_path: Path) -> None:
     assert "refit on 8 sessions" in " ".join(out.output.split())
     out = CliRunner().invoke(app, ["map", "refit", "--map", str(path), "--tolerance", "0"])
     assert "within the tolerance, map unchanged" in " ".join(out.output.split())
+
+
+def test_a_schema_5_file_moves_the_session_sets_to_rows(tmp_path: Path) -> None:
+    path = tmp_path / "v5.sqlite"
+    c = sqlite3.connect(path, isolation_level=None)
+    c.executescript(DDL)
+    c.execute("INSERT INTO meta VALUES ('schema_version', '5')")
+    for v in (2, 3, 4, 5):
+        for stmt in MIGRATIONS[v]:
+            c.execute(stmt)
+    c.execute("INSERT INTO map_objects (object_id, cls, lat, lon, h, source, status, support, "
+              "misses, seen_by, missed_by) VALUES ('p', 'post', 51.0, -114.0, 1.0, 'survey', "
+              "'active', 2, 1, '[\"s1\", \"s2\"]', '[\"s3\"]')")
+    c.close()
+    store = open_store(f"sqlite:///{path}")
+    assert store.schema_version() == 6  # type: ignore[attr-defined]
+    (o,) = store.all_objects()
+    assert (o.seen_by, o.missed_by) == ({"s1", "s2"}, {"s3"})
+    with sqlite3.connect(path) as c:
+        cols = {r[1] for r in c.execute("PRAGMA table_info(map_objects)")}
+        assert "seen_by" not in cols and "missed_by" not in cols
+        assert c.execute("SELECT count(*) FROM object_sessions").fetchone()[0] == 3
+
+
+def test_the_fast_path_appends_session_rows(
+        drives: tuple[Path, list[PerceivedSession]], tmp_path: Path) -> None:
+    """A fast apply adds one row per object the session saw or missed (and the rows of an
+    object it added) and removes none; the rows are the objects' sets."""
+    survey, sessions = drives
+    path = tmp_path / "m.sqlite"
+    store = open_store(str(path))
+    store.import_objects(map_objects(survey))
+    opts = PipelineOptions(params=INCREMENTAL)
+    for p in sessions[:-1]:
+        map_perceived(p, store, opts)
+    with sqlite3.connect(path) as c:
+        before = set(c.execute("SELECT object_id, kind, session_id FROM object_sessions"))
+    last = sessions[-1]
+    map_perceived(last, store, opts)
+    with sqlite3.connect(path) as c:
+        after = set(c.execute("SELECT object_id, kind, session_id FROM object_sessions"))
+    added = after - before
+    old_ids = {o for o, _, _ in before}
+    assert before <= after and added
+    assert {s for o, _, s in added if o in old_ids} == {last.session_id}
+    final = store.all_objects()
+    assert after == {(o.object_id, k, s) for o in final
+                     for k, ids in (("seen", o.seen_by), ("missed", o.missed_by)) for s in ids}
+    assert {(o, k) for o, k, s in added if s == last.session_id} == {
+        (o.object_id, k) for o in final for k, ids in (("seen", o.seen_by),
+                                                      ("missed", o.missed_by))
+        if last.session_id in ids}

@@ -45,3 +45,31 @@ def test_downgrade_and_upgrade_again(pg_url: str) -> None:
     assert {"map_objects", "jobs", "session_evidence", "api_keys"} <= set(
         inspect(make_engine(pg_url)).get_table_names())
     assert _diff(pg_url) == []
+
+
+def test_0007_moves_the_session_lists_to_rows_and_back(pg_url: str) -> None:
+    from sqlalchemy import text
+
+    from hdmap.store.open import open_store
+    from tests.integration.conftest import empty_pg
+
+    empty_pg(pg_url)
+    cfg = alembic_config(pg_url)
+    command.downgrade(cfg, "0006")
+    try:
+        with make_engine(pg_url).begin() as c:
+            c.execute(text(
+                "INSERT INTO map_objects (object_id, cls, geom, source, attributes, status, "
+                "support, misses, revision, seen_by, missed_by) VALUES ('p', 'post', "
+                "ST_GeomFromEWKT('SRID=4326;POINT Z (-114 51 1)'), 'survey', '{}', 'active', "
+                "2, 1, 0, '[\"s1\", \"s2\"]', '[\"s3\"]')"))
+        command.upgrade(cfg, "head")
+        (o,) = open_store(pg_url).all_objects()
+        assert (o.seen_by, o.missed_by) == ({"s1", "s2"}, {"s3"})
+        command.downgrade(cfg, "0006")
+        with make_engine(pg_url).begin() as c:
+            row = c.execute(text("SELECT seen_by, missed_by FROM map_objects")).one()
+        assert (row[0], row[1]) == (["s1", "s2"], ["s3"])
+    finally:
+        command.upgrade(cfg, "head")
+        empty_pg(pg_url)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
@@ -84,13 +85,20 @@ def _decode_npz_views(b: bytes) -> ViewTrack:
 
 
 def object_row(o: MapObject, revision: int) -> dict[str, Any]:
-    """Bind parameters of a map object row: columns, session lists as JSON text, lat / lon /
-    h, and the revision (``rev``)."""
+    """Bind parameters of a map object row: columns, lat / lon / h, and the revision
+    (``rev``); its session sets are rows of their own (:func:`session_rows`)."""
     return {"object_id": o.object_id, "cls": o.cls, "status": o.status,
             "first_seen_ns": o.first_seen_ns, "last_seen_ns": o.last_seen_ns,
-            "support": o.support, "misses": o.misses, "seen_by": json.dumps(sorted(o.seen_by)),
-            "missed_by": json.dumps(sorted(o.missed_by)), "lat": o.llh[0], "lon": o.llh[1],
+            "support": o.support, "misses": o.misses, "lat": o.llh[0], "lon": o.llh[1],
             "h": o.llh[2], "existence_llr": o.existence_llr, "rev": revision}
+
+
+def session_rows(objects: Iterable[MapObject]) -> list[tuple[str, str, str]]:
+    """(object_id, kind, session_id) of the ``object_sessions`` table: one row per session
+    that saw (``seen``) or missed (``missed``) each object."""
+    return [(o.object_id, kind, s) for o in objects
+            for kind, sessions in (("seen", o.seen_by), ("missed", o.missed_by))
+            for s in sorted(sessions)]
 
 
 def object_from(r: dict[str, Any], llh: tuple[float, float, float]) -> MapObject:

@@ -62,6 +62,8 @@ class IncrementalTx(EvidenceTx, Protocol):
 
     def region_candidates(self, region: Region) -> list[Candidate]: ...
 
+    def objects_among(self, region: Region, sessions: set[str]) -> list[MapObject]: ...
+
     def engine_state(self, key: str) -> str | None: ...
 
     def set_engine_state(self, key: str, value: str) -> None: ...
@@ -167,8 +169,13 @@ def apply_incremental(tx: IncrementalTx, evidence: SessionEvidence, region: Regi
     # clustered with its members outside, as the closure's replay does
     work = grown(region, CLUSTER_MARGIN_M)
     tx.lock(work)
-    objects = tx.current_objects(work)
-    step = incremental_step(objects, tx.region_candidates(work), tx.survey_objects(region),
+    candidates = tx.region_candidates(work)
+    # the objects with their session sets cut to what the step reads of them: this session
+    # (new to all of them) and those of the pending candidates (promote's duplicate guard);
+    # the step only adds to the sets and the store appends what it added
+    among = {sid} | {c.observation.session_id for c in candidates}
+    objects = tx.objects_among(work, among)
+    step = incremental_step(objects, candidates, tx.survey_objects(region),
                             evidence, fp, faced_before, floor, feedback)
     tx.save_session_state(sid, step.quarantined, step.matched)
     diff = step.diff

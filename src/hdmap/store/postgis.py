@@ -326,12 +326,12 @@ class PostgisMapStore:
             assert raw is not None
             with raw.cursor() as cur, cur.copy(
                     "COPY map_objects (object_id, cls, geom, survey_geom, source, attributes, "
-                    "status, support, misses, revision, seen_by, missed_by) FROM STDIN") as cp:
+                    "status, support, misses, revision) FROM STDIN") as cp:
                 for o in objects:
                     a = next(attrs) if attrs is not None else {}
                     g = f"SRID=4326;POINT Z ({o.llh[1]!r} {o.llh[0]!r} {o.llh[2]!r})"
                     cp.write_row((o.object_id, o.cls, g, g, "survey", json.dumps(a), "active",
-                                  0, 0, 0, "[]", "[]"))
+                                  0, 0, 0))
                     n += 1
         return n
 

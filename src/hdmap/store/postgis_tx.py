@@ -26,12 +26,28 @@ from hdmap.store.codec import (
     object_row,
     observation_from,
     observation_payload,
+    session_rows,
 )
 from hdmap.store.history_sql import REJECTIONS_SQL, change_params, proposal_rows, rejection_row
 
 TILE_DEG = 0.01  # advisory-lock tile: about 1.1 km north-south, 0.7 km east-west at 51 N
-COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
-        "missed_by, existence_llr, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h")
+# an object's session sets, from its rows in object_sessions (``only``: those sessions only)
+_SESSIONS = ("COALESCE((SELECT jsonb_agg(s.session_id) FROM object_sessions s WHERE "
+             "s.object_id = map_objects.object_id AND s.kind = '{kind}'{only}), '[]'::jsonb) "
+             "AS {kind}_by")
+_ONLY = " AND s.session_id = ANY(CAST(:only AS text[]))"
+
+
+def object_cols(only: bool = False) -> str:
+    """The columns of a map object, its session sets aggregated from ``object_sessions``
+    (``only``: restricted to the sessions of the list bound as ``:only``)."""
+    sets = ", ".join(_SESSIONS.format(kind=k, only=_ONLY if only else "")
+                     for k in ("seen", "missed"))
+    return ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, "
+            f"{sets}, existence_llr, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h")
+
+
+COLS = object_cols()
 ENV = "ST_MakeEnvelope(:min_lon, :min_lat, :max_lon, :max_lat, 4326)"
 POINT = "ST_SetSRID(ST_MakePoint(:lon, :lat, :h), 4326)"
 TOUCHING = ("min_lat <= :max_lat AND max_lat >= :min_lat AND min_lon <= :max_lon AND "
@@ -201,6 +217,12 @@ class PostgisTx:
                                    "ORDER BY object_id"), region_params(region))
         return [row_object(r) for r in rows.mappings().all()]
 
+    def objects_among(self, region: Region, sessions: set[str]) -> list[MapObject]:
+        rows = self.c.execute(text(f"SELECT {object_cols(only=True)} FROM map_objects WHERE "
+                                   f"geom && {ENV} ORDER BY object_id"),
+                              {**region_params(region), "only": sorted(sessions)})
+        return [row_object(r) for r in rows.mappings().all()]
+
     def write_state(self, region: Region, objects: list[MapObject],
                     candidates: list[Candidate], revision: Revision,
                     changed: set[str] | None = None) -> None:
@@ -217,16 +239,25 @@ class PostgisTx:
         old_rev: dict[str, int] = {
             str(k): int(v) for k, v in self.c.execute(text(
                 f"SELECT object_id, revision FROM map_objects WHERE geom && {ENV}"), rp)}
-        if changed is None:
+        if changed is None:  # the sets rewritten whole (they can shrink on a replay)
+            self.c.execute(text("DELETE FROM object_sessions WHERE object_id IN (SELECT "
+                                f"object_id FROM map_objects WHERE geom && {ENV}) OR "
+                                "object_id = ANY(:ids)"),
+                           {**rp, "ids": [o.object_id for o in objects]})
             self.c.execute(text(f"DELETE FROM map_objects WHERE source = 'phone' AND "
                                 f"geom && {ENV}"), rp)
-        else:
+        else:  # the sets only grow on the fast path: their new rows appended
             objects = [o for o in objects if o.object_id in changed]
             gone = [o.object_id for o in objects if phone_made(o.object_id)]
             if gone:
                 self.c.execute(text("DELETE FROM map_objects WHERE source = 'phone' AND "
                                     "object_id = ANY(:ids)"), {"ids": gone})
         self.c.execute(text(f"DELETE FROM candidates WHERE geom && {ENV}"), rp)
+        sets = session_rows(objects)
+        if sets:
+            self.c.execute(text("INSERT INTO object_sessions (object_id, kind, session_id) "
+                                "VALUES (:o, :k, :s) ON CONFLICT DO NOTHING"),
+                           [{"o": o, "k": k, "s": sid} for o, k, sid in sets])
 
         def row(o: MapObject) -> dict[str, Any]:
             return object_row(o, rev if o.object_id in touched else old_rev.get(o.object_id, rev))
@@ -237,17 +268,15 @@ class PostgisTx:
             self.c.execute(text(
                 "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
                 "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
-                "seen_by = CAST(:seen_by AS jsonb), missed_by = CAST(:missed_by AS jsonb), "
                 f"geom = {POINT}, existence_llr = :existence_llr, revision = :rev "
                 "WHERE object_id = :object_id"), survey)
         if phone:
             self.c.execute(text(
                 "INSERT INTO map_objects (object_id, cls, geom, source, attributes, status, "
-                "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by, "
-                "existence_llr) "
+                "first_seen_ns, last_seen_ns, support, misses, revision, existence_llr) "
                 f"VALUES (:object_id, :cls, {POINT}, 'phone', '{{}}', :status, "
-                ":first_seen_ns, :last_seen_ns, :support, :misses, :rev, "
-                "CAST(:seen_by AS jsonb), CAST(:missed_by AS jsonb), :existence_llr)"), phone)
+                ":first_seen_ns, :last_seen_ns, :support, :misses, :rev, :existence_llr)"),
+                phone)
         if candidates:
             self.c.execute(text(
                 "INSERT INTO candidates (obs_id, session_id, cls, geom, payload) VALUES "

@@ -59,8 +59,7 @@ class MapObjectRow(Base):
     support: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     misses: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     revision: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
-    seen_by: Mapped[list[str]] = mapped_column(JSONB, nullable=False, default=list)
-    missed_by: Mapped[list[str]] = mapped_column(JSONB, nullable=False, default=list)
+    # which sessions saw or missed it: rows of object_sessions (ObjectSessionRow)
     # delete_rule "evidence": the existence belief (log-odds), kept for the incremental apply
     existence_llr: Mapped[float] = mapped_column(Float, nullable=False, default=0.0,
                                                  server_default="0")
@@ -174,6 +173,18 @@ class MatchedConfidenceRow(Base):
     confidence: Mapped[float] = mapped_column(Float, nullable=False)
     __table_args__ = (Index("ix_matched_confidences_session_id", "session_id"),
                       Index("ix_matched_confidences_cls", "cls"))
+
+
+class ObjectSessionRow(Base):
+    """One session that saw (``kind`` 'seen') or missed ('missed') one map object: the
+    objects' ``seen_by`` / ``missed_by`` sets (what makes an apply idempotent), as rows so
+    that the incremental apply appends a session instead of rewriting every list."""
+
+    __tablename__ = "object_sessions"
+    object_id: Mapped[str] = mapped_column(String(128), primary_key=True)
+    kind: Mapped[str] = mapped_column(String(8), primary_key=True)
+    session_id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    __table_args__ = (Index("ix_object_sessions_session_id", "session_id"),)
 
 
 class EngineStateRow(Base):

@@ -72,7 +72,7 @@ from hdmap.store.sqlite_tx import (
     stored_object,
 )
 
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 DDL = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS map_objects (
@@ -148,6 +148,14 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {2: (  # history: positions, evidence, 
     "CREATE TABLE engine_state (key TEXT PRIMARY KEY, value TEXT NOT NULL)",
     "CREATE TABLE facing_cache (key TEXT PRIMARY KEY, sessions TEXT NOT NULL, t_ns INTEGER "
     "NOT NULL, session_id TEXT NOT NULL)",
+), 6: (  # the objects' session sets as rows, appended by the incremental apply
+    "CREATE TABLE object_sessions (object_id TEXT NOT NULL, kind TEXT NOT NULL, session_id "
+    "TEXT NOT NULL, PRIMARY KEY (object_id, kind, session_id)) WITHOUT ROWID",
+    "CREATE INDEX ix_object_sessions_session ON object_sessions (session_id)",
+    *(f"INSERT INTO object_sessions SELECT o.object_id, '{k}', j.value FROM map_objects o, "
+      f"json_each(o.{k}_by) j" for k in ("seen", "missed")),
+    "ALTER TABLE map_objects DROP COLUMN seen_by",
+    "ALTER TABLE map_objects DROP COLUMN missed_by",
 )}
 _BOX = "BETWEEN :min_lat AND :max_lat AND {p}lon BETWEEN :min_lon AND :max_lon"
 DIALECT = Dialect(
@@ -355,9 +363,8 @@ class SqliteMapStore:
         with self._conn(write=True) as c:
             cur = c.executemany(
                 "INSERT INTO map_objects (object_id, cls, lat, lon, h, source, survey_lat, "
-                "survey_lon, survey_h, attributes, status, support, misses, seen_by, "
-                "missed_by) VALUES (?, ?, ?, ?, ?, 'survey', ?, ?, ?, ?, 'active', 0, 0, "
-                "'[]', '[]')", rows)
+                "survey_lon, survey_h, attributes, status, support, misses) VALUES (?, ?, ?, "
+                "?, ?, 'survey', ?, ?, ?, ?, 'active', 0, 0)", rows)
             return int(cur.rowcount)
 
     def refit(self, params: Params, tolerance: float) -> RefitResult:

@@ -23,11 +23,26 @@ from hdmap.store.codec import (
     object_row,
     observation_from,
     observation_payload,
+    session_rows,
 )
 from hdmap.store.history_sql import REJECTIONS_SQL, change_params, proposal_rows, rejection_row
 
-COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, seen_by, "
-        "missed_by, existence_llr, lat, lon, h")
+# an object's session sets, from its rows in object_sessions (``only``: those sessions only)
+_SESSIONS = ("(SELECT json_group_array(s.session_id) FROM object_sessions s WHERE s.object_id "
+             "= map_objects.object_id AND s.kind = '{kind}'{only}) AS {kind}_by")
+_ONLY = " AND s.session_id IN (SELECT value FROM json_each(:only))"
+
+
+def object_cols(only: bool = False) -> str:
+    """The columns of a map object, its session sets aggregated from ``object_sessions``
+    (``only``: restricted to the sessions of the JSON list bound as ``:only``)."""
+    sets = ", ".join(_SESSIONS.format(kind=k, only=_ONLY if only else "")
+                     for k in ("seen", "missed"))
+    return ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, "
+            f"{sets}, existence_llr, lat, lon, h")
+
+
+COLS = object_cols()
 IN_REGION = "lat BETWEEN :min_lat AND :max_lat AND lon BETWEEN :min_lon AND :max_lon"
 
 
@@ -181,6 +196,13 @@ class SqliteTx:
             region_params(region)).fetchall()
         return [row_object(r) for r in rows]
 
+    def objects_among(self, region: Region, sessions: set[str]) -> list[MapObject]:
+        rows = self.c.execute(
+            f"SELECT {object_cols(only=True)} FROM map_objects WHERE {IN_REGION} "
+            "ORDER BY object_id",
+            {**region_params(region), "only": json.dumps(sorted(sessions))}).fetchall()
+        return [row_object(r) for r in rows]
+
     def write_state(self, region: Region, objects: list[MapObject],
                     candidates: list[Candidate], revision: Revision,
                     changed: set[str] | None = None) -> None:
@@ -196,28 +218,33 @@ class SqliteTx:
         rp = region_params(region)
         old_rev = dict(self.c.execute(
             f"SELECT object_id, revision FROM map_objects WHERE {IN_REGION}", rp).fetchall())
-        if changed is None:
+        if changed is None:  # the sets rewritten whole (they can shrink on a replay)
+            self.c.execute("DELETE FROM object_sessions WHERE object_id IN (SELECT object_id "
+                           f"FROM map_objects WHERE {IN_REGION})", rp)
+            self.c.executemany("DELETE FROM object_sessions WHERE object_id = ?",
+                               [(o.object_id,) for o in objects])
             self.c.execute(f"DELETE FROM map_objects WHERE source = 'phone' AND {IN_REGION}", rp)
-        else:
+        else:  # the sets only grow on the fast path: their new rows appended
             objects = [o for o in objects if o.object_id in changed]
             self.c.executemany("DELETE FROM map_objects WHERE source = 'phone' AND object_id = ?",
                                [(o.object_id,) for o in objects if phone_made(o.object_id)])
+        self.c.executemany("INSERT OR IGNORE INTO object_sessions VALUES (?, ?, ?)",
+                           session_rows(objects))
         self.c.execute(f"DELETE FROM candidates WHERE {IN_REGION}", rp)
         rows = [object_row(o, rev if o.object_id in touched else old_rev.get(o.object_id, rev))
                 for o in objects]
         self.c.executemany(
             "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
             "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
-            "seen_by = :seen_by, missed_by = :missed_by, lat = :lat, lon = :lon, h = :h, "
+            "lat = :lat, lon = :lon, h = :h, "
             "existence_llr = :existence_llr, revision = :rev "
             "WHERE object_id = :object_id AND source = 'survey'",
             [r for r in rows if not phone_made(r["object_id"])])
         self.c.executemany(
             "INSERT INTO map_objects (object_id, cls, lat, lon, h, source, status, "
-            "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by, "
-                "existence_llr) "
+            "first_seen_ns, last_seen_ns, support, misses, revision, existence_llr) "
             "VALUES (:object_id, :cls, :lat, :lon, :h, 'phone', :status, :first_seen_ns, "
-            ":last_seen_ns, :support, :misses, :rev, :seen_by, :missed_by, :existence_llr)",
+            ":last_seen_ns, :support, :misses, :rev, :existence_llr)",
             [r for r in rows if phone_made(r["object_id"])])
         self.c.executemany("INSERT INTO candidates VALUES (?, ?, ?, ?, ?, ?)", [
             (c.observation.obs_id, c.observation.session_id, c.observation.cls,
