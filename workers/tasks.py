@@ -66,6 +66,19 @@ def map_job(self: Any, job_id: str) -> str:
     return _run(self, job_id, "mapping")
 
 
+@shared_task(name="hdmap.refit")
+def refit(force: bool = False) -> str:
+    """The incremental apply's refit (queue ``mapping``; hdmap.service.refit): sent after
+    every ``HDMAP_REFIT_EVERY`` applies, or by beat every ``HDMAP_REFIT_INTERVAL_S``
+    (``force``)."""
+    from hdmap.service.refit import refit_store
+
+    r = refit_store(context(), force)
+    out = "not due" if r is None else f"change {r.change:.4g}, replayed {r.replayed}"
+    log.info("refit: %s", out)
+    return out
+
+
 def _start_reaper(**_: Any) -> None:
     """The worker's main process runs the reaper too (one per worker node is plenty)."""
     from hdmap.service.reaper import start_reaper

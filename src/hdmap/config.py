@@ -59,8 +59,11 @@ class Settings(BaseSettings):
     delete_rule: Literal["visible", "region", "evidence"] = "evidence"  # docs/algorithm.md
     # "incremental": a session's apply steps the stored state (docs/persistence.md)
     apply_mode: Literal["replay", "incremental"] = "replay"
-    refit_every: int = Field(0, ge=0)  # incremental: refit after every N applies (0: never)
-    refit_tolerance: float = Field(0.01, ge=0)  # ... and replay only if a parameter moved more
+    # incremental: the refit task (hdmap.refit, queue mapping) is sent after every N fast
+    # applies (0: never) ...
+    refit_every: int = Field(0, ge=0)
+    refit_tolerance: float = Field(0.01, ge=0)  # ... and replays only if a parameter moved more
+    refit_interval_s: float = Field(0.0, ge=0)  # ... and by Celery beat every S s (0: never)
     perception_threads: int = Field(2, ge=1)
     # onnxruntime execution providers in order, comma-separated; those the installed build
     # lacks are skipped and the CPU is always last (a GPU worker with onnxruntime-gpu: CUDA)

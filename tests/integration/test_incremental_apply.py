@@ -216,8 +216,12 @@ def test_refit_every_n_applies_and_the_cli_refit(tmp_path: Path) -> None:
         state = dict(c.execute("SELECT key, value FROM engine_state").fetchall())
         refits = c.execute("SELECT count(*) FROM map_revisions WHERE session_id LIKE "
                            "'refit-%'").fetchone()[0]
-    assert state["applies_since_refit"] == "1"  # refits after the 3rd and 6th fast apply
-    assert refits <= 2
+    # counted, not run inside the apply: the refit is a task of its own (hdmap.service.refit)
+    assert (state["applies_since_refit"], refits) == ("7", 0)
+    assert store.refit_due(params)  # type: ignore[attr-defined]
+    assert not store.refit_due(dataclasses.replace(params, refit_every=8))  # type: ignore[attr-defined]
+    store.refit(params, 0.0)  # type: ignore[attr-defined]
+    assert not store.refit_due(params)  # type: ignore[attr-defined]
     replayed = store.replayed(params)  # type: ignore[attr-defined]
     assert map_differences(store.all_objects(), replayed) == []
     out = CliRunner().invoke(app, ["map", "refit", "--map", str(path), "--tolerance", "0"])
@@ -277,3 +281,42 @@ def test_the_fast_path_appends_session_rows(
         (o.object_id, k) for o in final for k, ids in (("seen", o.seen_by),
                                                       ("missed", o.missed_by))
         if last.session_id in ids}
+
+
+def test_the_refit_task_runs_on_a_mapping_worker_when_due(tmp_path: Path) -> None:
+    """``HDMAP_REFIT_EVERY`` applies counted, the mapping job's end sends ``hdmap.refit``; a
+    real ``mapping`` worker refits (and, the model having moved, replays); the count is
+    back to 0 and the map is the replay of the refitted model."""
+    import time
+
+    from hdmap.config import Settings
+    from hdmap.service.context import AppContext
+    from hdmap.service.refit import refit_store, send_refit_if_due
+    from tests.integration.stack import stack
+
+    env = {"HDMAP_APPLY_MODE": "incremental", "HDMAP_REFIT_EVERY": "3",
+           "HDMAP_REFIT_TOLERANCE": "0"}
+    data = tmp_path / "data"
+    ctx = AppContext(Settings(data_dir=data, apply_mode="incremental", refit_every=3,
+                              refit_tolerance=0.0))
+    params = ctx.pipeline_options.params
+    store = ctx.map_store
+    store.import_objects(scene.survey())
+    evs = scene.sessions(12)
+    store.apply(evs[0], scene.region(), params)  # the replay path: fits the model
+    store.apply(evs[1], scene.region(), params)
+    assert not send_refit_if_due(ctx)  # one fast apply: not due
+    assert refit_store(ctx) is None
+    for ev in evs[2:]:
+        store.apply(ev, scene.region(), params)
+    assert store.refit_due(params)  # type: ignore[attr-defined]
+    assert send_refit_if_due(ctx)
+    with stack(data, env, workers=0) as s:
+        s.start_worker(queues="mapping")
+        deadline = time.monotonic() + 120
+        while store.refit_due(params) and time.monotonic() < deadline:  # type: ignore[attr-defined]
+            time.sleep(0.5)
+        assert not store.refit_due(params), s.logs()  # type: ignore[attr-defined]
+        assert "refit: change" in s.logs()
+    assert refit_store(ctx) is None  # done: not due again
+    assert map_differences(store.all_objects(), store.replayed(params)) == []  # type: ignore[attr-defined]

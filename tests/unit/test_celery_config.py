@@ -43,3 +43,15 @@ def test_limits_out_of_order_are_refused(tmp_path, soft: int, hard: int,  # type
     with pytest.raises(ValidationError, match="task_soft_time_limit_s < task_time_limit_s"):
         Settings(data_dir=tmp_path, task_soft_time_limit_s=soft, task_time_limit_s=hard,
                  visibility_timeout_s=vis)
+
+
+def test_the_refit_runs_on_the_mapping_queue_and_on_a_beat_schedule_when_asked() -> None:
+    from hdmap.config import Settings
+    from hdmap.service.celery import make_app
+
+    app = make_app(Settings(refit_interval_s=600.0))
+    assert app.conf.task_routes["hdmap.refit"] == {"queue": "mapping"}
+    entry = app.conf.beat_schedule["hdmap-refit"]
+    assert (entry["task"], entry["schedule"], entry["kwargs"], entry["options"]["queue"]) == (
+        "hdmap.refit", 600.0, {"force": True}, "mapping")
+    assert not make_app(Settings()).conf.beat_schedule  # 0: no schedule

@@ -110,6 +110,9 @@ def worker(queues: Annotated[str, typer.Option(
            concurrency: Annotated[int, typer.Option(help="processes in the pool")] = 1,
            pool: Annotated[str, typer.Option(help="prefork, solo or threads")] = "prefork",
            loglevel: Annotated[str, typer.Option(help="celery log level")] = "warning",
+           beat: Annotated[bool, typer.Option(
+               help="also run Celery beat (the refit every HDMAP_REFIT_INTERVAL_S; one "
+                    "worker per deployment)")] = False,
            data_dir: DataDir = None) -> None:
     """A Celery worker for the job queues, with the settings of this environment (run as
     many as needed, on as many machines)."""
@@ -124,7 +127,7 @@ def worker(queues: Annotated[str, typer.Option(
     app = make_app(s)
     app.worker_main(["worker", "-Q", queues, "--concurrency", str(concurrency), "--pool", pool,
                      "--loglevel", loglevel, "--without-mingle", "--without-gossip",
-                     "-n", f"hdmap-{os.getpid()}@%h"])
+                     "-n", f"hdmap-{os.getpid()}@%h", *(["--beat"] if beat else [])])
 
 
 @keys_app.command("create")

@@ -5,7 +5,9 @@ Settings that keep long jobs safe (../shared/design/service.md): late acks and r
 worker dies (the job's attempt limit stops a poison bundle), prefetch 1, soft and hard time
 limits, a visibility timeout above the hard limit (broker and result transport options),
 memory recycling, and long tasks cancelled when the broker connection is lost (they are
-redelivered). Queues by workload: ``perception`` (GPU-capable) and ``mapping`` (database).
+redelivered). Queues by workload: ``perception`` (GPU-capable) and ``mapping`` (database,
+and the incremental apply's refit, ``hdmap.refit``: on a beat schedule with
+``HDMAP_REFIT_INTERVAL_S``, one ``celery beat`` or ``hdmap worker --beat`` per deployment).
 """
 
 from __future__ import annotations
@@ -33,7 +35,8 @@ def make_app(settings: Settings | None = None) -> Celery:
         task_default_routing_key="perception",
         task_queues=[Queue(q, Exchange(q, type="direct"), routing_key=q) for q in QUEUES],
         task_routes={"hdmap.perceive": {"queue": "perception"},
-                     "hdmap.map": {"queue": "mapping"}},
+                     "hdmap.map": {"queue": "mapping"},
+                     "hdmap.refit": {"queue": "mapping"}},
         task_ignore_result=True, result_backend=None,
         task_soft_time_limit=s.task_soft_time_limit_s, task_time_limit=s.task_time_limit_s,
         broker_transport_options=transport, result_backend_transport_options=transport,
@@ -43,5 +46,9 @@ def make_app(settings: Settings | None = None) -> Celery:
         broker_connection_retry_on_startup=True,
         task_serializer="json", accept_content=["json"], worker_send_task_events=True,
         task_send_sent_event=True, worker_hijack_root_logger=False)
+    if s.refit_interval_s > 0:  # the periodic refit of the incremental apply (celery beat)
+        app.conf.beat_schedule = {"hdmap-refit": {
+            "task": "hdmap.refit", "schedule": s.refit_interval_s, "kwargs": {"force": True},
+            "options": {"queue": "mapping", "expires": s.refit_interval_s}}}
     return app
 

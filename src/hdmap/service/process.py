@@ -43,6 +43,7 @@ from hdmap.pipeline.run import (
 from hdmap.service.context import AppContext
 from hdmap.service.evidence import store_misses, store_perceived
 from hdmap.service.jobs import Phase
+from hdmap.service.refit import send_refit_if_due
 
 log = logging.getLogger("hdmap.process")
 
@@ -221,6 +222,7 @@ def _mapping(ctx: AppContext, job_id: str, session_id: str, claimer: str,
                       if k in ("survey_objects", "candidates")},
                      {k: v for k, v in result.timings_s.items()
                       if k in ("fetch", "align", "apply")})
+    send_refit_if_due(ctx)
 
 
 def result_dict(r: SessionResult) -> dict[str, Any]:

@@ -19,7 +19,9 @@ transaction:
 Either way the map equals a replay from scratch of the same sessions with the frozen model
 (within one closure; ``docs/persistence.md`` says where the two can part). :func:`refit`
 fits the model to all stored evidence and, only if a parameter moved by more than a
-tolerance, stores it and replays the store with it.
+tolerance, stores it and replays the store with it; it runs as its own task
+(:mod:`hdmap.service.refit`: after every ``refit_every`` fast applies, :func:`refit_due`, or
+on a Celery beat schedule), never inside an apply.
 """
 
 from __future__ import annotations
@@ -182,11 +184,8 @@ def apply_incremental(tx: IncrementalTx, evidence: SessionEvidence, region: Regi
     checks = {} if step.check is None else {sid: step.check}
     out = _write(tx, work, objects, diff.objects, diff.candidates, sid, evidence.t_ns,
                  checks, only_changed=True)
-    if params.refit_every > 0:
+    if params.refit_every > 0:  # counted here; the refit is a task of its own (refit_due)
         since = int(tx.engine_state(SINCE_REFIT_KEY) or 0) + 1
-        if since >= params.refit_every:
-            refit(tx, params, params.refit_tolerance)
-            since = 0
         tx.set_engine_state(SINCE_REFIT_KEY, str(since))
     return out
 
@@ -233,11 +232,18 @@ class RefitResult:
     sessions: int
 
 
+def refit_due(tx: IncrementalTx, params: Params) -> bool:
+    """Whether ``params.refit_every`` fast applies (or more) ran since the last refit."""
+    return params.refit_every > 0 and int(
+        tx.engine_state(SINCE_REFIT_KEY) or 0) >= params.refit_every
+
+
 def refit(tx: IncrementalTx, params: Params, tolerance: float) -> RefitResult:
     """Fit the detection model to all stored evidence (as a full replay would); when no
     model is stored yet or a parameter moved by more than ``tolerance``, store the new model
     and replay the store with it. The revision of a replay is recorded as session ``refit-<ns>``."""
     extent = tx.evidence_extent()
+    tx.set_engine_state(SINCE_REFIT_KEY, "0")
     if extent is None:
         return RefitResult(0.0, False, 0)
     tx.lock(extent)

@@ -66,7 +66,7 @@ from hdmap.store.history_sql import (
     proposal_states_where,
     revision_from,
 )
-from hdmap.store.incremental import RefitResult, refit, replay_from_scratch
+from hdmap.store.incremental import RefitResult, refit, refit_due, replay_from_scratch
 from hdmap.store.postgis_tx import (
     COLS,
     ENV,
@@ -334,6 +334,11 @@ class PostgisMapStore:
                                   0, 0, 0))
                     n += 1
         return n
+
+    def refit_due(self, params: Params) -> bool:
+        """Whether ``params.refit_every`` fast applies ran since the last refit."""
+        with self._conn() as c:
+            return refit_due(PostgisTx(c), params)
 
     def refit(self, params: Params, tolerance: float) -> RefitResult:
         """Refit the detection model and replay with it if it moved (hdmap.store.incremental)."""

@@ -60,7 +60,7 @@ from hdmap.store.history_sql import (
     proposal_states_where,
     revision_from,
 )
-from hdmap.store.incremental import RefitResult, refit, replay_from_scratch
+from hdmap.store.incremental import RefitResult, refit, refit_due, replay_from_scratch
 from hdmap.store.sqlite_tx import (
     AROUND,
     COLS,
@@ -366,6 +366,11 @@ class SqliteMapStore:
                 "survey_lon, survey_h, attributes, status, support, misses) VALUES (?, ?, ?, "
                 "?, ?, 'survey', ?, ?, ?, ?, 'active', 0, 0)", rows)
             return int(cur.rowcount)
+
+    def refit_due(self, params: Params) -> bool:
+        """Whether ``params.refit_every`` fast applies ran since the last refit."""
+        with self._conn() as c:
+            return refit_due(SqliteTx(c), params)
 
     def refit(self, params: Params, tolerance: float) -> RefitResult:
         """Refit the detection model and replay with it if it moved (hdmap.store.incremental)."""
