@@ -320,3 +320,31 @@ def test_the_refit_task_runs_on_a_mapping_worker_when_due(tmp_path: Path) -> Non
         assert "refit: change" in s.logs()
     assert refit_store(ctx) is None  # done: not due again
     assert map_differences(store.all_objects(), store.replayed(params)) == []  # type: ignore[attr-defined]
+
+
+def test_a_far_area_s_confidence_floor_is_the_replay_s(tmp_path: Path) -> None:
+    """``promote``'s confidence floor is fitted and frozen with the model, so the fast path
+    (which reads the sessions of one region) and a replay from scratch (all sessions) gate
+    a cluster alike. Here the scene's sessions match posts at confidence 1.0 (the floor of
+    posts: 1.0); three later sessions 5 km away see a new post at 0.6 and match nothing.
+    With a floor made of the matched confidences of the sessions touching the region the
+    fast path found none there and added the post, where the replay kept it pending."""
+    from hdmap.mapping.types import Observation, SessionEvidence
+    from hdmap.ports import Region
+
+    store = open_store(str(tmp_path / "m.sqlite"))
+    store.import_objects(scene.survey())
+    for ev in scene.sessions(4):
+        assert store.apply(ev, scene.region(), INCREMENTAL).applied
+    far = scene.llh(5000.0, 0.0)
+    box = Region.around(far[0], far[1], 100.0)
+    for k in range(3):
+        sid = f"00000000-0000-4000-9000-{k:012d}"
+        t = 10**9 * (k + 1)
+        obs = (Observation(f"{sid}:post:0", sid, "dev9", t, "post",
+                           scene.llh(5000.0 + 0.1 * k, 0.0), n_frames=5,
+                           mean_confidence=0.6),)
+        assert store.apply(SessionEvidence(sid, t, obs, frozenset()), box, INCREMENTAL).applied
+    final = store.all_objects()
+    assert map_differences(final, store.replayed(INCREMENTAL)) == []  # type: ignore[attr-defined]
+    assert not any(o.object_id.startswith("add:") and o.cls == "post" for o in final)

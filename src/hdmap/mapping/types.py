@@ -79,6 +79,9 @@ class Params:
     # are this many; 0: off) does not look like its class
     add_confidence_percentile: float = 5.0
     add_min_confidence_matches: int = 20
+    # that floor per class fixed (None: from the matched confidences so far, as a replay
+    # goes): the incremental apply's, fitted with its frozen model (mapping.update.fit_state)
+    frozen_floors: dict[str, float] | None = None
     deleting_threshold: int = 3  # DELETE when misses exceed this
     # "visible": misses counted by sessions that faced the object; "region": by every session
     # over the region (the paper); "evidence": a log-odds existence belief (mapping.existence)
@@ -93,7 +96,8 @@ class Params:
     # with that model otherwise (hdmap.store.apply; refits are periodic: `hdmap map refit`)
     apply_mode: Literal["replay", "incremental"] = "replay"
     # incremental: refit the model (and replay if it moved by more than refit_tolerance)
-    # after every this many fast applies in the store (0: only `hdmap map refit`)
+    # after every this many fast applies in the store (the task hdmap.refit; 0: only
+    # `hdmap map refit` or the beat schedule)
     refit_every: int = 0
     refit_tolerance: float = 0.01
     reset_misses_on_match: bool = True

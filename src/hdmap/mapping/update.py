@@ -361,6 +361,8 @@ def _replay_steps(base: Sequence[MapObject], ordered: Sequence[SessionEvidence],
         return {e.session_id for e in so_far if faces(e, cls, llh, params)}
 
     def floor(cls: str) -> float | None:
+        if params.frozen_floors is not None:
+            return params.frozen_floors.get(cls)
         return confidence_floor(confidences.get(cls, []), params)
 
     for ev in ordered:
@@ -382,20 +384,27 @@ def _replay_steps(base: Sequence[MapObject], ordered: Sequence[SessionEvidence],
 
 
 def _fit_and_judge(base: Sequence[MapObject], ordered: Sequence[SessionEvidence],
-                   params: Params, feedback: Feedback = NO_FEEDBACK
+                   params: Params, feedback: Feedback = NO_FEEDBACK,
+                   matched_out: dict[str, list[tuple[str, float]]] | None = None
                    ) -> tuple[DetectionModel, dict[str, SessionCheck]]:
     """Replay's first pass: the detection model fitted to the passes and every session's
-    check, the fit repeated without the quarantined sessions' misses."""
+    check, the fit repeated without the quarantined sessions' misses (``matched_out``: the
+    matched confidences of the pass the model is fitted to)."""
     passes: list[SessionPass] = []
-    first, _ = _replay_steps(base, ordered, params, passes, feedback=feedback)
+    matched: dict[str, list[tuple[str, float]]] = {}
+    first, _ = _replay_steps(base, ordered, params, passes, feedback=feedback,
+                             matched_out=matched)
     there = {o.object_id for o in first if o.status == "active"}
     model, checks = judge_sessions(base, ordered, passes, there, params)
     skip = frozenset(s for s, c in checks.items() if c.quarantined)
     if skip:  # what is there, and the fit, without the quarantined sessions' misses
         passes = []
-        first, _ = _replay_steps(base, ordered, params, passes, skip, feedback)
+        matched = {}
+        first, _ = _replay_steps(base, ordered, params, passes, skip, feedback, matched)
         model = fitted_model(passes, {o.object_id for o in first
                                       if o.status == "active"}, params)
+    if matched_out is not None:
+        matched_out.update(matched)
     return model, checks
 
 
@@ -414,10 +423,40 @@ def fit_model(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
     return _fit_and_judge(base, ordered, params, feedback)[0]
 
 
-def frozen(params: Params, model: DetectionModel) -> Params:
-    """``params`` with the detection model fixed to ``model`` (no fit at apply time)."""
+def fit_state(base: Sequence[MapObject], evidence: Iterable[SessionEvidence],
+              params: Params, feedback: Feedback = NO_FEEDBACK
+              ) -> tuple[DetectionModel, dict[str, float]]:
+    """What the incremental apply freezes: the detection model :func:`replay` would fit to
+    this evidence (as :func:`fit_model`) and ``promote``'s confidence floor per class from
+    the matched confidences of all of it (the floor a replay reaches at its end)."""
+    ep = params.existence
+    unique: dict[str, SessionEvidence] = {}
+    for ev in evidence:
+        unique.setdefault(ev.session_id, ev)
+    ordered = sorted(unique.values(), key=lambda e: (e.t_ns, e.session_id))
+    matched: dict[str, list[tuple[str, float]]] = {}
+    if params.delete_rule != "evidence" or not (ep.fit_min_trials > 0
+                                                 or params.session_check.enabled):
+        model = ep.model
+        _replay_steps(base, ordered, params, None, feedback=feedback, matched_out=matched)
+    else:
+        model = _fit_and_judge(base, ordered, params, feedback, matched)[0]
+    by_cls: dict[str, list[float]] = {}
+    for ev in ordered:
+        for cls, conf in matched.get(ev.session_id, []):
+            by_cls.setdefault(cls, []).append(conf)
+    floors = {c: f for c, v in sorted(by_cls.items())
+              if (f := confidence_floor(v, params)) is not None}
+    return model, floors
+
+
+def frozen(params: Params, model: DetectionModel,
+           floors: Mapping[str, float] | None = None) -> Params:
+    """``params`` with the detection model fixed to ``model`` (no fit at apply time) and,
+    given, ``promote``'s confidence floors fixed to ``floors`` (a class absent: no floor)."""
     return replace(params, existence=replace(params.existence, model=model,
-                                             fit_min_trials=0))
+                                             fit_min_trials=0),
+                   frozen_floors=params.frozen_floors if floors is None else dict(floors))
 
 
 def faces(ev: SessionEvidence, cls: str, llh: tuple[float, float, float],

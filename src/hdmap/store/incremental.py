@@ -2,11 +2,13 @@
 
 A store keeps, beside the objects (with their existence log-odds) and the pending
 candidates, what :func:`hdmap.mapping.update.replay` would otherwise rebuild from every
-session: the detection model in use (frozen: the ``model`` entry of the engine state), per
-session whether the session check quarantined it and the confidences of its observations
-matched to surveyed objects (``promote``'s floor), and its region and views (which sessions
-faced a point). Applying a session then goes one of two ways, inside the store's
-transaction:
+session: the detection model in use and ``promote``'s confidence floor per class (frozen:
+the ``model`` and ``floors`` entries of the engine state, fitted together; a floor that
+followed the sessions so far would differ between the fast path, which sees the sessions
+of one region, and the replay, which sees all and re-judges every pending cluster at every
+session), per session whether the session check quarantined it (its matched confidences
+are kept too, no longer read), and its region and views (which sessions faced a point).
+Applying a session then goes one of two ways, inside the store's transaction:
 
 * fast: the session is the latest in recording time of all sessions touching its region
   (``(t_ns, session_id)`` after theirs) and the reviewers' rejections are those of the last
@@ -17,9 +19,9 @@ transaction:
   fit runs only when there is none yet), and the per-session state is rewritten.
 
 Either way the map equals a replay from scratch of the same sessions with the frozen model
-(within one closure; ``docs/persistence.md`` says where the two can part). :func:`refit`
-fits the model to all stored evidence and, only if a parameter moved by more than a
-tolerance, stores it and replays the store with it; it runs as its own task
+and floors (within one closure; ``docs/persistence.md`` says where the two can part).
+:func:`refit` fits the model and floors to all stored evidence and, only if a parameter
+moved by more than a tolerance, stores them and replays the store; it runs as its own task
 (:mod:`hdmap.service.refit`: after every ``refit_every`` fast applies, :func:`refit_due`, or
 on a Celery beat schedule), never inside an apply.
 """
@@ -38,9 +40,8 @@ from hdmap.mapping.feedback import Feedback, Rejection
 from hdmap.mapping.session_check import SessionCheck
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence, ViewTrack
 from hdmap.mapping.update import (
-    confidence_floor,
     faces,
-    fit_model,
+    fit_state,
     frozen,
     incremental_step,
     replay,
@@ -49,6 +50,7 @@ from hdmap.ports import Region
 from hdmap.store.apply import EvidenceTx, Revision, closure, outcome
 
 MODEL_KEY = "model"
+FLOORS_KEY = "floors"  # promote's confidence floor per class, fitted with the model
 REJECTIONS_KEY = "rejections"
 SINCE_REFIT_KEY = "applies_since_refit"
 CLUSTER_MARGIN_M = 25.0  # beyond the largest matching distance (10 m) twice over
@@ -80,8 +82,6 @@ class IncrementalTx(EvidenceTx, Protocol):
 
     def clear_facing_cache(self) -> None: ...
 
-    def matched_confidences(self, region: Region, cls: str) -> list[float]: ...
-
     def save_session_state(self, session_id: str, quarantined: bool,
                            matched: Sequence[tuple[str, float]]) -> None: ...
 
@@ -104,6 +104,42 @@ def model_json(m: DetectionModel) -> str:
 
 def model_from(s: str) -> DetectionModel:
     return DetectionModel(**json.loads(s))
+
+
+@dataclass(frozen=True, slots=True)
+class FrozenState:
+    """What every apply uses until the next refit: the detection model and ``promote``'s
+    confidence floor per class (a class absent: none), both fitted to the sessions so far
+    (:func:`hdmap.mapping.update.fit_state`)."""
+
+    model: DetectionModel
+    floors: dict[str, float]
+
+    def params(self, params: Params) -> Params:
+        return frozen(params, self.model, self.floors)
+
+
+def stored_state(tx: IncrementalTx) -> FrozenState | None:
+    m, f = tx.engine_state(MODEL_KEY), tx.engine_state(FLOORS_KEY)
+    return None if m is None or f is None else FrozenState(model_from(m), json.loads(f))
+
+
+def store_state(tx: IncrementalTx, state: FrozenState) -> None:
+    tx.set_engine_state(MODEL_KEY, model_json(state.model))
+    tx.set_engine_state(FLOORS_KEY, json.dumps(state.floors, sort_keys=True))
+
+
+def fitted_state(survey: list[MapObject], evidences: list[SessionEvidence], params: Params,
+                 feedback: Feedback) -> FrozenState:
+    return FrozenState(*fit_state(survey, evidences, params, feedback))
+
+
+def state_change(a: FrozenState, b: FrozenState) -> float:
+    """The largest absolute difference between two states' parameters (a floor only one
+    of them has: infinite)."""
+    floors = [abs(a.floors.get(c, float("inf")) - b.floors.get(c, float("-inf")))
+              for c in sorted(set(a.floors) | set(b.floors))]
+    return max([model_change(a.model, b.model), *floors])
 
 
 def model_change(a: DetectionModel, b: DetectionModel) -> float:
@@ -134,18 +170,15 @@ def apply_incremental(tx: IncrementalTx, evidence: SessionEvidence, region: Regi
     latest = tx.latest_session(region)
     rejections = tx.rejections()
     fingerprint = rejections_key(rejections)
-    stored = tx.engine_state(MODEL_KEY)
-    fast = stored is not None and tx.engine_state(REJECTIONS_KEY) == fingerprint and (
+    state = stored_state(tx)
+    fast = state is not None and tx.engine_state(REJECTIONS_KEY) == fingerprint and (
         latest is None or latest < (evidence.t_ns, sid))
     tx.save_evidence(evidence, region)
     feedback = Feedback.of(rejections)
-    if not fast:
+    if state is None or not fast:
         tx.set_engine_state(REJECTIONS_KEY, fingerprint)
-        return replay_closure(tx, region, params, feedback,
-                              None if stored is None else model_from(stored), sid,
-                              evidence.t_ns)
-    assert stored is not None
-    fp = frozen(params, model_from(stored))
+        return replay_closure(tx, region, params, feedback, state, sid, evidence.t_ns)
+    fp = state.params(params)
 
     def faced_before(cls: str, llh: tuple[float, float, float]) -> set[str]:
         """The earlier sessions that faced the point: kept per (class, point) with the
@@ -160,12 +193,8 @@ def apply_incremental(tx: IncrementalTx, evidence: SessionEvidence, region: Regi
             tx.set_facing_cache(key, out, latest)
         return out
 
-    floors: dict[str, float | None] = {}
-
-    def floor(cls: str) -> float | None:
-        if cls not in floors:
-            floors[cls] = confidence_floor(tx.matched_confidences(region, cls), fp)
-        return floors[cls]
+    def floor(cls: str) -> float | None:  # frozen with the model: nothing to read
+        return state.floors.get(cls)
 
     # objects and candidates a little beyond the region: a pending cluster at its edge is
     # clustered with its members outside, as the closure's replay does
@@ -191,18 +220,22 @@ def apply_incremental(tx: IncrementalTx, evidence: SessionEvidence, region: Regi
 
 
 def replay_closure(tx: IncrementalTx, region: Region, params: Params, feedback: Feedback,
-                   model: DetectionModel | None, sid: str, t_ns: int) -> MapDiff:
-    """Replay the closure of ``region`` with ``model`` frozen (fitted first when None, and
-    stored), rewrite its per-session state, and record the revision of session ``sid``."""
+                   state: FrozenState | None, sid: str, t_ns: int) -> MapDiff:
+    """Replay the closure of ``region`` with ``state`` frozen (fitted first when None, and
+    stored; a store that kept a model but no floors keeps its model), rewrite its
+    per-session state, and record the revision of session ``sid``."""
     area, evidences = closure(tx, region)
     tx.lock(area)
     tx.clear_facing_cache()  # the sessions quarantined may change
     survey = tx.survey_objects(area)
-    if model is None:
-        model = fit_model(survey, evidences, params, feedback)
-        tx.set_engine_state(MODEL_KEY, model_json(model))
+    if state is None:
+        state = fitted_state(survey, evidences, params, feedback)
+        kept = tx.engine_state(MODEL_KEY)
+        if kept is not None:
+            state = FrozenState(model_from(kept), state.floors)
+        store_state(tx, state)
     matched: dict[str, list[tuple[str, float]]] = {}
-    derived = replay(survey, evidences, frozen(params, model), feedback, matched)
+    derived = replay(survey, evidences, state.params(params), feedback, matched)
     for ev in evidences:
         check = derived.checks.get(ev.session_id)
         tx.save_session_state(ev.session_id, check is not None and check.quarantined,
@@ -249,15 +282,15 @@ def refit(tx: IncrementalTx, params: Params, tolerance: float) -> RefitResult:
     tx.lock(extent)
     area, evidences = closure(tx, extent)
     feedback = Feedback.of(tx.rejections())
-    model = fit_model(tx.survey_objects(area), evidences, params, feedback)
-    stored = tx.engine_state(MODEL_KEY)
-    change = float("inf") if stored is None else model_change(model_from(stored), model)
+    state = fitted_state(tx.survey_objects(area), evidences, params, feedback)
+    stored = stored_state(tx)
+    change = float("inf") if stored is None else state_change(stored, state)
     if change <= tolerance:
         return RefitResult(change, False, len(evidences))
-    tx.set_engine_state(MODEL_KEY, model_json(model))
+    store_state(tx, state)
     tx.set_engine_state(REJECTIONS_KEY, rejections_key(tx.rejections()))
     last = max(evidences, key=lambda e: (e.t_ns, e.session_id))
-    replay_closure(tx, area, params, feedback, model, f"refit-{time.time_ns()}",
+    replay_closure(tx, area, params, feedback, state, f"refit-{time.time_ns()}",
                    last.t_ns)
     return RefitResult(change, True, len(evidences))
 
@@ -271,10 +304,8 @@ def replay_from_scratch(tx: IncrementalTx, params: Params) -> MapDiff:
     area, evidences = closure(tx, extent)
     feedback = Feedback.of(tx.rejections())
     survey = tx.survey_objects(area)
-    stored = tx.engine_state(MODEL_KEY)
-    model = fit_model(survey, evidences, params, feedback) if stored is None else model_from(
-        stored)
-    return replay(survey, evidences, frozen(params, model), feedback)
+    state = stored_state(tx) or fitted_state(survey, evidences, params, feedback)
+    return replay(survey, evidences, state.params(params), feedback)
 
 
 def map_differences(a: Sequence[MapObject], b: Sequence[MapObject],

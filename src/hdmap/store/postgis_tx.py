@@ -142,13 +142,6 @@ class PostgisTx:
                 out.append((str(sid), v))
         return out
 
-    def matched_confidences(self, region: Region, cls: str) -> list[float]:
-        return [float(x) for x in self.c.execute(text(
-            "SELECT m.confidence FROM matched_confidences m JOIN session_evidence s ON "
-            "s.session_id = m.session_id WHERE m.cls = :cls AND NOT s.quarantined AND "
-            "s.min_lat <= :max_lat AND s.max_lat >= :min_lat AND s.min_lon <= :max_lon AND "
-            "s.max_lon >= :min_lon"), {"cls": cls, **region_params(region)}).scalars()]
-
     def save_session_state(self, session_id: str, quarantined: bool,
                            matched: Sequence[tuple[str, float]]) -> None:
         self.c.execute(text("UPDATE session_evidence SET quarantined = :q WHERE session_id = :s"),

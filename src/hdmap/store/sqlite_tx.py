@@ -130,12 +130,6 @@ class SqliteTx:
                 out.append((str(sid), v))
         return out
 
-    def matched_confidences(self, region: Region, cls: str) -> list[float]:
-        return [float(r[0]) for r in self.c.execute(
-            "SELECT m.confidence FROM matched_confidences m JOIN session_evidence s ON "
-            f"s.session_id = m.session_id WHERE m.cls = :cls AND s.quarantined = 0 AND "
-            f"{TOUCHING_S}", {"cls": cls, **region_params(region)})]
-
     def save_session_state(self, session_id: str, quarantined: bool,
                            matched: Sequence[tuple[str, float]]) -> None:
         self.c.execute("UPDATE session_evidence SET quarantined = ? WHERE session_id = ?",
