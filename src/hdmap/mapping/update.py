@@ -36,13 +36,16 @@ from hdmap.mapping.visible import visible_ids, visible_passes
 Faced = Callable[[str, tuple[float, float, float]], set[str]]
 # the confidence below which a cluster of a class does not look like that class (or None)
 ConfidenceFloor = Callable[[str], float | None]
+# which of these sessions saw an object, as stored (beside its ``seen_by`` in hand; the
+# incremental apply reads objects without their stored sets: promote's duplicate guard)
+SeenAmong = Callable[[str, set[str]], set[str]]
 
 
 def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
            observations: Sequence[Observation], visibility: Iterable[str] | Mapping[str, Pass],
            params: Params, session_id: str | None = None,
            faced: Faced | None = None, floor: ConfidenceFloor | None = None,
-           feedback: Feedback = NO_FEEDBACK) -> MapDiff:
+           feedback: Feedback = NO_FEEDBACK, seen_among: SeenAmong | None = None) -> MapDiff:
     """Apply one session (``feedback``: reviewers' rejections, :mod:`hdmap.mapping.feedback`).
     ``visibility``: ids of map objects the session could have seen
     (for ``delete_rule="evidence"`` a mapping id -> :class:`Pass`, how it saw each; plain ids
@@ -76,7 +79,7 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
         gone = _existence_step(by_id, seen_ids, passes, sid, params,
                                _twins_seen(index, seen_ids, passes, params), feedback)
         return _finish(by_id, candidates, observations, matched, keeps, gone, params, faced,
-                       floor, feedback)
+                       floor, feedback, seen_among)
     region = params.delete_rule == "region"
     looked_at = set(visibility)
     deletes: list[str] = []
@@ -91,18 +94,19 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
         if deleted:
             deletes.append(oid)
     return _finish(by_id, candidates, observations, matched, keeps, deletes, params, faced,
-                   floor, feedback)
+                   floor, feedback, seen_among)
 
 
 def _finish(by_id: dict[str, MapObject], candidates: Sequence[Candidate],
             observations: Sequence[Observation], matched: Sequence[str | None],
             keeps: list[str], deletes: list[str], params: Params,
             faced: Faced | None = None, floor: ConfidenceFloor | None = None,
-            feedback: Feedback = NO_FEEDBACK) -> MapDiff:
+            feedback: Feedback = NO_FEEDBACK, seen_among: SeenAmong | None = None) -> MapDiff:
     new_cands = list(candidates) + [
         Candidate(o) for o, m in zip(observations, matched, strict=True)
         if m is None and not (params.skip_dynamic and o.cls == "dynamic_obstacle")]
-    adds, remaining = promote(new_cands, params, list(by_id.values()), faced, floor, feedback)
+    adds, remaining = promote(new_cands, params, list(by_id.values()), faced, floor, feedback,
+                              seen_among)
     for a in adds:
         by_id[a.object_id] = a
     final = sorted(by_id.values(), key=lambda o: o.object_id)
@@ -191,8 +195,8 @@ def _seen(obj: MapObject, obs: Observation, sid: str, params: Params) -> MapObje
 
 def promote(candidates: Sequence[Candidate], params: Params,
             objects: Sequence[MapObject] = (), faced: Faced | None = None,
-            floor: ConfidenceFloor | None = None, feedback: Feedback = NO_FEEDBACK
-            ) -> tuple[list[MapObject], list[Candidate]]:
+            floor: ConfidenceFloor | None = None, feedback: Feedback = NO_FEEDBACK,
+            seen_among: SeenAmong | None = None) -> tuple[list[MapObject], list[Candidate]]:
     """Cluster the candidates across sessions (per class, DBSCAN with the class's matching
     distance, one sample suffices); a cluster supported by more than ``adding_threshold``
     distinct sessions becomes a new object at the frame-count-weighted mean position.
@@ -232,7 +236,7 @@ def promote(candidates: Sequence[Candidate], params: Params,
                 continue
             w = np.array([c.observation.n_frames for c in members], dtype=np.float64)
             mean = (enu[labels == k] * w[:, None]).sum(axis=0) / w.sum()
-            if _duplicate(guard, cls, mean, sessions, objects, params) or _other_class(
+            if _duplicate(guard, cls, mean, sessions, objects, params, seen_among) or _other_class(
                     guard, cls, mean, params) or feedback.suppresses(
                     cls, mean, origin, sessions, params.match_radius(cls),
                     params.adding_threshold):
@@ -271,7 +275,8 @@ def linked(points: np.ndarray, eps_m: float) -> np.ndarray:
 
 
 def _duplicate(guard: MapIndex, cls: str, mean: np.ndarray, sessions: set[str],
-               objects: Sequence[MapObject], params: Params) -> bool:
+               objects: Sequence[MapObject], params: Params,
+               seen_among: SeenAmong | None = None) -> bool:
     ix = guard.by_class.get(cls)
     if ix is None:
         return False
@@ -279,7 +284,9 @@ def _duplicate(guard: MapIndex, cls: str, mean: np.ndarray, sessions: set[str],
     by_id = {o.object_id: o for o in objects}
     for j in near:
         obj = by_id[str(ix.ids[j])]
-        if len(obj.seen_by & sessions) < 0.5 * len(sessions):
+        seen = obj.seen_by if seen_among is None else obj.seen_by | seen_among(
+            obj.object_id, sessions)
+        if len(seen & sessions) < 0.5 * len(sessions):
             return True
     return False
 
@@ -510,7 +517,8 @@ class IncrementalStep:
 def incremental_step(objects: Sequence[MapObject], candidates: Sequence[Candidate],
                      survey: Sequence[MapObject], ev: SessionEvidence, params: Params,
                      faced_before: Faced, floor: ConfidenceFloor,
-                     feedback: Feedback = NO_FEEDBACK) -> IncrementalStep:
+                     feedback: Feedback = NO_FEEDBACK, seen_among: SeenAmong | None = None
+                     ) -> IncrementalStep:
     """What :func:`replay` does for its last session, given the state the earlier ones left:
     ``objects`` and ``candidates`` (of the session's region), the surveyed objects there
     (``survey``, for the session check), ``faced_before`` (the earlier, not quarantined
@@ -525,7 +533,7 @@ def incremental_step(objects: Sequence[MapObject], candidates: Sequence[Candidat
 
     seen = _facing(objects, ev, params)
     step = update(objects, candidates, ev.observations, seen, params, session_id=sid,
-                  faced=faced, floor=floor, feedback=feedback)
+                  faced=faced, floor=floor, feedback=feedback, seen_among=seen_among)
     check = None
     if params.delete_rule == "evidence" and step.applied:
         survey_ids = {o.object_id for o in survey}

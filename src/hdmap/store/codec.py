@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import io
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -91,6 +92,18 @@ def object_row(o: MapObject, revision: int) -> dict[str, Any]:
             "first_seen_ns": o.first_seen_ns, "last_seen_ns": o.last_seen_ns,
             "support": o.support, "misses": o.misses, "lat": o.llh[0], "lon": o.llh[1],
             "h": o.llh[2], "existence_llr": o.existence_llr, "rev": revision}
+
+
+def with_sessions(objects: Iterable[MapObject], rows: Iterable[Sequence[Any]]
+                  ) -> list[MapObject]:
+    """``objects`` with their session sets made of ``rows`` (object_id, kind, session_id)
+    of ``object_sessions`` (an object without rows: empty sets)."""
+    sets: dict[tuple[str, str], set[str]] = {}
+    for oid, kind, sid in rows:
+        sets.setdefault((str(oid), str(kind)), set()).add(str(sid))
+    return [replace(o, seen_by=frozenset(sets.get((o.object_id, "seen"), ())),
+                    missed_by=frozenset(sets.get((o.object_id, "missed"), ())))
+            for o in objects]
 
 
 def session_rows(objects: Iterable[MapObject]) -> list[tuple[str, str, str]]:

@@ -68,6 +68,8 @@ class IncrementalTx(EvidenceTx, Protocol):
 
     def objects_among(self, region: Region, sessions: set[str]) -> list[MapObject]: ...
 
+    def seen_among(self, object_id: str, sessions: set[str]) -> set[str]: ...
+
     def engine_state(self, key: str) -> str | None: ...
 
     def set_engine_state(self, key: str, value: str) -> None: ...
@@ -201,13 +203,12 @@ def apply_incremental(tx: IncrementalTx, evidence: SessionEvidence, region: Regi
     work = grown(region, CLUSTER_MARGIN_M)
     tx.lock(work)
     candidates = tx.region_candidates(work)
-    # the objects with their session sets cut to what the step reads of them: this session
-    # (new to all of them) and those of the pending candidates (promote's duplicate guard);
-    # the step only adds to the sets and the store appends what it added
-    among = {sid} | {c.observation.session_id for c in candidates}
-    objects = tx.objects_among(work, among)
+    # the objects without their stored session sets (this session is new to all of them;
+    # the step only adds to the sets and the store appends what it added); promote's
+    # duplicate guard asks the store which of a cluster's sessions saw an object near it
+    objects = tx.objects_among(work, {sid})
     step = incremental_step(objects, candidates, tx.survey_objects(region),
-                            evidence, fp, faced_before, floor, feedback)
+                            evidence, fp, faced_before, floor, feedback, tx.seen_among)
     tx.save_session_state(sid, step.quarantined, step.matched)
     diff = step.diff
     checks = {} if step.check is None else {sid: step.check}

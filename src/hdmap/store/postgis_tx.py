@@ -27,22 +27,22 @@ from hdmap.store.codec import (
     observation_from,
     observation_payload,
     session_rows,
+    with_sessions,
 )
 from hdmap.store.history_sql import REJECTIONS_SQL, change_params, proposal_rows, rejection_row
 
 TILE_DEG = 0.01  # advisory-lock tile: about 1.1 km north-south, 0.7 km east-west at 51 N
-# an object's session sets, from its rows in object_sessions (``only``: those sessions only)
+# an object's session sets, from its rows in object_sessions
 _SESSIONS = ("COALESCE((SELECT jsonb_agg(s.session_id) FROM object_sessions s WHERE "
-             "s.object_id = map_objects.object_id AND s.kind = '{kind}'{only}), '[]'::jsonb) "
+             "s.object_id = map_objects.object_id AND s.kind = '{kind}'), '[]'::jsonb) "
              "AS {kind}_by")
-_ONLY = " AND s.session_id = ANY(CAST(:only AS text[]))"
 
 
-def object_cols(only: bool = False) -> str:
+def object_cols(bare: bool = False) -> str:
     """The columns of a map object, its session sets aggregated from ``object_sessions``
-    (``only``: restricted to the sessions of the list bound as ``:only``)."""
-    sets = ", ".join(_SESSIONS.format(kind=k, only=_ONLY if only else "")
-                     for k in ("seen", "missed"))
+    (``bare``: empty sets)."""
+    sets = "'[]'::jsonb AS seen_by, '[]'::jsonb AS missed_by" if bare else ", ".join(
+        _SESSIONS.format(kind=k) for k in ("seen", "missed"))
     return ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, "
             f"{sets}, existence_llr, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h")
 
@@ -211,10 +211,20 @@ class PostgisTx:
         return [row_object(r) for r in rows.mappings().all()]
 
     def objects_among(self, region: Region, sessions: set[str]) -> list[MapObject]:
-        rows = self.c.execute(text(f"SELECT {object_cols(only=True)} FROM map_objects WHERE "
-                                   f"geom && {ENV} ORDER BY object_id"),
-                              {**region_params(region), "only": sorted(sessions)})
-        return [row_object(r) for r in rows.mappings().all()]
+        """The region's objects with their session sets cut to ``sessions`` (the rows of
+        those sessions, by the session index)."""
+        rows = self.c.execute(text(f"SELECT {object_cols(bare=True)} FROM map_objects WHERE "
+                                   f"geom && {ENV} ORDER BY object_id"), region_params(region))
+        objs = [row_object(r) for r in rows.mappings().all()]
+        sets = self.c.execute(text(
+            "SELECT object_id, kind, session_id FROM object_sessions WHERE session_id = "
+            "ANY(CAST(:only AS text[]))"), {"only": sorted(sessions)}).all()
+        return with_sessions(objs, sets)
+
+    def seen_among(self, object_id: str, sessions: set[str]) -> set[str]:
+        return {str(r[0]) for r in self.c.execute(text(
+            "SELECT session_id FROM object_sessions WHERE object_id = :o AND kind = 'seen' "
+            "AND session_id = ANY(CAST(:s AS text[]))"), {"o": object_id, "s": sorted(sessions)})}
 
     def write_state(self, region: Region, objects: list[MapObject],
                     candidates: list[Candidate], revision: Revision,

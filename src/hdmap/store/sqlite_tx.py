@@ -24,20 +24,20 @@ from hdmap.store.codec import (
     observation_from,
     observation_payload,
     session_rows,
+    with_sessions,
 )
 from hdmap.store.history_sql import REJECTIONS_SQL, change_params, proposal_rows, rejection_row
 
-# an object's session sets, from its rows in object_sessions (``only``: those sessions only)
+# an object's session sets, from its rows in object_sessions
 _SESSIONS = ("(SELECT json_group_array(s.session_id) FROM object_sessions s WHERE s.object_id "
-             "= map_objects.object_id AND s.kind = '{kind}'{only}) AS {kind}_by")
-_ONLY = " AND s.session_id IN (SELECT value FROM json_each(:only))"
+             "= map_objects.object_id AND s.kind = '{kind}') AS {kind}_by")
 
 
-def object_cols(only: bool = False) -> str:
+def object_cols(bare: bool = False) -> str:
     """The columns of a map object, its session sets aggregated from ``object_sessions``
-    (``only``: restricted to the sessions of the JSON list bound as ``:only``)."""
-    sets = ", ".join(_SESSIONS.format(kind=k, only=_ONLY if only else "")
-                     for k in ("seen", "missed"))
+    (``bare``: empty sets)."""
+    sets = "'[]' AS seen_by, '[]' AS missed_by" if bare else ", ".join(
+        _SESSIONS.format(kind=k) for k in ("seen", "missed"))
     return ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, "
             f"{sets}, existence_llr, lat, lon, h")
 
@@ -191,11 +191,22 @@ class SqliteTx:
         return [row_object(r) for r in rows]
 
     def objects_among(self, region: Region, sessions: set[str]) -> list[MapObject]:
+        """The region's objects with their session sets cut to ``sessions``: the rows of
+        those sessions (by the session index: as many as they saw, not as the objects'
+        sessions so far)."""
         rows = self.c.execute(
-            f"SELECT {object_cols(only=True)} FROM map_objects WHERE {IN_REGION} "
-            "ORDER BY object_id",
-            {**region_params(region), "only": json.dumps(sorted(sessions))}).fetchall()
-        return [row_object(r) for r in rows]
+            f"SELECT {object_cols(bare=True)} FROM map_objects WHERE {IN_REGION} "
+            "ORDER BY object_id", region_params(region)).fetchall()
+        sets = self.c.execute(
+            "SELECT object_id, kind, session_id FROM object_sessions WHERE session_id IN "
+            "(SELECT value FROM json_each(?))", (json.dumps(sorted(sessions)),)).fetchall()
+        return with_sessions([row_object(r) for r in rows], sets)
+
+    def seen_among(self, object_id: str, sessions: set[str]) -> set[str]:
+        return {str(r[0]) for r in self.c.execute(
+            "SELECT session_id FROM object_sessions WHERE object_id = ? AND kind = 'seen' AND "
+            "session_id IN (SELECT value FROM json_each(?))",
+            (object_id, json.dumps(sorted(sessions))))}
 
     def write_state(self, region: Region, objects: list[MapObject],
                     candidates: list[Candidate], revision: Revision,
