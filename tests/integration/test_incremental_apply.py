@@ -186,7 +186,7 @@ def test_a_schema_4_file_upgrades_and_applies_incrementally(tmp_path: Path) -> N
         [(o.object_id, o.cls, *o.llh, *o.llh) for o in scene.survey()])
     c.close()
     store = open_store(f"sqlite:///{path}")
-    assert store.schema_version() == 6  # type: ignore[attr-defined]
+    assert store.schema_version() == 7  # type: ignore[attr-defined]
     for ev in scene.sessions():
         assert store.apply(ev, scene.region(), INCREMENTAL).applied
     ref = open_store(str(tmp_path / "new.sqlite"))
@@ -216,8 +216,12 @@ def test_refit_every_n_applies_and_the_cli_refit(tmp_path: Path) -> None:
         state = dict(c.execute("SELECT key, value FROM engine_state").fetchall())
         refits = c.execute("SELECT count(*) FROM map_revisions WHERE session_id LIKE "
                            "'refit-%'").fetchone()[0]
-    assert state["applies_since_refit"] == "1"  # refits after the 3rd and 6th fast apply
-    assert refits <= 2
+    # counted, not run inside the apply: the refit is a task of its own (hdmap.service.refit)
+    assert (state["applies_since_refit"], refits) == ("7", 0)
+    assert store.refit_due(params)  # type: ignore[attr-defined]
+    assert not store.refit_due(dataclasses.replace(params, refit_every=8))  # type: ignore[attr-defined]
+    store.refit(params, 0.0)  # type: ignore[attr-defined]
+    assert not store.refit_due(params)  # type: ignore[attr-defined]
     replayed = store.replayed(params)  # type: ignore[attr-defined]
     assert map_differences(store.all_objects(), replayed) == []
     out = CliRunner().invoke(app, ["map", "refit", "--map", str(path), "--tolerance", "0"])
@@ -225,3 +229,142 @@ def test_refit_every_n_applies_and_the_cli_refit(tmp_path: Path) -> None:
     assert "refit on 8 sessions" in " ".join(out.output.split())
     out = CliRunner().invoke(app, ["map", "refit", "--map", str(path), "--tolerance", "0"])
     assert "within the tolerance, map unchanged" in " ".join(out.output.split())
+
+
+def _a_version_5_file(c: sqlite3.Connection) -> None:
+    c.executescript(DDL)
+    c.execute("INSERT INTO meta VALUES ('schema_version', '5')")
+    for v in (2, 3, 4, 5):
+        for stmt in MIGRATIONS[v]:
+            c.execute(stmt)
+
+
+def _a_version_6_file(c: sqlite3.Connection) -> None:
+    """Version 6: generated from the schema, the sets still JSON lists in map_objects."""
+    from hdmap.store.sqlite_schema import ddl
+
+    for stmt in ddl():
+        c.execute(stmt)
+    c.execute("DROP TABLE object_sessions")
+    for k in ("seen", "missed"):
+        c.execute(f"ALTER TABLE map_objects ADD COLUMN {k}_by TEXT NOT NULL DEFAULT '[]'")
+    c.execute("INSERT INTO meta VALUES ('schema_version', '6')")
+
+
+@pytest.mark.parametrize("version", [5, 6])
+def test_an_old_file_moves_the_session_sets_to_rows(tmp_path: Path, version: int) -> None:
+    """Opened, a version 5 or 6 file's JSON lists become rows of object_sessions and the
+    columns go (version 7; sqlite_versions.MOVES)."""
+    path = tmp_path / f"v{version}.sqlite"
+    c = sqlite3.connect(path, isolation_level=None)
+    (_a_version_5_file if version == 5 else _a_version_6_file)(c)
+    c.execute("INSERT INTO map_objects (object_id, cls, lat, lon, h, source, attributes, "
+              "status, support, misses, revision, existence_llr, seen_by, missed_by) VALUES "
+              "('p', 'post', 51.0, -114.0, 1.0, 'survey', '{}', 'active', 2, 1, 0, 0, "
+              "'[\"s1\", \"s2\"]', '[\"s3\"]')")
+    c.close()
+    store = open_store(f"sqlite:///{path}")
+    assert store.schema_version() == 7  # type: ignore[attr-defined]
+    (o,) = store.all_objects()
+    assert (o.seen_by, o.missed_by) == ({"s1", "s2"}, {"s3"})
+    with sqlite3.connect(path) as c:
+        cols = {r[1] for r in c.execute("PRAGMA table_info(map_objects)")}
+        assert "seen_by" not in cols and "missed_by" not in cols
+        assert c.execute("SELECT count(*) FROM object_sessions").fetchone()[0] == 3
+
+
+def test_the_fast_path_appends_session_rows(
+        drives: tuple[Path, list[PerceivedSession]], tmp_path: Path) -> None:
+    """A fast apply adds one row per object the session saw or missed (and the rows of an
+    object it added) and removes none; the rows are the objects' sets."""
+    survey, sessions = drives
+    path = tmp_path / "m.sqlite"
+    store = open_store(str(path))
+    store.import_objects(map_objects(survey))
+    opts = PipelineOptions(params=INCREMENTAL)
+    for p in sessions[:-1]:
+        map_perceived(p, store, opts)
+    with sqlite3.connect(path) as c:
+        before = set(c.execute("SELECT object_id, kind, session_id FROM object_sessions"))
+    last = sessions[-1]
+    map_perceived(last, store, opts)
+    with sqlite3.connect(path) as c:
+        after = set(c.execute("SELECT object_id, kind, session_id FROM object_sessions"))
+    added = after - before
+    old_ids = {o for o, _, _ in before}
+    assert before <= after and added
+    assert {s for o, _, s in added if o in old_ids} == {last.session_id}
+    final = store.all_objects()
+    assert after == {(o.object_id, k, s) for o in final
+                     for k, ids in (("seen", o.seen_by), ("missed", o.missed_by)) for s in ids}
+    assert {(o, k) for o, k, s in added if s == last.session_id} == {
+        (o.object_id, k) for o in final for k, ids in (("seen", o.seen_by),
+                                                      ("missed", o.missed_by))
+        if last.session_id in ids}
+
+
+def test_the_refit_task_runs_on_a_mapping_worker_when_due(tmp_path: Path) -> None:
+    """``HDMAP_REFIT_EVERY`` applies counted, the mapping job's end sends ``hdmap.refit``; a
+    real ``mapping`` worker refits (and, the model having moved, replays); the count is
+    back to 0 and the map is the replay of the refitted model."""
+    import time
+
+    from hdmap.config import Settings
+    from hdmap.service.context import AppContext
+    from hdmap.service.refit import refit_store, send_refit_if_due
+    from tests.integration.stack import stack
+
+    env = {"HDMAP_APPLY_MODE": "incremental", "HDMAP_REFIT_EVERY": "3",
+           "HDMAP_REFIT_TOLERANCE": "0"}
+    data = tmp_path / "data"
+    ctx = AppContext(Settings(data_dir=data, apply_mode="incremental", refit_every=3,
+                              refit_tolerance=0.0))
+    params = ctx.pipeline_options.params
+    store = ctx.map_store
+    store.import_objects(scene.survey())
+    evs = scene.sessions(12)
+    store.apply(evs[0], scene.region(), params)  # the replay path: fits the model
+    store.apply(evs[1], scene.region(), params)
+    assert not send_refit_if_due(ctx)  # one fast apply: not due
+    assert refit_store(ctx) is None
+    for ev in evs[2:]:
+        store.apply(ev, scene.region(), params)
+    assert store.refit_due(params)  # type: ignore[attr-defined]
+    assert send_refit_if_due(ctx)
+    with stack(data, env, workers=0) as s:
+        s.start_worker(queues="mapping")
+        deadline = time.monotonic() + 120
+        while store.refit_due(params) and time.monotonic() < deadline:  # type: ignore[attr-defined]
+            time.sleep(0.5)
+        assert not store.refit_due(params), s.logs()  # type: ignore[attr-defined]
+        assert "refit: change" in s.logs()
+    assert refit_store(ctx) is None  # done: not due again
+    assert map_differences(store.all_objects(), store.replayed(params)) == []  # type: ignore[attr-defined]
+
+
+def test_a_far_area_s_confidence_floor_is_the_replay_s(tmp_path: Path) -> None:
+    """``promote``'s confidence floor is fitted and frozen with the model, so the fast path
+    (which reads the sessions of one region) and a replay from scratch (all sessions) gate
+    a cluster alike. Here the scene's sessions match posts at confidence 1.0 (the floor of
+    posts: 1.0); three later sessions 5 km away see a new post at 0.6 and match nothing.
+    With a floor made of the matched confidences of the sessions touching the region the
+    fast path found none there and added the post, where the replay kept it pending."""
+    from hdmap.mapping.types import Observation, SessionEvidence
+    from hdmap.ports import Region
+
+    store = open_store(str(tmp_path / "m.sqlite"))
+    store.import_objects(scene.survey())
+    for ev in scene.sessions(4):
+        assert store.apply(ev, scene.region(), INCREMENTAL).applied
+    far = scene.llh(5000.0, 0.0)
+    box = Region.around(far[0], far[1], 100.0)
+    for k in range(3):
+        sid = f"00000000-0000-4000-9000-{k:012d}"
+        t = 10**9 * (k + 1)
+        obs = (Observation(f"{sid}:post:0", sid, "dev9", t, "post",
+                           scene.llh(5000.0 + 0.1 * k, 0.0), n_frames=5,
+                           mean_confidence=0.6),)
+        assert store.apply(SessionEvidence(sid, t, obs, frozenset()), box, INCREMENTAL).applied
+    final = store.all_objects()
+    assert map_differences(final, store.replayed(INCREMENTAL)) == []  # type: ignore[attr-defined]
+    assert not any(o.object_id.startswith("add:") and o.cls == "post" for o in final)

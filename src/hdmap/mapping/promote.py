@@ -25,12 +25,15 @@ from hdmap.mapping.types import (
 Faced = Callable[[str, tuple[float, float, float]], set[str]]
 # the confidence below which a cluster of a class does not look like that class (or None)
 ConfidenceFloor = Callable[[str], float | None]
+# which of these sessions saw an object, as stored (beside its ``seen_by`` in hand; the
+# incremental apply reads objects without their stored sets: promote's duplicate guard)
+SeenAmong = Callable[[str, set[str]], set[str]]
 
 
 def promote(candidates: Sequence[Candidate], params: Params,
             objects: Sequence[MapObject] = (), faced: Faced | None = None,
-            floor: ConfidenceFloor | None = None, feedback: Feedback = NO_FEEDBACK
-            ) -> tuple[list[MapObject], list[Candidate]]:
+            floor: ConfidenceFloor | None = None, feedback: Feedback = NO_FEEDBACK,
+            seen_among: SeenAmong | None = None) -> tuple[list[MapObject], list[Candidate]]:
     """Cluster the candidates across sessions (per class, DBSCAN with the class's matching
     distance, one sample suffices); a cluster supported by more than ``adding_threshold``
     distinct sessions becomes a new object at the frame-count-weighted mean position.
@@ -70,7 +73,7 @@ def promote(candidates: Sequence[Candidate], params: Params,
                 continue
             w = np.array([c.observation.n_frames for c in members], dtype=np.float64)
             mean = (enu[labels == k] * w[:, None]).sum(axis=0) / w.sum()
-            if _duplicate(guard, cls, mean, sessions, objects, params) or _other_class(
+            if _duplicate(guard, cls, mean, sessions, objects, params, seen_among) or _other_class(
                     guard, cls, mean, params) or feedback.suppresses(
                     cls, mean, origin, sessions, params.match_radius(cls),
                     params.adding_threshold):
@@ -109,7 +112,8 @@ def linked(points: np.ndarray, eps_m: float) -> np.ndarray:
 
 
 def _duplicate(guard: MapIndex, cls: str, mean: np.ndarray, sessions: set[str],
-               objects: Sequence[MapObject], params: Params) -> bool:
+               objects: Sequence[MapObject], params: Params,
+               seen_among: SeenAmong | None = None) -> bool:
     ix = guard.by_class.get(cls)
     if ix is None:
         return False
@@ -117,7 +121,9 @@ def _duplicate(guard: MapIndex, cls: str, mean: np.ndarray, sessions: set[str],
     by_id = {o.object_id: o for o in objects}
     for j in near:
         obj = by_id[str(ix.ids[j])]
-        if len(obj.seen_by & sessions) < 0.5 * len(sessions):
+        seen = obj.seen_by if seen_among is None else obj.seen_by | seen_among(
+            obj.object_id, sessions)
+        if len(seen & sessions) < 0.5 * len(sessions):
             return True
     return False
 

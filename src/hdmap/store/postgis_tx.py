@@ -20,7 +20,9 @@ from hdmap.store.apply import Revision, survey_state
 from hdmap.store.history_sql import REJECTIONS_SQL, change_params, proposal_rows, rejection_row
 
 TILE_DEG = 0.01  # advisory-lock tile: about 1.1 km north-south, 0.7 km east-west at 51 N
-COLS = f"{sql.OBJECT_COLS}, ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h"
+POSITION = "ST_Y(geom) AS lat, ST_X(geom) AS lon, ST_Z(geom) AS h"
+SETS = ("jsonb_agg", "'[]'::jsonb")  # the session sets: JSON array aggregate, empty array
+COLS = f"{sql.object_cols(*SETS)}, {POSITION}"
 ENV = "ST_MakeEnvelope(:min_lon, :min_lat, :max_lon, :max_lat, 4326)"
 POINT = "ST_SetSRID(ST_MakePoint(:lon, :lat, :h), 4326)"
 
@@ -97,13 +99,6 @@ class PostgisTx:
                 out.append((str(sid), v))
         return out
 
-    def matched_confidences(self, region: Region, cls: str) -> list[float]:
-        return [float(x) for x in self.c.execute(text(
-            "SELECT m.confidence FROM matched_confidences m JOIN session_evidence s ON "
-            "s.session_id = m.session_id WHERE m.cls = :cls AND NOT s.quarantined AND "
-            "s.min_lat <= :max_lat AND s.max_lat >= :min_lat AND s.min_lon <= :max_lon AND "
-            "s.max_lon >= :min_lon"), {"cls": cls, **sql.region_params(region)}).scalars()]
-
     def save_session_state(self, session_id: str, quarantined: bool,
                            matched: Sequence[tuple[str, float]]) -> None:
         self.c.execute(text("UPDATE session_evidence SET quarantined = :q WHERE session_id = :s"),
@@ -171,6 +166,24 @@ class PostgisTx:
                                    "ORDER BY object_id"), sql.region_params(region))
         return [sql.row_object(r) for r in rows.mappings().all()]
 
+    def objects_among(self, region: Region, sessions: set[str]) -> list[MapObject]:
+        """The region's objects with their session sets cut to ``sessions`` (the rows of
+        those sessions, by the session index)."""
+        bare = sql.object_cols(*SETS, bare=True)
+        rows = self.c.execute(text(f"SELECT {bare}, {POSITION} FROM map_objects WHERE "
+                                   f"geom && {ENV} ORDER BY object_id"),
+                              sql.region_params(region))
+        objs = [sql.row_object(r) for r in rows.mappings().all()]
+        sets = self.c.execute(text(
+            "SELECT object_id, kind, session_id FROM object_sessions WHERE session_id = "
+            "ANY(CAST(:only AS text[]))"), {"only": sorted(sessions)}).all()
+        return codec.with_sessions(objs, sets)
+
+    def seen_among(self, object_id: str, sessions: set[str]) -> set[str]:
+        return {str(r[0]) for r in self.c.execute(text(
+            "SELECT session_id FROM object_sessions WHERE object_id = :o AND kind = 'seen' "
+            "AND session_id = ANY(CAST(:s AS text[]))"), {"o": object_id, "s": sorted(sessions)})}
+
     def write_state(self, region: Region, objects: list[MapObject],
                     candidates: list[Candidate], revision: Revision,
                     changed: set[str] | None = None) -> None:
@@ -187,16 +200,25 @@ class PostgisTx:
         old_rev: dict[str, int] = {
             str(k): int(v) for k, v in self.c.execute(text(
                 f"SELECT object_id, revision FROM map_objects WHERE geom && {ENV}"), rp)}
-        if changed is None:
+        if changed is None:  # the sets rewritten whole (they can shrink on a replay)
+            self.c.execute(text("DELETE FROM object_sessions WHERE object_id IN (SELECT "
+                                f"object_id FROM map_objects WHERE geom && {ENV}) OR "
+                                "object_id = ANY(:ids)"),
+                           {**rp, "ids": [o.object_id for o in objects]})
             self.c.execute(text(f"DELETE FROM map_objects WHERE source = 'phone' AND "
                                 f"geom && {ENV}"), rp)
-        else:
+        else:  # the sets only grow on the fast path: their new rows appended
             objects = [o for o in objects if o.object_id in changed]
             gone = [o.object_id for o in objects if phone_made(o.object_id)]
             if gone:
                 self.c.execute(text("DELETE FROM map_objects WHERE source = 'phone' AND "
                                     "object_id = ANY(:ids)"), {"ids": gone})
         self.c.execute(text(f"DELETE FROM candidates WHERE geom && {ENV}"), rp)
+        sets = codec.session_rows(objects)
+        if sets:
+            self.c.execute(text("INSERT INTO object_sessions (object_id, kind, session_id) "
+                                "VALUES (:o, :k, :s) ON CONFLICT DO NOTHING"),
+                           [{"o": o, "k": k, "s": sid} for o, k, sid in sets])
 
         def row(o: MapObject) -> dict[str, Any]:
             return codec.object_row(o, rev if o.object_id in touched
@@ -208,17 +230,15 @@ class PostgisTx:
             self.c.execute(text(
                 "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
                 "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
-                "seen_by = CAST(:seen_by AS jsonb), missed_by = CAST(:missed_by AS jsonb), "
                 f"geom = {POINT}, existence_llr = :existence_llr, revision = :rev "
                 "WHERE object_id = :object_id"), survey)
         if phone:
             self.c.execute(text(
                 "INSERT INTO map_objects (object_id, cls, geom, source, attributes, status, "
-                "first_seen_ns, last_seen_ns, support, misses, revision, seen_by, missed_by, "
-                "existence_llr) "
+                "first_seen_ns, last_seen_ns, support, misses, revision, existence_llr) "
                 f"VALUES (:object_id, :cls, {POINT}, 'phone', '{{}}', :status, "
-                ":first_seen_ns, :last_seen_ns, :support, :misses, :rev, "
-                "CAST(:seen_by AS jsonb), CAST(:missed_by AS jsonb), :existence_llr)"), phone)
+                ":first_seen_ns, :last_seen_ns, :support, :misses, :rev, :existence_llr)"),
+                phone)
         if candidates:
             self.c.execute(text(
                 "INSERT INTO candidates (obs_id, session_id, cls, geom, payload) VALUES "

@@ -28,7 +28,13 @@ from hdmap.ports import Region
 from hdmap.store import history_sql as hs
 from hdmap.store.apply import DryRun, apply_evidence
 from hdmap.store.codec import encode_views, object_from
-from hdmap.store.incremental import IncrementalTx, RefitResult, refit, replay_from_scratch
+from hdmap.store.incremental import (
+    IncrementalTx,
+    RefitResult,
+    refit,
+    refit_due,
+    replay_from_scratch,
+)
 
 T = TypeVar("T")
 Row = Any  # a sqlite3.Row or a SQLAlchemy RowMapping: r["column"], dict(r)
@@ -37,9 +43,19 @@ AROUND = "min_lat <= :lat AND max_lat >= :lat AND min_lon <= :lon AND max_lon >=
 TOUCHING = ("min_lat <= :max_lat AND max_lat >= :min_lat AND min_lon <= :max_lon AND "
             "max_lon >= :min_lon")
 REVIEW_COLS = f"source, revision, attributes, {hs.OBJECT_REVIEW}"
-# a map object's columns but its position (each store adds lat, lon, h its way)
-OBJECT_COLS = ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, "
-               "seen_by, missed_by, existence_llr")
+
+
+def object_cols(json_agg: str, empty: str, bare: bool = False) -> str:
+    """A map object's columns but its position (each store adds lat, lon, h its way), its
+    session sets aggregated from its rows in ``object_sessions`` with the backend's
+    ``json_agg`` (``bare``: ``empty``, the backend's empty JSON array)."""
+    sets = ", ".join(
+        f"{empty} AS {k}_by" if bare else
+        f"COALESCE((SELECT {json_agg}(s.session_id) FROM object_sessions s WHERE "
+        f"s.object_id = map_objects.object_id AND s.kind = '{k}'), {empty}) AS {k}_by"
+        for k in ("seen", "missed"))
+    return ("object_id, cls, status, first_seen_ns, last_seen_ns, support, misses, "
+            f"{sets}, existence_llr")
 
 
 def classify_db_error(exc: DBAPIError) -> Exception:
@@ -303,6 +319,11 @@ class SqlMapStore:
         return hs.proposal_from(r)
 
     # -- writes
+    def refit_due(self, params: Params) -> bool:
+        """Whether ``params.refit_every`` fast applies ran since the last refit."""
+        with self._conn() as c:
+            return refit_due(self._tx(c), params)
+
     def refit(self, params: Params, tolerance: float) -> RefitResult:
         """Refit the detection model and replay with it if it moved (hdmap.store.incremental)."""
         with self._conn(write=True) as c:

@@ -97,7 +97,6 @@ class SqliteMapStore(SqlMapStore):
         with self._conn(write=True) as c:
             cur = c.executemany(
                 "INSERT INTO map_objects (object_id, cls, lat, lon, h, source, survey_lat, "
-                "survey_lon, survey_h, attributes, status, support, misses, revision, seen_by, "
-                "missed_by) VALUES (?, ?, ?, ?, ?, 'survey', ?, ?, ?, ?, 'active', 0, 0, 0, "
-                "'[]', '[]')", rows)
+                "survey_lon, survey_h, attributes, status, support, misses, revision) VALUES "
+                "(?, ?, ?, ?, ?, 'survey', ?, ?, ?, ?, 'active', 0, 0, 0)", rows)
             return int(cur.rowcount)

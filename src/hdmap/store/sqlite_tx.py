@@ -17,7 +17,8 @@ from hdmap.store import codec, sql
 from hdmap.store.apply import Revision, survey_state
 from hdmap.store.history_sql import REJECTIONS_SQL, change_params, proposal_rows, rejection_row
 
-COLS = f"{sql.OBJECT_COLS}, lat, lon, h"
+SETS = ("json_group_array", "'[]'")  # the session sets: JSON array aggregate, empty array
+COLS = f"{sql.object_cols(*SETS)}, lat, lon, h"
 IN_REGION = "lat BETWEEN :min_lat AND :max_lat AND lon BETWEEN :min_lon AND :max_lon"
 TOUCHING_S = ("s.min_lat <= :max_lat AND s.max_lat >= :min_lat AND s.min_lon <= :max_lon AND "
               "s.max_lon >= :min_lon")
@@ -79,12 +80,6 @@ class SqliteTx:
             if v is not None:
                 out.append((str(sid), v))
         return out
-
-    def matched_confidences(self, region: Region, cls: str) -> list[float]:
-        return [float(r[0]) for r in self.c.execute(
-            "SELECT m.confidence FROM matched_confidences m JOIN session_evidence s ON "
-            f"s.session_id = m.session_id WHERE m.cls = :cls AND s.quarantined = 0 AND "
-            f"{TOUCHING_S}", {"cls": cls, **sql.region_params(region)})]
 
     def save_session_state(self, session_id: str, quarantined: bool,
                            matched: Sequence[tuple[str, float]]) -> None:
@@ -149,6 +144,24 @@ class SqliteTx:
             sql.region_params(region)).fetchall()
         return [sql.row_object(r) for r in rows]
 
+    def objects_among(self, region: Region, sessions: set[str]) -> list[MapObject]:
+        """The region's objects with their session sets cut to ``sessions``: the rows of
+        those sessions (by the session index: as many as they saw, not as the objects'
+        sessions so far)."""
+        rows = self.c.execute(
+            f"SELECT {sql.object_cols(*SETS, bare=True)}, lat, lon, h FROM map_objects WHERE "
+            f"{IN_REGION} ORDER BY object_id", sql.region_params(region)).fetchall()
+        sets = self.c.execute(
+            "SELECT object_id, kind, session_id FROM object_sessions WHERE session_id IN "
+            "(SELECT value FROM json_each(?))", (json.dumps(sorted(sessions)),)).fetchall()
+        return codec.with_sessions([sql.row_object(r) for r in rows], sets)
+
+    def seen_among(self, object_id: str, sessions: set[str]) -> set[str]:
+        return {str(r[0]) for r in self.c.execute(
+            "SELECT session_id FROM object_sessions WHERE object_id = ? AND kind = 'seen' AND "
+            "session_id IN (SELECT value FROM json_each(?))",
+            (object_id, json.dumps(sorted(sessions))))}
+
     def write_state(self, region: Region, objects: list[MapObject],
                     candidates: list[Candidate], revision: Revision,
                     changed: set[str] | None = None) -> None:
@@ -164,28 +177,33 @@ class SqliteTx:
         rp = sql.region_params(region)
         old_rev = dict(self.c.execute(
             f"SELECT object_id, revision FROM map_objects WHERE {IN_REGION}", rp).fetchall())
-        if changed is None:
+        if changed is None:  # the sets rewritten whole (they can shrink on a replay)
+            self.c.execute("DELETE FROM object_sessions WHERE object_id IN (SELECT object_id "
+                           f"FROM map_objects WHERE {IN_REGION})", rp)
+            self.c.executemany("DELETE FROM object_sessions WHERE object_id = ?",
+                               [(o.object_id,) for o in objects])
             self.c.execute(f"DELETE FROM map_objects WHERE source = 'phone' AND {IN_REGION}", rp)
-        else:
+        else:  # the sets only grow on the fast path: their new rows appended
             objects = [o for o in objects if o.object_id in changed]
             self.c.executemany("DELETE FROM map_objects WHERE source = 'phone' AND object_id = ?",
                                [(o.object_id,) for o in objects if phone_made(o.object_id)])
+        self.c.executemany("INSERT OR IGNORE INTO object_sessions VALUES (?, ?, ?)",
+                           codec.session_rows(objects))
         self.c.execute(f"DELETE FROM candidates WHERE {IN_REGION}", rp)
         rows = [codec.object_row(o, rev if o.object_id in touched
                                  else old_rev.get(o.object_id, rev)) for o in objects]
         self.c.executemany(
             "UPDATE map_objects SET status = :status, first_seen_ns = :first_seen_ns, "
             "last_seen_ns = :last_seen_ns, support = :support, misses = :misses, "
-            "seen_by = :seen_by, missed_by = :missed_by, lat = :lat, lon = :lon, h = :h, "
+            "lat = :lat, lon = :lon, h = :h, "
             "existence_llr = :existence_llr, revision = :rev "
             "WHERE object_id = :object_id AND source = 'survey'",
             [r for r in rows if not phone_made(r["object_id"])])
         self.c.executemany(
             "INSERT INTO map_objects (object_id, cls, lat, lon, h, source, attributes, "
-            "status, first_seen_ns, last_seen_ns, support, misses, revision, seen_by, "
-            "missed_by, existence_llr) "
+            "status, first_seen_ns, last_seen_ns, support, misses, revision, existence_llr) "
             "VALUES (:object_id, :cls, :lat, :lon, :h, 'phone', '{}', :status, :first_seen_ns, "
-            ":last_seen_ns, :support, :misses, :rev, :seen_by, :missed_by, :existence_llr)",
+            ":last_seen_ns, :support, :misses, :rev, :existence_llr)",
             [r for r in rows if phone_made(r["object_id"])])
         self.c.executemany(
             "INSERT INTO candidates (obs_id, session_id, cls, lat, lon, h, payload) VALUES "
