@@ -14,7 +14,7 @@ from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
 from hdmap.mapping.existence import Pass, exists, hit_llr, miss_llr
 from hdmap.mapping.feedback import NO_FEEDBACK, Feedback
 from hdmap.mapping.match import MapIndex, match
-from hdmap.mapping.promote import ConfidenceFloor, Faced, promote
+from hdmap.mapping.promote import ConfidenceFloor, Faced, SeenAmong, promote
 from hdmap.mapping.types import (
     Candidate,
     MapDiff,
@@ -29,7 +29,7 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
            observations: Sequence[Observation], visibility: Iterable[str] | Mapping[str, Pass],
            params: Params, session_id: str | None = None,
            faced: Faced | None = None, floor: ConfidenceFloor | None = None,
-           feedback: Feedback = NO_FEEDBACK) -> MapDiff:
+           feedback: Feedback = NO_FEEDBACK, seen_among: SeenAmong | None = None) -> MapDiff:
     """Apply one session (``feedback``: reviewers' rejections, :mod:`hdmap.mapping.feedback`).
     ``visibility``: ids of map objects the session could have seen
     (for ``delete_rule="evidence"`` a mapping id -> :class:`Pass`, how it saw each; plain ids
@@ -63,7 +63,7 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
         gone = _existence_step(by_id, seen_ids, passes, sid, params,
                                _twins_seen(index, seen_ids, passes, params), feedback)
         return _finish(by_id, candidates, observations, matched, keeps, gone, params, faced,
-                       floor, feedback)
+                       floor, feedback, seen_among)
     region = params.delete_rule == "region"
     looked_at = set(visibility)
     deletes: list[str] = []
@@ -78,18 +78,19 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
         if deleted:
             deletes.append(oid)
     return _finish(by_id, candidates, observations, matched, keeps, deletes, params, faced,
-                   floor, feedback)
+                   floor, feedback, seen_among)
 
 
 def _finish(by_id: dict[str, MapObject], candidates: Sequence[Candidate],
             observations: Sequence[Observation], matched: Sequence[str | None],
             keeps: list[str], deletes: list[str], params: Params,
             faced: Faced | None = None, floor: ConfidenceFloor | None = None,
-            feedback: Feedback = NO_FEEDBACK) -> MapDiff:
+            feedback: Feedback = NO_FEEDBACK, seen_among: SeenAmong | None = None) -> MapDiff:
     new_cands = list(candidates) + [
         Candidate(o) for o, m in zip(observations, matched, strict=True)
         if m is None and not (params.skip_dynamic and o.cls == "dynamic_obstacle")]
-    adds, remaining = promote(new_cands, params, list(by_id.values()), faced, floor, feedback)
+    adds, remaining = promote(new_cands, params, list(by_id.values()), faced, floor, feedback,
+                              seen_among)
     for a in adds:
         by_id[a.object_id] = a
     final = sorted(by_id.values(), key=lambda o: o.object_id)

@@ -2,15 +2,17 @@
 version 1 file and the steps that took a file from version N - 1 to N, frozen as they ran.
 Since version 6 there are no hand-written steps: :func:`hdmap.store.sqlite_schema.converge`
 brings every file to the DDL generated from :mod:`hdmap.store.schema`, with :data:`FILLS`
-for the columns its old rows lack."""
+for the columns its old rows lack and :data:`MOVES` for data a rebuild would drop."""
 
 from __future__ import annotations
 
 import sqlite3
 
-from hdmap.store.sqlite_schema import converge, ddl
+from hdmap.store.sqlite_schema import converge, ddl, sqlite_metadata, table_ddl
 
-SCHEMA_VERSION = 6  # 6: the tables generated from hdmap.store.schema
+# 6: the tables generated from hdmap.store.schema; 7: the objects' session sets as rows
+SCHEMA_VERSION = 7
+LAST_STEP = 5  # the last hand-written step (MIGRATIONS); later versions converge
 DDL = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS map_objects (
@@ -100,11 +102,36 @@ FILLS: dict[tuple[str, str], str] = {
 }
 
 
+# data a rebuild would drop, moved before :func:`converge` on a file older than the version
+# that still has the old column (table, column): the table it goes to (created from the
+# schema first) and its statements over the old file
+MOVES: dict[int, tuple[tuple[str, str], str, tuple[str, ...]]] = {
+    7: (("map_objects", "seen_by"), "object_sessions", tuple(  # the JSON lists as rows
+        f"INSERT OR IGNORE INTO object_sessions (object_id, kind, session_id) SELECT "
+        f"o.object_id, '{k}', j.value FROM map_objects o, json_each(o.{k}_by) j"
+        for k in ("seen", "missed"))),
+}
+
+
+def _move(c: sqlite3.Connection, version: int) -> None:
+    """Run the :data:`MOVES` of the versions after ``version``."""
+    for v in sorted(MOVES):
+        if v <= version:
+            continue
+        (old_table, old_column), table, stmts = MOVES[v]
+        if old_column not in {str(r[1]) for r in c.execute(f"PRAGMA table_info({old_table})")}:
+            continue
+        c.execute(table_ddl(sqlite_metadata().tables[table]).replace(
+            "CREATE TABLE ", "CREATE TABLE IF NOT EXISTS ", 1))
+        for stmt in stmts:
+            c.execute(stmt)
+
+
 def upgrade(c: sqlite3.Connection) -> int:
     """Bring the file on ``c`` (in a write transaction) to :data:`SCHEMA_VERSION`: a new file
-    gets the generated DDL; an older one its frozen steps, then :func:`converge` (which
-    also gives a current file any table or column added to the schema since). Returns the
-    version the file had (0: new)."""
+    gets the generated DDL; an older one its frozen steps, its :data:`MOVES`, then
+    :func:`converge` (which also gives a current file any table or column added to the
+    schema since). Returns the version the file had (0: new)."""
     if c.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'meta'"
                  ).fetchone() is None:
         for stmt in ddl():
@@ -115,9 +142,10 @@ def upgrade(c: sqlite3.Connection) -> int:
     if row is None:  # a version 1 file stored its version after its tables
         c.execute("INSERT INTO meta VALUES ('schema_version', '1')")
     version = 1 if row is None else int(row[0])
-    for v in range(version + 1, SCHEMA_VERSION):
+    for v in range(version + 1, LAST_STEP + 1):
         for stmt in MIGRATIONS[v]:
             c.execute(stmt)
+    _move(c, version)
     converge(c, FILLS)
     if version != SCHEMA_VERSION:
         c.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'",
