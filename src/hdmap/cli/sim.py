@@ -177,7 +177,8 @@ def bench_accuracy(
         degraded: Annotated[str, typer.Option(
             help="bad sessions mixed in: none, blind-N (N of the drives see nothing; N = 1, "
                  "2, 3, 5), half-blind-N (N keep a fifth of their detections; 1, 2), "
-                 "shifted-1 (one drive's positions 15 m off)")] = "none",
+                 "shifted-1 (one drive's positions 15 m off), absent-N (the drives blind-N "
+                 "spoils left out: what the good ones alone find)")] = "none",
         work: Annotated[Path | None, typer.Option(
             help="keep the simulated drives here and reuse them when the options match "
                  "(default: a temporary directory)")] = None,

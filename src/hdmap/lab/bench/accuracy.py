@@ -131,8 +131,9 @@ def run(opts: AccuracyOptions, workdir: Path | None = None,
         for i, b in enumerate(bundles, start=1):
             if progress:
                 progress(f"rule {rule}: session {i}/{k_max}")
-            done.append(process_degraded(b, perceiver, store, pipe,
-                                         kinds.get(ordered[i - 1].session_id)))
+            kind = kinds.get(ordered[i - 1].session_id)
+            if kind != "absent":
+                done.append(process_degraded(b, perceiver, store, pipe, kind))
             final = store.all_objects()
             found = changes_found(world, final, opts.match_m)
             for cid in found:

@@ -3,9 +3,10 @@
 A fleet has bad phones: a covered or blind camera (no detections at all), a detector that
 fails on that phone or a night without lights (a fifth of its detections kept), a position
 fix shifted by a constant offset (every keyframe position and every observation moved
-15 m east, the map-aided correction left to cope). :data:`DEGRADED` names the mixes the
-benchmark runs; the sessions degraded are spread over the drives in recording order
-(:func:`degraded_sessions`).
+15 m east, the map-aided correction left to cope), or, for comparison, no session at all
+(``absent``: the drive is left out, what the good sessions alone can find). :data:`DEGRADED`
+names the mixes the benchmark runs; the sessions degraded are spread over the drives in
+recording order (:func:`degraded_sessions`).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from hdmap.pipeline.run import (
 )
 from hdmap.ports import Detections, FramePoses, MapStore, Perception
 
-Kind = Literal["blind", "half-blind", "shifted"]
+Kind = Literal["blind", "half-blind", "shifted", "absent"]
 HALF_BLIND_KEEP = 0.2  # share of a half-blind session's detections kept
 SHIFT_EN_M = (15.0, 0.0)  # a shifted session's constant position error (east, north m)
 
@@ -41,6 +42,9 @@ DEGRADED: dict[str, tuple[int, Kind]] = {
     "blind-1": (1, "blind"), "blind-2": (2, "blind"), "blind-3": (3, "blind"),
     "blind-5": (5, "blind"), "half-blind-1": (1, "half-blind"),
     "half-blind-2": (2, "half-blind"), "shifted-1": (1, "shifted"),
+    # the same drives left out: the ceiling a perfect session check could reach
+    "absent-1": (1, "absent"), "absent-2": (2, "absent"), "absent-3": (3, "absent"),
+    "absent-5": (5, "absent"),
 }
 
 
