@@ -121,14 +121,14 @@ def test_a_log_that_cannot_be_processed_gets_its_code(sim: dict[str, Any], tmp_p
 
 def test_a_photo_folder_is_imported_and_processed_with_the_bundled_models(
         tmp_path: Path, real_data: Path) -> None:
-    """Real phone photos (OpenSfM's berlin, EXIF GPS, DOP 5: h_acc 25 m, so the accuracy
-    limit is raised) converted on the fly, perceived by the bundled detectors: the people on
-    the square are found (dynamic obstacles, never map objects); nothing is added."""
+    """Real phone photos (OpenSfM's berlin, EXIF GPS; the Mapillary app's
+    MAPGPSAccuracyMeters 5 m, under the default limit of 8 m) converted on the fly, perceived
+    by the bundled detectors: the people on the square are found (dynamic obstacles, never
+    map objects); nothing is added."""
     import os
 
     env = {k: v for k, v in os.environ.items() if not k.startswith("HDMAP_")}
-    env |= {"HDMAP_MAX_H_ACC_M": "100", "PYTHONPATH": str(REPO),
-            "HDMAP_DATA_DIR": str(tmp_path / "data")}
+    env |= {"PYTHONPATH": str(REPO), "HDMAP_DATA_DIR": str(tmp_path / "data")}
     db = tmp_path / "m.sqlite"
     out = subprocess.run([*HDMAP, "process", str(real_data / "phone-photos"), "--map", str(db),
                           "--json"], env=env, cwd=REPO, capture_output=True, timeout=600)
@@ -140,7 +140,9 @@ def test_a_photo_folder_is_imported_and_processed_with_the_bundled_models(
     assert row["counts"]["keyframes"] == 3 and row["counts"]["detections"] >= 1
     assert row["adds"] == [] and row["deletes"] == []
     codes = [w["code"] for w in row["warnings"]]
-    assert "import.accuracy_from_dop" in codes and "frames.none_accurate_enough" not in codes
+    # the app's accuracy is read (not GPSDOP 5 x 5 m = 25 m, which the limit would drop)
+    assert "import.accuracy_from_dop" not in codes
+    assert "frames.none_accurate_enough" not in codes
     assert row["warnings_total"] == len(codes) == row["counts"]["warnings"]
     # with --evidence the images go to the data dir's blob store, as the workers keep them
     out = subprocess.run([*HDMAP, "process", str(real_data / "phone-photos"), "--map",
@@ -152,10 +154,10 @@ def test_a_photo_folder_is_imported_and_processed_with_the_bundled_models(
     kept = tmp_path / "kept" / "blobs" / "evidence" / sid
     assert (kept / "index.json").is_file() and list(kept.glob("*.jpg")), sorted(
         p.relative_to(tmp_path) for p in (tmp_path / "kept").rglob("*"))
-    # at the default limit (8 m) every photo is dropped: no keyframe, and the reason
+    # at a limit under the photos' 5 m every photo is dropped: no keyframe, and the reason
     out = subprocess.run([*HDMAP, "process", str(real_data / "phone-photos"), "--map",
-                          str(tmp_path / "m8.sqlite"), "--json"],
-                         env={**env, "HDMAP_MAX_H_ACC_M": "8"}, cwd=REPO,
+                          str(tmp_path / "m4.sqlite"), "--json"],
+                         env={**env, "HDMAP_MAX_H_ACC_M": "4"}, cwd=REPO,
                          capture_output=True, timeout=600)
     assert out.returncode == 0, out.stderr.decode()[-3000:]
     (row,) = json.loads(out.stdout)["sessions"]
@@ -220,7 +222,7 @@ def test_hdmap_upload_takes_a_photo_folder(tmp_path: Path, real_data: Path) -> N
     """``hdmap upload`` converts a recording (the real berlin photos) before the tus upload;
     the job runs the bundled models on them and succeeds."""
     data = tmp_path / "data"
-    with stack(data, {"HDMAP_MAX_H_ACC_M": "100"}) as s:
+    with stack(data) as s:
         up = _upload_photos(s, tmp_path, real_data)
         assert up["bundle"] == str(real_data / "phone-photos")
         assert up["job"]["state"] == "succeeded", up
@@ -230,20 +232,21 @@ def test_hdmap_upload_takes_a_photo_folder(tmp_path: Path, real_data: Path) -> N
             job = c.get(f"/jobs/{up['job_id']}").json()
         res = job["result"]
         codes = {w["code"] for w in res["warnings"]}
-        assert {"import.accuracy_from_dop", "import.intrinsics_from_exif",
+        assert {"import.height_above_msl", "import.intrinsics_from_exif",
                 "import.level_mount"} <= codes, res["warnings"]
+        assert "import.accuracy_from_dop" not in codes  # MAPGPSAccuracyMeters read
         assert not {c for c in codes if c.startswith("frames.")}
         assert res["warnings_total"] == len(res["warnings"]) == job["counts"]["warnings"]
-        dop = next(w for w in res["warnings"] if w["code"] == "import.accuracy_from_dop")
-        assert dop["file"] == "gnss.csv" and dop["hint"] and dop["message"]
+        msl = next(w for w in res["warnings"] if w["code"] == "import.height_above_msl")
+        assert msl["file"] == "gnss.csv" and msl["hint"] and msl["message"]
         assert up["job"]["result"]["warnings"] == res["warnings"]
 
 
 def test_an_upload_without_an_accurate_frame_succeeds_with_a_warning(
         tmp_path: Path, real_data: Path) -> None:
-    """The same photos at the default accuracy limit (8 m; their EXIF DOP gives 25 m): every
-    frame is dropped, so the job maps nothing, and says why."""
-    with stack(tmp_path / "data") as s:
+    """The same photos under an accuracy limit of 4 m (their accuracy is 5 m): every frame
+    is dropped, so the job maps nothing, and says why."""
+    with stack(tmp_path / "data", {"HDMAP_MAX_H_ACC_M": "4"}) as s:
         up = _upload_photos(s, tmp_path, real_data)
         with s.client() as c:
             job = c.get(f"/jobs/{up['job_id']}").json()
@@ -252,6 +255,5 @@ def test_an_upload_without_an_accurate_frame_succeeds_with_a_warning(
     res = job["result"]
     assert res["adds"] == [] and res["deletes"] == []
     (w,) = [w for w in res["warnings"] if w["code"] == "frames.none_accurate_enough"]
-    assert "all 3 placed frames" in w["message"] and "8 m" in w["message"]
+    assert "all 3 placed frames" in w["message"] and "4 m" in w["message"]
     assert "HDMAP_MAX_H_ACC_M" in w["hint"] and w["file"] == "gnss.csv"
-    assert "import.accuracy_from_dop" in {x["code"] for x in res["warnings"]}
