@@ -213,7 +213,15 @@ class PostgisTx:
             if gone:
                 self.c.execute(text("DELETE FROM map_objects WHERE source = 'phone' AND "
                                     "object_id = ANY(:ids)"), {"ids": gone})
-        self.c.execute(text(f"DELETE FROM candidates WHERE geom && {ENV}"), rp)
+        # the candidates as a difference by id (a candidate is its observation, which never
+        # changes): the pending pile grows with the sessions, what one changes does not
+        kept = {str(r[0]) for r in self.c.execute(text(
+            f"SELECT obs_id FROM candidates WHERE geom && {ENV}"), rp)}
+        fresh = {c.observation.obs_id for c in candidates}
+        if kept - fresh:
+            self.c.execute(text("DELETE FROM candidates WHERE obs_id = ANY(:ids)"),
+                           {"ids": sorted(kept - fresh)})
+        candidates = [c for c in candidates if c.observation.obs_id not in kept]
         sets = codec.session_rows(objects)
         if sets:
             self.c.execute(text("INSERT INTO object_sessions (object_id, kind, session_id) "

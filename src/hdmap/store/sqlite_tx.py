@@ -189,7 +189,14 @@ class SqliteTx:
                                [(o.object_id,) for o in objects if phone_made(o.object_id)])
         self.c.executemany("INSERT OR IGNORE INTO object_sessions VALUES (?, ?, ?)",
                            codec.session_rows(objects))
-        self.c.execute(f"DELETE FROM candidates WHERE {IN_REGION}", rp)
+        # the candidates as a difference by id (a candidate is its observation, which never
+        # changes): the pending pile grows with the sessions, what one changes does not
+        kept = {str(r[0]) for r in self.c.execute(
+            f"SELECT obs_id FROM candidates WHERE {IN_REGION}", rp)}
+        fresh = {c.observation.obs_id for c in candidates}
+        self.c.executemany("DELETE FROM candidates WHERE obs_id = ?",
+                           [(i,) for i in sorted(kept - fresh)])
+        candidates = [c for c in candidates if c.observation.obs_id not in kept]
         rows = [codec.object_row(o, rev if o.object_id in touched
                                  else old_rev.get(o.object_id, rev)) for o in objects]
         self.c.executemany(
