@@ -43,8 +43,12 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]
     data.mkdir()
     SqliteMapStore(data / "map.sqlite").import_objects(
         map_objects(sim_dir / "truth" / "hdmap_before.geojson"))
+    # these 5 fps drives of tiny 320 x 180 JPEGs are small bundles: at the default budget
+    # (5 % of the bundle) the evidence would be shrunk; the sizes asserted here are the
+    # unbudgeted ones (the budget's own steps: tests/unit/test_evidence_budget.py)
     env = {"HDMAP_PERCEPTION": "hdmap.lab.demo:oracle_perception",
-           "HDMAP_SIM_DIR": str(sim_dir), "HDMAP_DELETE_RULE": "evidence"}
+           "HDMAP_SIM_DIR": str(sim_dir), "HDMAP_DELETE_RULE": "evidence",
+           "HDMAP_EVIDENCE_MAX_SHARE": "1"}
     with pytest.MonkeyPatch.context() as mp, stack(data, env) as s:
         mp.setenv("HDMAP_CLIENT_STATE", str(root / "client-state"))
         up = Uploader(s.url, s.key("device", "sim-phone"))

@@ -78,7 +78,9 @@ def map_state(url: str) -> dict[str, Any]:
         objects = [tuple(r) for r in c.execute(text(
             "SELECT object_id, cls, round(ST_Y(geom)::numeric, 9), round(ST_X(geom)::numeric, 9),"
             " round(ST_Z(geom)::numeric, 9), source, status, support, misses, first_seen_ns, "
-            "last_seen_ns, seen_by::text, missed_by::text FROM map_objects ORDER BY object_id"))]
+            "last_seen_ns, (SELECT string_agg(kind || ':' || session_id, ',' ORDER BY kind, "
+            "session_id) FROM object_sessions s WHERE s.object_id = m.object_id) "
+            "FROM map_objects m ORDER BY object_id"))]
         candidates = [tuple(r) for r in c.execute(text(
             "SELECT obs_id, session_id, cls, round(ST_Y(geom)::numeric, 9), "
             "round(ST_X(geom)::numeric, 9), payload::text FROM candidates ORDER BY obs_id"))]
