@@ -32,3 +32,14 @@ def test_bench_script_json(script: str, args: list[str], keys: set[str]) -> None
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert keys <= set(json.loads(r.stdout))
+
+
+def test_profile_apply_prints_functions_and_statements(tmp_path: Path) -> None:
+    r = subprocess.run([sys.executable, str(SCRIPTS / "profile_apply.py"), "--at", "2",
+                        "--measure", "1", "--sessions", "3", "--duration", "10", "--work",
+                        str(tmp_path), "--top", "40"], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "apply_incremental" in r.stdout  # the profile of the applies
+    statements = r.stdout.split("SQL statements over applies 14-14:")[1]
+    assert "INSERT INTO map_changes" in statements and "ms an apply" in statements
