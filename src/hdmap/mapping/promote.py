@@ -4,6 +4,7 @@ across sessions, with the guards that keep a cluster pending) and the confidence
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -28,12 +29,25 @@ ConfidenceFloor = Callable[[str], float | None]
 # which of these sessions saw an object, as stored (beside its ``seen_by`` in hand; the
 # incremental apply reads objects without their stored sets: promote's duplicate guard)
 SeenAmong = Callable[[str, set[str]], set[str]]
+MARGIN_M = 1.0  # beyond a guard's radius, for the skip's distance test (never too close)
+
+
+@dataclass(frozen=True, slots=True)
+class Unchanged:
+    """What changed since the last ``promote`` over the same pending pile, for a step whose
+    judgement of the other clusters cannot have changed (:func:`promote`'s ``since``): the
+    ids of the observations that are new candidates (``fresh``) and the positions, before
+    and after, of the objects whose status or position the step changed (``moved``)."""
+
+    fresh: frozenset[str]
+    moved: tuple[tuple[float, float, float], ...]
 
 
 def promote(candidates: Sequence[Candidate], params: Params,
             objects: Sequence[MapObject] = (), faced: Faced | None = None,
             floor: ConfidenceFloor | None = None, feedback: Feedback = NO_FEEDBACK,
-            seen_among: SeenAmong | None = None) -> tuple[list[MapObject], list[Candidate]]:
+            seen_among: SeenAmong | None = None, since: Unchanged | None = None
+            ) -> tuple[list[MapObject], list[Candidate]]:
     """Cluster the candidates across sessions (per class, DBSCAN with the class's matching
     distance, one sample suffices); a cluster supported by more than ``adding_threshold``
     distinct sessions becomes a new object at the frame-count-weighted mean position.
@@ -50,11 +64,21 @@ def promote(candidates: Sequence[Candidate], params: Params,
       it: an error that some passes repeat (a far range, a ghost), not an object;
     * confidence: ``floor(cls)`` given, the median of its observations' mean confidence below
       it: it does not look like the objects of its class the sessions matched (a part of a
-      parked car called a hydrant)."""
+      parked car called a hydrant).
+
+    ``since`` given (the floors are frozen and the feedback the same as at the last call,
+    whose kept candidates are ``candidates`` less ``since.fresh``), a cluster with no fresh
+    member and no moved object within reach of its guards is kept pending unjudged: it was
+    kept last time and nothing it is judged by can have let it through since (its sessions
+    are the same; a guard's objects only gained sessions it does not hold or appeared; the
+    sessions that faced it only grew, which lowers its share). The same partition and the
+    same adds as judging it, at the cost of the clusters the step touched."""
     if not candidates:
         return [], []
     origin = np.array(candidates[0].observation.llh)
     guard = MapIndex([o for o in objects if o.status == "active"], origin, params.horizontal)
+    moved = None if since is None or not since.moved else enu_from_geodetic(
+        np.array(since.moved, dtype=np.float64), origin)
     adds: list[MapObject] = []
     keep: list[Candidate] = []
     by_cls: dict[str, list[Candidate]] = {}
@@ -73,6 +97,9 @@ def promote(candidates: Sequence[Candidate], params: Params,
                 continue
             w = np.array([c.observation.n_frames for c in members], dtype=np.float64)
             mean = (enu[labels == k] * w[:, None]).sum(axis=0) / w.sum()
+            if since is not None and _unchanged(members, mean, moved, cls, params, since):
+                keep.extend(members)
+                continue
             if _duplicate(guard, cls, mean, sessions, objects, params, seen_among) or _other_class(
                     guard, cls, mean, params) or feedback.suppresses(
                     cls, mean, origin, sessions, params.match_radius(cls),
@@ -96,6 +123,18 @@ def promote(candidates: Sequence[Candidate], params: Params,
                 llh=(float(lat), float(lon), float(h)), first_seen_ns=min(times),
                 last_seen_ns=max(times), support=len(sessions), seen_by=frozenset(sessions)))
     return adds, keep
+
+
+def _unchanged(members: Sequence[Candidate], mean: np.ndarray, moved: np.ndarray | None,
+               cls: str, params: Params, since: Unchanged) -> bool:
+    """Whether a cluster was judged with the same outcome at the last call (``since``)."""
+    if any(c.observation.obs_id in since.fresh for c in members):
+        return False
+    if moved is None:
+        return True
+    reach = max(params.duplicate_radius(cls), params.colocated_m) + MARGIN_M
+    d = np.linalg.norm(moved[:, :2] - mean[:2], axis=1)  # horizontal: never less than 3-D
+    return bool(np.all(d > reach))
 
 
 def linked(points: np.ndarray, eps_m: float) -> np.ndarray:

@@ -14,7 +14,7 @@ from hdmap.geo.geodesy import enu_from_geodetic, geodetic_from_enu
 from hdmap.mapping.existence import Pass, exists, hit_llr, miss_llr
 from hdmap.mapping.feedback import NO_FEEDBACK, Feedback
 from hdmap.mapping.match import MapIndex, match
-from hdmap.mapping.promote import ConfidenceFloor, Faced, SeenAmong, promote
+from hdmap.mapping.promote import ConfidenceFloor, Faced, SeenAmong, Unchanged, promote
 from hdmap.mapping.types import (
     Candidate,
     MapDiff,
@@ -63,7 +63,7 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
         gone = _existence_step(by_id, seen_ids, passes, sid, params,
                                _twins_seen(index, seen_ids, passes, params), feedback)
         return _finish(by_id, candidates, observations, matched, keeps, gone, params, faced,
-                       floor, feedback, seen_among)
+                       floor, feedback, seen_among, objects)
     region = params.delete_rule == "region"
     looked_at = set(visibility)
     deletes: list[str] = []
@@ -78,25 +78,39 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
         if deleted:
             deletes.append(oid)
     return _finish(by_id, candidates, observations, matched, keeps, deletes, params, faced,
-                   floor, feedback, seen_among)
+                   floor, feedback, seen_among, objects)
 
 
 def _finish(by_id: dict[str, MapObject], candidates: Sequence[Candidate],
             observations: Sequence[Observation], matched: Sequence[str | None],
             keeps: list[str], deletes: list[str], params: Params,
             faced: Faced | None = None, floor: ConfidenceFloor | None = None,
-            feedback: Feedback = NO_FEEDBACK, seen_among: SeenAmong | None = None) -> MapDiff:
-    new_cands = list(candidates) + [
-        Candidate(o) for o, m in zip(observations, matched, strict=True)
-        if m is None and not (params.skip_dynamic and o.cls == "dynamic_obstacle")]
-    adds, remaining = promote(new_cands, params, list(by_id.values()), faced, floor, feedback,
-                              seen_among)
+            feedback: Feedback = NO_FEEDBACK, seen_among: SeenAmong | None = None,
+            before: Sequence[MapObject] = ()) -> MapDiff:
+    fresh = [Candidate(o) for o, m in zip(observations, matched, strict=True)
+             if m is None and not (params.skip_dynamic and o.cls == "dynamic_obstacle")]
+    # with the floors frozen, promote re-judges only the clusters this step can have changed
+    since = None if params.frozen_floors is None else Unchanged(
+        frozenset(c.observation.obs_id for c in fresh), _moved(before, by_id))
+    adds, remaining = promote(list(candidates) + fresh, params, list(by_id.values()), faced,
+                              floor, feedback, seen_among, since)
     for a in adds:
         by_id[a.object_id] = a
     final = sorted(by_id.values(), key=lambda o: o.object_id)
     return MapDiff(adds=adds, deletes=sorted(deletes), keeps=sorted(set(keeps)), objects=final,
                    matched=list(matched),
                    candidates=remaining, counters={o.object_id: o.misses for o in final})
+
+
+def _moved(before: Sequence[MapObject], after: dict[str, MapObject]
+           ) -> tuple[tuple[float, float, float], ...]:
+    """The positions, before and after, of the objects whose status or position changed."""
+    out: list[tuple[float, float, float]] = []
+    for o in before:
+        a = after[o.object_id]
+        if a.status != o.status or a.llh != o.llh:
+            out.extend((o.llh, a.llh))
+    return tuple(out)
 
 
 def _existence_step(by_id: dict[str, MapObject], seen_ids: set[str],
