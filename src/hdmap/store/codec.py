@@ -41,6 +41,27 @@ def candidate_from(d: dict[str, Any]) -> Candidate:
     return Candidate(observation_from(d))
 
 
+CANDIDATE_CACHE_SIZE = 100_000  # decoded candidates a process keeps (about 1 kB each)
+_decoded: dict[str, Candidate] = {}
+
+
+def cached_candidates(rows: Iterable[tuple[str, str | dict[str, Any]]]) -> list[Candidate]:
+    """Candidates from ``(obs_id, payload)`` rows, decoding only those this process has not
+    decoded before: a candidate is its observation, which never changes once stored, so the
+    pending pile an incremental apply re-reads (and which grows with the sessions) costs a
+    dictionary lookup a row, not a JSON parse. Bounded: emptied when full."""
+    out: list[Candidate] = []
+    for obs_id, payload in rows:
+        c = _decoded.get(obs_id)
+        if c is None:
+            c = candidate_from(json.loads(payload) if isinstance(payload, str) else payload)
+            if len(_decoded) >= CANDIDATE_CACHE_SIZE:
+                _decoded.clear()
+            _decoded[obs_id] = c
+        out.append(c)
+    return out
+
+
 VIEWS_MAGIC = b"HDV1"  # raw arrays after a JSON header; older rows hold npz (b"PK")
 
 

@@ -56,9 +56,10 @@ class PostgisTx:
         return None if r is None else (int(r[0]), str(r[1]))
 
     def region_candidates(self, region: Region) -> list[Candidate]:
-        return [codec.candidate_from(p) for p in self.c.execute(text(
-            f"SELECT payload FROM candidates WHERE geom && {ENV} ORDER BY obs_id"),
-            sql.region_params(region)).scalars()]
+        # the payload as text: the driver would parse every row's JSON, cached or not
+        return codec.cached_candidates((str(r[0]), str(r[1])) for r in self.c.execute(text(
+            f"SELECT obs_id, payload::text FROM candidates WHERE geom && {ENV} ORDER BY obs_id"),
+            sql.region_params(region)))
 
     def engine_state(self, key: str) -> str | None:
         v = self.c.execute(text("SELECT value FROM engine_state WHERE key = :k"),
