@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.stats import theilslopes
 
 from hdmap.bundle.validate import read_session
 from hdmap.lab.bench.accuracy import changes_found, explain_false_adds, false_delete_ids
@@ -206,7 +207,22 @@ def windows(apply_s: list[float], half: int) -> dict[str, float]:
     return {"at": at, "p50_ms": round(p50_all, 1), "p95_ms": round(p95_all, 1),
             "p50_ms_at_100": round(p50_100, 1), "p95_ms_at_100": round(p95_100, 1),
             "p50_ms_last": round(p50_n, 1), "p95_ms_last": round(p95_n, 1),
-            "growth_100_to_last": round(p50_n / p50_100, 2) if p50_100 > 0 else float("nan")}
+            "growth_100_to_last": round(p50_n / p50_100, 2) if p50_100 > 0 else float("nan"),
+            "growth_fit": fitted_growth(apply_s, at)}
+
+
+def fitted_growth(apply_s: list[float], at: int) -> float:
+    """The ratio of the last apply's time to the ``at``-th's on the Theil-Sen line through
+    every apply from the ``at``-th on: the same question as the windows' p50s, answered by
+    all the applies between (two windows of 20 move by 10 % from run to run on this shared
+    machine; the line through 900 applies does not)."""
+    n = len(apply_s)
+    if n - at < 10:
+        return float("nan")
+    k = np.arange(at, n + 1, dtype=np.float64)
+    slope, intercept, _, _ = theilslopes(np.array(apply_s[at - 1:]), k)
+    first = intercept + slope * at
+    return round(float((intercept + slope * n) / first), 2) if first > 0 else float("nan")
 
 
 def say(msg: str) -> None:
@@ -289,7 +305,8 @@ def main() -> None:
     at = rows[0]["at"] if rows else 100
     head = ["variant", *[f"k={k} ms" for k in ks], "apply total s", "x visible",
             "p50 / p95 ms", f"p50 / p95 ms k={at}+-{a.window}",
-            f"p50 / p95 ms last {2 * a.window}", "growth", "differences from replay",
+            f"p50 / p95 ms last {2 * a.window}", "growth", "growth (line)",
+            "differences from replay",
             "adds found", "removals found", "false adds", "false deletes"]
     print("| " + " | ".join(head) + " |")
     print("|" + " --- |" * len(head))
@@ -300,7 +317,7 @@ def main() -> None:
                  f'{r["p50_ms"]:.1f} / {r["p95_ms"]:.1f}',
                  f'{r["p50_ms_at_100"]:.1f} / {r["p95_ms_at_100"]:.1f}',
                  f'{r["p50_ms_last"]:.1f} / {r["p95_ms_last"]:.1f}',
-                 f'{r["growth_100_to_last"]:.2f}',
+                 f'{r["growth_100_to_last"]:.2f}', f'{r["growth_fit"]:.2f}',
                  "n/a" if r["replay_differences"] is None else str(r["replay_differences"]),
                  f'{r["added_found"]}/{r["added_true"]}',
                  f'{r["removed_found"]}/{r["removed_true"]}', str(r["false_adds"]),

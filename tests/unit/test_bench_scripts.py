@@ -43,3 +43,18 @@ def test_profile_apply_prints_functions_and_statements(tmp_path: Path) -> None:
     assert "apply_incremental" in r.stdout  # the profile of the applies
     statements = r.stdout.split("SQL statements over applies 14-14:")[1]
     assert "INSERT INTO map_changes" in statements and "ms an apply" in statements
+
+
+def test_bench_apply_fitted_growth_reads_a_known_line_through_noise() -> None:
+    import numpy as np
+
+    sys.path.insert(0, str(SCRIPTS))
+    from bench_apply import fitted_growth
+
+    k = np.arange(1, 1001, dtype=np.float64)
+    line = 0.040 + 0.020 * (k - 100) / 900  # 40 ms at the 100th, 60 ms at the 1,000th
+    assert fitted_growth(list(line), 100) == 1.5
+    rng = np.random.default_rng(7)  # a tenth of the applies three times slower (the machine)
+    spiky = line * np.where(rng.random(1000) < 0.1, 3.0, 1.0)
+    assert abs(fitted_growth(list(spiky), 100) - 1.5) < 0.05
+    assert fitted_growth([0.05] * 1000, 100) == 1.0
