@@ -207,11 +207,11 @@ def test_a_version_1_sqlite_file_is_migrated(tmp_path: Path) -> None:
     c.commit()
     c.close()
     store = SqliteMapStore(path)
-    assert store.schema_version() == SCHEMA_VERSION == 7
+    assert store.schema_version() == SCHEMA_VERSION == 8
     (ch,), n = store.changes(ChangeFilter())
     assert n == 1 and ch.record.cls == "post" and ch.record.position == (51.0, -114.0, 1.0)
     assert ch.applied_ns == 1_797_069_600 * 10**9  # 2026-12-12T10:00:00Z
-    assert SqliteMapStore(path).schema_version() == 7  # opening again changes nothing
+    assert SqliteMapStore(path).schema_version() == 8  # opening again changes nothing
 
 
 def test_a_version_3_sqlite_file_keeps_its_decisions_and_their_reviewers(
@@ -238,7 +238,7 @@ def test_a_version_3_sqlite_file_keeps_its_decisions_and_their_reviewers(
     c.commit()
     c.close()
     store = SqliteMapStore(path)
-    assert store.schema_version() == 7
+    assert store.schema_version() == 8
     p, q = store.proposal(1), store.proposal(2)
     assert p is not None and q is not None
     assert (p.status, p.decided_by, q.decided_by) == ("rejected", "key-c", None)

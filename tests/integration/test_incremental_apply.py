@@ -186,7 +186,7 @@ def test_a_schema_4_file_upgrades_and_applies_incrementally(tmp_path: Path) -> N
         [(o.object_id, o.cls, *o.llh, *o.llh) for o in scene.survey()])
     c.close()
     store = open_store(f"sqlite:///{path}")
-    assert store.schema_version() == 7  # type: ignore[attr-defined]
+    assert store.schema_version() == 8  # type: ignore[attr-defined]
     for ev in scene.sessions():
         assert store.apply(ev, scene.region(), INCREMENTAL).applied
     ref = open_store(str(tmp_path / "new.sqlite"))
@@ -264,7 +264,7 @@ def test_an_old_file_moves_the_session_sets_to_rows(tmp_path: Path, version: int
               "'[\"s1\", \"s2\"]', '[\"s3\"]')")
     c.close()
     store = open_store(f"sqlite:///{path}")
-    assert store.schema_version() == 7  # type: ignore[attr-defined]
+    assert store.schema_version() == 8  # type: ignore[attr-defined]
     (o,) = store.all_objects()
     assert (o.seen_by, o.missed_by) == ({"s1", "s2"}, {"s3"})
     with sqlite3.connect(path) as c:

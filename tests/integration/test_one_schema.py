@@ -108,3 +108,34 @@ def test_an_upgraded_version_1_file_is_a_new_file(tmp_path: Path) -> None:
     with sqlite3.connect(old) as c:  # the new columns filled from what the row kept
         assert c.execute("SELECT cls, lat, lon, h, t_ns FROM observations").fetchall() == [
             ("cone", 51.0, -114.0, 1.5, 7)]
+
+
+def test_the_history_s_place_index_leaves_the_keeps_out_on_both(pg_url: str,
+                                                                tmp_path: Path) -> None:
+    """``ix_map_changes_geom`` is partial (``kind <> 'keep'``) on a migrated PostGIS, on a
+    new SQLite file and on a file made before it (its full index replaced on open); the
+    changes query without keeps uses it on SQLite."""
+    from sqlalchemy import text
+
+    with make_engine(pg_url).connect() as c:
+        pg_def = c.execute(text("SELECT indexdef FROM pg_indexes WHERE indexname = "
+                                "'ix_map_changes_geom'")).scalar_one()
+    assert "gist" in pg_def and "WHERE" in pg_def and "'keep'" in pg_def
+    new, old = tmp_path / "new.sqlite", tmp_path / "old.sqlite"
+    SqliteMapStore(new)
+    SqliteMapStore(old)
+    with sqlite3.connect(old) as c:  # as a version 7 file had it: the full index
+        c.execute("DROP INDEX ix_map_changes_geom")
+        c.execute("CREATE INDEX ix_map_changes_geom ON map_changes (lat, lon)")
+        c.execute("UPDATE meta SET value = '7' WHERE key = 'schema_version'")
+    SqliteMapStore(old)
+    for path in (new, old):
+        with sqlite3.connect(path) as c:
+            sql = c.execute("SELECT sql FROM sqlite_master WHERE name = "
+                            "'ix_map_changes_geom'").fetchone()[0]
+            assert "WHERE kind <> 'keep'" in sql, (path, sql)
+            plan = " ".join(str(r[3]) for r in c.execute(
+                "EXPLAIN QUERY PLAN SELECT change_id FROM map_changes c WHERE c.lat BETWEEN 1 "
+                "AND 2 AND c.lon BETWEEN 1 AND 2 AND c.kind <> 'keep'"))
+            assert "ix_map_changes_geom" in plan, plan
+    assert indexes(old) == indexes(new)

@@ -89,8 +89,9 @@ def _ob(sid: str, cls: str, e: float, n: float, t: int, k: int) -> Observation:
 
 
 def _summary(d: MapDiff) -> tuple[list[tuple[object, ...]], list[str]]:
-    objs: list[tuple[object, ...]] = [(o.object_id, o.cls, o.status, o.llh, o.support, o.misses, sorted(o.seen_by),
-             sorted(o.missed_by), o.existence_llr) for o in d.objects]
+    objs: list[tuple[object, ...]] = [
+        (o.object_id, o.cls, o.status, o.llh, o.support, o.misses, sorted(o.seen_by),
+         sorted(o.missed_by), o.existence_llr) for o in d.objects]
     return objs, sorted(c.observation.obs_id for c in d.candidates)
 
 

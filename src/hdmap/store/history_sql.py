@@ -13,6 +13,7 @@ from typing import Any
 from hdmap.mapping import history as mh
 from hdmap.mapping.feedback import Rejection
 from hdmap.mapping.review import Decision, Proposal, initial_status, rejection_from
+from hdmap.store.schema import NOT_KEEP
 
 # selected columns of a change, aliased the same on both stores: c = map_changes,
 # r = map_revisions, p = change_proposals (left join); positions as lat / lon / h (the
@@ -149,6 +150,8 @@ def change_where(f: mh.ChangeFilter, d: Dialect) -> tuple[str, dict[str, Any]]:
         parts.append(_in("cls", f.classes, "c.cls", p))
     if f.actions != frozenset(mh.ACTIONS):
         parts.append(_in("act", f.actions, "c.kind", p))
+    if "keep" not in f.actions:  # in these words, so that SQLite takes the partial index
+        parts.append("c." + NOT_KEEP)
     if f.session_id is not None:
         parts.append("r.session_id = :session_id")
         p["session_id"] = f.session_id

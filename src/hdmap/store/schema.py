@@ -29,6 +29,7 @@ from sqlalchemy import (
     String,
     Text,
     false,
+    text,
 )
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
@@ -262,6 +263,9 @@ class RevisionRow(Base):
     __table_args__ = (Index("ix_map_revisions_applied_ns", "applied_ns"),)
 
 
+NOT_KEEP = "kind <> 'keep'"  # the partial index's predicate; queries without keeps say it
+
+
 class ChangeRow(Base):
     """What each revision changed, one row per object it touched: ``kind`` add / delete /
     move / keep / update (``hdmap.mapping.history``), the position before and after (null
@@ -284,7 +288,10 @@ class ChangeRow(Base):
                                                      server_default="{}")
     __table_args__ = (Index("ix_map_changes_revision", "revision"),
                       Index("ix_map_changes_object_id", "object_id"),
-                      Index("ix_map_changes_geom", "geom", postgresql_using="gist"))
+                      # the place of the changes a map's users see: keeps (96 % of the rows,
+                      # one an object a session saw) are found by object and by revision
+                      Index("ix_map_changes_geom", "geom", postgresql_using="gist",
+                            postgresql_where=text(NOT_KEEP), sqlite_where=text(NOT_KEEP)))
 
 
 class ProposalRow(Base):

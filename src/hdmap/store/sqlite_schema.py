@@ -83,7 +83,8 @@ def sqlite_metadata() -> sa.MetaData:
             names: list[str] = []
             for c in ix.columns:
                 names += list(point_columns(c)[:2]) if isinstance(c.type, Geometry) else [c.name]
-            sa.Index(ix.name, *(out.c[n] for n in names), unique=bool(ix.unique))
+            sa.Index(ix.name, *(out.c[n] for n in names), unique=bool(ix.unique),
+                     sqlite_where=ix.dialect_options["sqlite"]["where"])
     return md
 
 
@@ -131,11 +132,14 @@ def converge(c: sqlite3.Connection, fills: Mapping[tuple[str, str], str]) -> lis
     wanted = {str(ix.name): ix for t in md.sorted_tables for ix in t.indexes}
     present = {str(r[0]): str(r[1]) for r in c.execute(
         "SELECT name, tbl_name FROM sqlite_master WHERE type = 'index' AND sql IS NOT NULL")}
+    partial = {str(r[1]): bool(r[4]) for t in {*present.values()}
+               for r in c.execute(f"PRAGMA index_list({t})")}
     for name, table in present.items():
         ix = wanted.get(name)
         if ix is None or ix.table is None or ix.table.name != table or [
                 str(r[2]) for r in c.execute(f"PRAGMA index_info({name})")] != [
-                col.name for col in ix.columns]:
+                col.name for col in ix.columns] or partial.get(name, False) != (
+                ix.dialect_options["sqlite"]["where"] is not None):
             c.execute(f"DROP INDEX {name}")
             done.append(f"dropped index {name}")
             present[name] = ""

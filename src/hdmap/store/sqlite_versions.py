@@ -11,7 +11,7 @@ import sqlite3
 from hdmap.store.sqlite_schema import converge, ddl, sqlite_metadata, table_ddl
 
 # 6: the tables generated from hdmap.store.schema; 7: the objects' session sets as rows
-SCHEMA_VERSION = 7
+SCHEMA_VERSION = 8  # 8: ix_map_changes_geom leaves the keeps out (partial)
 LAST_STEP = 5  # the last hand-written step (MIGRATIONS); later versions converge
 DDL = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
