@@ -233,15 +233,17 @@ class IncrementalStep:
 def incremental_step(objects: Sequence[MapObject], candidates: Sequence[Candidate],
                      survey: Sequence[MapObject], ev: SessionEvidence, params: Params,
                      faced_before: Faced, floor: ConfidenceFloor,
-                     feedback: Feedback = NO_FEEDBACK, seen_among: SeenAmong | None = None
+                     feedback: Feedback = NO_FEEDBACK, seen_among: SeenAmong | None = None,
+                     moved_since: Sequence[tuple[float, float, float]] = ()
                      ) -> IncrementalStep:
     """What :func:`replay` does for its last session, given the state the earlier ones left:
     ``objects`` and ``candidates`` (of the session's region), the surveyed objects there
     (``survey``, for the session check), ``faced_before`` (the earlier, not quarantined
     sessions that faced a point) and ``floor``. ``params`` hold the model frozen
-    (:func:`frozen`). Under the evidence rule the session is checked against the model from
-    its passes of surveyed objects, as replay's first pass does; quarantined, it changes
-    nothing. Pure."""
+    (:func:`frozen`); ``moved_since``: where objects changed outside the steps since
+    (:func:`hdmap.mapping.update.update`). Under the evidence rule the session is checked
+    against the model from its passes of surveyed objects, as replay's first pass does;
+    quarantined, it changes nothing. Pure."""
     sid = ev.session_id
 
     def faced(cls: str, llh: tuple[float, float, float]) -> set[str]:
@@ -249,7 +251,8 @@ def incremental_step(objects: Sequence[MapObject], candidates: Sequence[Candidat
 
     seen = _facing(objects, ev, params)
     step = update(objects, candidates, ev.observations, seen, params, session_id=sid,
-                  faced=faced, floor=floor, feedback=feedback, seen_among=seen_among)
+                  faced=faced, floor=floor, feedback=feedback, seen_among=seen_among,
+                  moved_since=moved_since)
     check = None
     if params.delete_rule == "evidence" and step.applied:
         survey_ids = {o.object_id for o in survey}

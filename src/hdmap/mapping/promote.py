@@ -125,6 +125,13 @@ def promote(candidates: Sequence[Candidate], params: Params,
     return adds, keep
 
 
+def guard_reach_m(params: Params) -> float:
+    """The farthest an object's change can reach a pending cluster's judgement (the largest
+    duplicate or other-class radius of any class, plus :data:`MARGIN_M`)."""
+    classes = {*params.match_m, *params.duplicate_m, ""}  # "": the default radii
+    return max(params.colocated_m, *(params.duplicate_radius(c) for c in classes)) + MARGIN_M
+
+
 def _unchanged(members: Sequence[Candidate], mean: np.ndarray, moved: np.ndarray | None,
                cls: str, params: Params, since: Unchanged) -> bool:
     """Whether a cluster was judged with the same outcome at the last call (``since``)."""

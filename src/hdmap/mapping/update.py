@@ -29,13 +29,16 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
            observations: Sequence[Observation], visibility: Iterable[str] | Mapping[str, Pass],
            params: Params, session_id: str | None = None,
            faced: Faced | None = None, floor: ConfidenceFloor | None = None,
-           feedback: Feedback = NO_FEEDBACK, seen_among: SeenAmong | None = None) -> MapDiff:
+           feedback: Feedback = NO_FEEDBACK, seen_among: SeenAmong | None = None,
+           moved_since: Sequence[tuple[float, float, float]] = ()) -> MapDiff:
     """Apply one session (``feedback``: reviewers' rejections, :mod:`hdmap.mapping.feedback`).
     ``visibility``: ids of map objects the session could have seen
     (for ``delete_rule="evidence"`` a mapping id -> :class:`Pass`, how it saw each; plain ids
     count as passes of unknown geometry, see :func:`hdmap.mapping.existence.miss_llr`).
     ``faced``, ``floor``: what the sessions so far say about a new cluster (:func:`promote`;
-    ``replay`` gives them).
+    ``replay`` gives them). ``moved_since``: where objects changed since the last step
+    outside any step (a reviewer's decision, a replay next door: the incremental store keeps
+    them), so that promote re-judges the pending clusters there.
 
     Idempotent: a session already applied (its id is in an object's ``seen_by``/``missed_by``
     or among the candidates) changes nothing and returns ``applied=False``.
@@ -63,7 +66,7 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
         gone = _existence_step(by_id, seen_ids, passes, sid, params,
                                _twins_seen(index, seen_ids, passes, params), feedback)
         return _finish(by_id, candidates, observations, matched, keeps, gone, params, faced,
-                       floor, feedback, seen_among, objects)
+                       floor, feedback, seen_among, objects, moved_since)
     region = params.delete_rule == "region"
     looked_at = set(visibility)
     deletes: list[str] = []
@@ -78,7 +81,7 @@ def update(map_objects: Sequence[MapObject], candidates: Sequence[Candidate],
         if deleted:
             deletes.append(oid)
     return _finish(by_id, candidates, observations, matched, keeps, deletes, params, faced,
-                   floor, feedback, seen_among, objects)
+                   floor, feedback, seen_among, objects, moved_since)
 
 
 def _finish(by_id: dict[str, MapObject], candidates: Sequence[Candidate],
@@ -86,12 +89,14 @@ def _finish(by_id: dict[str, MapObject], candidates: Sequence[Candidate],
             keeps: list[str], deletes: list[str], params: Params,
             faced: Faced | None = None, floor: ConfidenceFloor | None = None,
             feedback: Feedback = NO_FEEDBACK, seen_among: SeenAmong | None = None,
-            before: Sequence[MapObject] = ()) -> MapDiff:
+            before: Sequence[MapObject] = (),
+            moved_since: Sequence[tuple[float, float, float]] = ()) -> MapDiff:
     fresh = [Candidate(o) for o, m in zip(observations, matched, strict=True)
              if m is None and not (params.skip_dynamic and o.cls == "dynamic_obstacle")]
     # with the floors frozen, promote re-judges only the clusters this step can have changed
     since = None if params.frozen_floors is None else Unchanged(
-        frozenset(c.observation.obs_id for c in fresh), _moved(before, by_id))
+        frozenset(c.observation.obs_id for c in fresh),
+        _moved(before, by_id) + tuple(moved_since))
     adds, remaining = promote(list(candidates) + fresh, params, list(by_id.values()), faced,
                               floor, feedback, seen_among, since)
     for a in adds:

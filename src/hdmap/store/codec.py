@@ -45,19 +45,20 @@ CANDIDATE_CACHE_SIZE = 100_000  # decoded candidates a process keeps (about 1 kB
 _decoded: dict[str, Candidate] = {}
 
 
-def cached_candidates(rows: Iterable[tuple[str, str | dict[str, Any]]]) -> list[Candidate]:
-    """Candidates from ``(obs_id, payload)`` rows, decoding only those this process has not
-    decoded before: a candidate is its observation, which never changes once stored, so the
-    pending pile an incremental apply re-reads (and which grows with the sessions) costs a
-    dictionary lookup a row, not a JSON parse. Bounded: emptied when full."""
+def cached_candidates(payloads: Iterable[str]) -> list[Candidate]:
+    """Candidates from their stored JSON payloads, each text parsed once a process: the
+    pending pile an incremental apply re-reads grows with the sessions, and a stored
+    candidate never changes, so most rows cost a dictionary lookup, not a parse. Keyed by
+    the payload itself (not the observation id: two stores of one process may hold the same
+    id with other contents). Bounded: emptied when full."""
     out: list[Candidate] = []
-    for obs_id, payload in rows:
-        c = _decoded.get(obs_id)
+    for payload in payloads:
+        c = _decoded.get(payload)
         if c is None:
-            c = candidate_from(json.loads(payload) if isinstance(payload, str) else payload)
+            c = candidate_from(json.loads(payload))
             if len(_decoded) >= CANDIDATE_CACHE_SIZE:
                 _decoded.clear()
-            _decoded[obs_id] = c
+            _decoded[payload] = c
         out.append(c)
     return out
 

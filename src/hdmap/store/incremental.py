@@ -44,6 +44,7 @@ from hdmap.mapping.derive import (
 )
 from hdmap.mapping.existence import DetectionModel
 from hdmap.mapping.feedback import Feedback, Rejection
+from hdmap.mapping.promote import MARGIN_M
 from hdmap.mapping.session_check import SessionCheck
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence, ViewTrack
 from hdmap.ports import Region
@@ -53,6 +54,9 @@ MODEL_KEY = "model"
 FLOORS_KEY = "floors"  # promote's confidence floor per class, fitted with the model
 REJECTIONS_KEY = "rejections"
 SINCE_REFIT_KEY = "applies_since_refit"
+# where objects changed that a pending cluster beyond the change's step may not have been
+# re-judged for: {key: [lat, lon, h, cls]} (promote's skip, hdmap.mapping.promote.Unchanged)
+DIRTY_KEY = "promote_dirty"
 CLUSTER_MARGIN_M = 25.0  # beyond the largest matching distance (10 m) twice over
 
 
@@ -163,6 +167,71 @@ def rejections_key(rejections: Sequence[Rejection]) -> str:
     return hashlib.sha256("\n".join(rows).encode()).hexdigest()
 
 
+Dirty = dict[str, list[Any]]  # key -> [lat, lon, h, cls]
+
+
+def dirty_points(tx: IncrementalTx) -> Dirty:
+    """The places where objects changed outside the view of the step that changed them (a
+    reviewer's decision, a replay's or a fast step's edge): a later fast step whose work
+    area reaches one re-judges the pending clusters there (``moved_since``), and forgets it
+    once its area holds every cluster the change can reach."""
+    raw = tx.engine_state(DIRTY_KEY)
+    return {} if raw is None else dict(json.loads(raw))
+
+
+def mark_dirty(tx: IncrementalTx, changed: Sequence[tuple[str, MapObject]]) -> None:
+    """Add ``(key, object)`` places to the dirty points (a store's review calls this)."""
+    if not changed:
+        return
+    dirty = dirty_points(tx)
+    for key, o in changed:
+        dirty[key] = [o.llh[0], o.llh[1], o.llh[2], o.cls]
+    tx.set_engine_state(DIRTY_KEY, json.dumps(dirty, sort_keys=True))
+
+
+def _reach(params: Params, cls: str) -> float:
+    """How far an object of ``cls`` changing can change a pending cluster's judgement (its
+    class's duplicate radius, another class's co-location one; as promote's skip)."""
+    return max(params.duplicate_radius(cls), params.colocated_m) + MARGIN_M
+
+
+def _inside(area: Region, v: Sequence[Any], params: Params) -> bool:
+    d = Region.around(float(v[0]), float(v[1]), _reach(params, str(v[3])))
+    return (area.min_lat <= d.min_lat and d.max_lat <= area.max_lat
+            and area.min_lon <= d.min_lon and d.max_lon <= area.max_lon)
+
+
+def _touches(area: Region, v: Sequence[Any], params: Params) -> bool:
+    return area.intersects(Region.around(float(v[0]), float(v[1]), _reach(params, str(v[3]))))
+
+
+def _changed_places(before: Sequence[MapObject], after: Sequence[MapObject]
+                    ) -> list[tuple[str, MapObject]]:
+    """The objects whose status or position changed, at their places before and after."""
+    was = {o.object_id: o for o in before}
+    out: list[tuple[str, MapObject]] = []
+    for o in after:
+        b = was.get(o.object_id)
+        if b is None or b.status != o.status or b.llh != o.llh:
+            out.append((f"{o.object_id} after", o))
+            if b is not None:
+                out.append((f"{o.object_id} before", b))
+    return out
+
+
+def _settle_dirty(tx: IncrementalTx, dirty: Dirty, area: Region, params: Params,
+                  changed: list[tuple[str, MapObject]]) -> None:
+    """After a step over ``area``: forget the points whose reach it held, add the step's own
+    changes whose reach it did not; written only when something moved."""
+    new = {k: v for k, v in dirty.items() if not _inside(area, v, params)}
+    for key, o in changed:
+        v = [o.llh[0], o.llh[1], o.llh[2], o.cls]
+        if not _inside(area, v, params):
+            new[key] = v
+    if new != dirty:
+        tx.set_engine_state(DIRTY_KEY, json.dumps(new, sort_keys=True))
+
+
 def apply_incremental(tx: IncrementalTx, evidence: SessionEvidence, region: Region,
                       params: Params) -> MapDiff:
     """Apply one session (the caller checked it is new): the fast step when it is the latest
@@ -207,8 +276,12 @@ def apply_incremental(tx: IncrementalTx, evidence: SessionEvidence, region: Regi
     # the step only adds to the sets and the store appends what it added); promote's
     # duplicate guard asks the store which of a cluster's sessions saw an object near it
     objects = tx.objects_among(work, {sid})
+    dirty = dirty_points(tx)
+    moved = [(float(v[0]), float(v[1]), float(v[2])) for v in dirty.values()
+             if _touches(work, v, fp)]
     step = incremental_step(objects, candidates, tx.survey_objects(region),
-                            evidence, fp, faced_before, floor, feedback, tx.seen_among)
+                            evidence, fp, faced_before, floor, feedback, tx.seen_among, moved)
+    _settle_dirty(tx, dirty, work, fp, _changed_places(objects, step.diff.objects))
     tx.save_session_state(sid, step.quarantined, step.matched)
     diff = step.diff
     checks = {} if step.check is None else {sid: step.check}
@@ -236,13 +309,16 @@ def replay_closure(tx: IncrementalTx, region: Region, params: Params, feedback: 
             state = FrozenState(model_from(kept), state.floors)
         store_state(tx, state)
     matched: dict[str, list[tuple[str, float]]] = {}
+    before = tx.current_objects(area)
     derived = replay(survey, evidences, state.params(params), feedback, matched)
+    _settle_dirty(tx, dirty_points(tx), area, state.params(params),
+                  _changed_places(before, derived.objects))
     for ev in evidences:
         check = derived.checks.get(ev.session_id)
         tx.save_session_state(ev.session_id, check is not None and check.quarantined,
                               matched.get(ev.session_id, []))
-    return _write(tx, area, tx.current_objects(area), derived.objects, derived.candidates,
-                  sid, t_ns, derived.checks)
+    return _write(tx, area, before, derived.objects, derived.candidates, sid, t_ns,
+                  derived.checks)
 
 
 def _write(tx: IncrementalTx, area: Region, before_objects: list[MapObject],

@@ -57,9 +57,9 @@ class PostgisTx:
 
     def region_candidates(self, region: Region) -> list[Candidate]:
         # the payload as text: the driver would parse every row's JSON, cached or not
-        return codec.cached_candidates((str(r[0]), str(r[1])) for r in self.c.execute(text(
-            f"SELECT obs_id, payload::text FROM candidates WHERE geom && {ENV} ORDER BY obs_id"),
-            sql.region_params(region)))
+        return codec.cached_candidates(str(p) for p in self.c.execute(text(
+            f"SELECT payload::text FROM candidates WHERE geom && {ENV} ORDER BY obs_id"),
+            sql.region_params(region)).scalars())
 
     def engine_state(self, key: str) -> str | None:
         v = self.c.execute(text("SELECT value FROM engine_state WHERE key = :k"),

@@ -31,6 +31,7 @@ from hdmap.store.codec import encode_views, object_from
 from hdmap.store.incremental import (
     IncrementalTx,
     RefitResult,
+    mark_dirty,
     refit,
     refit_due,
     replay_from_scratch,
@@ -309,6 +310,8 @@ class SqlMapStore:
             if status is not None:
                 self._run(c, "UPDATE map_objects SET status = :s WHERE object_id = :i",
                           {"s": status, "i": p.object_id})
+                if obj is not None and obj.status != status:  # promote re-judges around it
+                    mark_dirty(self._tx(c), [(f"{obj.object_id} review", obj)])
             self._run(c, "INSERT INTO review_decisions (proposal_id, action, from_status, "
                          "to_status, comment, reviewer, decided_ns) VALUES (:i, :a, :f, :to, "
                          ":c, :who, :now)",

@@ -34,7 +34,9 @@ class SqliteTx:
 
     def latest_session(self, region: Region) -> tuple[int, str] | None:
         # newest first down the time index, stopping at the first session touching the
-        # region: not a sort of every session there ever was (the planner picks the box)
+        # region (left to itself the planner takes the box index and sorts every session
+        # that ever touched it); a region last seen long ago walks the newer sessions
+        # elsewhere, a row lookup each
         r = self.c.execute("SELECT t_ns, session_id FROM session_evidence INDEXED BY "
                            f"ix_session_evidence_t_ns WHERE {sql.TOUCHING} "
                            "ORDER BY t_ns DESC, session_id DESC LIMIT 1",
@@ -42,8 +44,8 @@ class SqliteTx:
         return None if r is None else (int(r[0]), str(r[1]))
 
     def region_candidates(self, region: Region) -> list[Candidate]:
-        return codec.cached_candidates((str(r[0]), str(r[1])) for r in self.c.execute(
-            f"SELECT obs_id, payload FROM candidates WHERE {IN_REGION} ORDER BY obs_id",
+        return codec.cached_candidates(str(r[0]) for r in self.c.execute(
+            f"SELECT payload FROM candidates WHERE {IN_REGION} ORDER BY obs_id",
             sql.region_params(region)))
 
     def engine_state(self, key: str) -> str | None:
