@@ -131,9 +131,15 @@ def main() -> None:
         if not a.no_cluster:
             t = time.perf_counter()
             with pg.engine.begin() as c:
-                for table in ("map_changes", "map_objects"):
-                    c.execute(text(f"CLUSTER {table} USING ix_{table}_geom"))
+                # map_changes' place index is partial (no keeps), which CLUSTER cannot use:
+                # the rows are ordered by a full one made for it, then dropped
+                c.execute(text("CREATE INDEX ix_bench_changes_geom ON map_changes USING gist "
+                               "(geom)"))
+                for table, ix in (("map_changes", "ix_bench_changes_geom"),
+                                  ("map_objects", "ix_map_objects_geom")):
+                    c.execute(text(f"CLUSTER {table} USING {ix}"))
                     c.execute(text(f"ANALYZE {table}"))
+                c.execute(text("DROP INDEX ix_bench_changes_geom"))
             out["cluster_s"] = round(time.perf_counter() - t, 1)
         del objs
         tmp = Path(tempfile.mkdtemp(prefix="hdmap-bench-api-"))
