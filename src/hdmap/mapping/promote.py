@@ -125,11 +125,12 @@ def promote(candidates: Sequence[Candidate], params: Params,
     return adds, keep
 
 
-def guard_reach_m(params: Params) -> float:
-    """The farthest an object's change can reach a pending cluster's judgement (the largest
-    duplicate or other-class radius of any class, plus :data:`MARGIN_M`)."""
-    classes = {*params.match_m, *params.duplicate_m, ""}  # "": the default radii
-    return max(params.colocated_m, *(params.duplicate_radius(c) for c in classes)) + MARGIN_M
+def guard_reach_m(params: Params, cls: str) -> float:
+    """How far from a change of an object a pending cluster of class ``cls`` can be and
+    still be judged differently for it: the class's duplicate radius (same-class objects),
+    the co-location one (other classes), plus :data:`MARGIN_M`. As the radius is the
+    class's own, it bounds an object of ``cls`` changing too (the incremental store)."""
+    return max(params.duplicate_radius(cls), params.colocated_m) + MARGIN_M
 
 
 def _unchanged(members: Sequence[Candidate], mean: np.ndarray, moved: np.ndarray | None,
@@ -139,7 +140,7 @@ def _unchanged(members: Sequence[Candidate], mean: np.ndarray, moved: np.ndarray
         return False
     if moved is None:
         return True
-    reach = max(params.duplicate_radius(cls), params.colocated_m) + MARGIN_M
+    reach = guard_reach_m(params, cls)
     d = np.linalg.norm(moved[:, :2] - mean[:2], axis=1)  # horizontal: never less than 3-D
     return bool(np.all(d > reach))
 

@@ -44,7 +44,7 @@ from hdmap.mapping.derive import (
 )
 from hdmap.mapping.existence import DetectionModel
 from hdmap.mapping.feedback import Feedback, Rejection
-from hdmap.mapping.promote import MARGIN_M
+from hdmap.mapping.promote import guard_reach_m
 from hdmap.mapping.session_check import SessionCheck
 from hdmap.mapping.types import Candidate, MapDiff, MapObject, Params, SessionEvidence, ViewTrack
 from hdmap.ports import Region
@@ -185,24 +185,23 @@ def mark_dirty(tx: IncrementalTx, changed: Sequence[tuple[str, MapObject]]) -> N
         return
     dirty = dirty_points(tx)
     for key, o in changed:
-        dirty[key] = [o.llh[0], o.llh[1], o.llh[2], o.cls]
+        dirty[key] = _place(o)
     tx.set_engine_state(DIRTY_KEY, json.dumps(dirty, sort_keys=True))
 
 
-def _reach(params: Params, cls: str) -> float:
-    """How far an object of ``cls`` changing can change a pending cluster's judgement (its
-    class's duplicate radius, another class's co-location one; as promote's skip)."""
-    return max(params.duplicate_radius(cls), params.colocated_m) + MARGIN_M
+def _place(o: MapObject) -> list[Any]:
+    return [o.llh[0], o.llh[1], o.llh[2], o.cls]
 
 
 def _inside(area: Region, v: Sequence[Any], params: Params) -> bool:
-    d = Region.around(float(v[0]), float(v[1]), _reach(params, str(v[3])))
+    d = Region.around(float(v[0]), float(v[1]), guard_reach_m(params, str(v[3])))
     return (area.min_lat <= d.min_lat and d.max_lat <= area.max_lat
             and area.min_lon <= d.min_lon and d.max_lon <= area.max_lon)
 
 
 def _touches(area: Region, v: Sequence[Any], params: Params) -> bool:
-    return area.intersects(Region.around(float(v[0]), float(v[1]), _reach(params, str(v[3]))))
+    return area.intersects(Region.around(float(v[0]), float(v[1]),
+                                         guard_reach_m(params, str(v[3]))))
 
 
 def _changed_places(before: Sequence[MapObject], after: Sequence[MapObject]
@@ -225,7 +224,7 @@ def _settle_dirty(tx: IncrementalTx, dirty: Dirty, area: Region, params: Params,
     changes whose reach it did not; written only when something moved."""
     new = {k: v for k, v in dirty.items() if not _inside(area, v, params)}
     for key, o in changed:
-        v = [o.llh[0], o.llh[1], o.llh[2], o.cls]
+        v = _place(o)
         if not _inside(area, v, params):
             new[key] = v
     if new != dirty:
